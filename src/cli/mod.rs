@@ -1,0 +1,101 @@
+//! The sub-commands, one file each. Bad input (a missing or malformed file, an unknown name, a point
+//! outside the room) is a [`Failure::Input`], reported in one line with exit status 2.
+
+mod plan;
+mod run;
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use clap::{Parser, Subcommand};
+
+use yardmaster::plan::{TrackGraph, builtin_layout, parse_layout};
+
+/// Exit status for bad input.
+const EXIT_INPUT: u8 = 2;
+/// Exit status for a failure that is not the input's fault.
+const EXIT_FAILURE: u8 = 1;
+
+#[derive(Debug, Parser)]
+#[command(name = "yardmaster", version, about = "Control application of the G-gauge ATO shunting test field")]
+pub struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Run the yard headless: the simulated test field unless --lab names the live set-up.
+    Run(run::RunArgs),
+    /// Check, query and draw track plans.
+    Plan {
+        #[command(subcommand)]
+        command: plan::PlanCommand,
+    },
+}
+
+/// Why a command failed.
+#[derive(Debug)]
+pub enum Failure {
+    /// The user's input is wrong: exit status 2.
+    Input(anyhow::Error),
+    /// Something else went wrong: exit status 1.
+    Other(anyhow::Error),
+}
+
+impl Failure {
+    pub fn error(&self) -> &anyhow::Error {
+        match self {
+            Failure::Input(e) | Failure::Other(e) => e,
+        }
+    }
+
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            Failure::Input(_) => EXIT_INPUT,
+            Failure::Other(_) => EXIT_FAILURE,
+        }
+    }
+}
+
+/// Marks an error as the input's fault.
+trait InputContext<T> {
+    fn input(self) -> Result<T, Failure>;
+}
+
+impl<T, E: Into<anyhow::Error>> InputContext<T> for Result<T, E> {
+    fn input(self) -> Result<T, Failure> {
+        self.map_err(|e| Failure::Input(e.into()))
+    }
+}
+
+pub fn run(cli: Cli) -> Result<(), Failure> {
+    match cli.command {
+        Command::Run(args) => run::run(args),
+        Command::Plan { command } => plan::run(command),
+    }
+}
+
+/// Reads a file the user named, with the path in the error.
+fn read_input(path: &Path) -> Result<String, Failure> {
+    std::fs::read_to_string(path)
+        .with_context(|| format!("cannot read {}", path.display()))
+        .input()
+}
+
+/// Loads a track plan from a file, or a built-in plan by name when no such file exists.
+fn load_plan(path_or_name: &Path) -> Result<TrackGraph, Failure> {
+    if !path_or_name.exists()
+        && let Some(name) = path_or_name.to_str()
+        && let Some(builtin) = builtin_layout(name)
+    {
+        return builtin.input();
+    }
+    let text = read_input(path_or_name)?;
+    parse_layout(&path_or_name.display().to_string(), &text).input()
+}
+
+/// `base`'s folder, for resolving paths written inside it.
+fn folder_of(base: &Path) -> PathBuf {
+    base.parent().map_or_else(|| PathBuf::from("."), Path::to_path_buf)
+}

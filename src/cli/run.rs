@@ -1,0 +1,234 @@
+//! `yardmaster run [--scenario FILE] [--seed N] [--duration-s S] [--realtime] [--lab lab.toml] [--json]`
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use anyhow::{Context, anyhow};
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+
+use crate::cli::{Failure, InputContext, folder_of, load_plan, read_input};
+use yardmaster::config::{DEFAULT_SCALE, LabConfig};
+use yardmaster::plan::{TrackGraph, builtin_layout};
+use yardmaster::runtime::{Observer, RuntimeSnapshot, SimRunOptions, run_simulated};
+use yardmaster::sim::{BUILTIN_SCENARIOS, BUILTIN_WORLDS, Scenario, World, YardEvent};
+use yardmaster::stats::report::RunReport;
+
+/// The seed of a run when none is given.
+const DEFAULT_SEED: u64 = 1;
+/// The built-in scenario of a run when none is given.
+const DEFAULT_SCENARIO: &str = "default";
+
+#[derive(Debug, Args)]
+pub struct RunArgs {
+    /// Scenario file, or the name of a built-in scenario (default, tiny-straight, tiny-switch).
+    #[arg(long)]
+    scenario: Option<PathBuf>,
+    /// Seed of the simulation's random sources.
+    #[arg(long, default_value_t = DEFAULT_SEED)]
+    seed: u64,
+    /// Stop after this many simulated seconds even if moves remain.
+    #[arg(long)]
+    duration_s: Option<f64>,
+    /// Keep pace with the wall clock instead of running as fast as possible.
+    #[arg(long)]
+    realtime: bool,
+    /// Run the real lab described by this set-up instead of the simulated yard.
+    #[arg(long)]
+    lab: Option<PathBuf>,
+    /// Print the run report as one JSON object on stdout (docs/run-json.md).
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn run(args: RunArgs) -> Result<(), Failure> {
+    if let Some(d) = args.duration_s
+        && !(d.is_finite() && d > 0.0)
+    {
+        return Err(Failure::Input(anyhow!("--duration-s {d}: must be a positive number of seconds")));
+    }
+    if let Some(lab) = &args.lab {
+        return run_lab(lab);
+    }
+    let (scenario, scenario_file) = load_scenario(args.scenario.as_deref())?;
+    let graph = Arc::new(scenario_plan(&scenario, scenario_file.as_deref())?);
+    let world = scenario_world(&scenario, scenario_file.as_deref())?;
+    let resolved = scenario.resolve(&graph).input()?;
+    let options = SimRunOptions {
+        seed: args.seed,
+        duration_s: args.duration_s,
+        realtime: args.realtime,
+        scale: DEFAULT_SCALE,
+        scenario_name: scenario.name.clone(),
+    };
+    let mut progress = Progress::new(resolved.locos.iter().map(|l| l.moves.len()).sum());
+    let outcome = run_simulated(Arc::clone(&graph), &resolved, &options, &mut progress);
+    progress.finish();
+    if args.json {
+        let json = serde_json::to_string(&outcome.report).context("cannot write JSON").map_err(Failure::Other)?;
+        println!("{json}");
+    } else {
+        print!("{}", summary_table(&outcome.report, &world));
+    }
+    Ok(())
+}
+
+/// The live lab: the set-up is checked, but the live sensor adapters do not exist yet.
+fn run_lab(path: &Path) -> Result<(), Failure> {
+    let text = read_input(path)?;
+    let lab = LabConfig::parse(&path.display().to_string(), &text, &folder_of(path)).input()?;
+    let graph = load_plan(&lab.layout)?;
+    Err(Failure::Other(anyhow!(
+        "the lab set-up {} is valid ({}, plan \"{}\", {} locomotives), but live runs need the camera, \
+         Marvelmind and locomotive-link adapters, which are not built yet; run without --lab for the \
+         simulated yard",
+        path.display(),
+        lab.name,
+        graph.name(),
+        lab.locos.len()
+    )))
+}
+
+/// The scenario, and the file it came from (none for a built-in).
+fn load_scenario(arg: Option<&Path>) -> Result<(Scenario, Option<PathBuf>), Failure> {
+    let arg = arg.unwrap_or(Path::new(DEFAULT_SCENARIO));
+    if !arg.exists()
+        && let Some(name) = arg.to_str()
+        && let Some((name, text)) = BUILTIN_SCENARIOS.iter().find(|(n, _)| *n == name)
+    {
+        let file = format!("layout/scenarios/{name}.toml");
+        return Ok((Scenario::parse(&file, text).input()?, None));
+    }
+    let text = read_input(arg)?;
+    let scenario = Scenario::parse(&arg.display().to_string(), &text).input()?;
+    Ok((scenario, Some(arg.to_path_buf())))
+}
+
+/// A scenario's plan: a path relative to the scenario file, the plan beside the scenario folder, or
+/// a built-in plan.
+fn scenario_plan(scenario: &Scenario, scenario_file: Option<&Path>) -> Result<TrackGraph, Failure> {
+    if let Some(file) = scenario_file {
+        let folder = folder_of(file);
+        let candidates = [folder.join(&scenario.layout), folder.join("..").join(format!("{}.toml", scenario.layout))];
+        if let Some(path) = candidates.iter().find(|p| p.is_file()) {
+            return load_plan(path);
+        }
+    }
+    builtin_layout(&scenario.layout)
+        .ok_or_else(|| {
+            Failure::Input(anyhow!(
+                "{}: unknown layout \"{}\" (neither a file nor a built-in plan)",
+                scenario.file,
+                scenario.layout
+            ))
+        })?
+        .input()
+}
+
+/// A scenario's simulated world, found like its plan (in a `worlds/` folder beside the scenarios).
+fn scenario_world(scenario: &Scenario, scenario_file: Option<&Path>) -> Result<World, Failure> {
+    if let Some(file) = scenario_file {
+        let folder = folder_of(file);
+        let candidates = [
+            folder.join(&scenario.world),
+            folder.join("../worlds").join(format!("{}.toml", scenario.world)),
+        ];
+        if let Some(path) = candidates.iter().find(|p| p.is_file()) {
+            let text = read_input(path)?;
+            return World::parse(&path.display().to_string(), &text).input();
+        }
+    }
+    let (name, text) = BUILTIN_WORLDS
+        .iter()
+        .find(|(n, _)| *n == scenario.world)
+        .ok_or_else(|| Failure::Input(anyhow!("{}: unknown world \"{}\"", scenario.file, scenario.world)))?;
+    World::parse(&format!("layout/worlds/{name}.toml"), text).input()
+}
+
+/// The terminal progress bar (hidden when stderr is not a terminal).
+struct Progress {
+    bar: ProgressBar,
+}
+
+impl Progress {
+    fn new(moves: usize) -> Self {
+        let bar = ProgressBar::new(moves as u64);
+        bar.set_style(
+            ProgressStyle::with_template("{spinner} [{bar:30}] {pos}/{len} moves · {msg}")
+                .unwrap_or_else(|_| ProgressStyle::default_bar())
+                .progress_chars("=> "),
+        );
+        Self { bar }
+    }
+
+    fn finish(&self) {
+        self.bar.finish_and_clear();
+    }
+}
+
+impl Observer for Progress {
+    fn snapshot(&mut self, snapshot: &RuntimeSnapshot) {
+        self.bar.set_position(snapshot.moves_completed as u64);
+        self.bar.set_message(format!("t = {:.1} s", snapshot.t.as_secs_f64()));
+    }
+
+    fn event(&mut self, event: &YardEvent) {
+        if let YardEvent::Stuck { loco, target, .. } = event {
+            self.bar.println(format!("loco {}: no route to {target}; it stays where it is", loco.0));
+        }
+    }
+}
+
+/// The human summary printed at the end of a run.
+fn summary_table(report: &RunReport, world: &World) -> String {
+    let mut out = String::new();
+    let speedup = if report.wall_s > 0.0 { report.sim_duration_s / report.wall_s } else { f64::INFINITY };
+    let _ = writeln!(
+        out,
+        "yardmaster run · scenario {} · plan {} · seed {} · scale 1:{}",
+        report.scenario, report.layout, report.seed, report.scale
+    );
+    let _ = writeln!(
+        out,
+        "simulated {:.1} s in {:.2} s ({:.0}× real time) · {}/{} moves · {}",
+        report.sim_duration_s,
+        report.wall_s,
+        speedup,
+        report.moves_completed,
+        report.moves_planned,
+        if report.finished { "finished" } else { "stopped before the end" }
+    );
+    let _ = writeln!(out);
+    let _ = writeln!(out, "{:<5} {:<10} {:>12} {:>11} {:>7} {:>22}", "loco", "name", "distance", "full scale", "moves", "top speed");
+    for l in &report.locos {
+        let _ = writeln!(
+            out,
+            "{:<5} {:<10} {:>9.0} mm {:>9.1} m {:>7} {:>9.0} mm/s {:>4.1} km/h",
+            l.id,
+            l.name,
+            l.distance_mm,
+            l.distance_full_scale_m,
+            format!("{}/{}", l.moves_completed, l.moves_planned),
+            l.max_speed_mm_per_s,
+            l.max_speed_full_scale_km_per_h,
+        );
+    }
+    if !report.stops.is_empty() {
+        let _ = writeln!(out);
+        let _ = writeln!(out, "{:<5} {:<22} {:>12}", "loco", "stopped at", "error");
+        for s in &report.stops {
+            let _ = writeln!(out, "{:<5} {:<22} {:>+9.2} mm", s.loco, s.target, s.error_mm);
+        }
+    }
+    let _ = writeln!(out);
+    if report.systems.is_empty() {
+        let _ = writeln!(
+            out,
+            "positioning systems: none simulated yet (world: {} beacons, {} cameras)",
+            world.beacons.len(),
+            world.cameras.len()
+        );
+    }
+    out
+}

@@ -1,0 +1,15 @@
+//! yardmaster: the control application of a G-gauge automatic-train-operation shunting test field.
+//!
+//! The folders are layers (ARCHITECTURE.md): pure layers compute, only `io`, `runtime` and `cli`
+//! touch the world.
+
+pub mod geom;
+pub mod plan;
+pub mod source;
+pub mod stats;
+pub mod time;
+pub mod config;
+pub mod hardware;
+pub mod measure;
+pub mod sim;
+pub mod runtime;

@@ -1,0 +1,40 @@
+//! The wiring: sources → detectors → fusion → dispatcher → sinks, in timestamp order.
+//!
+//! The runtime owns the clock (virtual for simulation and replay, monotonic for live runs) and hands
+//! it to the io adapters. Its state is observable: an [`Observer`] sees a [`RuntimeSnapshot`] every
+//! [`SNAPSHOT_PERIOD`] and every event as it happens, which is how the progress bar, and later the
+//! GUI, attach.
+
+mod simulated;
+
+pub use simulated::{SimRun, SimRunOptions, run_simulated};
+
+use crate::sim::{TruthSample, YardEvent};
+use crate::time::{Duration, Timestamp};
+
+/// How often observers are shown the runtime's state.
+pub const SNAPSHOT_PERIOD: Duration = Duration::from_ms(100);
+
+/// The runtime's state at one instant, as observers see it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RuntimeSnapshot {
+    pub t: Timestamp,
+    /// The run stops here at the latest.
+    pub end: Timestamp,
+    pub moves_total: usize,
+    pub moves_completed: usize,
+    /// Ground truth of every locomotive (simulation only), sorted by id.
+    pub truth: Vec<TruthSample>,
+}
+
+/// Something that watches a run: a progress bar, a GUI, a test.
+pub trait Observer {
+    fn snapshot(&mut self, _snapshot: &RuntimeSnapshot) {}
+    fn event(&mut self, _event: &YardEvent) {}
+}
+
+/// An observer that watches nothing.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Unobserved;
+
+impl Observer for Unobserved {}

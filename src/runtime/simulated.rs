@@ -1,0 +1,159 @@
+//! The simulated run: the simulated yard stepped by the virtual clock, faster than real time unless
+//! asked to keep pace with the wall clock.
+
+use std::sync::Arc;
+
+use super::{Observer, RuntimeSnapshot, SNAPSHOT_PERIOD};
+use crate::plan::TrackGraph;
+use crate::sim::{ResolvedScenario, SimYard, TruthSample, YardEvent};
+use crate::stats::report::{
+    LocoReport, RunReport, StopReport, full_scale_km_per_h, full_scale_m,
+};
+use crate::time::{Clock, MonotonicClock, Timestamp, VirtualClock};
+
+/// A run that has not finished after this long is stopped (unless a duration is given).
+pub const MAX_SIM_DURATION_S: f64 = 3600.0;
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct SimRunOptions {
+    pub seed: u64,
+    /// Stop after this much simulated time even if moves remain.
+    pub duration_s: Option<f64>,
+    /// Keep pace with the wall clock.
+    pub realtime: bool,
+    /// Full-scale factor for the report.
+    pub scale: f64,
+    /// Name the report gives the scenario.
+    pub scenario_name: String,
+}
+
+/// What a simulated run produced.
+#[derive(Clone, Debug)]
+pub struct SimRun {
+    pub report: RunReport,
+    /// Ground truth, per control period per locomotive, in time order.
+    pub truth: Vec<TruthSample>,
+    pub events: Vec<YardEvent>,
+}
+
+/// Runs `scenario` on `graph` to its end (or to the duration limit).
+pub fn run_simulated(
+    graph: Arc<TrackGraph>,
+    scenario: &ResolvedScenario,
+    options: &SimRunOptions,
+    observer: &mut dyn Observer,
+) -> SimRun {
+    let wall = MonotonicClock::start();
+    let clock = VirtualClock::new(Timestamp::ZERO);
+    let limit_s = options
+        .duration_s
+        .or(scenario.duration_s)
+        .unwrap_or(MAX_SIM_DURATION_S);
+    let end = Timestamp::from_secs_f64(limit_s);
+    let mut yard = SimYard::new(Arc::clone(&graph), scenario, options.seed);
+    let mut truth = Vec::new();
+    let mut events = Vec::new();
+    let mut moves_completed = 0;
+    while clock.now() < end && !yard.is_finished() {
+        let next = (clock.now() + SNAPSHOT_PERIOD).min(end);
+        if options.realtime {
+            pace(&wall, next);
+        }
+        let new_events = yard.advance_to(next, &mut truth);
+        clock.advance_to(next);
+        for event in &new_events {
+            if matches!(event, YardEvent::Stopped(_)) {
+                moves_completed += 1;
+            }
+            observer.event(event);
+        }
+        events.extend(new_events);
+        observer.snapshot(&RuntimeSnapshot {
+            t: clock.now(),
+            end,
+            moves_total: yard.moves_total(),
+            moves_completed,
+            truth: yard.truth_now(),
+        });
+    }
+    let report = report(scenario, options, &yard, &truth, &events, wall.now().as_secs_f64());
+    SimRun {
+        report,
+        truth,
+        events,
+    }
+}
+
+/// Sleeps until the wall clock reaches `t`.
+fn pace(wall: &MonotonicClock, t: Timestamp) {
+    let ahead = t - wall.now();
+    if ahead.ns > 0 {
+        std::thread::sleep(std::time::Duration::from_nanos(ahead.ns.unsigned_abs()));
+    }
+}
+
+fn report(
+    scenario: &ResolvedScenario,
+    options: &SimRunOptions,
+    yard: &SimYard,
+    truth: &[TruthSample],
+    events: &[YardEvent],
+    wall_s: f64,
+) -> RunReport {
+    let final_truth = yard.truth_now();
+    let stops: Vec<_> = events
+        .iter()
+        .filter_map(|e| match e {
+            YardEvent::Stopped(stop) => Some(stop),
+            _ => None,
+        })
+        .collect();
+    let locos = scenario
+        .locos
+        .iter()
+        .map(|l| {
+            let distance_mm = final_truth
+                .iter()
+                .find(|t| t.loco == l.spec.id)
+                .map_or(0.0, |t| t.odometer_mm);
+            let max_speed = truth
+                .iter()
+                .filter(|t| t.loco == l.spec.id)
+                .map(|t| t.speed_mm_per_s)
+                .fold(0.0, f64::max);
+            LocoReport {
+                id: l.spec.id.0,
+                name: l.spec.name.clone(),
+                distance_mm,
+                distance_full_scale_m: full_scale_m(distance_mm, options.scale),
+                moves_planned: l.moves.len(),
+                moves_completed: stops.iter().filter(|s| s.loco == l.spec.id).count(),
+                max_speed_mm_per_s: max_speed,
+                max_speed_full_scale_km_per_h: full_scale_km_per_h(max_speed, options.scale),
+            }
+        })
+        .collect();
+    RunReport {
+        seed: options.seed,
+        scenario: options.scenario_name.clone(),
+        layout: yard.graph().name().to_owned(),
+        scale: options.scale,
+        sim_duration_s: yard.now().as_secs_f64(),
+        wall_s,
+        finished: yard.is_finished(),
+        moves_planned: yard.moves_total(),
+        moves_completed: stops.len(),
+        truth_samples: truth.len(),
+        locos,
+        systems: Default::default(),
+        stops: stops
+            .iter()
+            .map(|s| StopReport {
+                loco: s.loco.0,
+                target: s.target.clone(),
+                error_mm: s.error_mm,
+                eoa_margin_mm: None,
+            })
+            .collect(),
+    }
+}

@@ -1,0 +1,13 @@
+//! The simulated yard (pure): scenarios, the locomotive plant, the world's true sensor set-up.
+//!
+//! Seeded and stepped by virtual time; the runtime owns the clock.
+
+pub mod driver;
+pub mod plant;
+pub mod scenario;
+pub mod world;
+mod yard;
+
+pub use scenario::{BUILTIN_SCENARIOS, ResolvedScenario, Scenario, ScenarioError, ScenarioProblem};
+pub use world::{BUILTIN_WORLDS, World, WorldError};
+pub use yard::{CONTROL_PERIOD, PLANT_SUBSTEPS, SimYard, StopRecord, TruthSample, YardEvent};

@@ -1,0 +1,422 @@
+//! Scenarios: which locomotives and wagons stand where, and the moves the locomotives make.
+//!
+//! A scenario is a TOML file (layout/scenarios/); [`Scenario::parse`] checks its values, and
+//! [`Scenario::resolve`] places everything on a track plan and plans each move's route, so a
+//! scenario that resolves can be run to its end.
+
+use std::collections::BTreeMap;
+
+use serde::Deserialize;
+use toml::Spanned;
+
+use crate::measure::LocoId;
+use crate::plan::{Route, TrackGraph, TrackPos};
+use crate::source::{FileError, SourceText};
+
+/// The scenarios built into the binary, by name; `shunting` (default.toml) is the default run.
+pub const BUILTIN_SCENARIOS: &[(&str, &str)] = &[
+    ("default", include_str!("../../layout/scenarios/default.toml")),
+    ("tiny-straight", include_str!("../../layout/scenarios/tiny-straight.toml")),
+    ("tiny-switch", include_str!("../../layout/scenarios/tiny-switch.toml")),
+];
+
+/// A parsed scenario, not yet placed on a plan.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Scenario {
+    pub file: String,
+    pub name: String,
+    pub description: String,
+    /// The plan, by built-in name or as a path relative to the scenario file.
+    pub layout: String,
+    /// The simulated world, by built-in name or path.
+    pub world: String,
+    /// Stop the run here even if moves remain.
+    pub duration_s: Option<f64>,
+    pub locos: Vec<LocoSpec>,
+    pub wagons: Vec<WagonSpec>,
+    pub moves: Vec<MoveSpec>,
+}
+
+/// A locomotive and its longitudinal limits.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LocoSpec {
+    pub id: LocoId,
+    pub name: String,
+    pub start: String,
+    pub length_mm: f64,
+    pub max_speed_mm_per_s: f64,
+    pub max_accel_mm_per_s2: f64,
+    pub service_decel_mm_per_s2: f64,
+    pub marker_height_mm: f64,
+    pub line: usize,
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct WagonSpec {
+    pub id: String,
+    pub at: String,
+    pub length_mm: f64,
+    pub line: usize,
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct MoveSpec {
+    pub loco: LocoId,
+    pub to: String,
+    pub speed_mm_per_s: f64,
+    pub dwell_s: f64,
+    pub line: usize,
+}
+
+pub type ScenarioError = FileError<ScenarioProblem>;
+
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum ScenarioProblem {
+    #[error("invalid TOML: {message}")]
+    Syntax { message: String },
+    #[error("{field} = {value}: {expected}")]
+    BadValue {
+        field: &'static str,
+        value: f64,
+        expected: &'static str,
+    },
+    #[error("duplicate {kind} \"{id}\" (first defined on line {first_line})")]
+    Duplicate {
+        kind: &'static str,
+        id: String,
+        first_line: usize,
+    },
+    #[error("unknown locomotive {id}")]
+    UnknownLoco { id: u16 },
+    #[error("no locomotive is defined")]
+    NoLocos,
+    #[error("{0}")]
+    Location(#[from] crate::plan::LocationError),
+    #[error("no route from {from} to {to} without reversing (reverse in a move of its own)")]
+    NoRoute { from: String, to: String },
+    #[error("the route to {to} runs through wagon \"{wagon}\"")]
+    ThroughWagon { to: String, wagon: String },
+    #[error("the scenario is for layout \"{scenario}\" but the plan is \"{plan}\"")]
+    WrongLayout { scenario: String, plan: String },
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ScenarioFile {
+    scenario: ScenarioSection,
+    #[serde(default)]
+    loco: Vec<Spanned<LocoDef>>,
+    #[serde(default)]
+    wagon: Vec<Spanned<WagonDef>>,
+    #[serde(default, rename = "move")]
+    moves: Vec<Spanned<MoveDef>>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ScenarioSection {
+    name: String,
+    #[serde(default)]
+    description: String,
+    layout: String,
+    world: Option<String>,
+    duration_s: Option<f64>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct LocoDef {
+    id: u16,
+    name: Option<String>,
+    start: String,
+    length_mm: f64,
+    max_speed_mm_per_s: f64,
+    max_accel_mm_per_s2: f64,
+    service_decel_mm_per_s2: f64,
+    marker_height_mm: f64,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct WagonDef {
+    id: String,
+    at: String,
+    length_mm: f64,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct MoveDef {
+    loco: u16,
+    to: String,
+    speed_mm_per_s: f64,
+    #[serde(default)]
+    dwell_s: f64,
+}
+
+fn positive(field: &'static str, value: f64) -> Result<(), ScenarioProblem> {
+    if value.is_finite() && value > 0.0 {
+        Ok(())
+    } else {
+        Err(ScenarioProblem::BadValue {
+            field,
+            value,
+            expected: "must be positive and finite",
+        })
+    }
+}
+
+fn non_negative(field: &'static str, value: f64) -> Result<(), ScenarioProblem> {
+    if value.is_finite() && value >= 0.0 {
+        Ok(())
+    } else {
+        Err(ScenarioProblem::BadValue {
+            field,
+            value,
+            expected: "must be zero or more and finite",
+        })
+    }
+}
+
+impl Scenario {
+    pub fn parse(file: &str, text: &str) -> Result<Scenario, ScenarioError> {
+        let source = SourceText::new(file, text);
+        let raw: ScenarioFile = source.parse_toml(|message| ScenarioProblem::Syntax { message })?;
+        if let Some(d) = raw.scenario.duration_s {
+            positive("duration_s", d).map_err(|p| source.error(&(0..0), "[scenario]", p))?;
+        }
+        let mut loco_lines: BTreeMap<u16, usize> = BTreeMap::new();
+        let mut locos = Vec::with_capacity(raw.loco.len());
+        for def in raw.loco {
+            let span = def.span();
+            let line = source.line_of(span.start);
+            let l = def.into_inner();
+            let element = format!("loco {}", l.id);
+            if let Some(&first_line) = loco_lines.get(&l.id) {
+                return Err(source.error(
+                    &span,
+                    element,
+                    ScenarioProblem::Duplicate {
+                        kind: "locomotive",
+                        id: l.id.to_string(),
+                        first_line,
+                    },
+                ));
+            }
+            loco_lines.insert(l.id, line);
+            let checks = [
+                positive("length_mm", l.length_mm),
+                positive("max_speed_mm_per_s", l.max_speed_mm_per_s),
+                positive("max_accel_mm_per_s2", l.max_accel_mm_per_s2),
+                positive("service_decel_mm_per_s2", l.service_decel_mm_per_s2),
+                non_negative("marker_height_mm", l.marker_height_mm),
+            ];
+            for check in checks {
+                check.map_err(|p| source.error(&span, element.clone(), p))?;
+            }
+            locos.push(LocoSpec {
+                id: LocoId(l.id),
+                name: l.name.unwrap_or_else(|| format!("loco-{}", l.id)),
+                start: l.start,
+                length_mm: l.length_mm,
+                max_speed_mm_per_s: l.max_speed_mm_per_s,
+                max_accel_mm_per_s2: l.max_accel_mm_per_s2,
+                service_decel_mm_per_s2: l.service_decel_mm_per_s2,
+                marker_height_mm: l.marker_height_mm,
+                line,
+            });
+        }
+        if locos.is_empty() {
+            return Err(source.error(&(0..0), "", ScenarioProblem::NoLocos));
+        }
+        locos.sort_by_key(|l| l.id);
+        let mut wagon_lines: BTreeMap<String, usize> = BTreeMap::new();
+        let mut wagons = Vec::with_capacity(raw.wagon.len());
+        for def in raw.wagon {
+            let span = def.span();
+            let line = source.line_of(span.start);
+            let w = def.into_inner();
+            let element = format!("wagon \"{}\"", w.id);
+            if let Some(&first_line) = wagon_lines.get(&w.id) {
+                return Err(source.error(
+                    &span,
+                    element,
+                    ScenarioProblem::Duplicate {
+                        kind: "wagon",
+                        id: w.id,
+                        first_line,
+                    },
+                ));
+            }
+            wagon_lines.insert(w.id.clone(), line);
+            positive("length_mm", w.length_mm).map_err(|p| source.error(&span, element, p))?;
+            wagons.push(WagonSpec {
+                id: w.id,
+                at: w.at,
+                length_mm: w.length_mm,
+                line,
+            });
+        }
+        let mut moves = Vec::with_capacity(raw.moves.len());
+        for (i, def) in raw.moves.into_iter().enumerate() {
+            let span = def.span();
+            let line = source.line_of(span.start);
+            let m = def.into_inner();
+            let element = format!("move {} (loco {})", i + 1, m.loco);
+            if !loco_lines.contains_key(&m.loco) {
+                return Err(source.error(&span, element, ScenarioProblem::UnknownLoco { id: m.loco }));
+            }
+            positive("speed_mm_per_s", m.speed_mm_per_s).map_err(|p| source.error(&span, element.clone(), p))?;
+            non_negative("dwell_s", m.dwell_s).map_err(|p| source.error(&span, element, p))?;
+            moves.push(MoveSpec {
+                loco: LocoId(m.loco),
+                to: m.to,
+                speed_mm_per_s: m.speed_mm_per_s,
+                dwell_s: m.dwell_s,
+                line,
+            });
+        }
+        Ok(Scenario {
+            file: file.to_owned(),
+            name: raw.scenario.name,
+            description: raw.scenario.description,
+            world: raw.scenario.world.unwrap_or_else(|| raw.scenario.layout.clone()),
+            layout: raw.scenario.layout,
+            duration_s: raw.scenario.duration_s,
+            locos,
+            wagons,
+            moves,
+        })
+    }
+
+    fn error_at(&self, line: usize, element: String, problem: ScenarioProblem) -> ScenarioError {
+        FileError {
+            file: self.file.clone(),
+            line,
+            element,
+            problem,
+        }
+    }
+
+    /// Places the scenario on `graph` and plans every move's route from where the previous one ends.
+    pub fn resolve(&self, graph: &TrackGraph) -> Result<ResolvedScenario, ScenarioError> {
+        let layout_name = self.layout.trim_end_matches(".toml");
+        let layout_name = layout_name.rsplit('/').next().unwrap_or(layout_name);
+        if layout_name != graph.name() {
+            return Err(self.error_at(
+                1,
+                "[scenario]".to_owned(),
+                ScenarioProblem::WrongLayout {
+                    scenario: self.layout.clone(),
+                    plan: graph.name().to_owned(),
+                },
+            ));
+        }
+        let mut wagons = Vec::with_capacity(self.wagons.len());
+        for w in &self.wagons {
+            let located = graph
+                .locate(&w.at)
+                .map_err(|e| self.error_at(w.line, format!("wagon \"{}\"", w.id), e.into()))?;
+            wagons.push(ResolvedWagon {
+                spec: w.clone(),
+                pos: located.pos,
+            });
+        }
+        let mut locos = Vec::with_capacity(self.locos.len());
+        for l in &self.locos {
+            let located = graph
+                .locate(&l.start)
+                .map_err(|e| self.error_at(l.line, format!("loco {}", l.id.0), e.into()))?;
+            locos.push(ResolvedLoco {
+                spec: l.clone(),
+                start: located.pos,
+                moves: Vec::new(),
+            });
+        }
+        for (i, m) in self.moves.iter().enumerate() {
+            let element = format!("move {} (loco {})", i + 1, m.loco.0);
+            let target = graph
+                .locate(&m.to)
+                .map_err(|e| self.error_at(m.line, element.clone(), e.into()))?;
+            let Some(loco) = locos.iter_mut().find(|l| l.spec.id == m.loco) else {
+                return Err(self.error_at(m.line, element, ScenarioProblem::UnknownLoco { id: m.loco.0 }));
+            };
+            let (from, from_name) = match loco.moves.last() {
+                Some(previous) => (previous.target, previous.spec.to.clone()),
+                None => (loco.start, loco.spec.start.clone()),
+            };
+            let route = graph.route(from, target.pos).ok_or_else(|| {
+                self.error_at(
+                    m.line,
+                    element.clone(),
+                    ScenarioProblem::NoRoute {
+                        from: from_name,
+                        to: m.to.clone(),
+                    },
+                )
+            })?;
+            if let Some(wagon) = wagons.iter().find(|w| runs_through(graph, &route, w.pos)) {
+                return Err(self.error_at(
+                    m.line,
+                    element,
+                    ScenarioProblem::ThroughWagon {
+                        to: m.to.clone(),
+                        wagon: wagon.spec.id.clone(),
+                    },
+                ));
+            }
+            loco.moves.push(ResolvedMove {
+                spec: m.clone(),
+                target: target.pos,
+                planned_route: route,
+            });
+        }
+        Ok(ResolvedScenario {
+            name: self.name.clone(),
+            duration_s: self.duration_s,
+            locos,
+            wagons,
+        })
+    }
+}
+
+/// Distance under which a wagon counts as standing on a route, mm.
+const ON_ROUTE_MM: f64 = 1.0;
+
+/// Whether a wagon standing at `wagon` lies on the route strictly between its ends.
+fn runs_through(graph: &TrackGraph, route: &Route, wagon: TrackPos) -> bool {
+    let (along, projection) = route.project(graph, graph.pose_at(wagon).at);
+    projection.distance_mm < ON_ROUTE_MM && along > 0.0 && along < route.length_mm
+}
+
+/// A scenario placed on a plan.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ResolvedScenario {
+    pub name: String,
+    pub duration_s: Option<f64>,
+    /// Sorted by id.
+    pub locos: Vec<ResolvedLoco>,
+    pub wagons: Vec<ResolvedWagon>,
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct ResolvedLoco {
+    pub spec: LocoSpec,
+    pub start: TrackPos,
+    /// This locomotive's moves, in order.
+    pub moves: Vec<ResolvedMove>,
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct ResolvedMove {
+    pub spec: MoveSpec,
+    pub target: TrackPos,
+    /// The route from where the previous move was planned to end.
+    pub planned_route: Route,
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct ResolvedWagon {
+    pub spec: WagonSpec,
+    pub pos: TrackPos,
+}

@@ -1,0 +1,87 @@
+//! Errors in the files people write (track plans, scenarios, lab set-ups): file, line, element,
+//! problem.
+
+use std::fmt;
+
+/// A problem `P` found in a file, at a line, in an element.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FileError<P> {
+    /// The file as the user named it.
+    pub file: String,
+    /// 1-based line of the element at fault.
+    pub line: usize,
+    /// The element at fault, e.g. `edge "e4"`; empty for file-level problems.
+    pub element: String,
+    pub problem: P,
+}
+
+impl<P: fmt::Display> fmt::Display for FileError<P> {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}:{}: ", self.file, self.line)?;
+        if !self.element.is_empty() {
+            write!(f, "{}: ", self.element)?;
+        }
+        write!(f, "{}", self.problem)
+    }
+}
+
+impl<P: fmt::Debug + fmt::Display> std::error::Error for FileError<P> {}
+
+/// Where errors of one file are made: knows the file's name and text to turn spans into lines.
+#[derive(Clone, Copy, Debug)]
+pub struct SourceText<'a> {
+    pub file: &'a str,
+    pub text: &'a str,
+}
+
+impl<'a> SourceText<'a> {
+    pub fn new(file: &'a str, text: &'a str) -> Self {
+        Self { file, text }
+    }
+
+    /// The 1-based line holding byte `offset`.
+    pub fn line_of(&self, offset: usize) -> usize {
+        let end = offset.min(self.text.len());
+        1 + self.text.as_bytes()[..end].iter().filter(|&&b| b == b'\n').count()
+    }
+
+    /// An error at the element spanning `span`.
+    pub fn error<P>(&self, span: &std::ops::Range<usize>, element: impl Into<String>, problem: P) -> FileError<P> {
+        FileError {
+            file: self.file.to_owned(),
+            line: self.line_of(span.start),
+            element: element.into(),
+            problem,
+        }
+    }
+
+    /// Parses TOML into `T`, turning a syntax or shape error into `syntax(message)` at its line.
+    pub fn parse_toml<T: serde::de::DeserializeOwned, P>(
+        &self,
+        syntax: impl FnOnce(String) -> P,
+    ) -> Result<T, FileError<P>> {
+        toml::from_str(self.text).map_err(|e| {
+            self.error(
+                &e.span().unwrap_or(0..0),
+                String::new(),
+                syntax(e.message().trim().to_owned()),
+            )
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn lines_are_counted_from_one() {
+        let src = SourceText::new("f.toml", "a = 1\nb = 2\n\nc = 3");
+        assert_eq!(src.line_of(0), 1);
+        assert_eq!(src.line_of(6), 2);
+        assert_eq!(src.line_of(14), 4);
+        assert_eq!(src.line_of(999), 4);
+        let e = src.error(&(6..7), "key b", "is wrong");
+        assert_eq!(e.to_string(), "f.toml:2: key b: is wrong");
+    }
+}

@@ -1,0 +1,5 @@
+//! Comparison statistics (docs/lab.md § Metrics), run reports and plots (pure).
+
+pub mod metrics;
+pub mod plot;
+pub mod report;
