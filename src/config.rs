@@ -105,7 +105,11 @@ impl LabConfig {
         let lab = raw.lab.into_inner();
         let element = "[lab]".to_owned();
         if lab.name.trim().is_empty() {
-            return Err(error(lab_span, element, ConfigProblem::Empty { field: "name" }));
+            return Err(error(
+                lab_span,
+                element,
+                ConfigProblem::Empty { field: "name" },
+            ));
         }
         if !(lab.scale.is_finite() && lab.scale >= 1.0) {
             return Err(error(
@@ -120,7 +124,11 @@ impl LabConfig {
         }
         for (field, value) in [("layout", &lab.layout), ("calibration", &lab.calibration)] {
             if value.trim().is_empty() {
-                return Err(error(lab_span.clone(), element.clone(), ConfigProblem::Empty { field }));
+                return Err(error(
+                    lab_span.clone(),
+                    element.clone(),
+                    ConfigProblem::Empty { field },
+                ));
             }
         }
         if raw.loco.is_empty() {
@@ -134,7 +142,14 @@ impl LabConfig {
             let l = def.into_inner();
             let element = format!("loco {}", l.id);
             if let Some(&first_line) = first_line.get(&l.id) {
-                return Err(error(span, element, ConfigProblem::DuplicateLoco { id: l.id, first_line }));
+                return Err(error(
+                    span,
+                    element,
+                    ConfigProblem::DuplicateLoco {
+                        id: l.id,
+                        first_line,
+                    },
+                ));
             }
             first_line.insert(l.id, line);
             if l.name.trim().is_empty() {
@@ -142,10 +157,22 @@ impl LabConfig {
             }
             for (field, value, expected) in [
                 ("length_mm", l.length_mm, "must be positive and finite"),
-                ("max_speed_mm_per_s", l.max_speed_mm_per_s, "must be positive and finite"),
+                (
+                    "max_speed_mm_per_s",
+                    l.max_speed_mm_per_s,
+                    "must be positive and finite",
+                ),
             ] {
                 if !(value.is_finite() && value > 0.0) {
-                    return Err(error(span.clone(), element.clone(), ConfigProblem::BadValue { field, value, expected }));
+                    return Err(error(
+                        span.clone(),
+                        element.clone(),
+                        ConfigProblem::BadValue {
+                            field,
+                            value,
+                            expected,
+                        },
+                    ));
                 }
             }
             if !(l.marker_height_mm.is_finite() && l.marker_height_mm >= 0.0) {
@@ -201,18 +228,30 @@ mod tests {
     fn errors_name_the_line_and_the_problem() {
         let dup = EXAMPLE.replacen("id = 2", "id = 1", 1);
         let e = parse(&dup).unwrap_err();
-        assert!(matches!(e.problem, ConfigProblem::DuplicateLoco { id: 1, .. }), "{e}");
+        assert!(
+            matches!(e.problem, ConfigProblem::DuplicateLoco { id: 1, .. }),
+            "{e}"
+        );
         assert!(e.to_string().starts_with("lab.toml:"), "{e}");
 
         let bad = EXAMPLE.replacen("marker_height_mm = 150.0", "marker_height_mm = -5.0", 1);
         let e = parse(&bad).unwrap_err();
-        assert!(e.to_string().contains("marker_height_mm = -5: must be zero or more"), "{e}");
+        assert!(
+            e.to_string()
+                .contains("marker_height_mm = -5: must be zero or more"),
+            "{e}"
+        );
 
         let typo = EXAMPLE.replacen("length_mm", "lenght_mm", 1);
         let e = parse(&typo).unwrap_err();
         assert!(e.to_string().contains("unknown field `lenght_mm`"), "{e}");
 
         let scale = EXAMPLE.replacen("scale = 32.0", "scale = 0.5", 1);
-        assert!(parse(&scale).unwrap_err().to_string().contains("scale = 0.5"));
+        assert!(
+            parse(&scale)
+                .unwrap_err()
+                .to_string()
+                .contains("scale = 0.5")
+        );
     }
 }

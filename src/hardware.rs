@@ -145,11 +145,18 @@ impl Injector {
         if self.faults.cut_after.is_some_and(|n| self.seen > n) {
             return Verdict::Cut;
         }
-        if self.rng.random_bool(self.faults.drop_probability.clamp(0.0, 1.0)) {
+        if self
+            .rng
+            .random_bool(self.faults.drop_probability.clamp(0.0, 1.0))
+        {
             self.counts.dropped += 1;
             return Verdict::Drop;
         }
-        if !bytes.is_empty() && self.rng.random_bool(self.faults.corrupt_probability.clamp(0.0, 1.0)) {
+        if !bytes.is_empty()
+            && self
+                .rng
+                .random_bool(self.faults.corrupt_probability.clamp(0.0, 1.0))
+        {
             let i = self.rng.random_range(0..bytes.len());
             bytes[i] ^= 1 << self.rng.random_range(0..8u32);
             self.counts.corrupted += 1;
@@ -316,7 +323,10 @@ mod tests {
         let mut faulty = FaultyBytes::new(source, faults, 1);
         assert!(faulty.poll_bytes().unwrap().is_some());
         assert!(faulty.poll_bytes().unwrap().is_some());
-        assert!(matches!(faulty.poll_bytes(), Err(SeamError::Disconnected { .. })));
+        assert!(matches!(
+            faulty.poll_bytes(),
+            Err(SeamError::Disconnected { .. })
+        ));
     }
 
     #[test]

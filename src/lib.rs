@@ -3,13 +3,14 @@
 //! The folders are layers (ARCHITECTURE.md): pure layers compute, only `io`, `runtime` and `cli`
 //! touch the world.
 
+pub mod config;
+pub mod fuzzing;
 pub mod geom;
+pub mod hardware;
+pub mod measure;
 pub mod plan;
+pub mod runtime;
+pub mod sim;
 pub mod source;
 pub mod stats;
 pub mod time;
-pub mod config;
-pub mod hardware;
-pub mod measure;
-pub mod sim;
-pub mod runtime;

@@ -167,7 +167,10 @@ mod tests {
     #[test]
     fn check_refuses_what_fusion_cannot_use() {
         assert_eq!(fix(10.0, Cov2::isotropic(20.0)).check(), Ok(()));
-        assert_eq!(fix(f64::NAN, Cov2::isotropic(20.0)).check(), Err(MeasurementFault::NotFinite));
+        assert_eq!(
+            fix(f64::NAN, Cov2::isotropic(20.0)).check(),
+            Err(MeasurementFault::NotFinite)
+        );
         let bad = Cov2 {
             xx_mm2: 1.0,
             xy_mm2: 5.0,

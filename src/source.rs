@@ -42,11 +42,19 @@ impl<'a> SourceText<'a> {
     /// The 1-based line holding byte `offset`.
     pub fn line_of(&self, offset: usize) -> usize {
         let end = offset.min(self.text.len());
-        1 + self.text.as_bytes()[..end].iter().filter(|&&b| b == b'\n').count()
+        1 + self.text.as_bytes()[..end]
+            .iter()
+            .filter(|&&b| b == b'\n')
+            .count()
     }
 
     /// An error at the element spanning `span`.
-    pub fn error<P>(&self, span: &std::ops::Range<usize>, element: impl Into<String>, problem: P) -> FileError<P> {
+    pub fn error<P>(
+        &self,
+        span: &std::ops::Range<usize>,
+        element: impl Into<String>,
+        problem: P,
+    ) -> FileError<P> {
         FileError {
             file: self.file.to_owned(),
             line: self.line_of(span.start),

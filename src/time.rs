@@ -17,14 +17,18 @@ pub const NS_PER_S: i64 = 1_000_000_000;
 pub const NS_PER_MS: i64 = 1_000_000;
 
 /// A point in time on the run's monotonic clock, in nanoseconds.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[derive(
+    Clone, Copy, Debug, Default, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize,
+)]
 #[serde(transparent)]
 pub struct Timestamp {
     pub t_ns: i64,
 }
 
 /// A signed span of time, in nanoseconds.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[derive(
+    Clone, Copy, Debug, Default, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize,
+)]
 #[serde(transparent)]
 pub struct Duration {
     pub ns: i64,
@@ -196,7 +200,10 @@ mod tests {
         assert_eq!((t - Timestamp::from_ms(500)).as_secs_f64(), 1.0);
         assert_eq!(Timestamp::from_secs_f64(0.0105).t_ns, 10_500_000);
         assert_eq!(Timestamp::from_secs_f64(f64::NAN), Timestamp::ZERO);
-        assert_eq!(Timestamp::from_ns(i64::MAX) + Duration::from_ns(1), Timestamp::from_ns(i64::MAX));
+        assert_eq!(
+            Timestamp::from_ns(i64::MAX) + Duration::from_ns(1),
+            Timestamp::from_ns(i64::MAX)
+        );
     }
 
     #[test]

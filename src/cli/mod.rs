@@ -17,7 +17,11 @@ const EXIT_INPUT: u8 = 2;
 const EXIT_FAILURE: u8 = 1;
 
 #[derive(Debug, Parser)]
-#[command(name = "yardmaster", version, about = "Control application of the G-gauge ATO shunting test field")]
+#[command(
+    name = "yardmaster",
+    version,
+    about = "Control application of the G-gauge ATO shunting test field"
+)]
 pub struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -97,5 +101,6 @@ fn load_plan(path_or_name: &Path) -> Result<TrackGraph, Failure> {
 
 /// `base`'s folder, for resolving paths written inside it.
 fn folder_of(base: &Path) -> PathBuf {
-    base.parent().map_or_else(|| PathBuf::from("."), Path::to_path_buf)
+    base.parent()
+        .map_or_else(|| PathBuf::from("."), Path::to_path_buf)
 }

@@ -46,7 +46,9 @@ pub fn run(args: RunArgs) -> Result<(), Failure> {
     if let Some(d) = args.duration_s
         && !(d.is_finite() && d > 0.0)
     {
-        return Err(Failure::Input(anyhow!("--duration-s {d}: must be a positive number of seconds")));
+        return Err(Failure::Input(anyhow!(
+            "--duration-s {d}: must be a positive number of seconds"
+        )));
     }
     if let Some(lab) = &args.lab {
         return run_lab(lab);
@@ -66,7 +68,9 @@ pub fn run(args: RunArgs) -> Result<(), Failure> {
     let outcome = run_simulated(Arc::clone(&graph), &resolved, &options, &mut progress);
     progress.finish();
     if args.json {
-        let json = serde_json::to_string(&outcome.report).context("cannot write JSON").map_err(Failure::Other)?;
+        let json = serde_json::to_string(&outcome.report)
+            .context("cannot write JSON")
+            .map_err(Failure::Other)?;
         println!("{json}");
     } else {
         print!("{}", summary_table(&outcome.report, &world));
@@ -110,7 +114,10 @@ fn load_scenario(arg: Option<&Path>) -> Result<(Scenario, Option<PathBuf>), Fail
 fn scenario_plan(scenario: &Scenario, scenario_file: Option<&Path>) -> Result<TrackGraph, Failure> {
     if let Some(file) = scenario_file {
         let folder = folder_of(file);
-        let candidates = [folder.join(&scenario.layout), folder.join("..").join(format!("{}.toml", scenario.layout))];
+        let candidates = [
+            folder.join(&scenario.layout),
+            folder.join("..").join(format!("{}.toml", scenario.layout)),
+        ];
         if let Some(path) = candidates.iter().find(|p| p.is_file()) {
             return load_plan(path);
         }
@@ -132,7 +139,9 @@ fn scenario_world(scenario: &Scenario, scenario_file: Option<&Path>) -> Result<W
         let folder = folder_of(file);
         let candidates = [
             folder.join(&scenario.world),
-            folder.join("../worlds").join(format!("{}.toml", scenario.world)),
+            folder
+                .join("../worlds")
+                .join(format!("{}.toml", scenario.world)),
         ];
         if let Some(path) = candidates.iter().find(|p| p.is_file()) {
             let text = read_input(path)?;
@@ -142,7 +151,13 @@ fn scenario_world(scenario: &Scenario, scenario_file: Option<&Path>) -> Result<W
     let (name, text) = BUILTIN_WORLDS
         .iter()
         .find(|(n, _)| *n == scenario.world)
-        .ok_or_else(|| Failure::Input(anyhow!("{}: unknown world \"{}\"", scenario.file, scenario.world)))?;
+        .ok_or_else(|| {
+            Failure::Input(anyhow!(
+                "{}: unknown world \"{}\"",
+                scenario.file,
+                scenario.world
+            ))
+        })?;
     World::parse(&format!("layout/worlds/{name}.toml"), text).input()
 }
 
@@ -170,12 +185,16 @@ impl Progress {
 impl Observer for Progress {
     fn snapshot(&mut self, snapshot: &RuntimeSnapshot) {
         self.bar.set_position(snapshot.moves_completed as u64);
-        self.bar.set_message(format!("t = {:.1} s", snapshot.t.as_secs_f64()));
+        self.bar
+            .set_message(format!("t = {:.1} s", snapshot.t.as_secs_f64()));
     }
 
     fn event(&mut self, event: &YardEvent) {
         if let YardEvent::Stuck { loco, target, .. } = event {
-            self.bar.println(format!("loco {}: no route to {target}; it stays where it is", loco.0));
+            self.bar.println(format!(
+                "loco {}: no route to {target}; it stays where it is",
+                loco.0
+            ));
         }
     }
 }
@@ -183,7 +202,11 @@ impl Observer for Progress {
 /// The human summary printed at the end of a run.
 fn summary_table(report: &RunReport, world: &World) -> String {
     let mut out = String::new();
-    let speedup = if report.wall_s > 0.0 { report.sim_duration_s / report.wall_s } else { f64::INFINITY };
+    let speedup = if report.wall_s > 0.0 {
+        report.sim_duration_s / report.wall_s
+    } else {
+        f64::INFINITY
+    };
     let _ = writeln!(
         out,
         "yardmaster run · scenario {} · plan {} · seed {} · scale 1:{}",
@@ -197,10 +220,18 @@ fn summary_table(report: &RunReport, world: &World) -> String {
         speedup,
         report.moves_completed,
         report.moves_planned,
-        if report.finished { "finished" } else { "stopped before the end" }
+        if report.finished {
+            "finished"
+        } else {
+            "stopped before the end"
+        }
     );
     let _ = writeln!(out);
-    let _ = writeln!(out, "{:<5} {:<10} {:>12} {:>11} {:>7} {:>22}", "loco", "name", "distance", "full scale", "moves", "top speed");
+    let _ = writeln!(
+        out,
+        "{:<5} {:<10} {:>12} {:>11} {:>7} {:>22}",
+        "loco", "name", "distance", "full scale", "moves", "top speed"
+    );
     for l in &report.locos {
         let _ = writeln!(
             out,
@@ -218,7 +249,11 @@ fn summary_table(report: &RunReport, world: &World) -> String {
         let _ = writeln!(out);
         let _ = writeln!(out, "{:<5} {:<22} {:>12}", "loco", "stopped at", "error");
         for s in &report.stops {
-            let _ = writeln!(out, "{:<5} {:<22} {:>+9.2} mm", s.loco, s.target, s.error_mm);
+            let _ = writeln!(
+                out,
+                "{:<5} {:<22} {:>+9.2} mm",
+                s.loco, s.target, s.error_mm
+            );
         }
     }
     let _ = writeln!(out);

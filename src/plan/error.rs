@@ -53,7 +53,9 @@ pub enum PlanProblem {
         first: &'static str,
         second: &'static str,
     },
-    #[error("needs {legs} legs' worth of ends on the legs' side and one stem opposite; found {legs_side} and {stem_side}")]
+    #[error(
+        "needs {legs} legs' worth of ends on the legs' side and one stem opposite; found {legs_side} and {stem_side}"
+    )]
     SwitchEnds {
         legs: usize,
         legs_side: usize,

@@ -426,7 +426,10 @@ mod tests {
             s += step;
         }
         let end = edge.end_pose().at;
-        assert!(close(end.x_mm, p.x, 1e-4) && close(end.y_mm, p.y, 1e-4), "{end:?} vs {p:?}");
+        assert!(
+            close(end.x_mm, p.x, 1e-4) && close(end.y_mm, p.y, 1e-4),
+            "{end:?} vs {p:?}"
+        );
     }
 
     #[test]
@@ -449,7 +452,11 @@ mod tests {
         let foot = line.project(YardPoint::new(150.0, 10.0));
         assert_eq!(foot.s_mm, 100.0);
         assert!(close(foot.lateral_mm, 10.0, 1e-12));
-        assert!(close(foot.distance_mm, (50.0f64 * 50.0 + 100.0).sqrt(), 1e-9));
+        assert!(close(
+            foot.distance_mm,
+            (50.0f64 * 50.0 + 100.0).sqrt(),
+            1e-9
+        ));
     }
 
     fn geometries() -> Vec<EdgeGeometry> {

@@ -135,7 +135,8 @@ pub enum LegPosition {
 }
 
 impl LegPosition {
-    pub const ALL: [LegPosition; 3] = [LegPosition::Left, LegPosition::Straight, LegPosition::Right];
+    pub const ALL: [LegPosition; 3] =
+        [LegPosition::Left, LegPosition::Straight, LegPosition::Right];
 
     pub fn name(self) -> &'static str {
         match self {
@@ -208,7 +209,10 @@ pub struct Switch {
 
 impl Switch {
     pub fn leg(&self, position: LegPosition) -> Option<EdgeEnd> {
-        self.legs.iter().find(|(p, _)| *p == position).map(|(_, end)| *end)
+        self.legs
+            .iter()
+            .find(|(p, _)| *p == position)
+            .map(|(_, end)| *end)
     }
 
     pub fn position_of(&self, end: EdgeEnd) -> Option<LegPosition> {

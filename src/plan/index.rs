@@ -112,10 +112,10 @@ impl TrackGraph {
             {
                 break;
             }
-            let foot = self
-                .edge(chunk.edge)
-                .geometry
-                .project_within(q, chunk.s_lo_mm, chunk.s_hi_mm);
+            let foot =
+                self.edge(chunk.edge)
+                    .geometry
+                    .project_within(q, chunk.s_lo_mm, chunk.s_hi_mm);
             if best
                 .as_ref()
                 .is_none_or(|(_, b)| foot.distance_mm < b.distance_mm)

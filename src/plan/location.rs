@@ -49,9 +49,11 @@ impl TrackGraph {
         {
             return Ok(self.track_position(place.track, place.s_mm));
         }
-        let track = self.track_named(name).ok_or_else(|| LocationError::Unknown {
-            name: name.to_owned(),
-        })?;
+        let track = self
+            .track_named(name)
+            .ok_or_else(|| LocationError::Unknown {
+                name: name.to_owned(),
+            })?;
         let length_mm = self.track(track).length_mm;
         let s_mm = s_mm.unwrap_or(length_mm / 2.0);
         if !(0.0..=length_mm).contains(&s_mm) {

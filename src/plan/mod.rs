@@ -24,7 +24,10 @@ pub use route::{Route, RouteError, RoutePos};
 /// The track plans built into the binary, by name, so the default run needs no files.
 pub const BUILTIN_LAYOUTS: &[(&str, &str)] = &[
     ("test-field", include_str!("../../layout/test-field.toml")),
-    ("tiny-straight", include_str!("../../layout/tiny-straight.toml")),
+    (
+        "tiny-straight",
+        include_str!("../../layout/tiny-straight.toml"),
+    ),
     ("tiny-loop", include_str!("../../layout/tiny-loop.toml")),
     ("tiny-switch", include_str!("../../layout/tiny-switch.toml")),
 ];

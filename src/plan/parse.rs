@@ -9,7 +9,7 @@ use super::error::{PlanError, PlanProblem};
 use super::file::{LayoutFile, OutlineDef, SegmentDef};
 use super::geometry::{EdgeGeometry, Segment};
 use super::graph::{
-    Direction, DirectedEdge, Edge, EdgeEnd, EdgeEndKind, EdgeId, LegPosition, Node, NodeId, Place,
+    DirectedEdge, Direction, Edge, EdgeEnd, EdgeEndKind, EdgeId, LegPosition, Node, NodeId, Place,
     Side, Switch, SwitchId, SwitchKind, Track, TrackGraph, TrackId,
 };
 use super::index::ProjectionIndex;
@@ -101,9 +101,8 @@ impl Builder<'_> {
         }
         for p in points {
             for &value in p {
-                finite(value, "outline").map_err(|problem| {
-                    self.error(&span, element.to_owned(), problem)
-                })?;
+                finite(value, "outline")
+                    .map_err(|problem| self.error(&span, element.to_owned(), problem))?;
             }
         }
         Ok(Outline {
@@ -121,10 +120,20 @@ impl Builder<'_> {
             let span = def.span();
             let n = def.get_ref();
             let element = format!("node \"{}\"", n.id);
-            for (field, value) in [("x_mm", n.x_mm), ("y_mm", n.y_mm), ("heading_deg", n.heading_deg)] {
+            for (field, value) in [
+                ("x_mm", n.x_mm),
+                ("y_mm", n.y_mm),
+                ("heading_deg", n.heading_deg),
+            ] {
                 finite(value, field).map_err(|p| self.error(&span, element.clone(), p))?;
             }
-            self.register(&mut node_ids, "node", &n.id, NodeId(nodes.len() as u32), &span)?;
+            self.register(
+                &mut node_ids,
+                "node",
+                &n.id,
+                NodeId(nodes.len() as u32),
+                &span,
+            )?;
             nodes.push(Node {
                 name: n.id.clone(),
                 pose: Pose2::new(YardPoint::new(n.x_mm, n.y_mm), n.heading_deg.to_radians()),
@@ -141,7 +150,13 @@ impl Builder<'_> {
             let span = def.span();
             let e = def.get_ref();
             let element = format!("edge \"{}\"", e.id);
-            self.register(&mut edge_ids, "edge", &e.id, EdgeId(edges.len() as u32), &span)?;
+            self.register(
+                &mut edge_ids,
+                "edge",
+                &e.id,
+                EdgeId(edges.len() as u32),
+                &span,
+            )?;
             let from = self.lookup(&node_ids, "node", &e.from, &span, &element)?;
             let to = self.lookup(&node_ids, "node", &e.to, &span, &element)?;
             if e.segments.is_empty() {
@@ -194,8 +209,22 @@ impl Builder<'_> {
                 Side::Minus
             };
             let id = EdgeId(edges.len() as u32);
-            attach(&mut nodes[from.index()], from_side, EdgeEnd { edge: id, end: EdgeEndKind::Start });
-            attach(&mut nodes[to.index()], to_side, EdgeEnd { edge: id, end: EdgeEndKind::End });
+            attach(
+                &mut nodes[from.index()],
+                from_side,
+                EdgeEnd {
+                    edge: id,
+                    end: EdgeEndKind::Start,
+                },
+            );
+            attach(
+                &mut nodes[to.index()],
+                to_side,
+                EdgeEnd {
+                    edge: id,
+                    end: EdgeEndKind::End,
+                },
+            );
             edges.push(Edge {
                 name: e.id.clone(),
                 from,
@@ -210,7 +239,12 @@ impl Builder<'_> {
         self.buffer_stops(&raw.buffer_stop, &node_ids, &mut nodes)?;
         self.check_nodes(&raw.node, &nodes)?;
 
-        let index = ProjectionIndex::build(edges.iter().enumerate().map(|(i, e)| (EdgeId(i as u32), &e.geometry)));
+        let index = ProjectionIndex::build(
+            edges
+                .iter()
+                .enumerate()
+                .map(|(i, e)| (EdgeId(i as u32), &e.geometry)),
+        );
         let mut graph = TrackGraph {
             name: raw.layout.name.clone(),
             description: raw.layout.description.clone(),
@@ -268,7 +302,10 @@ impl Builder<'_> {
             for (position, edge_name) in named_legs {
                 let edge = self.lookup(edge_ids, "edge", edge_name, &span, &element)?;
                 let found = [Side::Plus, Side::Minus].into_iter().find_map(|side| {
-                    node.ends(side).iter().find(|end| end.edge == edge).map(|&end| (side, end))
+                    node.ends(side)
+                        .iter()
+                        .find(|end| end.edge == edge)
+                        .map(|&end| (side, end))
                 });
                 let Some((side, end)) = found else {
                     return Err(self.error(
@@ -414,10 +451,22 @@ impl Builder<'_> {
             };
             let first_direction = match edges.get(1) {
                 Some(&second)
-                    if follows(DirectedEdge { edge: first, direction: Direction::Decreasing }, second)
-                        .is_some()
-                        && follows(DirectedEdge { edge: first, direction: Direction::Increasing }, second)
-                            .is_none() =>
+                    if follows(
+                        DirectedEdge {
+                            edge: first,
+                            direction: Direction::Decreasing,
+                        },
+                        second,
+                    )
+                    .is_some()
+                        && follows(
+                            DirectedEdge {
+                                edge: first,
+                                direction: Direction::Increasing,
+                            },
+                            second,
+                        )
+                        .is_none() =>
                 {
                     Direction::Decreasing
                 }

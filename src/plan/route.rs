@@ -112,10 +112,11 @@ impl Route {
         let mut best: Option<(f64, Projection)> = None;
         for (i, d) in self.steps.iter().enumerate() {
             let (entry, exit) = self.step_span(graph, i);
-            let foot = graph
-                .edge(d.edge)
-                .geometry
-                .project_within(q, entry.min(exit), entry.max(exit));
+            let foot =
+                graph
+                    .edge(d.edge)
+                    .geometry
+                    .project_within(q, entry.min(exit), entry.max(exit));
             let along = travelled + (foot.s_mm - entry).abs();
             if best
                 .as_ref()

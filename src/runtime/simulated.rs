@@ -6,9 +6,7 @@ use std::sync::Arc;
 use super::{Observer, RuntimeSnapshot, SNAPSHOT_PERIOD};
 use crate::plan::TrackGraph;
 use crate::sim::{ResolvedScenario, SimYard, TruthSample, YardEvent};
-use crate::stats::report::{
-    LocoReport, RunReport, StopReport, full_scale_km_per_h, full_scale_m,
-};
+use crate::stats::report::{LocoReport, RunReport, StopReport, full_scale_km_per_h, full_scale_m};
 use crate::time::{Clock, MonotonicClock, Timestamp, VirtualClock};
 
 /// A run that has not finished after this long is stopped (unless a duration is given).
@@ -76,7 +74,14 @@ pub fn run_simulated(
             truth: yard.truth_now(),
         });
     }
-    let report = report(scenario, options, &yard, &truth, &events, wall.now().as_secs_f64());
+    let report = report(
+        scenario,
+        options,
+        &yard,
+        &truth,
+        &events,
+        wall.now().as_secs_f64(),
+    );
     SimRun {
         report,
         truth,

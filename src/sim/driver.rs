@@ -43,7 +43,12 @@ pub fn curve_speed_mm_per_s(
 }
 
 /// One control decision, `remaining_mm` before the stopping point (negative when past it).
-pub fn drive(params: &PlantParams, remaining_mm: f64, speed_mm_per_s: f64, speed_limit_mm_per_s: f64) -> DriverCommand {
+pub fn drive(
+    params: &PlantParams,
+    remaining_mm: f64,
+    speed_mm_per_s: f64,
+    speed_limit_mm_per_s: f64,
+) -> DriverCommand {
     if remaining_mm <= STOP_WINDOW_MM && speed_mm_per_s <= STOP_CREEP_MM_PER_S {
         return DriverCommand::Hold;
     }
@@ -52,11 +57,14 @@ pub fn drive(params: &PlantParams, remaining_mm: f64, speed_mm_per_s: f64, speed
             mm_per_s2: -params.service_decel_mm_per_s2,
         };
     }
-    let (target, on_curve) = curve_speed_mm_per_s(params, remaining_mm, speed_mm_per_s, speed_limit_mm_per_s);
+    let (target, on_curve) =
+        curve_speed_mm_per_s(params, remaining_mm, speed_mm_per_s, speed_limit_mm_per_s);
     // On the curve its deceleration is fed forward (in proportion, so a train below the curve is
     // not braked); the gain only trims.
     let feed_forward = if on_curve && target > 0.0 {
-        -PLANNED_DECEL_SHARE * params.service_decel_mm_per_s2 * (speed_mm_per_s / target).clamp(0.0, 1.0)
+        -PLANNED_DECEL_SHARE
+            * params.service_decel_mm_per_s2
+            * (speed_mm_per_s / target).clamp(0.0, 1.0)
     } else {
         0.0
     };

@@ -28,7 +28,11 @@ pub struct PlantParams {
 
 impl PlantParams {
     /// Typical G-gauge figures around the given limits: 2 % disturbance, 32 mm wheels, 64 ticks.
-    pub fn with_limits(max_speed_mm_per_s: f64, max_accel_mm_per_s2: f64, service_decel_mm_per_s2: f64) -> Self {
+    pub fn with_limits(
+        max_speed_mm_per_s: f64,
+        max_accel_mm_per_s2: f64,
+        service_decel_mm_per_s2: f64,
+    ) -> Self {
         Self {
             max_speed_mm_per_s,
             max_accel_mm_per_s2,
@@ -76,7 +80,10 @@ impl LocoPlant {
     /// Advances `dt_s` under `demanded_mm_per_s2`; returns the distance driven, mm.
     pub fn step(&mut self, demanded_mm_per_s2: f64, dt_s: f64, rng: &mut ChaCha8Rng) -> f64 {
         let p = self.params;
-        let demanded = demanded_mm_per_s2.clamp(-p.service_decel_mm_per_s2 * BRAKE_HEADROOM, p.max_accel_mm_per_s2);
+        let demanded = demanded_mm_per_s2.clamp(
+            -p.service_decel_mm_per_s2 * BRAKE_HEADROOM,
+            p.max_accel_mm_per_s2,
+        );
         let follow = 1.0 - (-dt_s / MOTOR_LAG_S).exp();
         self.accel_mm_per_s2 += (demanded - self.accel_mm_per_s2) * follow;
         if self.speed_mm_per_s > 0.0 || self.accel_mm_per_s2 > 0.0 {
@@ -138,7 +145,10 @@ mod tests {
         assert!(plant.is_standing());
         // v²/2b = 225 mm, plus the distance the motor lag adds (≈ v·τ).
         assert!((225.0..300.0).contains(&braking), "{braking}");
-        assert_eq!(plant.encoder_ticks, (plant.odometer_mm / plant.params.mm_per_tick()).floor() as u64);
+        assert_eq!(
+            plant.encoder_ticks,
+            (plant.odometer_mm / plant.params.mm_per_tick()).floor() as u64
+        );
     }
 
     #[test]
@@ -148,6 +158,9 @@ mod tests {
         let samples: Vec<f64> = (0..n).map(|_| gaussian(&mut rng)).collect();
         let mean = samples.iter().sum::<f64>() / n as f64;
         let var = samples.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n as f64;
-        assert!(mean.abs() < 0.03 && (var - 1.0).abs() < 0.05, "{mean} {var}");
+        assert!(
+            mean.abs() < 0.03 && (var - 1.0).abs() < 0.05,
+            "{mean} {var}"
+        );
     }
 }

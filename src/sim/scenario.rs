@@ -15,9 +15,18 @@ use crate::source::{FileError, SourceText};
 
 /// The scenarios built into the binary, by name; `shunting` (default.toml) is the default run.
 pub const BUILTIN_SCENARIOS: &[(&str, &str)] = &[
-    ("default", include_str!("../../layout/scenarios/default.toml")),
-    ("tiny-straight", include_str!("../../layout/scenarios/tiny-straight.toml")),
-    ("tiny-switch", include_str!("../../layout/scenarios/tiny-switch.toml")),
+    (
+        "default",
+        include_str!("../../layout/scenarios/default.toml"),
+    ),
+    (
+        "tiny-straight",
+        include_str!("../../layout/scenarios/tiny-straight.toml"),
+    ),
+    (
+        "tiny-switch",
+        include_str!("../../layout/scenarios/tiny-switch.toml"),
+    ),
 ];
 
 /// A parsed scenario, not yet placed on a plan.
@@ -264,9 +273,14 @@ impl Scenario {
             let m = def.into_inner();
             let element = format!("move {} (loco {})", i + 1, m.loco);
             if !loco_lines.contains_key(&m.loco) {
-                return Err(source.error(&span, element, ScenarioProblem::UnknownLoco { id: m.loco }));
+                return Err(source.error(
+                    &span,
+                    element,
+                    ScenarioProblem::UnknownLoco { id: m.loco },
+                ));
             }
-            positive("speed_mm_per_s", m.speed_mm_per_s).map_err(|p| source.error(&span, element.clone(), p))?;
+            positive("speed_mm_per_s", m.speed_mm_per_s)
+                .map_err(|p| source.error(&span, element.clone(), p))?;
             non_negative("dwell_s", m.dwell_s).map_err(|p| source.error(&span, element, p))?;
             moves.push(MoveSpec {
                 loco: LocoId(m.loco),
@@ -280,7 +294,10 @@ impl Scenario {
             file: file.to_owned(),
             name: raw.scenario.name,
             description: raw.scenario.description,
-            world: raw.scenario.world.unwrap_or_else(|| raw.scenario.layout.clone()),
+            world: raw
+                .scenario
+                .world
+                .unwrap_or_else(|| raw.scenario.layout.clone()),
             layout: raw.scenario.layout,
             duration_s: raw.scenario.duration_s,
             locos,
@@ -339,7 +356,11 @@ impl Scenario {
                 .locate(&m.to)
                 .map_err(|e| self.error_at(m.line, element.clone(), e.into()))?;
             let Some(loco) = locos.iter_mut().find(|l| l.spec.id == m.loco) else {
-                return Err(self.error_at(m.line, element, ScenarioProblem::UnknownLoco { id: m.loco.0 }));
+                return Err(self.error_at(
+                    m.line,
+                    element,
+                    ScenarioProblem::UnknownLoco { id: m.loco.0 },
+                ));
             };
             let (from, from_name) = match loco.moves.last() {
                 Some(previous) => (previous.target, previous.spec.to.clone()),

@@ -100,7 +100,12 @@ struct BeaconDef {
     z_mm: f64,
 }
 
-fn check(field: &'static str, value: f64, ok: bool, expected: &'static str) -> Result<(), WorldProblem> {
+fn check(
+    field: &'static str,
+    value: f64,
+    ok: bool,
+    expected: &'static str,
+) -> Result<(), WorldProblem> {
     if ok && value.is_finite() {
         Ok(())
     } else {
@@ -161,11 +166,22 @@ impl World {
                 ("fx_px", c.fx_px, c.fx_px > 0.0, "must be positive"),
                 ("fy_px", c.fy_px, c.fy_px > 0.0, "must be positive"),
                 ("z_mm", c.z_mm, c.z_mm > 0.0, "must be above the plate"),
-                ("width_px", f64::from(c.width_px), c.width_px > 0, "must be positive"),
-                ("height_px", f64::from(c.height_px), c.height_px > 0, "must be positive"),
+                (
+                    "width_px",
+                    f64::from(c.width_px),
+                    c.width_px > 0,
+                    "must be positive",
+                ),
+                (
+                    "height_px",
+                    f64::from(c.height_px),
+                    c.height_px > 0,
+                    "must be positive",
+                ),
             ];
             for (field, value, ok, expected) in checks {
-                check(field, value, ok, expected).map_err(|p| source.error(&span, element.clone(), p))?;
+                check(field, value, ok, expected)
+                    .map_err(|p| source.error(&span, element.clone(), p))?;
             }
             let rest = [
                 ("x_mm", c.x_mm),
@@ -182,7 +198,8 @@ impl World {
                 ("k3", c.k3),
             ];
             for (field, value) in rest {
-                check(field, value, true, "must be finite").map_err(|p| source.error(&span, element.clone(), p))?;
+                check(field, value, true, "must be finite")
+                    .map_err(|p| source.error(&span, element.clone(), p))?;
             }
             cameras.push(c);
         }
@@ -203,4 +220,7 @@ impl World {
 }
 
 /// The simulated worlds built into the binary, by name.
-pub const BUILTIN_WORLDS: &[(&str, &str)] = &[("test-field", include_str!("../../layout/worlds/test-field.toml"))];
+pub const BUILTIN_WORLDS: &[(&str, &str)] = &[(
+    "test-field",
+    include_str!("../../layout/worlds/test-field.toml"),
+)];

@@ -161,7 +161,9 @@ impl SimYard {
 
     /// Whether every locomotive has finished its moves (or is stuck) and stands.
     pub fn is_finished(&self) -> bool {
-        self.locos.iter().all(|l| matches!(l.activity, Activity::Done))
+        self.locos
+            .iter()
+            .all(|l| matches!(l.activity, Activity::Done))
     }
 
     /// Advances to `t` in whole control periods; returns what happened, in time order.
@@ -272,7 +274,8 @@ impl SimYard {
         loco.travel = travel;
         let remaining = route.length_mm - *travelled_mm;
         // Arrived once the driver holds at the stopping point, or stands past it.
-        let arrived = command == DriverCommand::Hold || (loco.plant.is_standing() && remaining <= 0.0);
+        let arrived =
+            command == DriverCommand::Hold || (loco.plant.is_standing() && remaining <= 0.0);
         if arrived {
             let record = StopRecord {
                 t,

@@ -54,13 +54,10 @@ fn draw_error<E: std::fmt::Debug>(e: E) -> PlotError {
 /// The plan as a PNG `width_px` wide: plate, room, edges, switch ids, track names and places.
 pub fn render_plan_png(graph: &TrackGraph, width_px: u32) -> Result<Vec<u8>, PlotError> {
     register_bundled_font();
-    let (lo, hi) = graph
-        .room()
-        .bounds()
-        .ok_or(PlotError::Size {
-            width_px,
-            height_px: 0,
-        })?;
+    let (lo, hi) = graph.room().bounds().ok_or(PlotError::Size {
+        width_px,
+        height_px: 0,
+    })?;
     let (x0, x1) = (lo.x_mm - MARGIN_MM, hi.x_mm + MARGIN_MM);
     let (y0, y1) = (lo.y_mm - MARGIN_MM, hi.y_mm + MARGIN_MM);
     let height_px = (f64::from(width_px) * (y1 - y0) / (x1 - x0)).round() as u32;
@@ -92,7 +89,10 @@ pub fn render_plan_png(graph: &TrackGraph, width_px: u32) -> Result<Vec<u8>, Plo
                 PLATE_FILL.filled(),
             )))
             .map_err(draw_error)?;
-        for (points, colour) in [(&graph.room().vertices, ROOM_WALL), (&graph.plate().vertices, PLATE_EDGE)] {
+        for (points, colour) in [
+            (&graph.room().vertices, ROOM_WALL),
+            (&graph.plate().vertices, PLATE_EDGE),
+        ] {
             chart
                 .draw_series(LineSeries::new(outline(points), colour.stroke_width(2)))
                 .map_err(draw_error)?;
@@ -105,14 +105,21 @@ pub fn render_plan_png(graph: &TrackGraph, width_px: u32) -> Result<Vec<u8>, Plo
                 .into_iter()
                 .map(|(_, pose)| (pose.at.x_mm, pose.at.y_mm))
                 .collect();
-            chart.draw_series(LineSeries::new(line, rail)).map_err(draw_error)?;
+            chart
+                .draw_series(LineSeries::new(line, rail))
+                .map_err(draw_error)?;
         }
-        let label = |colour: &'static RGBColor| TextStyle::from((FONT_FAMILY, font_px).into_font()).color(colour);
+        let label = |colour: &'static RGBColor| {
+            TextStyle::from((FONT_FAMILY, font_px).into_font()).color(colour)
+        };
         for node in graph.nodes().iter().filter(|n| n.has_buffer_stop) {
             let p = node.pose.at;
             chart
                 .draw_series(std::iter::once(Rectangle::new(
-                    [(p.x_mm - 25.0, p.y_mm - 25.0), (p.x_mm + 25.0, p.y_mm + 25.0)],
+                    [
+                        (p.x_mm - 25.0, p.y_mm - 25.0),
+                        (p.x_mm + 25.0, p.y_mm + 25.0),
+                    ],
                     BUFFER_STOP.filled(),
                 )))
                 .map_err(draw_error)?;
@@ -120,7 +127,11 @@ pub fn render_plan_png(graph: &TrackGraph, width_px: u32) -> Result<Vec<u8>, Plo
         for switch in graph.switches() {
             let p = graph.node(switch.node).pose.at;
             chart
-                .draw_series(std::iter::once(Circle::new((p.x_mm, p.y_mm), 5, SWITCH_MARK.filled())))
+                .draw_series(std::iter::once(Circle::new(
+                    (p.x_mm, p.y_mm),
+                    5,
+                    SWITCH_MARK.filled(),
+                )))
                 .map_err(draw_error)?;
             chart
                 .draw_series(std::iter::once(Text::new(
@@ -131,7 +142,8 @@ pub fn render_plan_png(graph: &TrackGraph, width_px: u32) -> Result<Vec<u8>, Plo
                 .map_err(draw_error)?;
         }
         for (id, track) in graph.tracks().iter().enumerate() {
-            let middle = graph.track_position(crate::plan::TrackId(id as u32), track.length_mm / 2.0);
+            let middle =
+                graph.track_position(crate::plan::TrackId(id as u32), track.length_mm / 2.0);
             let p = graph.pose_at(middle.pos).at;
             chart
                 .draw_series(std::iter::once(Text::new(
@@ -142,9 +154,15 @@ pub fn render_plan_png(graph: &TrackGraph, width_px: u32) -> Result<Vec<u8>, Plo
                 .map_err(draw_error)?;
         }
         for place in graph.places() {
-            let p = graph.pose_at(graph.track_position(place.track, place.s_mm).pos).at;
+            let p = graph
+                .pose_at(graph.track_position(place.track, place.s_mm).pos)
+                .at;
             chart
-                .draw_series(std::iter::once(Circle::new((p.x_mm, p.y_mm), 6, PLACE_MARK.filled())))
+                .draw_series(std::iter::once(Circle::new(
+                    (p.x_mm, p.y_mm),
+                    6,
+                    PLACE_MARK.filled(),
+                )))
                 .map_err(draw_error)?;
         }
         root.present().map_err(draw_error)?;

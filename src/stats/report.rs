@@ -99,7 +99,11 @@ impl SystemReport {
     /// The figures of `series` over the span `[start_t_ns, end_t_ns]`.
     pub fn from_series(series: &SystemSeries, start_t_ns: i64, end_t_ns: i64) -> SystemReport {
         let rate = metrics::rate(&series.t_ns, start_t_ns, end_t_ns);
-        let windows: Vec<&[[f64; 2]]> = series.stationary_windows.iter().map(Vec::as_slice).collect();
+        let windows: Vec<&[[f64; 2]]> = series
+            .stationary_windows
+            .iter()
+            .map(Vec::as_slice)
+            .collect();
         let runs: Vec<&[RunSample]> = series.runs.iter().map(Vec::as_slice).collect();
         SystemReport {
             samples: series.t_ns.len(),

@@ -20,7 +20,9 @@ pub fn run(args: CheckArgs) -> Result<(), Failure> {
     let graph = load_plan(&args.file)?;
     let summary = graph.summary();
     if args.json {
-        let json = serde_json::to_string(&summary).context("cannot write JSON").map_err(Failure::Other)?;
+        let json = serde_json::to_string(&summary)
+            .context("cannot write JSON")
+            .map_err(Failure::Other)?;
         println!("{json}");
     } else {
         println!(

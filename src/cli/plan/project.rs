@@ -54,7 +54,9 @@ pub fn run(args: ProjectArgs) -> Result<(), Failure> {
         y_mm: projection.foot.y_mm,
         distance_mm: projection.distance_mm,
     };
-    let json = serde_json::to_string(&out).context("cannot write JSON").map_err(Failure::Other)?;
+    let json = serde_json::to_string(&out)
+        .context("cannot write JSON")
+        .map_err(Failure::Other)?;
     println!("{json}");
     Ok(())
 }

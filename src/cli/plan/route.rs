@@ -87,7 +87,9 @@ pub fn run(args: RouteArgs) -> Result<(), Failure> {
         legs.push(describe(&graph, &route, &pair[0], &pair[1]));
     }
     if args.json {
-        let json = serde_json::to_string(&legs).context("cannot write JSON").map_err(Failure::Other)?;
+        let json = serde_json::to_string(&legs)
+            .context("cannot write JSON")
+            .map_err(Failure::Other)?;
         println!("{json}");
         return Ok(());
     }
@@ -98,10 +100,18 @@ pub fn run(args: RouteArgs) -> Result<(), Failure> {
         }
         println!("  length   {:.1} mm", leg.length_mm);
         println!("  edges    {}", leg.edges.join(" "));
-        let switches: Vec<String> = leg.switches.iter().map(|s| format!("{} {}", s.switch, s.position)).collect();
+        let switches: Vec<String> = leg
+            .switches
+            .iter()
+            .map(|s| format!("{} {}", s.switch, s.position))
+            .collect();
         println!(
             "  switches {}",
-            if switches.is_empty() { "none".to_owned() } else { switches.join(", ") }
+            if switches.is_empty() {
+                "none".to_owned()
+            } else {
+                switches.join(", ")
+            }
         );
     }
     if legs.len() > 1 {

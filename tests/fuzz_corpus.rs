@@ -1,0 +1,40 @@
+//! Replays every committed fuzz corpus (fuzz/corpus/<target>/) through its target's body, so the
+//! corpora run as plain tests on stable Rust.
+
+#![allow(
+    clippy::unwrap_used,
+    reason = "a test fails loudly on the first surprise"
+)]
+
+use std::path::Path;
+
+use yardmaster::fuzzing;
+
+type Target = fn(&[u8]) -> bool;
+
+const TARGETS: &[(&str, Target)] = &[
+    ("plan_parse", fuzzing::plan_parse),
+    ("scenario_parse", fuzzing::scenario_parse),
+    ("lab_config_parse", fuzzing::lab_config_parse),
+    ("world_parse", fuzzing::world_parse),
+];
+
+#[test]
+fn every_corpus_input_runs_without_panicking() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("fuzz/corpus");
+    for (name, target) in TARGETS {
+        let dir = root.join(name);
+        let mut inputs: Vec<_> = std::fs::read_dir(&dir)
+            .unwrap_or_else(|e| panic!("{}: {e}", dir.display()))
+            .map(|e| e.unwrap().path())
+            .collect();
+        inputs.sort();
+        assert!(!inputs.is_empty(), "{name} has an empty corpus");
+        let accepted = inputs
+            .iter()
+            .filter(|p| target(&std::fs::read(p).unwrap()))
+            .count();
+        // Each corpus holds valid seeds as well as broken ones.
+        assert!(accepted > 0, "{name}: no input of the corpus is accepted");
+    }
+}
