@@ -7,12 +7,14 @@
 )]
 
 use std::collections::BTreeSet;
+use std::sync::LazyLock;
 
 use proptest::prelude::*;
 use yardmaster::plan::{DirectedEdge, Direction, TrackGraph, TrackPos, builtin_layout};
 
-fn test_field() -> TrackGraph {
-    builtin_layout("test-field").unwrap().unwrap()
+fn test_field() -> &'static TrackGraph {
+    static GRAPH: LazyLock<TrackGraph> = LazyLock::new(|| builtin_layout("test-field").unwrap().unwrap());
+    &GRAPH
 }
 
 #[test]

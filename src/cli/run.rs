@@ -29,7 +29,7 @@ pub struct RunArgs {
     #[arg(long, default_value_t = DEFAULT_SEED)]
     seed: u64,
     /// Stop after this many simulated seconds even if moves remain.
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     duration_s: Option<f64>,
     /// Keep pace with the wall clock instead of running as fast as possible.
     #[arg(long)]

@@ -85,7 +85,16 @@ impl Route {
 
     /// The position `distance_mm` along the route from its start (clamped to the route).
     pub fn pos_at(&self, graph: &TrackGraph, distance_mm: f64) -> RoutePos {
-        let mut remaining = distance_mm.clamp(0.0, self.length_mm);
+        if distance_mm >= self.length_mm
+            && let Some(&last) = self.steps.last()
+        {
+            return RoutePos {
+                pos: self.end,
+                direction: last.direction,
+                step: self.steps.len() - 1,
+            };
+        }
+        let mut remaining = distance_mm.max(0.0);
         for (i, d) in self.steps.iter().enumerate() {
             let (entry, exit) = self.step_span(graph, i);
             let span = (exit - entry).abs();
@@ -271,5 +280,78 @@ impl TrackGraph {
         }
         steps.reverse();
         Some((total, steps))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::plan::builtin_layout;
+
+    fn plan(name: &str) -> TrackGraph {
+        builtin_layout(name).unwrap().unwrap()
+    }
+
+    #[test]
+    fn through_a_switch_from_the_stem_to_a_leg() {
+        let graph = plan("tiny-switch");
+        let from = graph.locate("stem-stop").unwrap().pos;
+        let to = graph.locate("branch-stop").unwrap().pos;
+        let route = graph.route(from, to).unwrap();
+        assert_eq!(route.switches.len(), 1);
+        assert_eq!(route.switches[0].1, LegPosition::Left);
+        // And back, trailing through the switch set to the same leg.
+        let back = graph.route(to, from).unwrap();
+        assert_eq!(back.switches, route.switches);
+        assert!((back.length_mm - route.length_mm).abs() < 1e-9);
+    }
+
+    #[test]
+    fn never_from_leg_to_leg() {
+        let graph = plan("tiny-switch");
+        let straight = graph.locate("straight-stop").unwrap().pos;
+        let branch = graph.locate("branch-stop").unwrap().pos;
+        assert_eq!(graph.route(straight, branch), None);
+    }
+
+    #[test]
+    fn on_one_edge_in_either_direction() {
+        let graph = plan("tiny-straight");
+        let a = graph.locate("main@200").unwrap().pos;
+        let b = graph.locate("main@1500").unwrap().pos;
+        let forward = graph.route(a, b).unwrap();
+        assert_eq!(forward.steps.len(), 1);
+        assert!((forward.length_mm - 1300.0).abs() < 1e-9);
+        let backward = graph.route(b, a).unwrap();
+        assert_eq!(backward.steps[0].direction, forward.steps[0].direction.reversed());
+        let halfway = forward.pos_at(&graph, 650.0);
+        assert!((graph.pose_at(halfway.pos).at.distance_to(graph.pose_at(a).at) - 650.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn around_a_loop_to_a_point_behind() {
+        let graph = plan("tiny-loop");
+        let a = graph.locate("loop-south@500").unwrap();
+        let b = graph.locate("loop-south@400").unwrap();
+        // Leaving forward along the track, the point behind is a whole lap away less 100 mm.
+        let route = graph.route_leaving(a.pos, b.pos, Some(a.track_direction)).unwrap();
+        assert!((route.length_mm - (graph.total_length_mm() - 100.0)).abs() < 1e-6, "{}", route.length_mm);
+        assert_eq!(route.steps.first().map(|d| d.edge), route.steps.last().map(|d| d.edge));
+        // The shortest way is straight back.
+        assert!((graph.route(a.pos, b.pos).unwrap().length_mm - 100.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn projection_onto_a_route_measures_along_it() {
+        let graph = plan("tiny-switch");
+        let from = graph.locate("stem-stop").unwrap().pos;
+        let to = graph.locate("branch-stop").unwrap().pos;
+        let route = graph.route(from, to).unwrap();
+        for along in [0.0, 123.4, route.length_mm / 2.0, route.length_mm] {
+            let p = graph.pose_at(route.pos_at(&graph, along).pos).at;
+            let (found, projection) = route.project(&graph, p);
+            assert!((found - along).abs() < 1e-6, "{found} vs {along}");
+            assert!(projection.distance_mm < 1e-6);
+        }
     }
 }

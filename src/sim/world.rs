@@ -18,9 +18,10 @@ pub struct TrueBeacon {
 
 /// A ceiling camera as it truly is: pinhole with OpenCV Brown–Conrady distortion.
 ///
-/// Orientation: at yaw = pitch = roll = 0 the camera looks straight down, image x along yard +x and
-/// image y along yard −y; yaw turns about the yard z axis, then pitch about the camera's x axis, then
-/// roll about its optical axis.
+/// Orientation (as layout/worlds/test-field.toml states it): `yard_from_camera = Rz(yaw) · Ry(pitch) ·
+/// Rx(roll) · diag(1, −1, −1)`, rotations about the yard's axes. At yaw = pitch = roll = 0 the camera
+/// looks straight down, image x along yard +x and image y along yard −y. Pixel coordinates are
+/// OpenCV's: integers at pixel centres, (0, 0) the top-left pixel.
 #[derive(Clone, Debug, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TrueCamera {

@@ -310,3 +310,53 @@ fn position_along(graph: &TrackGraph, route: &Route, travelled_mm: f64) -> (Trac
         at.direction,
     )
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::plan::builtin_layout;
+    use crate::sim::Scenario;
+    use crate::sim::scenario::BUILTIN_SCENARIOS;
+
+    fn yard(name: &str, seed: u64) -> SimYard {
+        let (_, text) = BUILTIN_SCENARIOS.iter().find(|(n, _)| *n == name).unwrap();
+        let scenario = Scenario::parse(name, text).unwrap();
+        let graph = Arc::new(builtin_layout(&scenario.layout).unwrap().unwrap());
+        let resolved = scenario.resolve(&graph).unwrap();
+        SimYard::new(graph, &resolved, seed)
+    }
+
+    #[test]
+    fn every_move_ends_at_a_stand_at_its_stopping_point() {
+        let mut yard = yard("default", 11);
+        let mut truth = Vec::new();
+        let events = yard.advance_to(Timestamp::from_secs_f64(600.0), &mut truth);
+        assert!(yard.is_finished());
+        let stops: Vec<_> = events
+            .iter()
+            .filter_map(|e| match e {
+                YardEvent::Stopped(s) => Some(s),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(stops.len(), yard.moves_total());
+        for stop in stops {
+            assert!(stop.error_mm.abs() < 2.0, "{stop:?}");
+        }
+        // Truth every control period per locomotive, in time order, within the speed limits.
+        assert!(truth.windows(2).all(|w| w[0].t <= w[1].t));
+        assert!(truth.iter().all(|t| t.speed_mm_per_s <= 350.0 && t.xy.is_finite()));
+    }
+
+    #[test]
+    fn positions_move_continuously() {
+        let mut yard = yard("tiny-switch", 5);
+        let mut truth = Vec::new();
+        yard.advance_to(Timestamp::from_secs_f64(120.0), &mut truth);
+        for pair in truth.windows(2) {
+            let step = pair[0].xy.distance_to(pair[1].xy);
+            // 350 mm/s for 10 ms is 3.5 mm; allow for the chord of a curve.
+            assert!(step <= 3.6, "{step} mm between {:?} and {:?}", pair[0].t, pair[1].t);
+        }
+    }
+}

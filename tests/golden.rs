@@ -1,0 +1,44 @@
+//! Golden run reports: a seeded run's report is pinned as an insta snapshot (tests/snapshots/), so
+//! any change to the plan, the scenarios or the simulated yard shows up as a reviewed diff.
+//! Update with `INSTA_UPDATE=always cargo test --test golden` (TESTING.md).
+
+#![allow(clippy::unwrap_used, reason = "a test fails loudly on the first surprise")]
+
+use std::sync::Arc;
+
+use yardmaster::plan::builtin_layout;
+use yardmaster::runtime::{SimRunOptions, Unobserved, run_simulated};
+use yardmaster::sim::{BUILTIN_SCENARIOS, Scenario};
+use yardmaster::stats::report::RunReport;
+
+fn report(name: &str, seed: u64) -> RunReport {
+    let (_, text) = BUILTIN_SCENARIOS.iter().find(|(n, _)| *n == name).unwrap();
+    let scenario = Scenario::parse(name, text).unwrap();
+    let graph = Arc::new(builtin_layout(&scenario.layout).unwrap().unwrap());
+    let resolved = scenario.resolve(&graph).unwrap();
+    let options = SimRunOptions {
+        seed,
+        duration_s: None,
+        realtime: false,
+        scale: 32.0,
+        scenario_name: scenario.name.clone(),
+    };
+    let mut report = run_simulated(graph, &resolved, &options, &mut Unobserved).report;
+    report.wall_s = 0.0; // the one figure that is not reproducible
+    report
+}
+
+#[test]
+fn default_scenario_report() {
+    insta::assert_json_snapshot!(report("default", 1));
+}
+
+#[test]
+fn tiny_switch_report() {
+    insta::assert_json_snapshot!(report("tiny-switch", 1));
+}
+
+#[test]
+fn test_field_summary() {
+    insta::assert_json_snapshot!(builtin_layout("test-field").unwrap().unwrap().summary());
+}
