@@ -2,7 +2,10 @@
 //! any change to the plan, the scenarios or the simulated yard shows up as a reviewed diff.
 //! Update with `INSTA_UPDATE=always cargo test --test golden` (TESTING.md).
 
-#![allow(clippy::unwrap_used, reason = "a test fails loudly on the first surprise")]
+#![allow(
+    clippy::unwrap_used,
+    reason = "a test fails loudly on the first surprise"
+)]
 
 use std::sync::Arc;
 

@@ -13,7 +13,8 @@ use proptest::prelude::*;
 use yardmaster::plan::{DirectedEdge, Direction, TrackGraph, TrackPos, builtin_layout};
 
 fn test_field() -> &'static TrackGraph {
-    static GRAPH: LazyLock<TrackGraph> = LazyLock::new(|| builtin_layout("test-field").unwrap().unwrap());
+    static GRAPH: LazyLock<TrackGraph> =
+        LazyLock::new(|| builtin_layout("test-field").unwrap().unwrap());
     &GRAPH
 }
 

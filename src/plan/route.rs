@@ -323,9 +323,20 @@ mod tests {
         assert_eq!(forward.steps.len(), 1);
         assert!((forward.length_mm - 1300.0).abs() < 1e-9);
         let backward = graph.route(b, a).unwrap();
-        assert_eq!(backward.steps[0].direction, forward.steps[0].direction.reversed());
+        assert_eq!(
+            backward.steps[0].direction,
+            forward.steps[0].direction.reversed()
+        );
         let halfway = forward.pos_at(&graph, 650.0);
-        assert!((graph.pose_at(halfway.pos).at.distance_to(graph.pose_at(a).at) - 650.0).abs() < 1e-9);
+        assert!(
+            (graph
+                .pose_at(halfway.pos)
+                .at
+                .distance_to(graph.pose_at(a).at)
+                - 650.0)
+                .abs()
+                < 1e-9
+        );
     }
 
     #[test]
@@ -334,9 +345,18 @@ mod tests {
         let a = graph.locate("loop-south@500").unwrap();
         let b = graph.locate("loop-south@400").unwrap();
         // Leaving forward along the track, the point behind is a whole lap away less 100 mm.
-        let route = graph.route_leaving(a.pos, b.pos, Some(a.track_direction)).unwrap();
-        assert!((route.length_mm - (graph.total_length_mm() - 100.0)).abs() < 1e-6, "{}", route.length_mm);
-        assert_eq!(route.steps.first().map(|d| d.edge), route.steps.last().map(|d| d.edge));
+        let route = graph
+            .route_leaving(a.pos, b.pos, Some(a.track_direction))
+            .unwrap();
+        assert!(
+            (route.length_mm - (graph.total_length_mm() - 100.0)).abs() < 1e-6,
+            "{}",
+            route.length_mm
+        );
+        assert_eq!(
+            route.steps.first().map(|d| d.edge),
+            route.steps.last().map(|d| d.edge)
+        );
         // The shortest way is straight back.
         assert!((graph.route(a.pos, b.pos).unwrap().length_mm - 100.0).abs() < 1e-9);
     }

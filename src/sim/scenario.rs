@@ -476,24 +476,43 @@ speed_mm_per_s = 200.0
         let resolved = resolve(TINY).unwrap();
         assert_eq!(resolved.locos[0].moves.len(), 1);
         assert_eq!(resolved.locos[0].moves[0].planned_route.switches.len(), 1);
-        assert_eq!(Scenario::parse("t.toml", TINY).unwrap().world, "tiny-switch");
+        assert_eq!(
+            Scenario::parse("t.toml", TINY).unwrap().world,
+            "tiny-switch"
+        );
     }
 
     #[test]
     fn errors_name_the_line() {
         let e = resolve(&TINY.replace("to = \"branch-stop\"", "to = \"nowhere\"")).unwrap_err();
-        assert_eq!(e.to_string(), "t.toml:14: move 1 (loco 1): unknown place or track \"nowhere\"");
+        assert_eq!(
+            e.to_string(),
+            "t.toml:14: move 1 (loco 1): unknown place or track \"nowhere\""
+        );
         let e = resolve(&TINY.replace("loco = 1", "loco = 9")).unwrap_err();
-        assert_eq!(e.to_string(), "t.toml:14: move 1 (loco 9): unknown locomotive 9");
-        let e = resolve(&TINY.replace("speed_mm_per_s = 200.0", "speed_mm_per_s = -1.0")).unwrap_err();
-        assert!(e.to_string().contains("speed_mm_per_s = -1: must be positive"), "{e}");
-        let e = resolve(&TINY.replace("layout = \"tiny-switch\"", "layout = \"test-field\"")).unwrap_err();
-        assert!(e.to_string().contains("is for layout \"test-field\""), "{e}");
+        assert_eq!(
+            e.to_string(),
+            "t.toml:14: move 1 (loco 9): unknown locomotive 9"
+        );
+        let e =
+            resolve(&TINY.replace("speed_mm_per_s = 200.0", "speed_mm_per_s = -1.0")).unwrap_err();
+        assert!(
+            e.to_string()
+                .contains("speed_mm_per_s = -1: must be positive"),
+            "{e}"
+        );
+        let e = resolve(&TINY.replace("layout = \"tiny-switch\"", "layout = \"test-field\""))
+            .unwrap_err();
+        assert!(
+            e.to_string().contains("is for layout \"test-field\""),
+            "{e}"
+        );
     }
 
     #[test]
     fn a_move_that_must_reverse_is_refused() {
-        let text = format!("{TINY}\n[[move]]\nloco = 1\nto = \"straight-stop\"\nspeed_mm_per_s = 200.0\n");
+        let text =
+            format!("{TINY}\n[[move]]\nloco = 1\nto = \"straight-stop\"\nspeed_mm_per_s = 200.0\n");
         let e = resolve(&text).unwrap_err();
         assert!(
             e.to_string()
@@ -509,6 +528,9 @@ speed_mm_per_s = 200.0
             "[[wagon]]\nid = \"flat-1\"\nat = \"branch@200\"\nlength_mm = 300.0\n\n[[move]]",
         );
         let e = resolve(&text).unwrap_err();
-        assert!(e.to_string().contains("runs through wagon \"flat-1\""), "{e}");
+        assert!(
+            e.to_string().contains("runs through wagon \"flat-1\""),
+            "{e}"
+        );
     }
 }

@@ -345,7 +345,11 @@ mod tests {
         }
         // Truth every control period per locomotive, in time order, within the speed limits.
         assert!(truth.windows(2).all(|w| w[0].t <= w[1].t));
-        assert!(truth.iter().all(|t| t.speed_mm_per_s <= 350.0 && t.xy.is_finite()));
+        assert!(
+            truth
+                .iter()
+                .all(|t| t.speed_mm_per_s <= 350.0 && t.xy.is_finite())
+        );
     }
 
     #[test]
@@ -356,7 +360,12 @@ mod tests {
         for pair in truth.windows(2) {
             let step = pair[0].xy.distance_to(pair[1].xy);
             // 350 mm/s for 10 ms is 3.5 mm; allow for the chord of a curve.
-            assert!(step <= 3.6, "{step} mm between {:?} and {:?}", pair[0].t, pair[1].t);
+            assert!(
+                step <= 3.6,
+                "{step} mm between {:?} and {:?}",
+                pair[0].t,
+                pair[1].t
+            );
         }
     }
 }
