@@ -83,7 +83,7 @@ fn every_named_track_is_reachable_from_the_arrival_harp() {
         .iter()
         .find(|t| t.name.starts_with("arrival-"))
         .unwrap();
-    let reached: BTreeSet<_> = reachable_from(&graph, arrival.path[0])
+    let reached: BTreeSet<_> = reachable_from(graph, arrival.path[0])
         .into_iter()
         .map(|d| d.edge)
         .collect();
@@ -162,8 +162,8 @@ proptest! {
     #[test]
     fn route_length_is_the_sum_of_its_edges(a in 0usize..1000, b in 0usize..1000, a_end: bool, b_end: bool) {
         let graph = test_field();
-        let from = edge_end(&graph, a, a_end);
-        let to = edge_end(&graph, b, b_end);
+        let from = edge_end(graph, a, a_end);
+        let to = edge_end(graph, b, b_end);
         if let Some(route) = graph.route(from, to) {
             let mut sum = 0.0;
             for (i, d) in route.steps.iter().enumerate() {
@@ -177,7 +177,7 @@ proptest! {
             for pair in route.steps.windows(2) {
                 prop_assert!(graph.continuations(pair[0]).iter().any(|c| c.next == pair[1]));
             }
-            let end = route.pos_at(&graph, route.length_mm);
+            let end = route.pos_at(graph, route.length_mm);
             prop_assert_eq!(end.pos.edge, to.edge);
         }
     }
