@@ -4,14 +4,13 @@
 //! Marvelmind, the locomotive link); the foundation holds the lab, the plan, calibration and the
 //! locomotives.
 
-use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
 use toml::Spanned;
 
 use crate::measure::LocoId;
-use crate::source::{FileError, SourceText};
+use crate::source::{BadValue, Duplicate, FileError, FirstLines, SourceText};
 
 /// Model-to-full-scale factor used when nothing says otherwise (1:32, standard gauge on 45 mm).
 pub const DEFAULT_SCALE: f64 = 32.0;
@@ -47,16 +46,12 @@ pub type ConfigError = FileError<ConfigProblem>;
 pub enum ConfigProblem {
     #[error("invalid TOML: {message}")]
     Syntax { message: String },
-    #[error("{field} = {value}: {expected}")]
-    BadValue {
-        field: &'static str,
-        value: f64,
-        expected: &'static str,
-    },
+    #[error(transparent)]
+    BadValue(#[from] BadValue),
     #[error("{field} is empty")]
     Empty { field: &'static str },
-    #[error("duplicate locomotive id {id} (first defined on line {first_line})")]
-    DuplicateLoco { id: u16, first_line: usize },
+    #[error(transparent)]
+    Duplicate(#[from] Duplicate),
     #[error("no locomotive is configured")]
     NoLocos,
 }
@@ -115,11 +110,11 @@ impl LabConfig {
             return Err(error(
                 lab_span,
                 element,
-                ConfigProblem::BadValue {
+                ConfigProblem::BadValue(BadValue {
                     field: "scale",
                     value: lab.scale,
                     expected: "must be a finite factor of at least 1 (32 for 1:32)",
-                },
+                }),
             ));
         }
         for (field, value) in [("layout", &lab.layout), ("calibration", &lab.calibration)] {
@@ -134,57 +129,28 @@ impl LabConfig {
         if raw.loco.is_empty() {
             return Err(error(lab_span, element, ConfigProblem::NoLocos));
         }
-        let mut first_line: BTreeMap<u16, usize> = BTreeMap::new();
+        let mut loco_lines = FirstLines::new("locomotive");
         let mut locos = Vec::with_capacity(raw.loco.len());
         for def in raw.loco {
             let span = def.span();
-            let line = source.line_of(span.start);
             let l = def.into_inner();
             let element = format!("loco {}", l.id);
-            if let Some(&first_line) = first_line.get(&l.id) {
-                return Err(error(
-                    span,
-                    element,
-                    ConfigProblem::DuplicateLoco {
-                        id: l.id,
-                        first_line,
-                    },
-                ));
-            }
-            first_line.insert(l.id, line);
+            let fail = |p: ConfigProblem| error(span.clone(), element.clone(), p);
+            loco_lines
+                .register(&l.id.to_string(), source.line_of(span.start))
+                .map_err(|d| fail(d.into()))?;
             if l.name.trim().is_empty() {
-                return Err(error(span, element, ConfigProblem::Empty { field: "name" }));
+                return Err(fail(ConfigProblem::Empty { field: "name" }));
             }
-            for (field, value, expected) in [
-                ("length_mm", l.length_mm, "must be positive and finite"),
-                (
-                    "max_speed_mm_per_s",
-                    l.max_speed_mm_per_s,
-                    "must be positive and finite",
-                ),
-            ] {
-                if !(value.is_finite() && value > 0.0) {
-                    return Err(error(
-                        span.clone(),
-                        element.clone(),
-                        ConfigProblem::BadValue {
-                            field,
-                            value,
-                            expected,
-                        },
-                    ));
-                }
-            }
+            BadValue::positive("length_mm", l.length_mm).map_err(|p| fail(p.into()))?;
+            BadValue::positive("max_speed_mm_per_s", l.max_speed_mm_per_s)
+                .map_err(|p| fail(p.into()))?;
             if !(l.marker_height_mm.is_finite() && l.marker_height_mm >= 0.0) {
-                return Err(error(
-                    span,
-                    element,
-                    ConfigProblem::BadValue {
-                        field: "marker_height_mm",
-                        value: l.marker_height_mm,
-                        expected: "must be zero or more (mm above the rail head)",
-                    },
-                ));
+                return Err(fail(ConfigProblem::BadValue(BadValue {
+                    field: "marker_height_mm",
+                    value: l.marker_height_mm,
+                    expected: "must be zero or more (mm above the rail head)",
+                })));
             }
             locos.push(LocoConfig {
                 id: LocoId(l.id),
@@ -229,7 +195,8 @@ mod tests {
         let dup = EXAMPLE.replacen("id = 2", "id = 1", 1);
         let e = parse(&dup).unwrap_err();
         assert!(
-            matches!(e.problem, ConfigProblem::DuplicateLoco { id: 1, .. }),
+            e.to_string()
+                .contains("duplicate locomotive \"1\" (first defined on line"),
             "{e}"
         );
         assert!(e.to_string().starts_with("lab.toml:"), "{e}");

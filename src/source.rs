@@ -1,6 +1,7 @@
 //! Errors in the files people write (track plans, scenarios, lab set-ups): file, line, element,
 //! problem.
 
+use std::collections::BTreeMap;
 use std::fmt;
 
 /// A problem `P` found in a file, at a line, in an element.
@@ -78,6 +79,100 @@ impl<'a> SourceText<'a> {
     }
 }
 
+/// A number out of its range.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error("{field} = {value}: {expected}")]
+pub struct BadValue {
+    pub field: &'static str,
+    pub value: f64,
+    pub expected: &'static str,
+}
+
+impl BadValue {
+    fn unless(
+        ok: bool,
+        field: &'static str,
+        value: f64,
+        expected: &'static str,
+    ) -> Result<f64, BadValue> {
+        if ok {
+            Ok(value)
+        } else {
+            Err(BadValue {
+                field,
+                value,
+                expected,
+            })
+        }
+    }
+
+    pub fn finite(field: &'static str, value: f64) -> Result<f64, BadValue> {
+        Self::unless(value.is_finite(), field, value, "must be a finite number")
+    }
+
+    pub fn positive(field: &'static str, value: f64) -> Result<f64, BadValue> {
+        Self::unless(
+            value.is_finite() && value > 0.0,
+            field,
+            value,
+            "must be positive and finite",
+        )
+    }
+
+    pub fn non_negative(field: &'static str, value: f64) -> Result<f64, BadValue> {
+        Self::unless(
+            value.is_finite() && value >= 0.0,
+            field,
+            value,
+            "must be zero or more and finite",
+        )
+    }
+}
+
+/// A second element with the id of an earlier one.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error("duplicate {kind} \"{id}\" (first defined on line {first_line})")]
+pub struct Duplicate {
+    pub kind: &'static str,
+    pub id: String,
+    pub first_line: usize,
+}
+
+/// The line each id of one kind was first defined on, to refuse duplicates.
+#[derive(Clone, Debug)]
+pub struct FirstLines {
+    kind: &'static str,
+    lines: BTreeMap<String, usize>,
+}
+
+impl FirstLines {
+    pub fn new(kind: &'static str) -> Self {
+        Self {
+            kind,
+            lines: BTreeMap::new(),
+        }
+    }
+
+    /// Records `id` at `line`, or says where it was first defined.
+    pub fn register(&mut self, id: &str, line: usize) -> Result<(), Duplicate> {
+        match self.lines.get(id) {
+            Some(&first_line) => Err(Duplicate {
+                kind: self.kind,
+                id: id.to_owned(),
+                first_line,
+            }),
+            None => {
+                self.lines.insert(id.to_owned(), line);
+                Ok(())
+            }
+        }
+    }
+
+    pub fn line_of(&self, id: &str) -> Option<usize> {
+        self.lines.get(id).copied()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -91,5 +186,22 @@ mod tests {
         assert_eq!(src.line_of(999), 4);
         let e = src.error(&(6..7), "key b", "is wrong");
         assert_eq!(e.to_string(), "f.toml:2: key b: is wrong");
+    }
+
+    #[test]
+    fn values_and_duplicates() {
+        assert_eq!(BadValue::positive("length_mm", 3.0), Ok(3.0));
+        let e = BadValue::positive("length_mm", -3.0).unwrap_err();
+        assert_eq!(e.to_string(), "length_mm = -3: must be positive and finite");
+        assert!(BadValue::finite("x_mm", f64::NAN).is_err());
+        assert_eq!(BadValue::non_negative("dwell_s", 0.0), Ok(0.0));
+        let mut ids = FirstLines::new("wagon");
+        ids.register("flat-1", 4).unwrap();
+        let e = ids.register("flat-1", 9).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "duplicate wagon \"flat-1\" (first defined on line 4)"
+        );
+        assert_eq!(ids.line_of("flat-1"), Some(4));
     }
 }

@@ -6,29 +6,10 @@
     reason = "a test fails loudly on the first surprise"
 )]
 
-use std::sync::Arc;
+mod common;
 
-use yardmaster::plan::builtin_layout;
-use yardmaster::runtime::{SimRun, SimRunOptions, Unobserved, run_simulated};
-use yardmaster::sim::{BUILTIN_SCENARIOS, Scenario, TruthSample};
-
-fn run(scenario_name: &str, seed: u64) -> SimRun {
-    let (_, text) = BUILTIN_SCENARIOS
-        .iter()
-        .find(|(n, _)| *n == scenario_name)
-        .unwrap();
-    let scenario = Scenario::parse(scenario_name, text).unwrap();
-    let graph = Arc::new(builtin_layout(&scenario.layout).unwrap().unwrap());
-    let resolved = scenario.resolve(&graph).unwrap();
-    let options = SimRunOptions {
-        seed,
-        duration_s: None,
-        realtime: false,
-        scale: 32.0,
-        scenario_name: scenario.name.clone(),
-    };
-    run_simulated(graph, &resolved, &options, &mut Unobserved)
-}
+use common::run_builtin as run;
+use yardmaster::sim::TruthSample;
 
 /// Every bit of every float of the truth, so "equal" means bit for bit.
 fn bits(truth: &[TruthSample]) -> Vec<u64> {

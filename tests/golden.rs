@@ -7,26 +7,13 @@
     reason = "a test fails loudly on the first surprise"
 )]
 
-use std::sync::Arc;
+mod common;
 
 use yardmaster::plan::builtin_layout;
-use yardmaster::runtime::{SimRunOptions, Unobserved, run_simulated};
-use yardmaster::sim::{BUILTIN_SCENARIOS, Scenario};
 use yardmaster::stats::report::RunReport;
 
 fn report(name: &str, seed: u64) -> RunReport {
-    let (_, text) = BUILTIN_SCENARIOS.iter().find(|(n, _)| *n == name).unwrap();
-    let scenario = Scenario::parse(name, text).unwrap();
-    let graph = Arc::new(builtin_layout(&scenario.layout).unwrap().unwrap());
-    let resolved = scenario.resolve(&graph).unwrap();
-    let options = SimRunOptions {
-        seed,
-        duration_s: None,
-        realtime: false,
-        scale: 32.0,
-        scenario_name: scenario.name.clone(),
-    };
-    let mut report = run_simulated(graph, &resolved, &options, &mut Unobserved).report;
+    let mut report = common::run_builtin(name, seed).report;
     report.wall_s = 0.0; // the one figure that is not reproducible
     report
 }

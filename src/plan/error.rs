@@ -1,6 +1,6 @@
 //! Errors of loading a track plan: each names the file, the line, the element and what is wrong.
 
-use crate::source::FileError;
+use crate::source::{BadValue, Duplicate, FileError};
 
 /// A track plan that could not be loaded.
 pub type PlanError = FileError<PlanProblem>;
@@ -12,18 +12,10 @@ pub enum PlanProblem {
     Syntax { message: String },
     #[error("unknown {kind} \"{id}\"")]
     UnknownReference { kind: &'static str, id: String },
-    #[error("duplicate {kind} \"{id}\" (first defined on line {first_line})")]
-    Duplicate {
-        kind: &'static str,
-        id: String,
-        first_line: usize,
-    },
-    #[error("{field} = {value}: {expected}")]
-    BadValue {
-        field: &'static str,
-        value: f64,
-        expected: &'static str,
-    },
+    #[error(transparent)]
+    Duplicate(#[from] Duplicate),
+    #[error(transparent)]
+    BadValue(#[from] BadValue),
     #[error("has no segments")]
     NoSegments,
     #[error("ends {gap_mm:.3} mm from node \"{node}\" (the limit is {limit_mm} mm)")]

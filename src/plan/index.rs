@@ -25,6 +25,21 @@ pub struct Projection {
     pub distance_mm: f64,
 }
 
+impl Projection {
+    /// The projection onto `edge` at the foot `foot` found on it.
+    pub fn on_edge(edge: EdgeId, foot: EdgeFoot) -> Self {
+        Projection {
+            pos: TrackPos {
+                edge,
+                s_mm: foot.s_mm,
+            },
+            foot: foot.foot,
+            lateral_mm: foot.lateral_mm,
+            distance_mm: foot.distance_mm,
+        }
+    }
+}
+
 #[derive(Clone, Debug, PartialEq)]
 struct Chunk {
     edge: EdgeId,
@@ -123,29 +138,12 @@ impl TrackGraph {
                 best = Some((chunk.edge, foot));
             }
         }
-        best.map(|(edge, foot)| Projection {
-            pos: TrackPos {
-                edge,
-                s_mm: foot.s_mm,
-            },
-            foot: foot.foot,
-            lateral_mm: foot.lateral_mm,
-            distance_mm: foot.distance_mm,
-        })
+        best.map(|(edge, foot)| Projection::on_edge(edge, foot))
     }
 
     /// The nearest position to `q` on one edge.
     pub fn project_on_edge(&self, edge: EdgeId, q: YardPoint) -> Projection {
-        let foot = self.edge(edge).geometry.project(q);
-        Projection {
-            pos: TrackPos {
-                edge,
-                s_mm: foot.s_mm,
-            },
-            foot: foot.foot,
-            lateral_mm: foot.lateral_mm,
-            distance_mm: foot.distance_mm,
-        }
+        Projection::on_edge(edge, self.edge(edge).geometry.project(q))
     }
 
     /// The scan of every edge that [`TrackGraph::project`] avoids; the oracle of its tests and bench.

@@ -14,7 +14,7 @@ use super::graph::{
 };
 use super::index::ProjectionIndex;
 use crate::geom::{Outline, Pose2, YardPoint, axis_angle_between};
-use crate::source::SourceText;
+use crate::source::{BadValue, Duplicate, SourceText};
 
 /// Largest distance between an edge's computed end and its `to` node.
 pub const JOINT_GAP_LIMIT_MM: f64 = 0.1;
@@ -56,11 +56,11 @@ impl Builder<'_> {
             return Err(self.error(
                 span,
                 format!("{kind} \"{id}\""),
-                PlanProblem::Duplicate {
+                PlanProblem::Duplicate(Duplicate {
                     kind,
                     id: id.to_owned(),
                     first_line: *first_line,
-                },
+                }),
             ));
         }
         ids.insert(id.to_owned(), (value, self.line(span)));
@@ -101,8 +101,8 @@ impl Builder<'_> {
         }
         for p in points {
             for &value in p {
-                finite(value, "outline")
-                    .map_err(|problem| self.error(&span, element.to_owned(), problem))?;
+                BadValue::finite("outline", value)
+                    .map_err(|problem| self.error(&span, element.to_owned(), problem.into()))?;
             }
         }
         Ok(Outline {
@@ -125,7 +125,8 @@ impl Builder<'_> {
                 ("y_mm", n.y_mm),
                 ("heading_deg", n.heading_deg),
             ] {
-                finite(value, field).map_err(|p| self.error(&span, element.clone(), p))?;
+                BadValue::finite(field, value)
+                    .map_err(|p| self.error(&span, element.clone(), p.into()))?;
             }
             self.register(
                 &mut node_ids,
@@ -503,6 +504,11 @@ impl Builder<'_> {
 
     fn places(&self, raw: &LayoutFile, graph: &mut TrackGraph) -> Result<(), PlanError> {
         let mut place_ids: Ids<usize> = BTreeMap::new();
+        let track_ids: Ids<TrackId> = graph
+            .track_by_name
+            .iter()
+            .map(|(k, v)| (k.clone(), (*v, 0)))
+            .collect();
         for def in &raw.place {
             let span = def.span();
             let p = def.get_ref();
@@ -511,7 +517,7 @@ impl Builder<'_> {
                 return Err(self.error(
                     &span,
                     element,
-                    PlanProblem::Duplicate {
+                    PlanProblem::Duplicate(Duplicate {
                         kind: "name (a track has it)",
                         id: p.name.clone(),
                         first_line: raw
@@ -519,15 +525,10 @@ impl Builder<'_> {
                             .iter()
                             .find(|t| t.get_ref().name == p.name)
                             .map_or(0, |t| self.line(&t.span())),
-                    },
+                    }),
                 ));
             }
             self.register(&mut place_ids, "place", &p.name, graph.places.len(), &span)?;
-            let track_ids: Ids<TrackId> = graph
-                .track_by_name
-                .iter()
-                .map(|(k, v)| (k.clone(), (*v, 0)))
-                .collect();
             let track = self.lookup(&track_ids, "track", &p.track, &span, &element)?;
             let length_mm = graph.track(track).length_mm;
             if !(p.s_mm.is_finite() && (0.0..=length_mm).contains(&p.s_mm)) {
@@ -561,41 +562,18 @@ fn attach(node: &mut Node, side: Side, end: EdgeEnd) {
     ends.sort();
 }
 
-fn finite(value: f64, field: &'static str) -> Result<f64, PlanProblem> {
-    if value.is_finite() {
-        Ok(value)
-    } else {
-        Err(PlanProblem::BadValue {
-            field,
-            value,
-            expected: "must be a finite number",
-        })
-    }
-}
-
-fn positive(value: f64, field: &'static str) -> Result<f64, PlanProblem> {
-    if value.is_finite() && value > 0.0 {
-        Ok(value)
-    } else {
-        Err(PlanProblem::BadValue {
-            field,
-            value,
-            expected: "must be positive and finite",
-        })
-    }
-}
-
 /// 1 / radius, with ±∞ meaning straight.
 fn curvature(radius_mm: f64, field: &'static str) -> Result<f64, PlanProblem> {
     if radius_mm.is_infinite() {
         return Ok(0.0);
     }
     if radius_mm.is_nan() || radius_mm == 0.0 {
-        return Err(PlanProblem::BadValue {
+        return Err(BadValue {
             field,
             value: radius_mm,
             expected: "must be a non-zero radius, or inf for straight",
-        });
+        }
+        .into());
     }
     Ok(1.0 / radius_mm)
 }
@@ -603,22 +581,23 @@ fn curvature(radius_mm: f64, field: &'static str) -> Result<f64, PlanProblem> {
 fn segment(def: &SegmentDef) -> Result<Segment, PlanProblem> {
     Ok(match *def {
         SegmentDef::Straight { length_mm } => Segment::Straight {
-            length_mm: positive(length_mm, "length_mm")?,
+            length_mm: BadValue::positive("length_mm", length_mm)?,
         },
         SegmentDef::Arc {
             radius_mm,
             angle_deg,
         } => {
-            let angle_deg = finite(angle_deg, "angle_deg")?;
+            let angle_deg = BadValue::finite("angle_deg", angle_deg)?;
             if angle_deg == 0.0 || angle_deg.abs() > 360.0 {
-                return Err(PlanProblem::BadValue {
+                return Err(BadValue {
                     field: "angle_deg",
                     value: angle_deg,
                     expected: "must be non-zero and at most 360 in size",
-                });
+                }
+                .into());
             }
             Segment::Arc {
-                radius_mm: positive(radius_mm, "radius_mm")?,
+                radius_mm: BadValue::positive("radius_mm", radius_mm)?,
                 angle_rad: angle_deg.to_radians(),
             }
         }
@@ -627,7 +606,7 @@ fn segment(def: &SegmentDef) -> Result<Segment, PlanProblem> {
             start_radius_mm,
             end_radius_mm,
         } => Segment::Clothoid {
-            length_mm: positive(length_mm, "length_mm")?,
+            length_mm: BadValue::positive("length_mm", length_mm)?,
             start_curvature_per_mm: curvature(start_radius_mm, "start_radius_mm")?,
             end_curvature_per_mm: curvature(end_radius_mm, "end_radius_mm")?,
         },

@@ -131,18 +131,7 @@ impl Route {
                 .as_ref()
                 .is_none_or(|(_, b)| foot.distance_mm < b.distance_mm)
             {
-                best = Some((
-                    along,
-                    Projection {
-                        pos: TrackPos {
-                            edge: d.edge,
-                            s_mm: foot.s_mm,
-                        },
-                        foot: foot.foot,
-                        lateral_mm: foot.lateral_mm,
-                        distance_mm: foot.distance_mm,
-                    },
-                ));
+                best = Some((along, Projection::on_edge(d.edge, foot)));
             }
             travelled += (exit - entry).abs();
         }

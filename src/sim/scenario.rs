@@ -4,14 +4,12 @@
 //! [`Scenario::resolve`] places everything on a track plan and plans each move's route, so a
 //! scenario that resolves can be run to its end.
 
-use std::collections::BTreeMap;
-
 use serde::Deserialize;
 use toml::Spanned;
 
 use crate::measure::LocoId;
 use crate::plan::{Route, TrackGraph, TrackPos};
-use crate::source::{FileError, SourceText};
+use crate::source::{BadValue, Duplicate, FileError, FirstLines, SourceText};
 
 /// The scenarios built into the binary, by name; `shunting` (default.toml) is the default run.
 pub const BUILTIN_SCENARIOS: &[(&str, &str)] = &[
@@ -83,18 +81,10 @@ pub type ScenarioError = FileError<ScenarioProblem>;
 pub enum ScenarioProblem {
     #[error("invalid TOML: {message}")]
     Syntax { message: String },
-    #[error("{field} = {value}: {expected}")]
-    BadValue {
-        field: &'static str,
-        value: f64,
-        expected: &'static str,
-    },
-    #[error("duplicate {kind} \"{id}\" (first defined on line {first_line})")]
-    Duplicate {
-        kind: &'static str,
-        id: String,
-        first_line: usize,
-    },
+    #[error(transparent)]
+    BadValue(#[from] BadValue),
+    #[error(transparent)]
+    Duplicate(#[from] Duplicate),
     #[error("unknown locomotive {id}")]
     UnknownLoco { id: u16 },
     #[error("no locomotive is defined")]
@@ -163,65 +153,33 @@ struct MoveDef {
     dwell_s: f64,
 }
 
-fn positive(field: &'static str, value: f64) -> Result<(), ScenarioProblem> {
-    if value.is_finite() && value > 0.0 {
-        Ok(())
-    } else {
-        Err(ScenarioProblem::BadValue {
-            field,
-            value,
-            expected: "must be positive and finite",
-        })
-    }
-}
-
-fn non_negative(field: &'static str, value: f64) -> Result<(), ScenarioProblem> {
-    if value.is_finite() && value >= 0.0 {
-        Ok(())
-    } else {
-        Err(ScenarioProblem::BadValue {
-            field,
-            value,
-            expected: "must be zero or more and finite",
-        })
-    }
-}
-
 impl Scenario {
     pub fn parse(file: &str, text: &str) -> Result<Scenario, ScenarioError> {
         let source = SourceText::new(file, text);
         let raw: ScenarioFile = source.parse_toml(|message| ScenarioProblem::Syntax { message })?;
         if let Some(d) = raw.scenario.duration_s {
-            positive("duration_s", d).map_err(|p| source.error(&(0..0), "[scenario]", p))?;
+            BadValue::positive("duration_s", d)
+                .map_err(|p| source.error(&(0..0), "[scenario]", p.into()))?;
         }
-        let mut loco_lines: BTreeMap<u16, usize> = BTreeMap::new();
+        let mut loco_lines = FirstLines::new("locomotive");
         let mut locos = Vec::with_capacity(raw.loco.len());
         for def in raw.loco {
             let span = def.span();
             let line = source.line_of(span.start);
             let l = def.into_inner();
             let element = format!("loco {}", l.id);
-            if let Some(&first_line) = loco_lines.get(&l.id) {
-                return Err(source.error(
-                    &span,
-                    element,
-                    ScenarioProblem::Duplicate {
-                        kind: "locomotive",
-                        id: l.id.to_string(),
-                        first_line,
-                    },
-                ));
-            }
-            loco_lines.insert(l.id, line);
+            loco_lines
+                .register(&l.id.to_string(), line)
+                .map_err(|d| source.error(&span, element.clone(), d.into()))?;
             let checks = [
-                positive("length_mm", l.length_mm),
-                positive("max_speed_mm_per_s", l.max_speed_mm_per_s),
-                positive("max_accel_mm_per_s2", l.max_accel_mm_per_s2),
-                positive("service_decel_mm_per_s2", l.service_decel_mm_per_s2),
-                non_negative("marker_height_mm", l.marker_height_mm),
+                BadValue::positive("length_mm", l.length_mm),
+                BadValue::positive("max_speed_mm_per_s", l.max_speed_mm_per_s),
+                BadValue::positive("max_accel_mm_per_s2", l.max_accel_mm_per_s2),
+                BadValue::positive("service_decel_mm_per_s2", l.service_decel_mm_per_s2),
+                BadValue::non_negative("marker_height_mm", l.marker_height_mm),
             ];
             for check in checks {
-                check.map_err(|p| source.error(&span, element.clone(), p))?;
+                check.map_err(|p| source.error(&span, element.clone(), p.into()))?;
             }
             locos.push(LocoSpec {
                 id: LocoId(l.id),
@@ -239,26 +197,18 @@ impl Scenario {
             return Err(source.error(&(0..0), "", ScenarioProblem::NoLocos));
         }
         locos.sort_by_key(|l| l.id);
-        let mut wagon_lines: BTreeMap<String, usize> = BTreeMap::new();
+        let mut wagon_lines = FirstLines::new("wagon");
         let mut wagons = Vec::with_capacity(raw.wagon.len());
         for def in raw.wagon {
             let span = def.span();
             let line = source.line_of(span.start);
             let w = def.into_inner();
             let element = format!("wagon \"{}\"", w.id);
-            if let Some(&first_line) = wagon_lines.get(&w.id) {
-                return Err(source.error(
-                    &span,
-                    element,
-                    ScenarioProblem::Duplicate {
-                        kind: "wagon",
-                        id: w.id,
-                        first_line,
-                    },
-                ));
-            }
-            wagon_lines.insert(w.id.clone(), line);
-            positive("length_mm", w.length_mm).map_err(|p| source.error(&span, element, p))?;
+            wagon_lines
+                .register(&w.id, line)
+                .map_err(|d| source.error(&span, element.clone(), d.into()))?;
+            BadValue::positive("length_mm", w.length_mm)
+                .map_err(|p| source.error(&span, element, p.into()))?;
             wagons.push(WagonSpec {
                 id: w.id,
                 at: w.at,
@@ -272,16 +222,17 @@ impl Scenario {
             let line = source.line_of(span.start);
             let m = def.into_inner();
             let element = format!("move {} (loco {})", i + 1, m.loco);
-            if !loco_lines.contains_key(&m.loco) {
+            if loco_lines.line_of(&m.loco.to_string()).is_none() {
                 return Err(source.error(
                     &span,
                     element,
                     ScenarioProblem::UnknownLoco { id: m.loco },
                 ));
             }
-            positive("speed_mm_per_s", m.speed_mm_per_s)
-                .map_err(|p| source.error(&span, element.clone(), p))?;
-            non_negative("dwell_s", m.dwell_s).map_err(|p| source.error(&span, element, p))?;
+            BadValue::positive("speed_mm_per_s", m.speed_mm_per_s)
+                .map_err(|p| source.error(&span, element.clone(), p.into()))?;
+            BadValue::non_negative("dwell_s", m.dwell_s)
+                .map_err(|p| source.error(&span, element, p.into()))?;
             moves.push(MoveSpec {
                 loco: LocoId(m.loco),
                 to: m.to,

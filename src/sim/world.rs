@@ -1,13 +1,11 @@
 //! The simulated world: the *true* set-up of the sensors (beacon positions, camera models and
 //! poses). The pipeline never reads it; it uses the estimates in calibration/, as in the lab.
 
-use std::collections::BTreeMap;
-
 use serde::Deserialize;
 use toml::Spanned;
 
 use crate::geom::YardPoint3;
-use crate::source::{FileError, SourceText};
+use crate::source::{BadValue, Duplicate, FileError, FirstLines, SourceText};
 
 /// A stationary Marvelmind beacon, where it truly is.
 #[derive(Clone, Debug, PartialEq)]
@@ -61,24 +59,16 @@ pub type WorldError = FileError<WorldProblem>;
 pub enum WorldProblem {
     #[error("invalid TOML: {message}")]
     Syntax { message: String },
-    #[error("{field} = {value}: {expected}")]
-    BadValue {
-        field: &'static str,
-        value: f64,
-        expected: &'static str,
-    },
-    #[error("duplicate {kind} \"{id}\" (first defined on line {first_line})")]
-    Duplicate {
-        kind: &'static str,
-        id: String,
-        first_line: usize,
-    },
+    #[error(transparent)]
+    BadValue(#[from] BadValue),
+    #[error(transparent)]
+    Duplicate(#[from] Duplicate),
 }
 
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct WorldFile {
-    world: WorldSection,
+    world: Spanned<WorldSection>,
     #[serde(default)]
     beacon: Vec<Spanned<BeaconDef>>,
     #[serde(default)]
@@ -101,20 +91,32 @@ struct BeaconDef {
     z_mm: f64,
 }
 
-fn check(
-    field: &'static str,
-    value: f64,
-    ok: bool,
-    expected: &'static str,
-) -> Result<(), WorldProblem> {
-    if ok && value.is_finite() {
+impl TrueCamera {
+    /// Every number finite; focal lengths, height and image size positive.
+    fn check(&self) -> Result<(), BadValue> {
+        BadValue::positive("fx_px", self.fx_px)?;
+        BadValue::positive("fy_px", self.fy_px)?;
+        BadValue::positive("z_mm", self.z_mm)?;
+        BadValue::positive("width_px", f64::from(self.width_px))?;
+        BadValue::positive("height_px", f64::from(self.height_px))?;
+        let rest = [
+            ("x_mm", self.x_mm),
+            ("y_mm", self.y_mm),
+            ("yaw_deg", self.yaw_deg),
+            ("pitch_deg", self.pitch_deg),
+            ("roll_deg", self.roll_deg),
+            ("cx_px", self.cx_px),
+            ("cy_px", self.cy_px),
+            ("k1", self.k1),
+            ("k2", self.k2),
+            ("p1", self.p1),
+            ("p2", self.p2),
+            ("k3", self.k3),
+        ];
+        for (field, value) in rest {
+            BadValue::finite(field, value)?;
+        }
         Ok(())
-    } else {
-        Err(WorldProblem::BadValue {
-            field,
-            value,
-            expected,
-        })
     }
 }
 
@@ -122,30 +124,22 @@ impl World {
     pub fn parse(file: &str, text: &str) -> Result<World, WorldError> {
         let source = SourceText::new(file, text);
         let raw: WorldFile = source.parse_toml(|message| WorldProblem::Syntax { message })?;
-        let mut first_line: BTreeMap<String, usize> = BTreeMap::new();
-        let mut register = |kind: &'static str, id: String, span: &std::ops::Range<usize>| {
-            let line = source.line_of(span.start);
-            match first_line.insert(format!("{kind}:{id}"), line) {
-                Some(first_line) => Err(source.error(
-                    span,
-                    format!("{kind} {id}"),
-                    WorldProblem::Duplicate {
-                        kind,
-                        id,
-                        first_line,
-                    },
-                )),
-                None => Ok(()),
-            }
-        };
+        let world_span = raw.world.span();
+        let section = raw.world.into_inner();
+        BadValue::non_negative("plate_height_mm", section.plate_height_mm)
+            .map_err(|p| source.error(&world_span, "[world]", p.into()))?;
+        let mut beacon_lines = FirstLines::new("beacon");
         let mut beacons = Vec::with_capacity(raw.beacon.len());
         for def in &raw.beacon {
             let span = def.span();
             let b = def.get_ref();
-            register("beacon", b.address.to_string(), &span)?;
+            let element = format!("beacon {}", b.address);
+            let fail = |p: WorldProblem| source.error(&span, element.clone(), p);
+            beacon_lines
+                .register(&b.address.to_string(), source.line_of(span.start))
+                .map_err(|d| fail(d.into()))?;
             for (field, value) in [("x_mm", b.x_mm), ("y_mm", b.y_mm), ("z_mm", b.z_mm)] {
-                check(field, value, true, "must be finite")
-                    .map_err(|p| source.error(&span, format!("beacon {}", b.address), p))?;
+                BadValue::finite(field, value).map_err(|p| fail(p.into()))?;
             }
             beacons.push(TrueBeacon {
                 address: b.address,
@@ -157,63 +151,22 @@ impl World {
             });
         }
         beacons.sort_by_key(|b| b.address);
+        let mut camera_lines = FirstLines::new("camera");
         let mut cameras = Vec::with_capacity(raw.camera.len());
         for def in raw.camera {
             let span = def.span();
-            let c = def.into_inner();
-            register("camera", c.id.clone(), &span)?;
-            let element = format!("camera \"{}\"", c.id);
-            let checks = [
-                ("fx_px", c.fx_px, c.fx_px > 0.0, "must be positive"),
-                ("fy_px", c.fy_px, c.fy_px > 0.0, "must be positive"),
-                ("z_mm", c.z_mm, c.z_mm > 0.0, "must be above the plate"),
-                (
-                    "width_px",
-                    f64::from(c.width_px),
-                    c.width_px > 0,
-                    "must be positive",
-                ),
-                (
-                    "height_px",
-                    f64::from(c.height_px),
-                    c.height_px > 0,
-                    "must be positive",
-                ),
-            ];
-            for (field, value, ok, expected) in checks {
-                check(field, value, ok, expected)
-                    .map_err(|p| source.error(&span, element.clone(), p))?;
-            }
-            let rest = [
-                ("x_mm", c.x_mm),
-                ("y_mm", c.y_mm),
-                ("yaw_deg", c.yaw_deg),
-                ("pitch_deg", c.pitch_deg),
-                ("roll_deg", c.roll_deg),
-                ("cx_px", c.cx_px),
-                ("cy_px", c.cy_px),
-                ("k1", c.k1),
-                ("k2", c.k2),
-                ("p1", c.p1),
-                ("p2", c.p2),
-                ("k3", c.k3),
-            ];
-            for (field, value) in rest {
-                check(field, value, true, "must be finite")
-                    .map_err(|p| source.error(&span, element.clone(), p))?;
-            }
-            cameras.push(c);
+            let camera = def.into_inner();
+            let element = format!("camera \"{}\"", camera.id);
+            let fail = |p: WorldProblem| source.error(&span, element.clone(), p);
+            camera_lines
+                .register(&camera.id, source.line_of(span.start))
+                .map_err(|d| fail(d.into()))?;
+            camera.check().map_err(|p| fail(p.into()))?;
+            cameras.push(camera);
         }
-        check(
-            "plate_height_mm",
-            raw.world.plate_height_mm,
-            raw.world.plate_height_mm >= 0.0,
-            "must be zero or more",
-        )
-        .map_err(|p| source.error(&(0..0), "[world]", p))?;
         Ok(World {
-            layout: raw.world.layout,
-            plate_height_mm: raw.world.plate_height_mm,
+            layout: section.layout,
+            plate_height_mm: section.plate_height_mm,
             beacons,
             cameras,
         })
