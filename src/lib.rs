@@ -14,3 +14,4 @@ pub mod sim;
 pub mod source;
 pub mod stats;
 pub mod time;
+pub mod ultrasonic;

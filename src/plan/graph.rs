@@ -15,7 +15,10 @@ use crate::geom::{Outline, Pose2};
 macro_rules! index_id {
     ($(#[$meta:meta])* $name:ident) => {
         $(#[$meta])*
-        #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+        ///
+        /// Only a `TrackGraph` hands these out (it is not `Deserialize`), so one always indexes
+        /// into the graph that made it.
+        #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize)]
         #[serde(transparent)]
         pub struct $name(pub(crate) u32);
 
@@ -79,7 +82,7 @@ pub enum EdgeEndKind {
 }
 
 /// An edge end as seen from its node.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize)]
 pub struct EdgeEnd {
     pub edge: EdgeId,
     pub end: EdgeEndKind,
@@ -112,14 +115,14 @@ impl Direction {
 }
 
 /// An edge travelled in one direction.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize)]
 pub struct DirectedEdge {
     pub edge: EdgeId,
     pub direction: Direction,
 }
 
 /// A position on the track: an edge and the arc length from its start.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct TrackPos {
     pub edge: EdgeId,
     pub s_mm: f64,

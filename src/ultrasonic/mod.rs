@@ -1,0 +1,4 @@
+//! The Marvelmind ultrasonic positioning system (pure): packets, the sans-IO frame codec, the
+//! pre-filter, and the registration of the beacon frame to the yard frame.
+
+pub mod packet;

@@ -1,0 +1,309 @@
+//! Marvelmind streaming packets as they travel on the wire (docs: the team's
+//! marvelmind-protocol.md). Fields hold the raw wire values, so `decode(encode(p)) == p` holds
+//! exactly; the methods convert to mm, ms and rad at this edge.
+
+use serde::Serialize;
+
+/// Frame type of streaming data (`FF 47 …`).
+pub const FRAME_TYPE_STREAMING: u8 = 0x47;
+/// Frame type of "device writes data to the user" (`FF 4A …`): skipped by the reader.
+pub const FRAME_TYPE_USER_DATA: u8 = 0x4A;
+/// First byte of every frame (destination: broadcast).
+pub const FRAME_DESTINATION: u8 = 0xFF;
+
+/// Packet codes of the streaming protocol.
+pub mod code {
+    pub const POSITION_CM: u16 = 0x0001;
+    pub const POSITION_MM: u16 = 0x0011;
+    pub const POSITION_MM_REALTIME: u16 = 0x0081;
+    pub const BEACONS_CM: u16 = 0x0002;
+    pub const BEACONS_MM: u16 = 0x0012;
+    pub const RAW_IMU: u16 = 0x0003;
+    pub const RAW_IMU_REALTIME: u16 = 0x0083;
+    pub const FUSED_IMU: u16 = 0x0005;
+    pub const FUSED_IMU_REALTIME: u16 = 0x0085;
+    pub const RAW_DISTANCES: u16 = 0x0004;
+    pub const RAW_DISTANCES_REALTIME: u16 = 0x0084;
+    pub const TELEMETRY: u16 = 0x0006;
+    pub const QUALITY: u16 = 0x0007;
+}
+
+/// Position flags (byte `flags` of the position packets).
+pub mod position_flag {
+    /// Bit 0: coordinates unavailable (no fix).
+    pub const NO_FIX: u8 = 1 << 0;
+    /// Bit 1: the timestamp counts ms (else 1/64 s ticks, firmware before 5.20).
+    pub const TIMESTAMP_MS: u8 = 1 << 1;
+    /// Bit 6: the data is about another hedge than the sender.
+    pub const OTHER_HEDGE: u8 = 1 << 6;
+    /// Bit 7: out of the geofence.
+    pub const OUT_OF_GEOFENCE: u8 = 1 << 7;
+}
+
+/// Orientation word of the position packets.
+pub mod orientation {
+    /// Bits 0–11: heading of a paired hedge pair, tenths of a degree (0–3600).
+    pub const HEADING_MASK: u16 = 0x0FFF;
+    /// Bit 12: the coordinates are the centre of the pair.
+    pub const PAIR_CENTRE: u16 = 1 << 12;
+    /// Bit 13: orientation not applicable.
+    pub const NOT_APPLICABLE: u16 = 1 << 13;
+}
+
+/// Ticks per second of old-firmware timestamps.
+pub const TICKS_PER_S: f64 = 64.0;
+
+/// A hedge position, old family in cm (0x0001).
+#[derive(Clone, Debug, PartialEq, Eq, Serialize)]
+pub struct PositionCm {
+    pub timestamp: u32,
+    pub x_cm: i16,
+    pub y_cm: i16,
+    pub z_cm: i16,
+    pub flags: u8,
+    pub address: u8,
+    pub orientation: u16,
+    pub since_emission_ms: u16,
+}
+
+/// A hedge position in mm (0x0011), with any trailing sub-records kept as bytes.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize)]
+pub struct PositionMm {
+    pub timestamp: u32,
+    pub x_mm: i32,
+    pub y_mm: i32,
+    pub z_mm: i32,
+    pub flags: u8,
+    pub address: u8,
+    pub orientation: u16,
+    pub since_emission_ms: u16,
+    pub trailing: Vec<u8>,
+}
+
+/// A hedge position in mm with a real-time (Unix ms) timestamp (0x0081).
+#[derive(Clone, Debug, PartialEq, Eq, Serialize)]
+pub struct PositionMmRealtime {
+    pub unix_ms: i64,
+    pub x_mm: i32,
+    pub y_mm: i32,
+    pub z_mm: i32,
+    pub flags: u8,
+    pub address: u8,
+    pub orientation: u16,
+    pub since_emission_ms: u16,
+    pub trailing: Vec<u8>,
+}
+
+#[derive(Clone, Debug, PartialEq, Eq, Serialize)]
+pub struct BeaconCm {
+    pub address: u8,
+    pub x_cm: i16,
+    pub y_cm: i16,
+    pub z_cm: i16,
+    pub reserved: u8,
+}
+
+#[derive(Clone, Debug, PartialEq, Eq, Serialize)]
+pub struct BeaconMm {
+    pub address: u8,
+    pub x_mm: i32,
+    pub y_mm: i32,
+    pub z_mm: i32,
+    /// Bit 0: location not available.
+    pub flags: u8,
+}
+
+/// Raw IMU readings (0x0003; 0x0083 with a Unix-ms timestamp).
+#[derive(Clone, Debug, PartialEq, Eq, Serialize)]
+pub struct RawImu {
+    /// 1 mg per LSB.
+    pub accel: [i16; 3],
+    /// 0.0175 °/s per LSB.
+    pub gyro: [i16; 3],
+    /// X, Y: 1100 LSB/G; Z: 980 LSB/G.
+    pub compass: [i16; 3],
+    pub address: u8,
+    pub timestamp: Timestamp,
+    /// Bit 0 accel n/a, bit 1 gyro n/a, bit 2 compass n/a.
+    pub flags: u8,
+}
+
+/// IMU-fused position and motion at 100 Hz (0x0005; 0x0085 with a Unix-ms timestamp).
+#[derive(Clone, Debug, PartialEq, Eq, Serialize)]
+pub struct FusedImu {
+    pub x_mm: i32,
+    pub y_mm: i32,
+    pub z_mm: i32,
+    /// W, X, Y, Z × 10000.
+    pub quaternion: [i16; 4],
+    pub velocity_mm_per_s: [i16; 3],
+    pub accel_mm_per_s2: [i16; 3],
+    pub address: u8,
+    pub timestamp: Timestamp,
+    /// Bit 0 position, bit 1 quaternion, bit 2 velocity, bit 3 acceleration not available.
+    pub flags: u8,
+}
+
+/// One beacon's distance in a raw-distances packet.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize)]
+pub struct DistanceItem {
+    /// 0 = empty slot.
+    pub beacon: u8,
+    pub distance_mm: u32,
+    /// Bit 0: not available.
+    pub flags: u8,
+}
+
+/// Raw hedge-to-beacon distances (0x0004; 0x0084 with a Unix-ms timestamp).
+#[derive(Clone, Debug, PartialEq, Eq, Serialize)]
+pub struct RawDistances {
+    pub hedge: u8,
+    pub items: [DistanceItem; 4],
+    pub timestamp: Timestamp,
+    pub since_emission_ms: u16,
+}
+
+/// A timestamp of either family: hedge-local (old) or Unix ms (real-time).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+pub enum Timestamp {
+    /// u32 ms since the hedge woke up (the old family).
+    HedgeMs(u32),
+    /// i64 Unix ms synchronised by the modem (the real-time family).
+    UnixMs(i64),
+}
+
+#[derive(Clone, Debug, PartialEq, Eq, Serialize)]
+pub struct Telemetry {
+    pub battery_mv: u16,
+    pub rssi_dbm: i8,
+    pub address: u8,
+}
+
+#[derive(Clone, Debug, PartialEq, Eq, Serialize)]
+pub struct Quality {
+    pub address: u8,
+    pub quality_percent: u8,
+    /// 0 none, else the zone.
+    pub geofence_alarm: u8,
+}
+
+/// Every packet the reader understands.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize)]
+#[serde(tag = "type", rename_all = "snake_case")]
+pub enum Packet {
+    PositionCm(PositionCm),
+    PositionMm(PositionMm),
+    PositionMmRealtime(PositionMmRealtime),
+    BeaconsCm(Vec<BeaconCm>),
+    BeaconsMm(Vec<BeaconMm>),
+    RawImu(RawImu),
+    FusedImu(FusedImu),
+    RawDistances(RawDistances),
+    Telemetry(Telemetry),
+    Quality(Quality),
+}
+
+/// A hedge position of any family, converted: mm, ms and rad.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct HedgePosition {
+    pub address: u8,
+    /// In the Marvelmind frame.
+    pub x_mm: f64,
+    pub y_mm: f64,
+    pub z_mm: f64,
+    /// The sensor's own time, ms (hedge-local or Unix), converted from ticks where needed.
+    pub sensor_time_ms: f64,
+    pub fix_available: bool,
+    pub flags: u8,
+    /// Heading of a paired hedge pair, rad, when the orientation word carries one.
+    pub pair_heading_rad: Option<f64>,
+    /// The coordinates are the centre of a paired hedge pair.
+    pub is_pair_centre: bool,
+    pub since_emission_ms: u16,
+}
+
+fn pair_heading_rad(orientation_word: u16) -> Option<f64> {
+    if orientation_word & orientation::NOT_APPLICABLE != 0 {
+        return None;
+    }
+    let tenths = orientation_word & orientation::HEADING_MASK;
+    (tenths <= 3600).then(|| (f64::from(tenths) / 10.0).to_radians())
+}
+
+fn hedge_time_ms(timestamp: u32, flags: u8) -> f64 {
+    if flags & position_flag::TIMESTAMP_MS != 0 {
+        f64::from(timestamp)
+    } else {
+        f64::from(timestamp) * 1000.0 / TICKS_PER_S
+    }
+}
+
+impl Packet {
+    /// The packet's code on the wire.
+    pub fn code(&self) -> u16 {
+        match self {
+            Packet::PositionCm(_) => code::POSITION_CM,
+            Packet::PositionMm(_) => code::POSITION_MM,
+            Packet::PositionMmRealtime(_) => code::POSITION_MM_REALTIME,
+            Packet::BeaconsCm(_) => code::BEACONS_CM,
+            Packet::BeaconsMm(_) => code::BEACONS_MM,
+            Packet::RawImu(p) => match p.timestamp {
+                Timestamp::HedgeMs(_) => code::RAW_IMU,
+                Timestamp::UnixMs(_) => code::RAW_IMU_REALTIME,
+            },
+            Packet::FusedImu(p) => match p.timestamp {
+                Timestamp::HedgeMs(_) => code::FUSED_IMU,
+                Timestamp::UnixMs(_) => code::FUSED_IMU_REALTIME,
+            },
+            Packet::RawDistances(p) => match p.timestamp {
+                Timestamp::HedgeMs(_) => code::RAW_DISTANCES,
+                Timestamp::UnixMs(_) => code::RAW_DISTANCES_REALTIME,
+            },
+            Packet::Telemetry(_) => code::TELEMETRY,
+            Packet::Quality(_) => code::QUALITY,
+        }
+    }
+
+    /// The hedge position a position packet carries, converted; `None` for other packets.
+    pub fn hedge_position(&self) -> Option<HedgePosition> {
+        let (address, xyz_mm, time_ms, flags, orientation_word, since) = match self {
+            Packet::PositionCm(p) => (
+                p.address,
+                [p.x_cm, p.y_cm, p.z_cm].map(|v| f64::from(v) * 10.0),
+                hedge_time_ms(p.timestamp, p.flags),
+                p.flags,
+                p.orientation,
+                p.since_emission_ms,
+            ),
+            Packet::PositionMm(p) => (
+                p.address,
+                [p.x_mm, p.y_mm, p.z_mm].map(f64::from),
+                hedge_time_ms(p.timestamp, p.flags),
+                p.flags,
+                p.orientation,
+                p.since_emission_ms,
+            ),
+            Packet::PositionMmRealtime(p) => (
+                p.address,
+                [p.x_mm, p.y_mm, p.z_mm].map(f64::from),
+                p.unix_ms as f64,
+                p.flags,
+                p.orientation,
+                p.since_emission_ms,
+            ),
+            _ => return None,
+        };
+        Some(HedgePosition {
+            address,
+            x_mm: xyz_mm[0],
+            y_mm: xyz_mm[1],
+            z_mm: xyz_mm[2],
+            sensor_time_ms: time_ms,
+            fix_available: flags & position_flag::NO_FIX == 0,
+            flags,
+            pair_heading_rad: pair_heading_rad(orientation_word),
+            is_pair_centre: orientation_word & orientation::PAIR_CENTRE != 0,
+            since_emission_ms: since,
+        })
+    }
+}
