@@ -7,6 +7,7 @@ pub mod config;
 pub mod fuzzing;
 pub mod geom;
 pub mod hardware;
+pub mod io;
 pub mod measure;
 pub mod plan;
 pub mod runtime;

@@ -2,7 +2,7 @@
 //! marvelmind-protocol.md). Fields hold the raw wire values, so `decode(encode(p)) == p` holds
 //! exactly; the methods convert to mm, ms and rad at this edge.
 
-use serde::Serialize;
+use serde::{Serialize, Serializer};
 
 /// Frame type of streaming data (`FF 47 …`).
 pub const FRAME_TYPE_STREAMING: u8 = 0x47;
@@ -188,19 +188,33 @@ pub struct Quality {
 }
 
 /// Every packet the reader understands.
+///
+/// Serialized internally tagged (`{"type": "position_cm", …fields}`); the beacon lists as
+/// `{"type": "beacons_cm", "beacons": […]}`, since serde cannot put a tag into a sequence.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize)]
 #[serde(tag = "type", rename_all = "snake_case")]
 pub enum Packet {
     PositionCm(PositionCm),
     PositionMm(PositionMm),
     PositionMmRealtime(PositionMmRealtime),
+    #[serde(serialize_with = "serialize_beacons")]
     BeaconsCm(Vec<BeaconCm>),
+    #[serde(serialize_with = "serialize_beacons")]
     BeaconsMm(Vec<BeaconMm>),
     RawImu(RawImu),
     FusedImu(FusedImu),
     RawDistances(RawDistances),
     Telemetry(Telemetry),
     Quality(Quality),
+}
+
+/// A beacon list as a map `{"beacons": […]}`, which an internally tagged enum can tag.
+fn serialize_beacons<S: Serializer, T: Serialize>(beacons: &[T], s: S) -> Result<S::Ok, S::Error> {
+    #[derive(Serialize)]
+    struct Beacons<'a, T> {
+        beacons: &'a [T],
+    }
+    Beacons { beacons }.serialize(s)
 }
 
 /// A hedge position of any family, converted: mm, ms and rad.

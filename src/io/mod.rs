@@ -1,0 +1,4 @@
+//! Adapters to the world: real devices behind the traits of [`crate::hardware`]. They stamp times
+//! with the clock the runtime hands them, never with their own.
+
+pub mod serial;

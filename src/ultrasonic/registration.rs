@@ -1,0 +1,937 @@
+//! The registration `yard_from_marvelmind`: the transform from the Marvelmind beacon frame to the
+//! yard frame, estimated from point pairs by Umeyama's least-squares method.
+//!
+//! Umeyama (1991, "Least-squares estimation of transformation parameters between two point
+//! patterns") minimises `Σ |yard_i − (scale · R · marvelmind_i + t)|²` in closed form: the SVD of
+//! the cross-covariance `Σxy = U D Vᵀ` gives `R = U S Vᵀ`, where `S = diag(1, 1, −1)` when
+//! `det U · det V < 0` (the reflection fix) and the identity otherwise. The fix makes `R` a proper
+//! rotation even when the points are coplanar: then the smallest singular value is zero, its singular
+//! vectors' signs are arbitrary, and without the fix half the fits would be mirror images. That case
+//! is the lab's, not a corner case: the three stationary beacons hang at one height (docs/lab.md), so
+//! a fit from beacon points alone is planar. Collinear or coincident points do not fix the rotation
+//! about their line and are refused.
+//!
+//! A similarity fit (free scale) absorbs the Marvelmind system's scale error: a wrong air
+//! temperature scales every range by about 0.17 %/°C. A rigid fit keeps scale 1.
+//!
+//! The result is stored in `calibration/` as TOML ([`Registration::to_toml_string`]); the pairs come
+//! from a CSV file ([`read_pairs_csv`]). Both are strings here: the caller reads and writes files.
+
+use nalgebra::{Matrix3, SVD, SymmetricEigen, Vector3};
+use serde::{Deserialize, Serialize};
+
+use crate::geom::YardPoint;
+
+/// Pairs a fit needs at least: three non-collinear points fix a rotation.
+pub const MIN_PAIRS: usize = 3;
+
+/// Smallest RMS spread of a point set across its main axis for a fit, mm. Points closer to a line
+/// than this leave the rotation about that line undetermined: it is half the ±20 mm ranging accuracy
+/// of docs/lab.md, so such points carry no usable information about it.
+pub const MIN_SPREAD_MM: f64 = 10.0;
+
+/// Largest deviation of `RᵀR` from the identity, and of `det R` from 1, accepted in a stored
+/// registration. The fit's own output is orthonormal to about 1e-15.
+pub const ROTATION_TOLERANCE: f64 = 1e-6;
+
+/// The header of the pairs CSV, column by column.
+pub const PAIRS_CSV_HEADER: [&str; 6] = [
+    "marvelmind_x_mm",
+    "marvelmind_y_mm",
+    "marvelmind_z_mm",
+    "yard_x_mm",
+    "yard_y_mm",
+    "yard_z_mm",
+];
+
+/// Iterations allowed to the SVD and eigen decompositions (3×3: they converge in a handful).
+const MAX_ITERATIONS: usize = 1000;
+
+/// One point seen in both frames, mm.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PointPair {
+    pub marvelmind_mm: [f64; 3],
+    pub yard_mm: [f64; 3],
+}
+
+impl PointPair {
+    pub const fn new(marvelmind_mm: [f64; 3], yard_mm: [f64; 3]) -> Self {
+        Self {
+            marvelmind_mm,
+            yard_mm,
+        }
+    }
+
+    pub fn is_finite(&self) -> bool {
+        self.marvelmind_mm
+            .iter()
+            .chain(&self.yard_mm)
+            .all(|v| v.is_finite())
+    }
+}
+
+/// Which transforms the fit may choose from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RegistrationKind {
+    /// Rotation, translation and a uniform scale.
+    Similarity,
+    /// Rotation and translation; scale 1.
+    Rigid,
+}
+
+/// One of the two point sets of a fit.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PointSet {
+    Marvelmind,
+    Yard,
+}
+
+impl std::fmt::Display for PointSet {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            PointSet::Marvelmind => "Marvelmind",
+            PointSet::Yard => "yard",
+        })
+    }
+}
+
+/// Why no registration could be fitted.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum RegistrationError {
+    #[error("{found} point pairs; at least {needed} are needed")]
+    TooFewPairs { found: usize, needed: usize },
+    #[error("point pair {index} (0-based) has a coordinate that is not a finite number")]
+    NonFinite { index: usize },
+    #[error(
+        "the {points} points are collinear or coincident: their spread across their main axis \
+         (second singular value) is {singular_value_mm:.3} mm, at least {min_mm} mm is needed"
+    )]
+    Degenerate {
+        points: PointSet,
+        /// The second-largest singular value of the centred points divided by √n: their RMS spread
+        /// across their main axis. The smallest (third) may be zero: coplanar points are fine.
+        singular_value_mm: f64,
+        min_mm: f64,
+    },
+    #[error("the singular value decomposition did not converge in {iterations} iterations")]
+    NoConvergence { iterations: usize },
+}
+
+/// The transform `yard_from_marvelmind`: `yard = scale · rotation · marvelmind + translation_mm`,
+/// with the residuals of the fit that produced it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Registration {
+    /// A proper rotation (orthonormal, determinant +1), row-major.
+    pub rotation: [[f64; 3]; 3],
+    pub translation_mm: [f64; 3],
+    /// 1 for a rigid registration.
+    pub scale: f64,
+    pub kind: RegistrationKind,
+    /// `|yard − apply(marvelmind)|` of each pair, in input order, mm.
+    pub residuals_mm: Vec<f64>,
+    /// Root mean square of the residuals, mm.
+    pub rms_mm: f64,
+}
+
+/// The TOML file: one table named after the transform.
+#[derive(Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RegistrationFile {
+    yard_from_marvelmind: Registration,
+}
+
+/// Why a stored registration could not be read.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum RegistrationFileError {
+    #[error("line {line}: invalid TOML: {message}")]
+    Syntax { line: usize, message: String },
+    #[error("{field} = {value}: must be a finite number")]
+    NonFinite { field: &'static str, value: f64 },
+    #[error("scale = {scale}: must be positive")]
+    NonPositiveScale { scale: f64 },
+    #[error("scale = {scale}: a rigid registration has scale 1")]
+    RigidWithScale { scale: f64 },
+    #[error("residuals_mm[{index}] = {value}: must be zero or more")]
+    NegativeResidual { index: usize, value: f64 },
+    #[error(
+        "rotation is not a proper rotation: |RᵀR − I| = {orthogonality_error:e}, det = {determinant} \
+         (tolerance {tolerance:e})"
+    )]
+    NotARotation {
+        orthogonality_error: f64,
+        determinant: f64,
+        tolerance: f64,
+    },
+}
+
+/// Why a pairs CSV could not be read. Lines and columns count from 1.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum PairsCsvError {
+    #[error("no header line; expected \"{}\"", PAIRS_CSV_HEADER.join(","))]
+    MissingHeader,
+    #[error("line {line}, column {column}: header \"{found}\", expected \"{expected}\"")]
+    BadHeader {
+        line: usize,
+        column: usize,
+        found: String,
+        expected: &'static str,
+    },
+    #[error("line {line}: {found} columns, expected {expected}")]
+    ColumnCount {
+        line: usize,
+        found: usize,
+        expected: usize,
+    },
+    #[error("line {line}, column {column} ({name}): \"{text}\" is not a finite number")]
+    BadNumber {
+        line: usize,
+        column: usize,
+        name: &'static str,
+        text: String,
+    },
+}
+
+/// The centroid of `points` (not empty).
+fn centroid(points: &[Vector3<f64>]) -> Vector3<f64> {
+    points.iter().sum::<Vector3<f64>>() / points.len() as f64
+}
+
+/// The second-largest singular value of the centred points over √n: the RMS spread across the
+/// points' main axis, mm.
+fn spread_across_main_axis_mm(
+    centred: &[Vector3<f64>],
+    points: PointSet,
+) -> Result<f64, RegistrationError> {
+    let covariance = centred
+        .iter()
+        .map(|p| p * p.transpose())
+        .sum::<Matrix3<f64>>()
+        / centred.len() as f64;
+    let eigen = SymmetricEigen::try_new(covariance, f64::EPSILON, MAX_ITERATIONS).ok_or(
+        RegistrationError::NoConvergence {
+            iterations: MAX_ITERATIONS,
+        },
+    )?;
+    let mut variances_mm2: Vec<f64> = eigen.eigenvalues.iter().map(|v| v.max(0.0)).collect();
+    variances_mm2.sort_by(|a, b| b.total_cmp(a));
+    let singular_value_mm = variances_mm2[1].sqrt();
+    if singular_value_mm < MIN_SPREAD_MM {
+        return Err(RegistrationError::Degenerate {
+            points,
+            singular_value_mm,
+            min_mm: MIN_SPREAD_MM,
+        });
+    }
+    Ok(singular_value_mm)
+}
+
+fn to_rows(m: &Matrix3<f64>) -> [[f64; 3]; 3] {
+    [0, 1, 2].map(|r| [0, 1, 2].map(|c| m[(r, c)]))
+}
+
+fn from_rows(rows: &[[f64; 3]; 3]) -> Matrix3<f64> {
+    Matrix3::from_fn(|r, c| rows[r][c])
+}
+
+impl Registration {
+    /// Fits `yard_from_marvelmind` to `pairs` by Umeyama's method.
+    pub fn fit(pairs: &[PointPair], kind: RegistrationKind) -> Result<Self, RegistrationError> {
+        if pairs.len() < MIN_PAIRS {
+            return Err(RegistrationError::TooFewPairs {
+                found: pairs.len(),
+                needed: MIN_PAIRS,
+            });
+        }
+        if let Some(index) = pairs.iter().position(|p| !p.is_finite()) {
+            return Err(RegistrationError::NonFinite { index });
+        }
+        let from: Vec<Vector3<f64>> = pairs
+            .iter()
+            .map(|p| Vector3::from(p.marvelmind_mm))
+            .collect();
+        let to: Vec<Vector3<f64>> = pairs.iter().map(|p| Vector3::from(p.yard_mm)).collect();
+        let mean_from = centroid(&from);
+        let mean_to = centroid(&to);
+        let from_centred: Vec<Vector3<f64>> = from.iter().map(|p| p - mean_from).collect();
+        let to_centred: Vec<Vector3<f64>> = to.iter().map(|p| p - mean_to).collect();
+        spread_across_main_axis_mm(&from_centred, PointSet::Marvelmind)?;
+        spread_across_main_axis_mm(&to_centred, PointSet::Yard)?;
+
+        let n = pairs.len() as f64;
+        let cross_covariance = from_centred
+            .iter()
+            .zip(&to_centred)
+            .map(|(x, y)| y * x.transpose())
+            .sum::<Matrix3<f64>>()
+            / n;
+        let no_convergence = RegistrationError::NoConvergence {
+            iterations: MAX_ITERATIONS,
+        };
+        // `try_new` sorts the singular values in descending order: the last is the smallest.
+        let svd = SVD::try_new(cross_covariance, true, true, f64::EPSILON, MAX_ITERATIONS)
+            .ok_or(no_convergence.clone())?;
+        let (Some(u), Some(v_t)) = (svd.u, svd.v_t) else {
+            return Err(no_convergence);
+        };
+        let reflection = if u.determinant() * v_t.determinant() < 0.0 {
+            -1.0
+        } else {
+            1.0
+        };
+        let s = Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, reflection));
+        let rotation = u * s * v_t;
+        let scale = match kind {
+            RegistrationKind::Rigid => 1.0,
+            RegistrationKind::Similarity => {
+                let variance_from_mm2 =
+                    from_centred.iter().map(|p| p.norm_squared()).sum::<f64>() / n;
+                let d = svd.singular_values;
+                (d[0] + d[1] + reflection * d[2]) / variance_from_mm2
+            }
+        };
+        let translation = mean_to - scale * rotation * mean_from;
+        let mut registration = Registration {
+            rotation: to_rows(&rotation),
+            translation_mm: translation.into(),
+            scale,
+            kind,
+            residuals_mm: Vec::new(),
+            rms_mm: 0.0,
+        };
+        registration.residuals_mm = pairs
+            .iter()
+            .map(|p| distance(registration.apply(p.marvelmind_mm), p.yard_mm))
+            .collect();
+        registration.rms_mm =
+            (registration.residuals_mm.iter().map(|r| r * r).sum::<f64>() / n).sqrt();
+        Ok(registration)
+    }
+
+    /// The yard point of Marvelmind point `marvelmind_mm`, mm.
+    pub fn apply(&self, marvelmind_mm: [f64; 3]) -> [f64; 3] {
+        let rotated = from_rows(&self.rotation) * Vector3::from(marvelmind_mm);
+        (self.scale * rotated + Vector3::from(self.translation_mm)).into()
+    }
+
+    /// The position on the plate of Marvelmind point `marvelmind_mm`: [`Self::apply`] without the
+    /// height.
+    pub fn apply_xy(&self, marvelmind_mm: [f64; 3]) -> YardPoint {
+        let [x_mm, y_mm, _] = self.apply(marvelmind_mm);
+        YardPoint::new(x_mm, y_mm)
+    }
+
+    /// The yard heading (counter-clockwise from yard +x) of a horizontal direction at
+    /// `marvelmind_heading_rad` counter-clockwise from Marvelmind +x. The Marvelmind pair heading's
+    /// zero direction is undocumented (docs/marvelmind-protocol.md): calibrate it before this.
+    pub fn apply_heading_rad(&self, marvelmind_heading_rad: f64) -> f64 {
+        let (sin, cos) = marvelmind_heading_rad.sin_cos();
+        let d = from_rows(&self.rotation) * Vector3::new(cos, sin, 0.0);
+        d.y.atan2(d.x)
+    }
+
+    /// The registration as a calibration file: a comment header and one `[yard_from_marvelmind]`
+    /// table. `from_toml_str(to_toml_string(r)) == r` exactly.
+    pub fn to_toml_string(&self) -> String {
+        let kind = match self.kind {
+            RegistrationKind::Similarity => "similarity",
+            RegistrationKind::Rigid => "rigid",
+        };
+        let header = format!(
+            "# yard_from_marvelmind: yard_mm = scale · rotation · marvelmind_mm + translation_mm\n\
+             # Fitted by Umeyama's least-squares method ({kind}) from {pairs} point pairs; \
+             RMS residual {rms:.3} mm.\n\
+             # rotation is row-major; residuals_mm are |yard − fitted| per pair, in the pairs \
+             file's order.\n\n",
+            pairs = self.residuals_mm.len(),
+            rms = self.rms_mm,
+        );
+        let file = RegistrationFile {
+            yard_from_marvelmind: self.clone(),
+        };
+        // A struct of numbers, arrays and a unit enum always serialises to TOML.
+        let body = toml::to_string(&file).unwrap_or_default();
+        header + &body
+    }
+
+    /// Reads a registration written by [`Self::to_toml_string`], refusing one that is not a
+    /// proper rotation with a positive scale.
+    pub fn from_toml_str(text: &str) -> Result<Self, RegistrationFileError> {
+        let file: RegistrationFile =
+            toml::from_str(text).map_err(|e| RegistrationFileError::Syntax {
+                line: line_of(text, e.span().map_or(0, |s| s.start)),
+                message: e.message().trim().to_owned(),
+            })?;
+        let registration = file.yard_from_marvelmind;
+        registration.check()?;
+        Ok(registration)
+    }
+
+    fn check(&self) -> Result<(), RegistrationFileError> {
+        let finite = |field: &'static str, value: f64| {
+            if value.is_finite() {
+                Ok(())
+            } else {
+                Err(RegistrationFileError::NonFinite { field, value })
+            }
+        };
+        for &value in self.rotation.iter().flatten() {
+            finite("rotation", value)?;
+        }
+        for &value in &self.translation_mm {
+            finite("translation_mm", value)?;
+        }
+        finite("scale", self.scale)?;
+        finite("rms_mm", self.rms_mm)?;
+        for &value in &self.residuals_mm {
+            finite("residuals_mm", value)?;
+        }
+        if self.scale <= 0.0 {
+            return Err(RegistrationFileError::NonPositiveScale { scale: self.scale });
+        }
+        if self.kind == RegistrationKind::Rigid && self.scale != 1.0 {
+            return Err(RegistrationFileError::RigidWithScale { scale: self.scale });
+        }
+        if let Some((index, &value)) = self
+            .residuals_mm
+            .iter()
+            .enumerate()
+            .find(|(_, r)| **r < 0.0)
+        {
+            return Err(RegistrationFileError::NegativeResidual { index, value });
+        }
+        let r = from_rows(&self.rotation);
+        let orthogonality_error = (r.transpose() * r - Matrix3::identity()).amax();
+        let determinant = r.determinant();
+        if orthogonality_error > ROTATION_TOLERANCE
+            || (determinant - 1.0).abs() > ROTATION_TOLERANCE
+        {
+            return Err(RegistrationFileError::NotARotation {
+                orthogonality_error,
+                determinant,
+                tolerance: ROTATION_TOLERANCE,
+            });
+        }
+        Ok(())
+    }
+}
+
+fn distance(a: [f64; 3], b: [f64; 3]) -> f64 {
+    (Vector3::from(a) - Vector3::from(b)).norm()
+}
+
+/// The 1-based line holding byte `offset` of `text`.
+fn line_of(text: &str, offset: usize) -> usize {
+    let end = offset.min(text.len());
+    1 + text.as_bytes()[..end]
+        .iter()
+        .filter(|&&b| b == b'\n')
+        .count()
+}
+
+/// Reads point pairs from CSV text: a header line [`PAIRS_CSV_HEADER`], then one pair per line.
+/// Blank lines and lines starting with `#` are skipped anywhere; fields may be padded with spaces.
+pub fn read_pairs_csv(text: &str) -> Result<Vec<PointPair>, PairsCsvError> {
+    let mut lines = text
+        .lines()
+        .enumerate()
+        .map(|(i, line)| (i + 1, line.trim()))
+        .filter(|(_, line)| !line.is_empty() && !line.starts_with('#'));
+    let (header_line, header) = lines.next().ok_or(PairsCsvError::MissingHeader)?;
+    let names = fields(header_line, header)?;
+    for (column, (found, expected)) in names.iter().zip(PAIRS_CSV_HEADER).enumerate() {
+        if *found != expected {
+            return Err(PairsCsvError::BadHeader {
+                line: header_line,
+                column: column + 1,
+                found: (*found).to_owned(),
+                expected,
+            });
+        }
+    }
+    lines
+        .map(|(line, text)| {
+            let values = fields(line, text)?;
+            let mut numbers = [0.0; 6];
+            for (column, (number, field)) in numbers.iter_mut().zip(values).enumerate() {
+                *number = field
+                    .parse::<f64>()
+                    .ok()
+                    .filter(|v| v.is_finite())
+                    .ok_or_else(|| PairsCsvError::BadNumber {
+                        line,
+                        column: column + 1,
+                        name: PAIRS_CSV_HEADER[column],
+                        text: field.to_owned(),
+                    })?;
+            }
+            let [mx, my, mz, yx, yy, yz] = numbers;
+            Ok(PointPair::new([mx, my, mz], [yx, yy, yz]))
+        })
+        .collect()
+}
+
+/// The trimmed fields of one CSV line, exactly six of them.
+fn fields(line: usize, text: &str) -> Result<Vec<&str>, PairsCsvError> {
+    let values: Vec<&str> = text.split(',').map(str::trim).collect();
+    if values.len() != PAIRS_CSV_HEADER.len() {
+        return Err(PairsCsvError::ColumnCount {
+            line,
+            found: values.len(),
+            expected: PAIRS_CSV_HEADER.len(),
+        });
+    }
+    Ok(values)
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use nalgebra::Rotation3;
+    use proptest::prelude::*;
+
+    /// A small deterministic generator for test noise.
+    struct XorShift(u64);
+
+    impl XorShift {
+        fn next_unit(&mut self) -> f64 {
+            self.0 ^= self.0 << 13;
+            self.0 ^= self.0 >> 7;
+            self.0 ^= self.0 << 17;
+            (self.0 >> 11) as f64 / (1u64 << 53) as f64
+        }
+
+        /// A normally distributed sample (Box–Muller).
+        fn gaussian(&mut self, sigma: f64) -> f64 {
+            let u1 = self.next_unit().max(f64::MIN_POSITIVE);
+            let u2 = self.next_unit();
+            sigma * (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+        }
+    }
+
+    /// A known transform to recover.
+    struct Truth {
+        rotation: Rotation3<f64>,
+        translation_mm: Vector3<f64>,
+        scale: f64,
+    }
+
+    impl Truth {
+        fn apply(&self, p: [f64; 3]) -> [f64; 3] {
+            (self.scale * (self.rotation * Vector3::from(p)) + self.translation_mm).into()
+        }
+
+        fn pairs(&self, points: &[[f64; 3]]) -> Vec<PointPair> {
+            points
+                .iter()
+                .map(|&p| PointPair::new(p, self.apply(p)))
+                .collect()
+        }
+
+        /// The angle of the rotation taking the truth's rotation to `r`'s, degrees.
+        fn rotation_error_deg(&self, r: &Registration) -> f64 {
+            // atan2 of the skew and symmetric parts stays accurate near zero, unlike acos.
+            let m = from_rows(&r.rotation) * self.rotation.matrix().transpose();
+            let sin = Vector3::new(
+                m[(2, 1)] - m[(1, 2)],
+                m[(0, 2)] - m[(2, 0)],
+                m[(1, 0)] - m[(0, 1)],
+            )
+            .norm()
+                / 2.0;
+            let cos = (m.trace() - 1.0) / 2.0;
+            sin.atan2(cos).to_degrees()
+        }
+
+        fn translation_error_mm(&self, r: &Registration) -> f64 {
+            (Vector3::from(r.translation_mm) - self.translation_mm).norm()
+        }
+    }
+
+    /// Marvelmind frame: a tilted, turned frame with its origin off the plate, slightly scaled.
+    fn similarity() -> Truth {
+        Truth {
+            rotation: Rotation3::from_euler_angles(0.02, -0.015, 1.1),
+            translation_mm: Vector3::new(3100.0, -450.0, 12.0),
+            scale: 1.0035,
+        }
+    }
+
+    fn rigid() -> Truth {
+        Truth {
+            rotation: Rotation3::from_euler_angles(-0.01, 0.03, -2.4),
+            translation_mm: Vector3::new(-820.0, 2650.0, -35.0),
+            scale: 1.0,
+        }
+    }
+
+    /// Eight points spread through the room: three beacons high up, hedges on the plate.
+    const ROOM_POINTS: [[f64; 3]; 8] = [
+        [0.0, 0.0, 1700.0],
+        [6000.0, 200.0, 1700.0],
+        [3000.0, 3500.0, 1700.0],
+        [500.0, 3000.0, 120.0],
+        [5800.0, 3300.0, 120.0],
+        [3100.0, 1800.0, 120.0],
+        [1500.0, 600.0, 120.0],
+        [4400.0, 900.0, 400.0],
+    ];
+
+    /// Beacons and points all at the beacons' height: a planar set, as in the lab.
+    const PLANAR_POINTS: [[f64; 3]; 5] = [
+        [0.0, 0.0, 1700.0],
+        [6000.0, 200.0, 1700.0],
+        [3000.0, 3500.0, 1700.0],
+        [1200.0, 2500.0, 1700.0],
+        [4700.0, 1300.0, 1700.0],
+    ];
+
+    fn noisy(pairs: &[PointPair], sigma_mm: f64, seed: u64) -> Vec<PointPair> {
+        let mut rng = XorShift(seed);
+        pairs
+            .iter()
+            .map(|p| {
+                PointPair::new(
+                    p.marvelmind_mm,
+                    p.yard_mm.map(|v| v + rng.gaussian(sigma_mm)),
+                )
+            })
+            .collect()
+    }
+
+    fn assert_recovers(truth: &Truth, r: &Registration, tol_deg: f64, tol_mm: f64, tol_scale: f64) {
+        let rotation_deg = truth.rotation_error_deg(r);
+        let translation_mm = truth.translation_error_mm(r);
+        let scale = (r.scale / truth.scale - 1.0).abs();
+        assert!(rotation_deg < tol_deg, "rotation off by {rotation_deg}°");
+        assert!(
+            translation_mm < tol_mm,
+            "translation off by {translation_mm} mm"
+        );
+        assert!(scale <= tol_scale, "scale off by {scale}");
+        assert!((from_rows(&r.rotation).determinant() - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn recovers_a_similarity_exactly_without_noise() {
+        let truth = similarity();
+        let r =
+            Registration::fit(&truth.pairs(&ROOM_POINTS), RegistrationKind::Similarity).unwrap();
+        assert_recovers(&truth, &r, 1e-6, 1e-6, 1e-9);
+        assert!(r.rms_mm < 1e-6);
+        assert_eq!(r.kind, RegistrationKind::Similarity);
+    }
+
+    #[test]
+    fn recovers_a_rigid_transform_exactly_without_noise() {
+        let truth = rigid();
+        let r = Registration::fit(&truth.pairs(&ROOM_POINTS), RegistrationKind::Rigid).unwrap();
+        assert_recovers(&truth, &r, 1e-6, 1e-6, 0.0);
+        assert_eq!(r.scale, 1.0);
+        assert!(r.rms_mm < 1e-6);
+    }
+
+    #[test]
+    fn recovers_a_similarity_from_noisy_pairs() {
+        let truth = similarity();
+        let pairs = noisy(&truth.pairs(&ROOM_POINTS), 3.0, 0x5eed_0001);
+        let r = Registration::fit(&pairs, RegistrationKind::Similarity).unwrap();
+        assert_recovers(&truth, &r, 0.2, 5.0, 0.002);
+        assert!(r.rms_mm > 0.5 && r.rms_mm < 9.0, "rms {}", r.rms_mm);
+    }
+
+    #[test]
+    fn recovers_a_rigid_transform_from_noisy_pairs() {
+        let truth = rigid();
+        let pairs = noisy(&truth.pairs(&ROOM_POINTS), 3.0, 0x5eed_0002);
+        let r = Registration::fit(&pairs, RegistrationKind::Rigid).unwrap();
+        assert_recovers(&truth, &r, 0.2, 5.0, 0.0);
+    }
+
+    #[test]
+    fn coplanar_points_give_a_proper_rotation() {
+        for (truth, kind) in [
+            (similarity(), RegistrationKind::Similarity),
+            (rigid(), RegistrationKind::Rigid),
+        ] {
+            let exact = Registration::fit(&truth.pairs(&PLANAR_POINTS), kind).unwrap();
+            assert_recovers(&truth, &exact, 1e-6, 1e-6, 1e-9);
+            let pairs = noisy(&truth.pairs(&PLANAR_POINTS), 3.0, 0x5eed_0003);
+            let r = Registration::fit(&pairs, kind).unwrap();
+            assert_recovers(&truth, &r, 0.2, 15.0, 0.002);
+        }
+    }
+
+    #[test]
+    fn the_three_beacons_alone_fix_the_transform() {
+        let truth = similarity();
+        let r = Registration::fit(
+            &truth.pairs(&ROOM_POINTS[..3]),
+            RegistrationKind::Similarity,
+        )
+        .unwrap();
+        assert_recovers(&truth, &r, 1e-6, 1e-6, 1e-9);
+    }
+
+    #[test]
+    fn a_mirrored_point_set_still_gives_a_proper_rotation() {
+        let pairs: Vec<PointPair> = ROOM_POINTS
+            .iter()
+            .map(|&[x, y, z]| PointPair::new([x, y, z], [x, -y, z]))
+            .collect();
+        let r = Registration::fit(&pairs, RegistrationKind::Rigid).unwrap();
+        assert!((from_rows(&r.rotation).determinant() - 1.0).abs() < 1e-12);
+        assert!(
+            r.rms_mm > 100.0,
+            "a reflection cannot be fitted: rms {}",
+            r.rms_mm
+        );
+    }
+
+    #[test]
+    fn too_few_pairs() {
+        let truth = rigid();
+        let e = Registration::fit(&truth.pairs(&ROOM_POINTS[..2]), RegistrationKind::Rigid)
+            .unwrap_err();
+        assert_eq!(
+            e,
+            RegistrationError::TooFewPairs {
+                found: 2,
+                needed: 3
+            }
+        );
+        assert_eq!(e.to_string(), "2 point pairs; at least 3 are needed");
+    }
+
+    #[test]
+    fn collinear_and_coincident_points_are_degenerate() {
+        let truth = rigid();
+        let line = [
+            [0.0, 0.0, 1700.0],
+            [1000.0, 500.0, 1700.0],
+            [2000.0, 1000.0, 1700.0],
+            [3000.0, 1500.0, 1700.0],
+        ];
+        match Registration::fit(&truth.pairs(&line), RegistrationKind::Rigid) {
+            Err(RegistrationError::Degenerate {
+                points: PointSet::Marvelmind,
+                singular_value_mm,
+                min_mm,
+            }) => {
+                assert!(singular_value_mm < 1e-6);
+                assert_eq!(min_mm, MIN_SPREAD_MM);
+            }
+            other => panic!("expected degenerate, got {other:?}"),
+        }
+        let coincident: Vec<PointPair> = ROOM_POINTS
+            .iter()
+            .map(|&p| PointPair::new(p, [100.0, 200.0, 0.0]))
+            .collect();
+        assert!(matches!(
+            Registration::fit(&coincident, RegistrationKind::Similarity),
+            Err(RegistrationError::Degenerate {
+                points: PointSet::Yard,
+                ..
+            })
+        ));
+    }
+
+    #[test]
+    fn non_finite_input_names_its_pair() {
+        let mut pairs = rigid().pairs(&ROOM_POINTS);
+        pairs[5].yard_mm[1] = f64::NAN;
+        assert_eq!(
+            Registration::fit(&pairs, RegistrationKind::Rigid),
+            Err(RegistrationError::NonFinite { index: 5 })
+        );
+    }
+
+    #[test]
+    fn residuals_and_rms_on_a_hand_made_case() {
+        // Two opposite points lifted by 5 mm and two lowered by 5 mm: by symmetry the best fit is
+        // the identity, every residual is 5 mm and the centre point's is 0.
+        let pairs = [
+            PointPair::new([1000.0, 0.0, 0.0], [1000.0, 0.0, 5.0]),
+            PointPair::new([0.0, 1000.0, 0.0], [0.0, 1000.0, -5.0]),
+            PointPair::new([0.0, 0.0, 0.0], [0.0, 0.0, 0.0]),
+            PointPair::new([-1000.0, 0.0, 0.0], [-1000.0, 0.0, 5.0]),
+            PointPair::new([0.0, -1000.0, 0.0], [0.0, -1000.0, -5.0]),
+        ];
+        let r = Registration::fit(&pairs, RegistrationKind::Rigid).unwrap();
+        let expected = [5.0, 5.0, 0.0, 5.0, 5.0];
+        for (got, want) in r.residuals_mm.iter().zip(expected) {
+            assert!((got - want).abs() < 1e-9, "{:?}", r.residuals_mm);
+        }
+        assert!((r.rms_mm - 20.0_f64.sqrt()).abs() < 1e-9);
+        assert!(r.translation_mm.iter().all(|t| t.abs() < 1e-9));
+    }
+
+    #[test]
+    fn apply_xy_and_heading() {
+        let r = Registration::fit(&rigid().pairs(&ROOM_POINTS), RegistrationKind::Rigid).unwrap();
+        let p = [1234.0, 2345.0, 120.0];
+        let [x, y, _] = r.apply(p);
+        assert_eq!(r.apply_xy(p), YardPoint::new(x, y));
+        // A heading maps to the direction between two transformed points at one height.
+        let quarter = Registration {
+            rotation: [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]],
+            translation_mm: [10.0, 20.0, 0.0],
+            scale: 1.0,
+            kind: RegistrationKind::Rigid,
+            residuals_mm: vec![],
+            rms_mm: 0.0,
+        };
+        assert!(
+            (quarter.apply_heading_rad(0.3) - (0.3 + std::f64::consts::FRAC_PI_2)).abs() < 1e-12
+        );
+        assert_eq!(quarter.apply([1.0, 0.0, 5.0]), [10.0, 21.0, 5.0]);
+    }
+
+    #[test]
+    fn toml_round_trip_is_exact() {
+        let pairs = noisy(&similarity().pairs(&ROOM_POINTS), 3.0, 7);
+        let r = Registration::fit(&pairs, RegistrationKind::Similarity).unwrap();
+        let text = r.to_toml_string();
+        assert!(text.starts_with("# yard_from_marvelmind: "), "{text}");
+        assert!(text.contains("from 8 point pairs"), "{text}");
+        assert!(text.contains("[yard_from_marvelmind]"), "{text}");
+        assert!(text.contains("kind = \"similarity\""), "{text}");
+        assert!(text.contains("residuals_mm = ["), "{text}");
+        assert_eq!(Registration::from_toml_str(&text).unwrap(), r);
+    }
+
+    #[test]
+    fn stored_registrations_are_checked() {
+        let r = Registration::fit(&rigid().pairs(&ROOM_POINTS), RegistrationKind::Rigid).unwrap();
+        let mut skewed = r.clone();
+        skewed.rotation[0][0] *= 1.01;
+        assert!(matches!(
+            Registration::from_toml_str(&skewed.to_toml_string()),
+            Err(RegistrationFileError::NotARotation { .. })
+        ));
+        let mut scaled = r.clone();
+        scaled.scale = 1.01;
+        assert_eq!(
+            Registration::from_toml_str(&scaled.to_toml_string()),
+            Err(RegistrationFileError::RigidWithScale { scale: 1.01 })
+        );
+        let text = r.to_toml_string().replace("kind = ", "sort = ");
+        match Registration::from_toml_str(&text) {
+            Err(RegistrationFileError::Syntax { line, .. }) => assert!(line > 4, "line {line}"),
+            other => panic!("expected a syntax error, got {other:?}"),
+        }
+    }
+
+    const PAIRS_CSV: &str = "\
+# Beacon positions read from the dashboard, yard positions from the scan.
+marvelmind_x_mm,marvelmind_y_mm,marvelmind_z_mm,yard_x_mm,yard_y_mm,yard_z_mm
+0,0,1700, 100.5,200,1712
+
+# beacon 3
+6000, 200 ,1700,6080,310,1705
+3000,3500,1700,3050,3620,1698
+";
+
+    #[test]
+    fn pairs_csv_with_comments_and_blank_lines() {
+        let pairs = read_pairs_csv(PAIRS_CSV).unwrap();
+        assert_eq!(
+            pairs,
+            vec![
+                PointPair::new([0.0, 0.0, 1700.0], [100.5, 200.0, 1712.0]),
+                PointPair::new([6000.0, 200.0, 1700.0], [6080.0, 310.0, 1705.0]),
+                PointPair::new([3000.0, 3500.0, 1700.0], [3050.0, 3620.0, 1698.0]),
+            ]
+        );
+        assert_eq!(
+            read_pairs_csv(&PAIRS_CSV.replace('\n', "\r\n")).unwrap(),
+            pairs
+        );
+    }
+
+    #[test]
+    fn pairs_csv_errors_name_line_and_column() {
+        assert_eq!(
+            read_pairs_csv("# only\n\n"),
+            Err(PairsCsvError::MissingHeader)
+        );
+        assert_eq!(
+            read_pairs_csv(&PAIRS_CSV.replace("yard_y_mm", "yard_y")),
+            Err(PairsCsvError::BadHeader {
+                line: 2,
+                column: 5,
+                found: "yard_y".into(),
+                expected: "yard_y_mm"
+            })
+        );
+        let e = read_pairs_csv(&PAIRS_CSV.replace("3620", "36x0")).unwrap_err();
+        assert_eq!(
+            e,
+            PairsCsvError::BadNumber {
+                line: 7,
+                column: 5,
+                name: "yard_y_mm",
+                text: "36x0".into()
+            }
+        );
+        assert_eq!(
+            e.to_string(),
+            "line 7, column 5 (yard_y_mm): \"36x0\" is not a finite number"
+        );
+        assert!(matches!(
+            read_pairs_csv(&PAIRS_CSV.replace("6080", "inf")),
+            Err(PairsCsvError::BadNumber {
+                line: 6,
+                column: 4,
+                ..
+            })
+        ));
+        assert_eq!(
+            read_pairs_csv(&PAIRS_CSV.replace("310,1705", "310")),
+            Err(PairsCsvError::ColumnCount {
+                line: 6,
+                found: 5,
+                expected: 6
+            })
+        );
+    }
+
+    fn arb_point() -> impl Strategy<Value = [f64; 3]> {
+        [-4000.0..4000.0, -4000.0..4000.0, -2000.0..2000.0]
+    }
+
+    proptest! {
+        #[test]
+        fn fit_recovers_the_transform_that_made_the_pairs(
+            angles in [-3.1..3.1f64, -1.5..1.5f64, -3.1..3.1f64],
+            translation in [-8000.0..8000.0f64, -8000.0..8000.0f64, -3000.0..3000.0f64],
+            scale in 0.5..2.0f64,
+            rigid in any::<bool>(),
+            planar in any::<bool>(),
+            points in proptest::collection::vec(arb_point(), 3..12),
+        ) {
+            let points: Vec<[f64; 3]> = if planar {
+                points.iter().map(|&[x, y, _]| [x, y, 1700.0]).collect()
+            } else {
+                points
+            };
+            let centre = centroid(&points.iter().map(|&p| Vector3::from(p)).collect::<Vec<_>>());
+            let centred: Vec<_> = points.iter().map(|&p| Vector3::from(p) - centre).collect();
+            let spread = spread_across_main_axis_mm(&centred, PointSet::Marvelmind);
+            prop_assume!(spread.is_ok_and(|s| s > 200.0));
+            let truth = Truth {
+                rotation: Rotation3::from_euler_angles(angles[0], angles[1], angles[2]),
+                translation_mm: Vector3::from(translation),
+                scale: if rigid { 1.0 } else { scale },
+            };
+            let kind = if rigid { RegistrationKind::Rigid } else { RegistrationKind::Similarity };
+            let r = Registration::fit(&truth.pairs(&points), kind).unwrap();
+            prop_assert!(truth.rotation_error_deg(&r) < 1e-6);
+            prop_assert!(truth.translation_error_mm(&r) < 1e-6);
+            prop_assert!((r.scale - truth.scale).abs() < 1e-9);
+            prop_assert!(r.rms_mm < 1e-6);
+        }
+    }
+}
