@@ -739,6 +739,35 @@ def world_toml() -> str:
     o.append("\n# Three stationary Marvelmind beacons on the room walls, 1.7 m above the plate.\n")
     for addr, x, y, z in BEACONS:
         o.append(f"[[beacon]]\naddress = {addr}\nx_mm = {num(x)}\ny_mm = {num(y)}\nz_mm = {num(z)}\n")
+    b1, b2 = BEACONS[0], BEACONS[1]
+    yaw = math.degrees(math.atan2(b2[2] - b1[2], b2[1] - b1[1]))
+    o.append(
+        "\n# The Marvelmind system's own map frame as it set itself up: beacon 1 at its origin, beacon 2\n"
+        "# on its +x axis (the truth; the pipeline estimates yard_from_marvelmind from point pairs).\n"
+        "#   marvelmind = Rz(yaw)^T * (yard - origin)\n"
+        f"[marvelmind.frame]\norigin_x_mm = {num(b1[1])}\norigin_y_mm = {num(b1[2])}\nyaw_deg = {num(yaw)}\n")
+    o.append(
+        "\n# The emulated system: ranging and stream figures from docs/lab.md (+-2 cm ranging, 0.17 %/degC\n"
+        "# for a wrong air temperature, 16 Hz fixes interpolated to 100 Hz by the hedge's IMU, ~60 ms\n"
+        "# latency at 16 Hz; jumps, shadowing, wall reflections as the known faults).\n"
+        "[marvelmind.emulator]\n"
+        "family = \"realtime\"              # realtime (0x0081/0x0085/0x0012) or old (0x0011/0x0005/0x0012)\n"
+        "ultrasonic_rate_hz = 16.0\n"
+        "imu_rate_hz = 100.0\n"
+        "beacons_period_s = 10.0\n"
+        "range_noise_mm = 8.0                # 1 sigma per beacon distance (+-2 cm at about 2.5 sigma)\n"
+        "air_temperature_error_c = 1.0       # scales every distance by 0.17 % per degC\n"
+        "multipath_probability = 0.05        # per fix, for a hedge within the wall zone\n"
+        "multipath_wall_zone_mm = 1400.0      # the outer tracks run about 1.1 m from the walls\n"
+        "multipath_extra_mm = [80.0, 400.0]  # one distance comes out longer by this much (reflection)\n"
+        "dropout_probability = 0.03          # per fix: shadowed, sent with the no-fix flag\n"
+        "jump_probability = 0.004            # per fix: the point jumps by this much\n"
+        "jump_mm = [150.0, 600.0]\n"
+        "latency_ms = 60.0                   # capture to arrival of an ultrasonic fix\n"
+        "latency_jitter_ms = 5.0\n"
+        "imu_latency_ms = 15.0\n"
+        "imu_noise_mm = 1.5                  # of the IMU-interpolated points between fixes\n"
+        "map_noise_mm = 10.0                 # error of the system's own map of its beacons\n")
     o.append(
         "\n# Two 4K wide-angle ceiling webcams, one over each half of the plate.\n"
         "# Pose: (x_mm, y_mm, z_mm) is the optical centre in the yard frame. Orientation:\n"

@@ -75,7 +75,30 @@ fn run_json_runs_the_default_scenario_to_the_end() {
     assert_eq!(json["finished"], true);
     assert_eq!(json["moves_completed"], json["moves_planned"]);
     assert!(json["locos"][0]["distance_mm"].as_f64().unwrap() > 1000.0);
-    assert!(json["systems"].as_object().unwrap().is_empty());
+    let marvelmind = &json["systems"]["marvelmind"];
+    for key in [
+        "samples",
+        "rate_hz",
+        "longest_gap_ms",
+        "lateral_mm",
+        "along_track_mm",
+        "stationary_mm",
+        "consistency_mm",
+        "latency_ms",
+        "rejected",
+    ] {
+        assert!(
+            marvelmind.get(key).is_some(),
+            "systems.marvelmind lacks {key}"
+        );
+    }
+    assert!(
+        marvelmind["consistency_mm"].is_null(),
+        "one run has no consistency"
+    );
+    for reason in ["no_fix", "outside_plate", "jump"] {
+        assert!(marvelmind["rejected"][reason].is_u64(), "{reason}");
+    }
 }
 
 #[test]
@@ -197,6 +220,76 @@ fn bad_input_is_one_line_and_exit_status_2() {
     assert_input_error(
         &yardmaster(&["plan", "check", broken.to_str().unwrap()]),
         "broken.toml:",
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn marvelmind_decode_counts_the_capture() {
+    let output = yardmaster(&[
+        "marvelmind",
+        "decode",
+        "tests/data/marvelmind/hedge-stream-2016.bin",
+        "--json",
+    ]);
+    assert!(output.status.success());
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    let lines: Vec<&str> = stdout.lines().collect();
+    assert_eq!(lines.len(), 144, "143 frames and the totals");
+    let first: serde_json::Value = serde_json::from_str(lines[0]).unwrap();
+    assert_eq!(first["code"], "0x0001");
+    assert_eq!(first["position"]["x_mm"], 70.0);
+    let totals: serde_json::Value = serde_json::from_str(lines[143]).unwrap();
+    assert_eq!(totals["frames"], 143);
+    assert_eq!(totals["crc_errors"], 0);
+    assert_eq!(totals["skipped_bytes"], 0);
+    assert_eq!(totals["by_code"]["0x0001"], 142);
+    assert_eq!(totals["by_code"]["0x0002"], 1);
+    assert_input_error(
+        &yardmaster(&["marvelmind", "decode", "Cargo.toml"]),
+        "no Marvelmind frame",
+    );
+}
+
+#[test]
+fn marvelmind_register_fits_pairs_from_csv() {
+    let dir = std::env::temp_dir().join(format!("yardmaster-pairs-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let csv = dir.join("pairs.csv");
+    // yard = Rz(90°) · marvelmind + (1000, 500, 0), exactly.
+    let mut text =
+        "marvelmind_x_mm,marvelmind_y_mm,marvelmind_z_mm,yard_x_mm,yard_y_mm,yard_z_mm\n"
+            .to_owned();
+    for [x, y, z] in [
+        [0.0, 0.0, 1700.0],
+        [4000.0, 0.0, 1700.0],
+        [0.0, 3000.0, 1700.0],
+        [2000.0, 1000.0, 150.0],
+    ] {
+        text += &format!("{x},{y},{z},{},{},{z}\n", 1000.0 - y, 500.0 + x);
+    }
+    std::fs::write(&csv, text).unwrap();
+    let out = dir.join("marvelmind.toml");
+    let output = yardmaster(&[
+        "marvelmind",
+        "register",
+        csv.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let saved = std::fs::read_to_string(&out).unwrap();
+    let registration =
+        yardmaster::ultrasonic::registration::Registration::from_toml_str(&saved).unwrap();
+    assert!(registration.rms_mm < 1e-6);
+    std::fs::write(&csv, "marvelmind_x_mm,oops\n").unwrap();
+    assert_input_error(
+        &yardmaster(&["marvelmind", "register", csv.to_str().unwrap()]),
+        "pairs.csv",
     );
     std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -25,6 +25,7 @@ fn bits(truth: &[TruthSample]) -> Vec<u64> {
                 t.xy.x_mm.to_bits(),
                 t.xy.y_mm.to_bits(),
                 t.heading_rad.to_bits(),
+                t.front_heading_rad.to_bits(),
                 t.odometer_mm.to_bits(),
             ]
         })

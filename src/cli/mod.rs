@@ -1,6 +1,7 @@
 //! The sub-commands, one file each. Bad input (a missing or malformed file, an unknown name, a point
 //! outside the room) is a [`Failure::Input`], reported in one line with exit status 2.
 
+mod marvelmind;
 mod plan;
 mod run;
 
@@ -35,6 +36,11 @@ enum Command {
     Plan {
         #[command(subcommand)]
         command: plan::PlanCommand,
+    },
+    /// The Marvelmind ultrasonic system: decode captures, read a port, register to the yard.
+    Marvelmind {
+        #[command(subcommand)]
+        command: marvelmind::MarvelmindCommand,
     },
 }
 
@@ -77,6 +83,7 @@ pub fn run(cli: Cli) -> Result<(), Failure> {
     match cli.command {
         Command::Run(args) => run::run(args),
         Command::Plan { command } => plan::run(command),
+        Command::Marvelmind { command } => marvelmind::run(command),
     }
 }
 

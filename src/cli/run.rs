@@ -40,6 +40,9 @@ pub struct RunArgs {
     /// Print the run report as one JSON object on stdout (docs/run-json.md).
     #[arg(long)]
     json: bool,
+    /// Leave the emulated Marvelmind system out.
+    #[arg(long)]
+    no_marvelmind: bool,
 }
 
 pub fn run(args: RunArgs) -> Result<(), Failure> {
@@ -63,9 +66,17 @@ pub fn run(args: RunArgs) -> Result<(), Failure> {
         realtime: args.realtime,
         scale: DEFAULT_SCALE,
         scenario_name: scenario.name.clone(),
+        marvelmind: !args.no_marvelmind,
     };
     let mut progress = Progress::new(resolved.locos.iter().map(|l| l.moves.len()).sum());
-    let outcome = run_simulated(Arc::clone(&graph), &resolved, &options, &mut progress);
+    let outcome = run_simulated(
+        Arc::clone(&graph),
+        &resolved,
+        &world,
+        &options,
+        &mut progress,
+    )
+    .map_err(|e| Failure::Other(e.into()))?;
     progress.finish();
     if args.json {
         let json = serde_json::to_string(&outcome.report)
@@ -260,10 +271,53 @@ fn summary_table(report: &RunReport, world: &World) -> String {
     if report.systems.is_empty() {
         let _ = writeln!(
             out,
-            "positioning systems: none simulated yet (world: {} beacons, {} cameras)",
+            "positioning systems: none simulated (world: {} beacons, {} cameras)",
             world.beacons.len(),
             world.cameras.len()
         );
+        return out;
     }
+    let figure = |v: Option<f64>| v.map_or_else(|| "n/a".to_owned(), |v| format!("{v:.1}"));
+    let _ = writeln!(
+        out,
+        "{:<11} {:>8} {:>7} {:>8}  {:<19} {:<19} {:<12}",
+        "system",
+        "samples",
+        "rate",
+        "gap",
+        "lateral max/rms/p95",
+        "along p50/p95/max",
+        "stationary"
+    );
+    for (name, s) in &report.systems {
+        let lateral = s.lateral_mm.map_or("n/a".to_owned(), |l| {
+            format!("{:.1}/{:.1}/{:.1}", l.max, l.rms, l.p95)
+        });
+        let along = s.along_track_mm.map_or("n/a".to_owned(), |a| {
+            format!("{:.1}/{:.1}/{:.1}", a.p50, a.p95, a.max)
+        });
+        let stationary = s.stationary_mm.map_or("n/a".to_owned(), |st| {
+            format!("{:.1}/{:.1}", st.max, st.rms)
+        });
+        let _ = writeln!(
+            out,
+            "{:<11} {:>8} {:>4} Hz {:>5} ms  {:<19} {:<19} {:<12}",
+            name,
+            s.samples,
+            figure(s.rate_hz),
+            figure(s.longest_gap_ms),
+            lateral,
+            along,
+            stationary
+        );
+        if let Some(rejected) = &s.rejected {
+            let reasons: Vec<String> = rejected.iter().map(|(k, v)| format!("{k} {v}")).collect();
+            let _ = writeln!(out, "{:<11} rejected: {}", "", reasons.join(", "));
+        }
+    }
+    let _ = writeln!(
+        out,
+        "(mm at model scale; lateral against the plan's centreline, along-track against the truth)"
+    );
     out
 }

@@ -5,9 +5,11 @@
 //! [`SNAPSHOT_PERIOD`] and every event as it happens, which is how the progress bar, and later the
 //! GUI, attach.
 
+mod marvelmind;
 mod simulated;
 
-pub use simulated::{SimRun, SimRunOptions, run_simulated};
+pub use marvelmind::{MarvelmindSetupError, SIM_REGISTRATION};
+pub use simulated::{RunError, SimRun, SimRunOptions, run_simulated};
 
 use crate::sim::{TruthSample, YardEvent};
 use crate::time::{Duration, Timestamp};

@@ -3,9 +3,10 @@
 
 use std::sync::Arc;
 
+use super::marvelmind::{MarvelmindRun, MarvelmindSetupError};
 use super::{Observer, RuntimeSnapshot, SNAPSHOT_PERIOD};
 use crate::plan::TrackGraph;
-use crate::sim::{ResolvedScenario, SimYard, TruthSample, YardEvent};
+use crate::sim::{ResolvedScenario, SimYard, TruthSample, World, YardEvent};
 use crate::stats::report::{LocoReport, RunReport, StopReport, full_scale_km_per_h, full_scale_m};
 use crate::time::{Clock, MonotonicClock, Timestamp, VirtualClock};
 
@@ -23,6 +24,15 @@ pub struct SimRunOptions {
     pub scale: f64,
     /// Name the report gives the scenario.
     pub scenario_name: String,
+    /// Emulate the Marvelmind system and read it through the live pipeline.
+    pub marvelmind: bool,
+}
+
+/// Why a simulated run could not start.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    #[error("Marvelmind: {0}")]
+    Marvelmind(#[from] MarvelmindSetupError),
 }
 
 /// What a simulated run produced.
@@ -38,9 +48,10 @@ pub struct SimRun {
 pub fn run_simulated(
     graph: Arc<TrackGraph>,
     scenario: &ResolvedScenario,
+    world: &World,
     options: &SimRunOptions,
     observer: &mut dyn Observer,
-) -> SimRun {
+) -> Result<SimRun, RunError> {
     let wall = MonotonicClock::start();
     let clock = VirtualClock::new(Timestamp::ZERO);
     let limit_s = options
@@ -51,13 +62,28 @@ pub fn run_simulated(
     let mut yard = SimYard::new(Arc::clone(&graph), scenario, options.seed);
     let mut truth = Vec::new();
     let mut events = Vec::new();
+    let mut marvelmind = if options.marvelmind {
+        Some(MarvelmindRun::new(
+            &graph,
+            scenario,
+            world,
+            yard.truth_now(),
+            options.seed,
+        )?)
+    } else {
+        None
+    };
     let mut moves_completed = 0;
     while clock.now() < end && !yard.is_finished() {
         let next = (clock.now() + SNAPSHOT_PERIOD).min(end);
         if options.realtime {
             pace(&wall, next);
         }
+        let first_new = truth.len();
         let new_events = yard.advance_to(next, &mut truth);
+        if let Some(m) = marvelmind.as_mut() {
+            m.step(&truth[first_new..], next);
+        }
         clock.advance_to(next);
         for event in &new_events {
             if matches!(event, YardEvent::Stopped(_)) {
@@ -74,7 +100,7 @@ pub fn run_simulated(
             truth: yard.truth_now(),
         });
     }
-    let report = report(
+    let mut report = report(
         scenario,
         options,
         &yard,
@@ -82,11 +108,17 @@ pub fn run_simulated(
         &events,
         wall.now().as_secs_f64(),
     );
-    SimRun {
+    if let Some(m) = &marvelmind {
+        report.systems.insert(
+            "marvelmind".to_owned(),
+            m.report(&graph, &truth, yard.now()),
+        );
+    }
+    Ok(SimRun {
         report,
         truth,
         events,
-    }
+    })
 }
 
 /// Sleeps until the wall clock reaches `t`.

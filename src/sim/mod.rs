@@ -3,6 +3,7 @@
 //! Seeded and stepped by virtual time; the runtime owns the clock.
 
 pub mod driver;
+pub mod marvelmind;
 pub mod plant;
 pub mod scenario;
 pub mod world;

@@ -51,6 +51,40 @@ pub struct World {
     /// Sorted by address.
     pub beacons: Vec<TrueBeacon>,
     pub cameras: Vec<TrueCamera>,
+    pub marvelmind: MarvelmindWorld,
+}
+
+/// The Marvelmind system as it truly is in the simulated world.
+#[derive(Clone, Debug, Default, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MarvelmindWorld {
+    #[serde(default)]
+    pub frame: MarvelmindFrame,
+    #[serde(default)]
+    pub emulator: crate::sim::marvelmind::EmulatorConfig,
+}
+
+/// The system's own map frame: `marvelmind = Rz(yaw)ᵀ · (yard − origin)`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MarvelmindFrame {
+    pub origin_x_mm: f64,
+    pub origin_y_mm: f64,
+    pub yaw_deg: f64,
+}
+
+impl MarvelmindFrame {
+    /// A yard point in the system's frame (z is shared).
+    pub fn marvelmind_from_yard(&self, p: YardPoint3) -> YardPoint3 {
+        let (sin, cos) = self.yaw_deg.to_radians().sin_cos();
+        let dx = p.x_mm - self.origin_x_mm;
+        let dy = p.y_mm - self.origin_y_mm;
+        YardPoint3 {
+            x_mm: cos * dx + sin * dy,
+            y_mm: -sin * dx + cos * dy,
+            z_mm: p.z_mm,
+        }
+    }
 }
 
 pub type WorldError = FileError<WorldProblem>;
@@ -73,6 +107,7 @@ struct WorldFile {
     beacon: Vec<Spanned<BeaconDef>>,
     #[serde(default)]
     camera: Vec<Spanned<TrueCamera>>,
+    marvelmind: Option<Spanned<MarvelmindWorld>>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -164,11 +199,20 @@ impl World {
             camera.check().map_err(|p| fail(p.into()))?;
             cameras.push(camera);
         }
+        let (marvelmind_span, marvelmind) = match raw.marvelmind {
+            Some(m) => (m.span(), m.into_inner()),
+            None => (0..0, MarvelmindWorld::default()),
+        };
+        marvelmind
+            .emulator
+            .check()
+            .map_err(|p| source.error(&marvelmind_span, "[marvelmind.emulator]", p.into()))?;
         Ok(World {
             layout: section.layout,
             plate_height_mm: section.plate_height_mm,
             beacons,
             cameras,
+            marvelmind,
         })
     }
 }

@@ -38,6 +38,8 @@ pub struct TruthSample {
     pub xy: YardPoint,
     /// Heading of travel, rad.
     pub heading_rad: f64,
+    /// Heading the locomotive's front end faces, rad (against the travel when it runs backwards).
+    pub front_heading_rad: f64,
     pub moving: bool,
     pub odometer_mm: f64,
 }
@@ -90,6 +92,10 @@ struct SimLoco {
     rng: ChaCha8Rng,
     pos: TrackPos,
     travel: Direction,
+    /// Which way along the current edge the front end faces.
+    front: Direction,
+    /// Whether the current move runs front first.
+    forward: bool,
     pending: VecDeque<ResolvedMove>,
     current: Option<(usize, ResolvedMove)>,
     next_index: usize,
@@ -126,6 +132,8 @@ impl SimYard {
                 spec: l.spec.clone(),
                 pos: l.start,
                 travel: Direction::Increasing,
+                front: Direction::Increasing,
+                forward: true,
                 pending: l.moves.iter().cloned().collect(),
                 current: None,
                 next_index: 0,
@@ -187,10 +195,12 @@ impl SimYard {
     fn truth_of(&self, i: usize) -> TruthSample {
         let loco = &self.locos[i];
         let pose = self.graph.pose_at(loco.pos);
-        let heading_rad = match loco.travel {
+        let heading_along = |d: Direction| match d {
             Direction::Increasing => pose.heading_rad,
             Direction::Decreasing => pose.heading_rad + std::f64::consts::PI,
         };
+        let heading_rad = heading_along(loco.travel);
+        let front_heading_rad = heading_along(loco.front);
         TruthSample {
             t: self.t,
             loco: loco.spec.id,
@@ -200,6 +210,7 @@ impl SimYard {
             accel_mm_per_s2: loco.plant.accel_mm_per_s2,
             xy: pose.at,
             heading_rad: crate::geom::wrap_angle(heading_rad),
+            front_heading_rad: crate::geom::wrap_angle(front_heading_rad),
             moving: !loco.plant.is_standing(),
             odometer_mm: loco.plant.odometer_mm,
         }
@@ -227,6 +238,10 @@ impl SimYard {
                                 length_mm: route.length_mm,
                             });
                             loco.current = Some((index, next));
+                            loco.forward = route
+                                .steps
+                                .first()
+                                .is_none_or(|d| d.direction == loco.front);
                             Activity::Driving {
                                 route,
                                 travelled_mm: 0.0,
@@ -272,6 +287,11 @@ impl SimYard {
         let (pos, travel) = position_along(&graph, route, *travelled_mm);
         loco.pos = pos;
         loco.travel = travel;
+        loco.front = if loco.forward {
+            travel
+        } else {
+            travel.reversed()
+        };
         let remaining = route.length_mm - *travelled_mm;
         // Arrived once the driver holds at the stopping point, or stands past it.
         let arrived =

@@ -3,3 +3,4 @@
 pub mod metrics;
 pub mod plot;
 pub mod report;
+pub mod series;

@@ -63,6 +63,8 @@ pub struct SystemReport {
     pub stationary_mm: Option<StationaryFigures>,
     pub consistency_mm: Option<f64>,
     pub latency_ms: Option<Percentiles>,
+    /// Samples the system's pre-filter refused, by reason; `None` for a system without one.
+    pub rejected: Option<BTreeMap<String, u64>>,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -81,8 +83,9 @@ pub struct StationaryFigures {
 /// The samples of one system over a run, gathered by whoever runs the system.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct SystemSeries {
-    /// Capture times of the valid samples.
-    pub t_ns: Vec<i64>,
+    /// Capture times of the valid samples, per stream (one stream per locomotive): the rate is per
+    /// stream, the longest gap the longest of any stream.
+    pub stream_t_ns: Vec<Vec<i64>>,
     /// Signed lateral deviation of each moving sample from the reference centreline.
     pub lateral_mm: Vec<f64>,
     /// Along-track error against ground truth, where there is truth.
@@ -98,7 +101,14 @@ pub struct SystemSeries {
 impl SystemReport {
     /// The figures of `series` over the span `[start_t_ns, end_t_ns]`.
     pub fn from_series(series: &SystemSeries, start_t_ns: i64, end_t_ns: i64) -> SystemReport {
-        let rate = metrics::rate(&series.t_ns, start_t_ns, end_t_ns);
+        let rates: Vec<_> = series
+            .stream_t_ns
+            .iter()
+            .filter_map(|t| metrics::rate(t, start_t_ns, end_t_ns))
+            .collect();
+        let rate_hz = (!rates.is_empty())
+            .then(|| rates.iter().map(|r| r.rate_hz).sum::<f64>() / rates.len() as f64);
+        let longest_gap_ms = rates.iter().map(|r| r.longest_gap_ms).reduce(f64::max);
         let windows: Vec<&[[f64; 2]]> = series
             .stationary_windows
             .iter()
@@ -106,9 +116,9 @@ impl SystemReport {
             .collect();
         let runs: Vec<&[RunSample]> = series.runs.iter().map(Vec::as_slice).collect();
         SystemReport {
-            samples: series.t_ns.len(),
-            rate_hz: rate.map(|r| r.rate_hz),
-            longest_gap_ms: rate.map(|r| r.longest_gap_ms),
+            samples: series.stream_t_ns.iter().map(Vec::len).sum(),
+            rate_hz,
+            longest_gap_ms,
             lateral_mm: metrics::lateral_deviation(&series.lateral_mm).map(|l| LateralFigures {
                 max: l.max_abs_mm,
                 rms: l.rms_mm,
@@ -121,6 +131,7 @@ impl SystemReport {
             }),
             consistency_mm: metrics::consistency_mm(&runs),
             latency_ms: metrics::latency_ms(&series.latency_pairs).percentiles,
+            rejected: None,
         }
     }
 }
@@ -141,7 +152,11 @@ mod tests {
 
     #[test]
     fn figures_that_do_not_apply_are_null() {
-        let report = SystemReport::from_series(&SystemSeries::default(), 0, 1_000_000_000);
+        let silent = SystemSeries {
+            stream_t_ns: vec![Vec::new()],
+            ..SystemSeries::default()
+        };
+        let report = SystemReport::from_series(&silent, 0, 1_000_000_000);
         let json = serde_json::to_value(&report).unwrap();
         assert_eq!(json["samples"], 0);
         assert!(json["lateral_mm"].is_null());
@@ -152,15 +167,19 @@ mod tests {
     #[test]
     fn a_series_fills_its_figures() {
         let series = SystemSeries {
-            t_ns: (0..100).map(|i| i * 10_000_000).collect(),
+            stream_t_ns: vec![
+                (0..100).map(|i| i * 10_000_000).collect(),
+                (0..50).map(|i| i * 20_000_000).collect(),
+            ],
             lateral_mm: vec![3.0, -4.0, 0.0, 0.0],
             along_track_error_mm: vec![1.0, -2.0, 3.0],
             latency_pairs: vec![(0, 20_000_000), (10, 40_000_010)],
             ..SystemSeries::default()
         };
         let report = SystemReport::from_series(&series, 0, 1_000_000_000);
-        assert_eq!(report.samples, 100);
-        assert_eq!(report.rate_hz, Some(100.0));
+        assert_eq!(report.samples, 150);
+        assert_eq!(report.rate_hz, Some(75.0));
+        assert_eq!(report.longest_gap_ms, Some(20.0));
         assert_eq!(report.lateral_mm.map(|l| l.max), Some(4.0));
         assert_eq!(report.along_track_mm.map(|p| p.max), Some(3.0));
         assert_eq!(report.latency_ms.map(|p| p.max), Some(40.0));

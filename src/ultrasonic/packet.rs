@@ -321,3 +321,98 @@ impl Packet {
         })
     }
 }
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    fn position_cm(timestamp: u32, flags: u8, orientation_word: u16) -> Packet {
+        Packet::PositionCm(PositionCm {
+            timestamp,
+            x_cm: 7,
+            y_cm: -16,
+            z_cm: 156,
+            flags,
+            address: 3,
+            orientation: orientation_word,
+            since_emission_ms: 12,
+        })
+    }
+
+    #[test]
+    fn hedge_position_converts_cm_and_ticks() {
+        let p = position_cm(0x15A6, 0, orientation::NOT_APPLICABLE)
+            .hedge_position()
+            .unwrap();
+        assert_eq!((p.x_mm, p.y_mm, p.z_mm), (70.0, -160.0, 1560.0));
+        // 5542 ticks of 1/64 s.
+        assert_eq!(p.sensor_time_ms, 86_593.75);
+        assert!(p.fix_available);
+        assert_eq!(p.pair_heading_rad, None);
+        assert!(!p.is_pair_centre);
+        assert_eq!((p.address, p.since_emission_ms), (3, 12));
+    }
+
+    #[test]
+    fn hedge_position_keeps_ms_timestamps_and_reads_the_orientation_word() {
+        let word = orientation::PAIR_CENTRE | 900;
+        let flags = position_flag::TIMESTAMP_MS | position_flag::NO_FIX;
+        let p = position_cm(5542, flags, word).hedge_position().unwrap();
+        assert_eq!(p.sensor_time_ms, 5542.0);
+        assert!(!p.fix_available);
+        assert!(p.is_pair_centre);
+        assert!((p.pair_heading_rad.unwrap() - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
+        // Past 360.0° the heading is no heading.
+        let past = position_cm(0, 0, 3601).hedge_position().unwrap();
+        assert_eq!(past.pair_heading_rad, None);
+    }
+
+    #[test]
+    fn only_position_packets_have_a_hedge_position() {
+        let quality = Packet::Quality(Quality {
+            address: 1,
+            quality_percent: 2,
+            geofence_alarm: 0,
+        });
+        assert_eq!(quality.hedge_position(), None);
+        let realtime = Packet::PositionMmRealtime(PositionMmRealtime {
+            unix_ms: 1_700_000_000_123,
+            x_mm: 1,
+            y_mm: 2,
+            z_mm: 3,
+            flags: 0,
+            address: 4,
+            orientation: 0,
+            since_emission_ms: 0,
+            trailing: Vec::new(),
+        });
+        let p = realtime.hedge_position().unwrap();
+        assert_eq!(p.sensor_time_ms, 1_700_000_000_123.0);
+        assert_eq!((p.x_mm, p.y_mm, p.z_mm), (1.0, 2.0, 3.0));
+    }
+
+    #[test]
+    fn every_packet_serializes_with_its_type_tag() {
+        // Regression: a tagged newtype variant holding a Vec failed to serialize at all.
+        let beacons = Packet::BeaconsCm(vec![BeaconCm {
+            address: 2,
+            x_cm: 1,
+            y_cm: -1,
+            z_cm: 0,
+            reserved: 0,
+        }]);
+        assert_eq!(
+            serde_json::to_string(&beacons).unwrap(),
+            r#"{"type":"beacons_cm","beacons":[{"address":2,"x_cm":1,"y_cm":-1,"z_cm":0,"reserved":0}]}"#
+        );
+        assert_eq!(
+            serde_json::to_string(&Packet::BeaconsMm(Vec::new())).unwrap(),
+            r#"{"type":"beacons_mm","beacons":[]}"#
+        );
+        assert_eq!(
+            serde_json::to_string(&position_cm(1, 0, 0)).unwrap(),
+            r#"{"type":"position_cm","timestamp":1,"x_cm":7,"y_cm":-16,"z_cm":156,"flags":0,"address":3,"orientation":0,"since_emission_ms":12}"#
+        );
+    }
+}

@@ -4,10 +4,17 @@ use std::sync::Arc;
 
 use yardmaster::plan::builtin_layout;
 use yardmaster::runtime::{SimRun, SimRunOptions, Unobserved, run_simulated};
-use yardmaster::sim::{BUILTIN_SCENARIOS, Scenario};
+use yardmaster::sim::{BUILTIN_SCENARIOS, BUILTIN_WORLDS, Scenario, World};
 
-/// Runs the built-in scenario `name` with `seed` at 1:32, unobserved.
+/// Runs the built-in scenario `name` with `seed` at 1:32, unobserved, with the Marvelmind system.
+#[allow(dead_code, reason = "not every test file uses every helper")]
 pub fn run_builtin(name: &str, seed: u64) -> SimRun {
+    run_builtin_with(name, seed, true)
+}
+
+/// Runs the built-in scenario `name`, with or without the Marvelmind system.
+#[allow(dead_code, reason = "not every test file uses every helper")]
+pub fn run_builtin_with(name: &str, seed: u64, marvelmind: bool) -> SimRun {
     let Some((_, text)) = BUILTIN_SCENARIOS.iter().find(|(n, _)| *n == name) else {
         panic!("no built-in scenario {name}");
     };
@@ -23,6 +30,13 @@ pub fn run_builtin(name: &str, seed: u64) -> SimRun {
         realtime: false,
         scale: 32.0,
         scenario_name: scenario.name.clone(),
+        marvelmind,
     };
-    run_simulated(graph, &resolved, &options, &mut Unobserved)
+    let (_, world_text) = BUILTIN_WORLDS
+        .iter()
+        .find(|(n, _)| *n == scenario.world)
+        .unwrap_or_else(|| panic!("no world {}", scenario.world));
+    let world = World::parse(&scenario.world, world_text).unwrap_or_else(|e| panic!("{e}"));
+    run_simulated(graph, &resolved, &world, &options, &mut Unobserved)
+        .unwrap_or_else(|e| panic!("{e}"))
 }

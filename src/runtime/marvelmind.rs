@@ -1,0 +1,148 @@
+//! The Marvelmind system in a simulated run: the emulator's bytes through the same pipeline as the
+//! live serial stream, with the registration the lab's calibration holds.
+
+use crate::measure::LocoId;
+use crate::plan::TrackGraph;
+use crate::sim::marvelmind::{Emulator, SIM_UNIX_EPOCH_MS, default_hedges};
+use crate::sim::{ResolvedScenario, TruthSample, World};
+use crate::stats::report::SystemReport;
+use crate::stats::series::{Fix, TruthIndex, fix_series};
+use crate::time::Timestamp;
+use crate::ultrasonic::pipeline::{LocoHedges, MarvelmindPipeline, SensorClock, Stream};
+use crate::ultrasonic::prefilter::{BodyOffset, HedgePair, PreFilterConfig};
+use crate::ultrasonic::registration::Registration;
+
+/// The registration of the simulated lab (`yardmaster marvelmind register --sim` makes it).
+pub const SIM_REGISTRATION: &str = include_str!("../../calibration/sim/marvelmind.toml");
+
+/// Consecutive jump rejections of the 100 Hz stream (one second) before the pre-filter reacquires.
+const FUSED_STREAM_REACQUIRE_AFTER: u32 = 100;
+
+/// Why the Marvelmind system could not be set up.
+#[derive(Debug, thiserror::Error)]
+pub enum MarvelmindSetupError {
+    #[error("calibration/sim/marvelmind.toml: {0}")]
+    Registration(#[from] crate::ultrasonic::registration::RegistrationFileError),
+    #[error("hedges of loco {loco}: {source}")]
+    Hedges {
+        loco: u16,
+        source: crate::ultrasonic::prefilter::HedgePairError,
+    },
+    #[error("pre-filter: {0}")]
+    PreFilter(#[from] crate::ultrasonic::prefilter::PreFilterConfigError),
+}
+
+pub(super) struct MarvelmindRun {
+    emulator: Emulator,
+    pipeline: MarvelmindPipeline,
+    locos: Vec<LocoId>,
+    previous: Vec<TruthSample>,
+    fixes: Vec<Fix>,
+}
+
+impl MarvelmindRun {
+    pub(super) fn new(
+        graph: &TrackGraph,
+        scenario: &ResolvedScenario,
+        world: &World,
+        initial_truth: Vec<TruthSample>,
+        seed: u64,
+    ) -> Result<Self, MarvelmindSetupError> {
+        let specs: Vec<_> = scenario.locos.iter().map(|l| l.spec.clone()).collect();
+        let hedges = default_hedges(&specs);
+        let mut locos = Vec::with_capacity(specs.len());
+        for spec in &specs {
+            let mounted: Vec<_> = hedges.iter().filter(|h| h.loco == spec.id).collect();
+            if let [front, rear] = mounted.as_slice() {
+                let pair = HedgePair::new(
+                    front.address,
+                    rear.address,
+                    BodyOffset::new(front.along_mm, front.across_mm),
+                    BodyOffset::new(rear.along_mm, rear.across_mm),
+                )
+                .map_err(|source| MarvelmindSetupError::Hedges {
+                    loco: spec.id.0,
+                    source,
+                })?;
+                locos.push(LocoHedges {
+                    loco: spec.id,
+                    pair,
+                });
+            }
+        }
+        let mut prefilter = PreFilterConfig::with_defaults(graph.plate().clone());
+        // The IMU-fused stream runs at 100 Hz: a second of consecutive jumps before reacquiring.
+        prefilter.reacquire_after = FUSED_STREAM_REACQUIRE_AFTER;
+        prefilter.max_speed_mm_per_s = specs
+            .iter()
+            .map(|s| s.max_speed_mm_per_s)
+            .fold(prefilter.max_speed_mm_per_s, f64::max);
+        let pipeline = MarvelmindPipeline::new(
+            Registration::from_toml_str(SIM_REGISTRATION)?,
+            SensorClock::UnixMs {
+                run_start_unix_ms: SIM_UNIX_EPOCH_MS,
+            },
+            Stream::FusedImu,
+            locos,
+            &prefilter,
+        )?;
+        let emulator = Emulator::new(
+            world.marvelmind.emulator.clone(),
+            world.marvelmind.frame,
+            world.beacons.clone(),
+            hedges,
+            graph.room().clone(),
+            seed,
+        );
+        Ok(Self {
+            emulator,
+            pipeline,
+            locos: specs.iter().map(|s| s.id).collect(),
+            previous: initial_truth,
+            fixes: Vec::new(),
+        })
+    }
+
+    /// Emulates the period the new truth samples cover and reads what has arrived by `now`.
+    pub(super) fn step(&mut self, new_truth: &[TruthSample], now: Timestamp) {
+        let per_step = self.previous.len().max(1);
+        for group in new_truth.chunks(per_step) {
+            self.emulator.step(&self.previous, group);
+            self.previous.clear();
+            self.previous.extend_from_slice(group);
+        }
+        for chunk in self.emulator.drain_arrived(now) {
+            for output in self.pipeline.push(&chunk) {
+                self.fixes.push(Fix {
+                    loco: output.loco,
+                    t: output.measurement.t_capture,
+                    xy: output.fix.xy,
+                    t_output: None,
+                });
+            }
+        }
+    }
+
+    pub(super) fn report(
+        &self,
+        graph: &TrackGraph,
+        truth: &[TruthSample],
+        end: Timestamp,
+    ) -> SystemReport {
+        let series = fix_series(graph, &TruthIndex::new(truth), &self.locos, &self.fixes);
+        let mut report = SystemReport::from_series(&series, 0, end.t_ns);
+        let r = self.pipeline.counts().rejections;
+        report.rejected = Some(
+            [
+                ("no_fix", r.no_fix),
+                ("outside_plate", r.outside_plate),
+                ("jump", r.jump),
+                ("out_of_order", r.out_of_order),
+            ]
+            .into_iter()
+            .map(|(k, v)| (k.to_owned(), v))
+            .collect(),
+        );
+        report
+    }
+}
