@@ -27,6 +27,51 @@ pub struct LabConfig {
     pub calibration: PathBuf,
     /// Sorted by id.
     pub locos: Vec<LocoConfig>,
+    pub marvelmind: Option<MarvelmindConfig>,
+}
+
+/// The `[marvelmind]` section: the modem, its stream, and which hedges ride on which locomotive.
+#[derive(Clone, Debug, PartialEq)]
+pub struct MarvelmindConfig {
+    /// The modem's port, best a stable `/dev/serial/by-id/…` name.
+    pub port: PathBuf,
+    pub family: MarvelmindFamily,
+    pub stream: MarvelmindStream,
+    /// `yard_from_marvelmind`, resolved against the config file's folder.
+    pub registration: PathBuf,
+    /// Sorted by address.
+    pub hedges: Vec<HedgeConfig>,
+}
+
+/// The packet family the system streams.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MarvelmindFamily {
+    #[default]
+    Realtime,
+    Old,
+}
+
+/// The position stream the pipeline follows.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MarvelmindStream {
+    #[default]
+    FusedImu,
+    Ultrasonic,
+}
+
+/// A hedge on a locomotive.
+#[derive(Clone, Copy, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HedgeConfig {
+    pub address: u8,
+    pub loco: u16,
+    /// Towards the locomotive's front from its reference point, mm.
+    pub along_mm: f64,
+    /// To the left, mm.
+    #[serde(default)]
+    pub across_mm: f64,
 }
 
 #[derive(Clone, Debug, PartialEq)]
@@ -54,6 +99,10 @@ pub enum ConfigProblem {
     Duplicate(#[from] Duplicate),
     #[error("no locomotive is configured")]
     NoLocos,
+    #[error("hedge {address} names locomotive {loco}, which is not configured")]
+    UnknownLoco { address: u8, loco: u16 },
+    #[error("locomotive {loco} has {count} hedges; it needs two (front and rear) or none")]
+    HedgeCount { loco: u16, count: usize },
 }
 
 #[derive(Debug, Deserialize)]
@@ -62,6 +111,20 @@ struct LabFile {
     lab: Spanned<LabSection>,
     #[serde(default)]
     loco: Vec<Spanned<LocoSection>>,
+    marvelmind: Option<Spanned<MarvelmindSection>>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct MarvelmindSection {
+    port: String,
+    #[serde(default)]
+    family: MarvelmindFamily,
+    #[serde(default)]
+    stream: MarvelmindStream,
+    registration: String,
+    #[serde(default)]
+    hedge: Vec<Spanned<HedgeConfig>>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -161,12 +224,71 @@ impl LabConfig {
             });
         }
         locos.sort_by_key(|l| l.id);
+        let marvelmind = match raw.marvelmind {
+            None => None,
+            Some(section) => {
+                let span = section.span();
+                let m = section.into_inner();
+                let element = "[marvelmind]".to_owned();
+                for (field, value) in [("port", &m.port), ("registration", &m.registration)] {
+                    if value.trim().is_empty() {
+                        return Err(error(
+                            span.clone(),
+                            element.clone(),
+                            ConfigProblem::Empty { field },
+                        ));
+                    }
+                }
+                let mut hedge_lines = FirstLines::new("hedge");
+                let mut hedges = Vec::with_capacity(m.hedge.len());
+                for def in m.hedge {
+                    let span = def.span();
+                    let h = def.into_inner();
+                    let element = format!("hedge {}", h.address);
+                    let fail = |p: ConfigProblem| error(span.clone(), element.clone(), p);
+                    hedge_lines
+                        .register(&h.address.to_string(), source.line_of(span.start))
+                        .map_err(|d| fail(d.into()))?;
+                    if !locos.iter().any(|l| l.id.0 == h.loco) {
+                        return Err(fail(ConfigProblem::UnknownLoco {
+                            address: h.address,
+                            loco: h.loco,
+                        }));
+                    }
+                    BadValue::finite("along_mm", h.along_mm).map_err(|p| fail(p.into()))?;
+                    BadValue::finite("across_mm", h.across_mm).map_err(|p| fail(p.into()))?;
+                    hedges.push(h);
+                }
+                for loco in &locos {
+                    let count = hedges.iter().filter(|h| h.loco == loco.id.0).count();
+                    if count != 0 && count != 2 {
+                        return Err(error(
+                            span.clone(),
+                            element.clone(),
+                            ConfigProblem::HedgeCount {
+                                loco: loco.id.0,
+                                count,
+                            },
+                        ));
+                    }
+                }
+                hedges.sort_by_key(|h| h.address);
+                Some(MarvelmindConfig {
+                    port: PathBuf::from(m.port),
+                    family: m.family,
+                    stream: m.stream,
+                    registration: base_dir.join(m.registration),
+                    hedges,
+                })
+            }
+        };
         Ok(LabConfig {
             name: lab.name,
             scale: lab.scale,
             layout: base_dir.join(lab.layout),
             calibration: base_dir.join(lab.calibration),
             locos,
+            marvelmind,
         })
     }
 }
@@ -220,5 +342,35 @@ mod tests {
                 .to_string()
                 .contains("scale = 0.5")
         );
+
+        let stray = EXAMPLE.replacen("loco = 2", "loco = 7", 1);
+        let e = parse(&stray).unwrap_err().to_string();
+        assert!(
+            e.contains("hedge 21: hedge 21 names locomotive 7, which is not configured"),
+            "{e}"
+        );
+
+        let three = EXAMPLE.replacen("address = 21\nloco = 2", "address = 21\nloco = 1", 1);
+        let e = parse(&three).unwrap_err().to_string();
+        assert!(e.contains("[marvelmind]: locomotive 1 has 3 hedges"), "{e}");
+
+        let twice = EXAMPLE.replacen("address = 12", "address = 11", 1);
+        let e = parse(&twice).unwrap_err().to_string();
+        assert!(e.contains("duplicate hedge \"11\""), "{e}");
+    }
+
+    #[test]
+    fn the_marvelmind_section() {
+        let m = parse(EXAMPLE).unwrap().marvelmind.unwrap();
+        assert_eq!(m.family, MarvelmindFamily::Realtime);
+        assert_eq!(m.stream, MarvelmindStream::FusedImu);
+        assert_eq!(
+            m.registration,
+            Path::new("/lab/calibration/marvelmind.toml")
+        );
+        let addresses: Vec<u8> = m.hedges.iter().map(|h| h.address).collect();
+        assert_eq!(addresses, [11, 12, 21, 22]);
+        let without = EXAMPLE.split("[marvelmind]").next().unwrap();
+        assert_eq!(parse(without).unwrap().marvelmind, None);
     }
 }

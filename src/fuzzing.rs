@@ -59,3 +59,27 @@ pub fn lab_config_parse(data: &[u8]) -> bool {
 pub fn world_parse(data: &[u8]) -> bool {
     std::str::from_utf8(data).is_ok_and(|text| World::parse("world.toml", text).is_ok())
 }
+
+/// Marvelmind bytes: decode everything; every decoded packet re-encodes to a frame that decodes to
+/// the same packet; the counters account for every byte.
+pub fn marvelmind_decode(data: &[u8]) -> bool {
+    use crate::ultrasonic::codec::{decode_all, encode};
+    let (frames, counters) = decode_all(data);
+    let framed: u64 = frames.iter().map(|f| f.frame_len as u64).sum();
+    assert!(
+        framed + counters.bytes_skipped + counters.user_data_bytes <= data.len() as u64,
+        "counted more bytes than were fed"
+    );
+    for frame in &frames {
+        let mut bytes = Vec::new();
+        if encode(&frame.packet, &mut bytes).is_ok() {
+            let (again, _) = decode_all(&bytes);
+            assert_eq!(again.len(), 1, "a re-encoded frame decodes to one frame");
+            assert_eq!(
+                again[0].packet, frame.packet,
+                "re-encoding changed the packet"
+            );
+        }
+    }
+    !frames.is_empty()
+}

@@ -17,6 +17,7 @@ const TARGETS: &[(&str, Target)] = &[
     ("scenario_parse", fuzzing::scenario_parse),
     ("lab_config_parse", fuzzing::lab_config_parse),
     ("world_parse", fuzzing::world_parse),
+    ("marvelmind_decode", fuzzing::marvelmind_decode),
 ];
 
 #[test]

@@ -16,6 +16,7 @@ use std::time::Duration;
 use serialport::{SerialPort, TTYPort};
 use yardmaster::io::serial::{SerialConfig, SerialEvent, SerialReader};
 use yardmaster::time::{Clock, MonotonicClock};
+use yardmaster::ultrasonic::codec::decode_all;
 
 const CAPTURE: &[u8] = include_bytes!("data/marvelmind/hedge-stream-2016.bin");
 const PATIENCE: Duration = Duration::from_secs(10);
@@ -114,11 +115,17 @@ fn survives_unplug_and_reads_everything_after_it_is_back() {
         }
         got.len() >= second.len()
     });
+    let received = bytes_of(&events);
     assert_eq!(
-        bytes_of(&events),
-        second,
+        received, second,
         "every byte sent after the reader was back arrives"
     );
+    // And so every frame: the decoder finds in what arrived each frame that was sent whole.
+    let (sent_frames, _) = decode_all(second);
+    let (read_frames, counters) = decode_all(&received);
+    assert!(sent_frames.len() > 60, "{}", sent_frames.len());
+    assert_eq!(read_frames.len(), sent_frames.len());
+    assert_eq!(counters.crc_failures, 0);
     assert_eq!(reader.dropped_chunks(), 0);
     drop(reader);
     std::fs::remove_dir_all(&dir).unwrap();

@@ -12,6 +12,7 @@ use crate::cli::{Failure, InputContext, folder_of, load_plan, read_input};
 use yardmaster::config::{DEFAULT_SCALE, LabConfig};
 use yardmaster::plan::{TrackGraph, builtin_layout};
 use yardmaster::runtime::{Observer, RuntimeSnapshot, SimRunOptions, run_simulated};
+use yardmaster::sim::marvelmind::Family;
 use yardmaster::sim::{BUILTIN_SCENARIOS, BUILTIN_WORLDS, Scenario, World, YardEvent};
 use yardmaster::stats::report::RunReport;
 
@@ -43,6 +44,17 @@ pub struct RunArgs {
     /// Leave the emulated Marvelmind system out.
     #[arg(long)]
     no_marvelmind: bool,
+    /// The packet family the emulated Marvelmind system streams (default: the world file's).
+    #[arg(long, value_enum)]
+    marvelmind_family: Option<FamilyArg>,
+}
+
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+enum FamilyArg {
+    /// 0x0081/0x0085 with Unix-ms timestamps (firmware v7.200 and later).
+    Realtime,
+    /// 0x0011/0x0005 with hedge-local timestamps.
+    Old,
 }
 
 pub fn run(args: RunArgs) -> Result<(), Failure> {
@@ -58,7 +70,13 @@ pub fn run(args: RunArgs) -> Result<(), Failure> {
     }
     let (scenario, scenario_file) = load_scenario(args.scenario.as_deref())?;
     let graph = Arc::new(scenario_plan(&scenario, scenario_file.as_deref())?);
-    let world = scenario_world(&scenario, scenario_file.as_deref())?;
+    let mut world = scenario_world(&scenario, scenario_file.as_deref())?;
+    if let Some(family) = args.marvelmind_family {
+        world.marvelmind.emulator.family = match family {
+            FamilyArg::Realtime => Family::Realtime,
+            FamilyArg::Old => Family::Old,
+        };
+    }
     let resolved = scenario.resolve(&graph).input()?;
     let options = SimRunOptions {
         seed: args.seed,

@@ -3,7 +3,7 @@
 
 use crate::measure::LocoId;
 use crate::plan::TrackGraph;
-use crate::sim::marvelmind::{Emulator, SIM_UNIX_EPOCH_MS, default_hedges};
+use crate::sim::marvelmind::{Emulator, Family, SIM_UNIX_EPOCH_MS, default_hedges};
 use crate::sim::{ResolvedScenario, TruthSample, World};
 use crate::stats::report::SystemReport;
 use crate::stats::series::{Fix, TruthIndex, fix_series};
@@ -79,8 +79,11 @@ impl MarvelmindRun {
             .fold(prefilter.max_speed_mm_per_s, f64::max);
         let pipeline = MarvelmindPipeline::new(
             Registration::from_toml_str(SIM_REGISTRATION)?,
-            SensorClock::UnixMs {
-                run_start_unix_ms: SIM_UNIX_EPOCH_MS,
+            match world.marvelmind.emulator.family {
+                Family::Realtime => SensorClock::UnixMs {
+                    run_start_unix_ms: SIM_UNIX_EPOCH_MS,
+                },
+                Family::Old => SensorClock::HedgeLocal,
             },
             Stream::FusedImu,
             locos,

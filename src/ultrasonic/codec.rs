@@ -913,10 +913,11 @@ impl Decoder {
         self.is_stream_ended = false;
     }
 
-    /// The stream has ended: the buffered tail is resolved by the next calls of
-    /// [`next_frame`](Decoder::next_frame) (a frame inside it is still found; an incomplete
-    /// candidate counts as skipped bytes), so that draining leaves nothing buffered. A later
-    /// [`push`](Decoder::push) goes on decoding as if the stream had only paused.
+    /// The stream has ended: the next calls of [`next_frame`](Decoder::next_frame) resolve the
+    /// buffered tail instead of waiting (a frame inside it is still found; an incomplete candidate
+    /// is moved past and counted as skipped bytes), so draining leaves nothing buffered. A later
+    /// [`push`](Decoder::push) starts waiting for incomplete frames again; what was resolved
+    /// stays resolved.
     pub fn finish(&mut self) {
         self.is_stream_ended = true;
     }
@@ -1012,7 +1013,10 @@ pub fn decode_all(bytes: &[u8]) -> (Vec<Decoded>, Counters) {
 }
 
 #[cfg(test)]
-#[allow(clippy::unwrap_used)]
+#[allow(
+    clippy::unwrap_used,
+    reason = "a test fails loudly on the first surprise"
+)]
 mod tests {
     use super::*;
     use crate::ultrasonic::packet::{orientation, position_flag};

@@ -42,6 +42,11 @@ pub enum Stream {
 pub enum SensorClock {
     /// Real-time packets carry Unix ms; the run started at this Unix time.
     UnixMs { run_start_unix_ms: i64 },
+    /// Old-family packets count ms since each hedge woke up. Each hedge's offset to the run's
+    /// clock is the smallest `arrival − sensor time` seen so far: the capture time it gives is late
+    /// by the fastest packet's latency, and a hedge that wakes again (its clock restarts) is placed
+    /// afresh once its packets arrive earlier than the offset allows.
+    HedgeLocal,
 }
 
 /// A locomotive's hedges.
@@ -75,6 +80,8 @@ pub struct MarvelmindPipeline {
     locos: Vec<LocoHedges>,
     filters: BTreeMap<u8, PreFilter>,
     latest: BTreeMap<u8, HedgeFix>,
+    /// Per hedge, the smallest arrival − sensor time seen, ns ([`SensorClock::HedgeLocal`]).
+    hedge_offsets_ns: BTreeMap<u8, i64>,
     counts: PipelineCounts,
 }
 
@@ -108,6 +115,7 @@ impl MarvelmindPipeline {
             locos,
             filters,
             latest: BTreeMap::new(),
+            hedge_offsets_ns: BTreeMap::new(),
             counts: PipelineCounts::default(),
         })
     }
@@ -146,14 +154,26 @@ impl MarvelmindPipeline {
         out
     }
 
-    fn to_run_clock(&self, time: super::packet::Timestamp) -> Option<Timestamp> {
+    fn place_on_run_clock(
+        &mut self,
+        address: u8,
+        time: super::packet::Timestamp,
+        t_arrival: Timestamp,
+    ) -> Option<Timestamp> {
+        use super::packet::Timestamp as Sensor;
         match (self.clock, time) {
-            (SensorClock::UnixMs { run_start_unix_ms }, super::packet::Timestamp::UnixMs(ms)) => {
-                Some(Timestamp::from_ns(
-                    ms.checked_sub(run_start_unix_ms)?.checked_mul(NS_PER_MS)?,
-                ))
+            (SensorClock::UnixMs { run_start_unix_ms }, Sensor::UnixMs(ms)) => Some(
+                Timestamp::from_ns(ms.checked_sub(run_start_unix_ms)?.checked_mul(NS_PER_MS)?),
+            ),
+            (SensorClock::HedgeLocal, Sensor::HedgeMs(ms)) => {
+                let sensor_ns = i64::from(ms) * NS_PER_MS;
+                let seen = t_arrival.t_ns.checked_sub(sensor_ns)?;
+                let offset = self.hedge_offsets_ns.entry(address).or_insert(seen);
+                *offset = (*offset).min(seen);
+                Some(Timestamp::from_ns(sensor_ns + *offset))
             }
-            (SensorClock::UnixMs { .. }, super::packet::Timestamp::HedgeMs(_)) => None,
+            (SensorClock::UnixMs { .. }, Sensor::HedgeMs(_))
+            | (SensorClock::HedgeLocal, Sensor::UnixMs(_)) => None,
         }
     }
 
@@ -191,7 +211,7 @@ impl MarvelmindPipeline {
     fn position(&mut self, packet: &Packet, t_arrival: Timestamp) -> Option<Output> {
         let (address, xyz, sensor_time, fix_available) = self.stream_position(packet)?;
         self.counts.positions += 1;
-        let Some(t) = self.to_run_clock(sensor_time) else {
+        let Some(t) = self.place_on_run_clock(address, sensor_time, t_arrival) else {
             self.counts.unplaceable_times += 1;
             return None;
         };
@@ -235,5 +255,193 @@ impl MarvelmindPipeline {
                 },
             },
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geom::{Outline, YardPoint3};
+    use crate::plan::{Direction, TrackPos};
+    use crate::sim::TruthSample;
+    use crate::sim::marvelmind::{Emulator, EmulatorConfig, Family, SIM_UNIX_EPOCH_MS, SimHedge};
+    use crate::sim::world::{MarvelmindFrame, TrueBeacon};
+    use crate::ultrasonic::prefilter::BodyOffset;
+    use crate::ultrasonic::registration::{PointPair, RegistrationKind};
+
+    const FRAME: MarvelmindFrame = MarvelmindFrame {
+        origin_x_mm: -950.0,
+        origin_y_mm: 2300.0,
+        yaw_deg: -38.7,
+    };
+
+    fn square(lo: f64, hi: f64) -> Outline {
+        Outline {
+            vertices: vec![
+                YardPoint::new(lo, lo),
+                YardPoint::new(hi, lo),
+                YardPoint::new(hi, hi),
+                YardPoint::new(lo, hi),
+            ],
+        }
+    }
+
+    fn beacons() -> Vec<TrueBeacon> {
+        [
+            (1, -950.0, 2300.0),
+            (2, 3100.0, -950.0),
+            (3, 7150.0, 2300.0),
+        ]
+        .into_iter()
+        .map(|(address, x_mm, y_mm)| TrueBeacon {
+            address,
+            at: YardPoint3 {
+                x_mm,
+                y_mm,
+                z_mm: 1700.0,
+            },
+        })
+        .collect()
+    }
+
+    /// The exact registration of `FRAME`, from noiseless pairs.
+    fn registration() -> Registration {
+        let pairs: Vec<PointPair> = [
+            [0.0, 0.0, 0.0],
+            [3000.0, 0.0, 100.0],
+            [0.0, 2000.0, 1700.0],
+            [2500.0, 1500.0, 150.0],
+        ]
+        .into_iter()
+        .map(|[x, y, z]| {
+            let yard = YardPoint3 {
+                x_mm: x,
+                y_mm: y,
+                z_mm: z,
+            };
+            let m = FRAME.marvelmind_from_yard(yard);
+            PointPair::new([m.x_mm, m.y_mm, m.z_mm], [x, y, z])
+        })
+        .collect();
+        Registration::fit(&pairs, RegistrationKind::Rigid).unwrap()
+    }
+
+    fn standing(t_ms: i64) -> TruthSample {
+        TruthSample {
+            t: Timestamp::from_ms(t_ms),
+            loco: LocoId(1),
+            pos: TrackPos {
+                edge: crate::plan::EdgeId(0),
+                s_mm: 0.0,
+            },
+            travel: Direction::Increasing,
+            speed_mm_per_s: 0.0,
+            accel_mm_per_s2: 0.0,
+            xy: YardPoint::new(3000.0, 1500.0),
+            heading_rad: 0.0,
+            front_heading_rad: 0.0,
+            moving: false,
+            odometer_mm: 0.0,
+        }
+    }
+
+    fn run(family: Family, seconds: i64) -> (Vec<Output>, MarvelmindPipeline) {
+        let config = EmulatorConfig {
+            family,
+            jump_probability: 0.0,
+            multipath_probability: 0.0,
+            ..EmulatorConfig::default()
+        };
+        let hedges = vec![
+            SimHedge {
+                loco: LocoId(1),
+                address: 11,
+                along_mm: 130.0,
+                across_mm: 0.0,
+                height_mm: 150.0,
+            },
+            SimHedge {
+                loco: LocoId(1),
+                address: 12,
+                along_mm: -130.0,
+                across_mm: 0.0,
+                height_mm: 150.0,
+            },
+            // A hedge no locomotive is configured with.
+            SimHedge {
+                loco: LocoId(1),
+                address: 99,
+                along_mm: 0.0,
+                across_mm: 0.0,
+                height_mm: 150.0,
+            },
+        ];
+        let mut emulator =
+            Emulator::new(config, FRAME, beacons(), hedges, square(-1000.0, 7000.0), 5);
+        let pair = HedgePair::new(
+            11,
+            12,
+            BodyOffset::new(130.0, 0.0),
+            BodyOffset::new(-130.0, 0.0),
+        )
+        .unwrap();
+        let clock = match family {
+            Family::Realtime => SensorClock::UnixMs {
+                run_start_unix_ms: SIM_UNIX_EPOCH_MS,
+            },
+            Family::Old => SensorClock::HedgeLocal,
+        };
+        let mut pipeline = MarvelmindPipeline::new(
+            registration(),
+            clock,
+            Stream::FusedImu,
+            vec![LocoHedges {
+                loco: LocoId(1),
+                pair,
+            }],
+            &PreFilterConfig::with_defaults(square(0.0, 6200.0)),
+        )
+        .unwrap();
+        let mut outputs = Vec::new();
+        for step in 0..seconds * 100 {
+            emulator.step(&[standing(step * 10)], &[standing(step * 10 + 10)]);
+            for chunk in emulator.drain_arrived(Timestamp::from_ms(step * 10 + 10)) {
+                outputs.extend(pipeline.push(&chunk));
+            }
+        }
+        (outputs, pipeline)
+    }
+
+    #[test]
+    fn the_emulated_stream_gives_fixes_near_the_truth() {
+        let (outputs, pipeline) = run(Family::Realtime, 5);
+        assert!(outputs.len() > 400, "{} fixes in 5 s", outputs.len());
+        let truth = YardPoint::new(3000.0, 1500.0);
+        let mean_error = outputs
+            .iter()
+            .map(|o| o.fix.xy.distance_to(truth))
+            .sum::<f64>()
+            / outputs.len() as f64;
+        assert!(mean_error < 30.0, "{mean_error}");
+        for o in &outputs {
+            assert!(o.fix.heading_rad.abs() < 0.5, "{}", o.fix.heading_rad);
+            assert!(o.measurement.check().is_ok());
+            assert!(o.measurement.t_arrival >= o.measurement.t_capture);
+        }
+        let counts = pipeline.counts();
+        assert!(counts.unknown_hedges > 0, "{counts:?}");
+        assert_eq!(pipeline.decoder_counters().crc_failures, 0);
+    }
+
+    #[test]
+    fn old_family_times_are_placed_on_the_run_clock() {
+        let (outputs, pipeline) = run(Family::Old, 3);
+        assert!(outputs.len() > 200, "{}", outputs.len());
+        assert_eq!(pipeline.counts().unplaceable_times, 0);
+        // Captures land within the run, a little late by the fastest packet's latency at most.
+        for o in &outputs {
+            let t = o.measurement.t_capture;
+            assert!(t >= Timestamp::ZERO && t <= Timestamp::from_ms(3000), "{t}");
+        }
     }
 }
