@@ -42,6 +42,8 @@ const HEDGE_AWAKE_MS: i64 = 37_000;
 const RANGE_SCALE_PER_C: f64 = 0.0017;
 /// Gauss–Newton iterations of the trilateration.
 const TRILATERATION_STEPS: usize = 6;
+/// Bit 0 of a fused-IMU packet's flags: position not available.
+const FUSED_POSITION_UNAVAILABLE: u8 = 1 << 0;
 /// Quaternion components on the wire are × 10000.
 const QUATERNION_SCALE: f64 = 10_000.0;
 /// Hedges sit this far in from the locomotive's ends.
@@ -220,6 +222,8 @@ struct HedgeState {
     next_imu: Timestamp,
     /// The last fix: its capture time, the system's estimate (its frame) and the true yard position.
     last_fix: Option<(Timestamp, YardPoint3, YardPoint3)>,
+    /// The latest fix was shadowed: until the next one the IMU stream flags its position n/a.
+    shadowed: bool,
 }
 
 /// The emulated Marvelmind system of the simulated yard.
@@ -280,6 +284,7 @@ impl Emulator {
                     next_fix: Timestamp::ZERO + phase,
                     next_imu: Timestamp::ZERO + phase,
                     last_fix: None,
+                    shadowed: false,
                 }
             })
             .collect();
@@ -503,6 +508,7 @@ impl Emulator {
                 trailing: Vec::new(),
             }),
         };
+        self.hedges[i].shadowed = estimate.is_none();
         if let Some(estimate) = estimate {
             self.hedges[i].last_fix = Some((t, estimate, truth));
         }
@@ -548,7 +554,11 @@ impl Emulator {
             accel_mm_per_s2: [0; 3],
             address: self.hedges[i].hedge.address,
             timestamp,
-            flags: 0,
+            flags: if self.hedges[i].shadowed {
+                FUSED_POSITION_UNAVAILABLE
+            } else {
+                0
+            },
         });
         let arrival = self.arrival(
             self.hedges[i].hedge.address,
