@@ -113,9 +113,9 @@ fn run_lab(path: &Path) -> Result<(), Failure> {
     let lab = LabConfig::parse(&path.display().to_string(), &text, &folder_of(path)).input()?;
     let graph = load_plan(&lab.layout)?;
     Err(Failure::Other(anyhow!(
-        "the lab set-up {} is valid ({}, plan \"{}\", {} locomotives), but live runs need the camera, \
-         Marvelmind and locomotive-link adapters, which are not built yet; run without --lab for the \
-         simulated yard",
+        "the lab set-up {} is valid ({}, plan \"{}\", {} locomotives), but the live run loop (with the \
+         camera and locomotive-link adapters) is not built yet; `yardmaster marvelmind read --port …` \
+         reads the Marvelmind modem live, and a run without --lab plays the simulated yard",
         path.display(),
         lab.name,
         graph.name(),
