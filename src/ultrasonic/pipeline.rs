@@ -26,6 +26,19 @@ pub const MAX_PAIR_SKEW: Duration = Duration::from_ms(100);
 /// Standard deviation given to a Marvelmind fix: the published ~20 mm mean dynamic error.
 pub const FIX_SIGMA_MM: f64 = 20.0;
 
+/// Bit 0 of a fused-IMU packet's flags: position not available.
+const FUSED_POSITION_UNAVAILABLE: u8 = 1 << 0;
+
+/// A hedge position of the followed stream, in the Marvelmind frame.
+struct StreamPosition {
+    address: u8,
+    xyz_mm: [f64; 3],
+    sensor_time: super::packet::Timestamp,
+    fix_available: bool,
+    pair_heading_rad: Option<f64>,
+    is_pair_centre: bool,
+}
+
 /// Which position stream the pipeline follows.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -82,6 +95,9 @@ pub struct MarvelmindPipeline {
     latest: BTreeMap<u8, HedgeFix>,
     /// Per hedge, the smallest arrival − sensor time seen, ns ([`SensorClock::HedgeLocal`]).
     hedge_offsets_ns: BTreeMap<u8, i64>,
+    /// Added to a paired hedge pair's heading before registration: the orientation word's zero
+    /// direction is not documented and must be calibrated on the track.
+    heading_zero_rad: f64,
     counts: PipelineCounts,
 }
 
@@ -116,8 +132,15 @@ impl MarvelmindPipeline {
             filters,
             latest: BTreeMap::new(),
             hedge_offsets_ns: BTreeMap::new(),
+            heading_zero_rad: 0.0,
             counts: PipelineCounts::default(),
         })
+    }
+
+    /// Calibrates the zero direction of paired hedge pairs' headings.
+    pub fn with_heading_zero_rad(mut self, heading_zero_rad: f64) -> Self {
+        self.heading_zero_rad = heading_zero_rad;
+        self
     }
 
     pub fn decoder_counters(&self) -> &Counters {
@@ -177,39 +200,52 @@ impl MarvelmindPipeline {
         }
     }
 
-    /// The hedge position a packet of the followed stream carries: (address, Marvelmind xyz,
-    /// sensor time, fix available).
-    fn stream_position(
-        &self,
-        packet: &Packet,
-    ) -> Option<(u8, [f64; 3], super::packet::Timestamp, bool)> {
+    /// The hedge position a packet of the followed stream carries, in the Marvelmind frame.
+    fn stream_position(&self, packet: &Packet) -> Option<StreamPosition> {
         use super::packet::Timestamp as Sensor;
-        use super::packet::position_flag::NO_FIX;
         match (self.stream, packet) {
-            (Stream::FusedImu, Packet::FusedImu(p)) => Some((
-                p.address,
-                [p.x_mm, p.y_mm, p.z_mm].map(f64::from),
-                p.timestamp,
-                p.flags & 1 == 0,
-            )),
-            (Stream::Ultrasonic, Packet::PositionMmRealtime(p)) => Some((
-                p.address,
-                [p.x_mm, p.y_mm, p.z_mm].map(f64::from),
-                Sensor::UnixMs(p.unix_ms),
-                p.flags & NO_FIX == 0,
-            )),
-            (Stream::Ultrasonic, Packet::PositionMm(p)) => Some((
-                p.address,
-                [p.x_mm, p.y_mm, p.z_mm].map(f64::from),
-                Sensor::HedgeMs(p.timestamp),
-                p.flags & NO_FIX == 0,
-            )),
+            (Stream::FusedImu, Packet::FusedImu(p)) => Some(StreamPosition {
+                address: p.address,
+                xyz_mm: [p.x_mm, p.y_mm, p.z_mm].map(f64::from),
+                sensor_time: p.timestamp,
+                fix_available: p.flags & FUSED_POSITION_UNAVAILABLE == 0,
+                pair_heading_rad: None,
+                is_pair_centre: false,
+            }),
+            (
+                Stream::Ultrasonic,
+                Packet::PositionMmRealtime(_) | Packet::PositionMm(_) | Packet::PositionCm(_),
+            ) => {
+                let p = packet.hedge_position()?;
+                let sensor_time = match packet {
+                    Packet::PositionMmRealtime(r) => Sensor::UnixMs(r.unix_ms),
+                    // Old-family hedge time, converted from 1/64 s ticks where needed.
+                    _ => Sensor::HedgeMs(
+                        p.sensor_time_ms.round().clamp(0.0, f64::from(u32::MAX)) as u32
+                    ),
+                };
+                Some(StreamPosition {
+                    address: p.address,
+                    xyz_mm: [p.x_mm, p.y_mm, p.z_mm],
+                    sensor_time,
+                    fix_available: p.fix_available,
+                    pair_heading_rad: p.pair_heading_rad,
+                    is_pair_centre: p.is_pair_centre,
+                })
+            }
             _ => None,
         }
     }
 
     fn position(&mut self, packet: &Packet, t_arrival: Timestamp) -> Option<Output> {
-        let (address, xyz, sensor_time, fix_available) = self.stream_position(packet)?;
+        let StreamPosition {
+            address,
+            xyz_mm: xyz,
+            sensor_time,
+            fix_available,
+            pair_heading_rad,
+            is_pair_centre,
+        } = self.stream_position(packet)?;
         self.counts.positions += 1;
         let Some(t) = self.place_on_run_clock(address, sensor_time, t_arrival) else {
             self.counts.unplaceable_times += 1;
@@ -226,17 +262,31 @@ impl MarvelmindPipeline {
             xy: YardPoint::new(yard[0], yard[1]),
             z_mm: yard[2],
             fix_available,
-            pair_heading_rad: None,
-            is_pair_centre: false,
+            // The heading's zero direction is undocumented: `heading_zero_rad` calibrates it.
+            pair_heading_rad: pair_heading_rad.map(|h| {
+                self.registration
+                    .apply_heading_rad(h + self.heading_zero_rad)
+            }),
+            is_pair_centre,
         };
         if filter.accept(&fix) != Verdict::Accepted {
             return None;
         }
         self.latest.insert(address, fix);
-        // A locomotive fix comes with each accepted fix of its front hedge.
-        let loco = *self.locos.iter().find(|l| l.pair.front() == address)?;
-        let rear = self.latest.get(&loco.pair.rear())?;
-        let loco_fix = loco.pair.combine(&fix, rear, MAX_PAIR_SKEW)?;
+        let loco_fix = if fix.is_pair_centre {
+            // A paired hedge pair reports its centre and heading itself.
+            let loco = *self
+                .locos
+                .iter()
+                .find(|l| l.pair.front() == address || l.pair.rear() == address)?;
+            (loco, loco.pair.from_pair_centre(&fix)?)
+        } else {
+            // Unpaired, a locomotive fix comes with each accepted fix of its front hedge.
+            let loco = *self.locos.iter().find(|l| l.pair.front() == address)?;
+            let rear = self.latest.get(&loco.pair.rear())?;
+            (loco, loco.pair.combine(&fix, rear, MAX_PAIR_SKEW)?)
+        };
+        let (loco, loco_fix) = loco_fix;
         self.counts.loco_fixes += 1;
         Some(Output {
             loco: loco.loco,
@@ -443,5 +493,72 @@ mod tests {
             let t = o.measurement.t_capture;
             assert!(t >= Timestamp::ZERO && t <= Timestamp::from_ms(3000), "{t}");
         }
+    }
+
+    #[test]
+    fn a_paired_hedge_pair_gives_its_centre_and_heading() {
+        use crate::ultrasonic::codec::encode;
+        use crate::ultrasonic::packet::{PositionMmRealtime, orientation};
+        let identity: Vec<PointPair> = [
+            [0.0, 0.0, 0.0],
+            [1000.0, 0.0, 0.0],
+            [0.0, 1000.0, 0.0],
+            [0.0, 0.0, 1000.0],
+        ]
+        .into_iter()
+        .map(|p| PointPair::new(p, p))
+        .collect();
+        let pair = HedgePair::new(
+            11,
+            12,
+            BodyOffset::new(130.0, 0.0),
+            BodyOffset::new(-130.0, 0.0),
+        )
+        .unwrap();
+        let mut pipeline = MarvelmindPipeline::new(
+            Registration::fit(&identity, RegistrationKind::Rigid).unwrap(),
+            SensorClock::UnixMs {
+                run_start_unix_ms: SIM_UNIX_EPOCH_MS,
+            },
+            Stream::Ultrasonic,
+            vec![LocoHedges {
+                loco: LocoId(1),
+                pair,
+            }],
+            &PreFilterConfig::with_defaults(square(0.0, 6200.0)),
+        )
+        .unwrap();
+        let mut bytes = Vec::new();
+        let packet = Packet::PositionMmRealtime(PositionMmRealtime {
+            unix_ms: SIM_UNIX_EPOCH_MS + 500,
+            x_mm: 2000,
+            y_mm: 1000,
+            z_mm: 150,
+            flags: 0,
+            address: 12,
+            orientation: orientation::PAIR_CENTRE | 900,
+            since_emission_ms: 40,
+            trailing: Vec::new(),
+        });
+        encode(&packet, &mut bytes).unwrap();
+        let chunk = ByteChunk {
+            t_arrival: Timestamp::from_ms(560),
+            bytes,
+        };
+        let outputs = pipeline.push(&chunk);
+        assert_eq!(outputs.len(), 1);
+        let fix = outputs[0].fix;
+        assert!(fix.from_pair);
+        assert!(
+            (fix.heading_rad - std::f64::consts::FRAC_PI_2).abs() < 1e-9,
+            "{}",
+            fix.heading_rad
+        );
+        assert!(
+            fix.xy.distance_to(YardPoint::new(2000.0, 1000.0)) < 1e-6,
+            "{:?}",
+            fix.xy
+        );
+        assert_eq!(outputs[0].measurement.t_capture, Timestamp::from_ms(500));
     }
 }
