@@ -723,27 +723,29 @@ fn trilaterate(ranges: &[(YardPoint3, f64)], start: YardPoint3) -> Option<YardPo
     })
 }
 
+/// The test field's three beacons, for tests here and in the pipeline.
+#[cfg(test)]
+pub(crate) fn test_beacons() -> Vec<TrueBeacon> {
+    [
+        (1, -950.0, 2300.0),
+        (2, 3100.0, -950.0),
+        (3, 7150.0, 2300.0),
+    ]
+    .into_iter()
+    .map(|(address, x_mm, y_mm)| TrueBeacon {
+        address,
+        at: YardPoint3 {
+            x_mm,
+            y_mm,
+            z_mm: 1700.0,
+        },
+    })
+    .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    fn beacons() -> Vec<TrueBeacon> {
-        [
-            (1, -950.0, 2300.0),
-            (2, 3100.0, -950.0),
-            (3, 7150.0, 2300.0),
-        ]
-        .into_iter()
-        .map(|(address, x_mm, y_mm)| TrueBeacon {
-            address,
-            at: YardPoint3 {
-                x_mm,
-                y_mm,
-                z_mm: 1700.0,
-            },
-        })
-        .collect()
-    }
 
     #[test]
     fn exact_ranges_trilaterate_to_the_point() {
@@ -752,7 +754,7 @@ mod tests {
             y_mm: 800.0,
             z_mm: 150.0,
         };
-        let ranges: Vec<_> = beacons()
+        let ranges: Vec<_> = test_beacons()
             .iter()
             .map(|b| (b.at, distance3(truth, b.at)))
             .collect();
@@ -773,7 +775,7 @@ mod tests {
             origin_y_mm: 2300.0,
             yaw_deg: -38.745967256,
         };
-        let b = beacons();
+        let b = test_beacons();
         let one = frame.marvelmind_from_yard(b[0].at);
         assert!(one.x_mm.abs() < 1e-9 && one.y_mm.abs() < 1e-9);
         let two = frame.marvelmind_from_yard(b[1].at);

@@ -315,7 +315,7 @@ mod tests {
     use crate::plan::{Direction, TrackPos};
     use crate::sim::TruthSample;
     use crate::sim::marvelmind::{Emulator, EmulatorConfig, Family, SIM_UNIX_EPOCH_MS, SimHedge};
-    use crate::sim::world::{MarvelmindFrame, TrueBeacon};
+    use crate::sim::world::MarvelmindFrame;
     use crate::ultrasonic::prefilter::BodyOffset;
     use crate::ultrasonic::registration::{PointPair, RegistrationKind};
 
@@ -334,24 +334,6 @@ mod tests {
                 YardPoint::new(lo, hi),
             ],
         }
-    }
-
-    fn beacons() -> Vec<TrueBeacon> {
-        [
-            (1, -950.0, 2300.0),
-            (2, 3100.0, -950.0),
-            (3, 7150.0, 2300.0),
-        ]
-        .into_iter()
-        .map(|(address, x_mm, y_mm)| TrueBeacon {
-            address,
-            at: YardPoint3 {
-                x_mm,
-                y_mm,
-                z_mm: 1700.0,
-            },
-        })
-        .collect()
     }
 
     /// The exact registration of `FRAME`, from noiseless pairs.
@@ -426,8 +408,14 @@ mod tests {
                 height_mm: 150.0,
             },
         ];
-        let mut emulator =
-            Emulator::new(config, FRAME, beacons(), hedges, square(-1000.0, 7000.0), 5);
+        let mut emulator = Emulator::new(
+            config,
+            FRAME,
+            crate::sim::marvelmind::test_beacons(),
+            hedges,
+            square(-1000.0, 7000.0),
+            5,
+        );
         let pair = HedgePair::new(
             11,
             12,
