@@ -60,26 +60,48 @@ pub fn world_parse(data: &[u8]) -> bool {
     std::str::from_utf8(data).is_ok_and(|text| World::parse("world.toml", text).is_ok())
 }
 
-/// Marvelmind bytes: decode everything; every decoded packet re-encodes to a frame that decodes to
-/// the same packet; the counters account for every byte.
+/// Marvelmind stream bytes: decoded whole, then pushed one byte at a time and in chunks whose
+/// length the input's last byte picks — the same frames and counters each way; every byte in a
+/// frame or counted; frames in order without overlap; every decoded packet re-encodes to a frame of
+/// its length that decodes to the same packet. An invariant broken panics, which the fuzzer
+/// reports.
 pub fn marvelmind_decode(data: &[u8]) -> bool {
-    use crate::ultrasonic::codec::{decode_all, encode};
+    use crate::ultrasonic::codec::{Decoder, MAX_FRAME_LEN, decode_all, encode};
+
     let (frames, counters) = decode_all(data);
-    let framed: u64 = frames.iter().map(|f| f.frame_len as u64).sum();
-    assert!(
-        framed + counters.bytes_skipped + counters.user_data_bytes <= data.len() as u64,
-        "counted more bytes than were fed"
+    let frame_bytes: u64 = frames.iter().map(|d| d.frame_len as u64).sum();
+    assert_eq!(
+        frame_bytes + counters.user_data_bytes + counters.bytes_skipped,
+        data.len() as u64,
+        "every byte is in a frame or skipped: {counters:?}"
     );
+    assert_eq!(counters.frames(), frames.len() as u64);
+    let mut frames_end = 0;
     for frame in &frames {
+        assert!(frame.stream_offset >= frames_end, "frames overlap");
+        frames_end = frame.stream_offset + frame.frame_len as u64;
         let mut bytes = Vec::new();
-        if encode(&frame.packet, &mut bytes).is_ok() {
-            let (again, _) = decode_all(&bytes);
-            assert_eq!(again.len(), 1, "a re-encoded frame decodes to one frame");
-            assert_eq!(
-                again[0].packet, frame.packet,
-                "re-encoding changed the packet"
-            );
+        assert_eq!(encode(&frame.packet, &mut bytes), Ok(()));
+        assert_eq!(bytes.len(), frame.frame_len);
+        let (again, again_counters) = decode_all(&bytes);
+        assert_eq!(again_counters.bytes_skipped, 0);
+        assert_eq!(again.len(), 1);
+        assert_eq!(again[0].packet, frame.packet);
+    }
+    let chunk_len = data.last().map_or(1, |&b| usize::from(b % 64) + 1);
+    for chunk_len in [1, chunk_len] {
+        let mut decoder = Decoder::new();
+        let mut chunked = Vec::new();
+        for chunk in data.chunks(chunk_len) {
+            decoder.push(chunk);
+            chunked.extend(std::iter::from_fn(|| decoder.next_frame()));
+            assert!(decoder.buffered_len() < MAX_FRAME_LEN);
         }
+        decoder.finish();
+        chunked.extend(std::iter::from_fn(|| decoder.next_frame()));
+        assert_eq!(decoder.buffered_len(), 0);
+        assert_eq!(chunked, frames, "chunks of {chunk_len}");
+        assert_eq!(decoder.counters(), &counters, "chunks of {chunk_len}");
     }
     !frames.is_empty()
 }
