@@ -16,3 +16,4 @@ pub mod source;
 pub mod stats;
 pub mod time;
 pub mod ultrasonic;
+pub mod vision;
