@@ -30,7 +30,7 @@ use crate::time::{Duration, NS_PER_MS, Timestamp};
 use crate::ultrasonic::codec::encode;
 use crate::ultrasonic::packet::{
     BeaconMm, FusedImu, Packet, PositionMm, PositionMmRealtime, Timestamp as SensorTimestamp,
-    orientation, position_flag,
+    fused_flag, orientation, position_flag,
 };
 
 /// Unix time of the simulated run's t = 0, ms (2026-01-01T00:00:00Z): what the modem's real-time
@@ -42,8 +42,6 @@ const HEDGE_AWAKE_MS: i64 = 37_000;
 const RANGE_SCALE_PER_C: f64 = 0.0017;
 /// Gauss–Newton iterations of the trilateration.
 const TRILATERATION_STEPS: usize = 6;
-/// Bit 0 of a fused-IMU packet's flags: position not available.
-const FUSED_POSITION_UNAVAILABLE: u8 = 1 << 0;
 /// Quaternion components on the wire are × 10000.
 const QUATERNION_SCALE: f64 = 10_000.0;
 /// Hedges sit this far in from the locomotive's ends.
@@ -555,7 +553,7 @@ impl Emulator {
             address: self.hedges[i].hedge.address,
             timestamp,
             flags: if self.hedges[i].shadowed {
-                FUSED_POSITION_UNAVAILABLE
+                fused_flag::POSITION_UNAVAILABLE
             } else {
                 0
             },

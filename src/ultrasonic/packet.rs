@@ -28,6 +28,12 @@ pub mod code {
     pub const QUALITY: u16 = 0x0007;
 }
 
+/// Flags of the fused-IMU packets (0x0005/0x0085).
+pub mod fused_flag {
+    /// Bit 0: position not available.
+    pub const POSITION_UNAVAILABLE: u8 = 1 << 0;
+}
+
 /// Position flags (byte `flags` of the position packets).
 pub mod position_flag {
     /// Bit 0: coordinates unavailable (no fix).

@@ -26,9 +26,6 @@ pub const MAX_PAIR_SKEW: Duration = Duration::from_ms(100);
 /// Standard deviation given to a Marvelmind fix: the published ~20 mm mean dynamic error.
 pub const FIX_SIGMA_MM: f64 = 20.0;
 
-/// Bit 0 of a fused-IMU packet's flags: position not available.
-const FUSED_POSITION_UNAVAILABLE: u8 = 1 << 0;
-
 /// A hedge position of the followed stream, in the Marvelmind frame.
 struct StreamPosition {
     address: u8,
@@ -79,8 +76,9 @@ pub struct PipelineCounts {
     /// Positions whose timestamp cannot be placed on the run's clock (e.g. old-family packets
     /// while the clock expects Unix ms).
     pub unplaceable_times: u64,
-    pub rejections: Rejections,
     pub loco_fixes: u64,
+    /// Summed over the hedges' pre-filters.
+    pub rejections: Rejections,
 }
 
 /// The Marvelmind pipeline of one modem.
@@ -98,6 +96,7 @@ pub struct MarvelmindPipeline {
     /// Added to a paired hedge pair's heading before registration: the orientation word's zero
     /// direction is not documented and must be calibrated on the track.
     heading_zero_rad: f64,
+    /// Everything but the rejections, which the filters count.
     counts: PipelineCounts,
 }
 
@@ -148,16 +147,19 @@ impl MarvelmindPipeline {
     }
 
     pub fn counts(&self) -> PipelineCounts {
-        let mut counts = self.counts.clone();
-        counts.rejections = Rejections::default();
-        for filter in self.filters.values() {
-            let r = filter.counts().rejections;
-            counts.rejections.no_fix += r.no_fix;
-            counts.rejections.outside_plate += r.outside_plate;
-            counts.rejections.jump += r.jump;
-            counts.rejections.out_of_order += r.out_of_order;
+        let rejections = self.filters.values().map(|f| f.counts().rejections).fold(
+            Rejections::default(),
+            |sum, r| Rejections {
+                no_fix: sum.no_fix + r.no_fix,
+                outside_plate: sum.outside_plate + r.outside_plate,
+                jump: sum.jump + r.jump,
+                out_of_order: sum.out_of_order + r.out_of_order,
+            },
+        );
+        PipelineCounts {
+            rejections,
+            ..self.counts.clone()
         }
-        counts
     }
 
     /// The pre-filter counts of one hedge.
@@ -208,7 +210,7 @@ impl MarvelmindPipeline {
                 address: p.address,
                 xyz_mm: [p.x_mm, p.y_mm, p.z_mm].map(f64::from),
                 sensor_time: p.timestamp,
-                fix_available: p.flags & FUSED_POSITION_UNAVAILABLE == 0,
+                fix_available: p.flags & super::packet::fused_flag::POSITION_UNAVAILABLE == 0,
                 pair_heading_rad: None,
                 is_pair_centre: false,
             }),
@@ -377,6 +379,32 @@ mod tests {
         }
     }
 
+    /// The pipeline of locomotive 1 with hedges 11 (front) and 12 (rear), 130 mm each side.
+    fn loco_one_pipeline(
+        registration: Registration,
+        clock: SensorClock,
+        stream: Stream,
+    ) -> MarvelmindPipeline {
+        let pair = HedgePair::new(
+            11,
+            12,
+            BodyOffset::new(130.0, 0.0),
+            BodyOffset::new(-130.0, 0.0),
+        )
+        .unwrap();
+        MarvelmindPipeline::new(
+            registration,
+            clock,
+            stream,
+            vec![LocoHedges {
+                loco: LocoId(1),
+                pair,
+            }],
+            &PreFilterConfig::with_defaults(square(0.0, 6200.0)),
+        )
+        .unwrap()
+    }
+
     fn run(family: Family, seconds: i64) -> (Vec<Output>, MarvelmindPipeline) {
         let config = EmulatorConfig {
             family,
@@ -416,30 +444,13 @@ mod tests {
             square(-1000.0, 7000.0),
             5,
         );
-        let pair = HedgePair::new(
-            11,
-            12,
-            BodyOffset::new(130.0, 0.0),
-            BodyOffset::new(-130.0, 0.0),
-        )
-        .unwrap();
         let clock = match family {
             Family::Realtime => SensorClock::UnixMs {
                 run_start_unix_ms: SIM_UNIX_EPOCH_MS,
             },
             Family::Old => SensorClock::HedgeLocal,
         };
-        let mut pipeline = MarvelmindPipeline::new(
-            registration(),
-            clock,
-            Stream::FusedImu,
-            vec![LocoHedges {
-                loco: LocoId(1),
-                pair,
-            }],
-            &PreFilterConfig::with_defaults(square(0.0, 6200.0)),
-        )
-        .unwrap();
+        let mut pipeline = loco_one_pipeline(registration(), clock, Stream::FusedImu);
         let mut outputs = Vec::new();
         for step in 0..seconds * 100 {
             emulator.step(&[standing(step * 10)], &[standing(step * 10 + 10)]);
@@ -496,26 +507,13 @@ mod tests {
         .into_iter()
         .map(|p| PointPair::new(p, p))
         .collect();
-        let pair = HedgePair::new(
-            11,
-            12,
-            BodyOffset::new(130.0, 0.0),
-            BodyOffset::new(-130.0, 0.0),
-        )
-        .unwrap();
-        let mut pipeline = MarvelmindPipeline::new(
+        let mut pipeline = loco_one_pipeline(
             Registration::fit(&identity, RegistrationKind::Rigid).unwrap(),
             SensorClock::UnixMs {
                 run_start_unix_ms: SIM_UNIX_EPOCH_MS,
             },
             Stream::Ultrasonic,
-            vec![LocoHedges {
-                loco: LocoId(1),
-                pair,
-            }],
-            &PreFilterConfig::with_defaults(square(0.0, 6200.0)),
-        )
-        .unwrap();
+        );
         let mut bytes = Vec::new();
         let packet = Packet::PositionMmRealtime(PositionMmRealtime {
             unix_ms: SIM_UNIX_EPOCH_MS + 500,
