@@ -115,3 +115,54 @@ pub fn opencv_yaml_parse(data: &[u8]) -> bool {
 pub fn calibration_toml_parse(data: &[u8]) -> bool {
     crate::vision::calibration_file::fuzz_calibration_toml(data)
 }
+
+/// Frames decoded in the fuzz body at the scale the input picks only up to this many pixels; larger
+/// headers decode at an eighth, so a few bytes claiming 30 Mpx keep the fuzzer fast.
+const FUZZ_FULL_DECODE_MAX_PIXELS: u64 = 1 << 20;
+
+/// Webcam MJPEG frame bytes: the header walk, the Huffman table insertion and the greyscale
+/// decode. The three header functions accept the same inputs; a frame with the standard tables
+/// inserted has the same header and tables (and is returned borrowed when it had them); decoding
+/// the frame and the completed frame gives the same result, an image of the header's scaled size.
+/// An invariant broken panics, which the fuzzer reports.
+pub fn mjpeg_headers(data: &[u8]) -> bool {
+    use std::borrow::Cow;
+
+    use crate::vision::jpeg::{self, DecodeScale};
+
+    let header = jpeg::read_header(data);
+    let has_tables = jpeg::has_huffman_tables(data);
+    let completed = jpeg::with_default_huffman_tables(data);
+    let (header, has_tables, completed) = match (header, has_tables, completed) {
+        (Ok(header), Ok(has_tables), Ok(completed)) => (header, has_tables, completed),
+        (Err(header), Err(tables), Err(completed)) => {
+            assert_eq!(header, tables);
+            assert_eq!(header, completed);
+            return false;
+        }
+        other => panic!("the header functions disagree: {other:?}"),
+    };
+    let borrowed = matches!(completed, Cow::Borrowed(_));
+    assert_eq!(borrowed, has_tables || header.arithmetic);
+    assert_eq!(jpeg::read_header(&completed).as_ref(), Ok(&header));
+    assert_eq!(
+        jpeg::has_huffman_tables(&completed),
+        Ok(has_tables || !header.arithmetic)
+    );
+
+    let pixels = u64::from(header.width_px) * u64::from(header.height_px);
+    let scale = if pixels <= FUZZ_FULL_DECODE_MAX_PIXELS {
+        let pick = data
+            .last()
+            .map_or(0, |&b| usize::from(b) % DecodeScale::ALL.len());
+        DecodeScale::ALL[pick]
+    } else {
+        DecodeScale::Eighth
+    };
+    let decoded = jpeg::decode_gray(data, scale);
+    if let Ok(image) = &decoded {
+        assert_eq!(image.dimensions(), header.scaled_size_px(scale));
+    }
+    assert_eq!(jpeg::decode_gray(&completed, scale), decoded);
+    true
+}

@@ -20,6 +20,7 @@ const TARGETS: &[(&str, Target)] = &[
     ("marvelmind_decode", fuzzing::marvelmind_decode),
     ("opencv_yaml_parse", fuzzing::opencv_yaml_parse),
     ("calibration_toml_parse", fuzzing::calibration_toml_parse),
+    ("mjpeg_headers", fuzzing::mjpeg_headers),
 ];
 
 #[test]
