@@ -4,6 +4,7 @@
 
 pub mod boards;
 pub mod driver;
+pub mod frames;
 pub mod marvelmind;
 pub mod plant;
 pub mod render;

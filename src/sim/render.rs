@@ -69,6 +69,54 @@ const BOARD_ROI_MARGIN_PX: f64 = 3.0;
 /// Points sampled along each side of a board's outline to find its image bounding box.
 const BOARD_OUTLINE_SAMPLES: u32 = 16;
 
+/// What a point of the plate plane is made of: the colour renderer (sim/frames.rs) tints the grey
+/// albedo by it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PlateMaterial {
+    /// The room's floor, outside the plate.
+    Floor,
+    Wood,
+    Sleeper,
+    Rail,
+    /// One of the clutter items, numbered in the order they were dropped (modulo the code space).
+    Clutter {
+        item: u8,
+    },
+}
+
+/// Codes of [`PlateMaterial`] in the texture's material raster; clutter items follow.
+const MATERIAL_FLOOR: u8 = 0;
+const MATERIAL_WOOD: u8 = 1;
+const MATERIAL_SLEEPER: u8 = 2;
+const MATERIAL_RAIL: u8 = 3;
+const MATERIAL_CLUTTER_FIRST: u8 = 4;
+
+impl PlateMaterial {
+    fn code(self) -> u8 {
+        match self {
+            Self::Floor => MATERIAL_FLOOR,
+            Self::Wood => MATERIAL_WOOD,
+            Self::Sleeper => MATERIAL_SLEEPER,
+            Self::Rail => MATERIAL_RAIL,
+            Self::Clutter { item } => {
+                MATERIAL_CLUTTER_FIRST + item % (u8::MAX - MATERIAL_CLUTTER_FIRST + 1)
+            }
+        }
+    }
+
+    fn from_code(code: u8) -> Self {
+        match code {
+            MATERIAL_FLOOR => Self::Floor,
+            MATERIAL_WOOD => Self::Wood,
+            MATERIAL_SLEEPER => Self::Sleeper,
+            MATERIAL_RAIL => Self::Rail,
+            item => Self::Clutter {
+                item: item - MATERIAL_CLUTTER_FIRST,
+            },
+        }
+    }
+}
+
 /// The plate's albedo on a raster in the yard frame (see the module documentation).
 #[derive(Debug, Clone, PartialEq)]
 pub struct PlateTexture {
@@ -78,6 +126,8 @@ pub struct PlateTexture {
     height: usize,
     /// Row-major, row index along +y; albedo in 1/255.
     albedo: Vec<u8>,
+    /// Row-major like `albedo`: the [`PlateMaterial`] code of each texel.
+    material: Vec<u8>,
     plate: crate::geom::Outline,
     seed: u64,
 }
@@ -144,6 +194,7 @@ impl PlateTexture {
             width,
             height,
             albedo: vec![0; width * height],
+            material: vec![MATERIAL_WOOD; width * height],
             plate,
             seed,
         };
@@ -211,7 +262,10 @@ impl PlateTexture {
             let striped = rng.random::<f64>() < 0.5;
             let (sin, cos) = angle.sin_cos();
             let reach = half[0].hypot(half[1]);
-            self.fill_region(centre, reach, |dx, dy| {
+            let material = PlateMaterial::Clutter {
+                item: (placed % u32::from(u8::MAX)) as u8,
+            };
+            self.fill_region(centre, reach, material, |dx, dy| {
                 let (u, v) = (cos * dx + sin * dy, -sin * dx + cos * dy);
                 if u.abs() > half[0] || v.abs() > half[1] {
                     return None;
@@ -231,6 +285,7 @@ impl PlateTexture {
         &mut self,
         centre: YardPoint,
         reach: f64,
+        material: PlateMaterial,
         shade: impl Fn(f64, f64) -> Option<f32>,
     ) {
         let to_index = |value: f64, origin: f64, len: usize| -> usize {
@@ -251,6 +306,7 @@ impl PlateTexture {
                 let [x, y] = self.texel_centre(column, row);
                 if let Some(albedo) = shade(x - centre.x_mm, y - centre.y_mm) {
                     self.albedo[row * self.width + column] = to_byte(albedo);
+                    self.material[row * self.width + column] = material.code();
                 }
             }
         }
@@ -269,13 +325,18 @@ impl PlateTexture {
                 }
                 let pose = geometry.pose_at(s);
                 let (sin, cos) = pose.heading_rad.sin_cos();
-                self.fill_region(pose.at, SLEEPER_LENGTH_MM, |dx, dy| {
-                    let along = cos * dx + sin * dy;
-                    let across = -sin * dx + cos * dy;
-                    (along.abs() <= SLEEPER_WIDTH_MM / 2.0
-                        && across.abs() <= SLEEPER_LENGTH_MM / 2.0)
-                        .then_some(ALBEDO_SLEEPER)
-                });
+                self.fill_region(
+                    pose.at,
+                    SLEEPER_LENGTH_MM,
+                    PlateMaterial::Sleeper,
+                    |dx, dy| {
+                        let along = cos * dx + sin * dy;
+                        let across = -sin * dx + cos * dy;
+                        (along.abs() <= SLEEPER_WIDTH_MM / 2.0
+                            && across.abs() <= SLEEPER_LENGTH_MM / 2.0)
+                            .then_some(ALBEDO_SLEEPER)
+                    },
+                );
             }
             for (_, pose) in geometry.sample(PLATE_MM_PER_TEXEL / 2.0) {
                 let normal = pose.tangent().left_normal();
@@ -285,7 +346,7 @@ impl PlateTexture {
                         let across = side * rail_offset_mm + offset;
                         let x = pose.at.x_mm + normal.x * across;
                         let y = pose.at.y_mm + normal.y * across;
-                        self.set_albedo(x, y, ALBEDO_RAIL);
+                        self.set_albedo(x, y, ALBEDO_RAIL, PlateMaterial::Rail);
                         offset += PLATE_MM_PER_TEXEL / 2.0;
                     }
                 }
@@ -293,7 +354,7 @@ impl PlateTexture {
         }
     }
 
-    fn set_albedo(&mut self, x_mm: f64, y_mm: f64, albedo: f32) {
+    fn set_albedo(&mut self, x_mm: f64, y_mm: f64, albedo: f32, material: PlateMaterial) {
         let column = ((x_mm - self.origin_mm[0]) / PLATE_MM_PER_TEXEL).round();
         let row = ((y_mm - self.origin_mm[1]) / PLATE_MM_PER_TEXEL).round();
         if column >= 0.0
@@ -302,7 +363,36 @@ impl PlateTexture {
             && (row as usize) < self.height
         {
             self.albedo[row as usize * self.width + column as usize] = to_byte(albedo);
+            self.material[row as usize * self.width + column as usize] = material.code();
         }
+    }
+
+    /// The material at a yard point of the plate plane: the nearest texel's on the plate,
+    /// [`PlateMaterial::Floor`] elsewhere (the same outline test as [`PlateTexture::albedo_at`]).
+    #[must_use]
+    pub(crate) fn material_at(&self, x_mm: f64, y_mm: f64) -> PlateMaterial {
+        let u = ((x_mm - self.origin_mm[0]) / PLATE_MM_PER_TEXEL).round();
+        let v = ((y_mm - self.origin_mm[1]) / PLATE_MM_PER_TEXEL).round();
+        let inside_raster = u >= 0.0 && v >= 0.0 && u < self.width as f64 && v < self.height as f64;
+        if !inside_raster || !self.plate.contains(YardPoint { x_mm, y_mm }) {
+            return PlateMaterial::Floor;
+        }
+        self.material
+            .get(v as usize * self.width + u as usize)
+            .map_or(PlateMaterial::Floor, |&code| PlateMaterial::from_code(code))
+    }
+
+    /// The yard rectangle the raster covers: `(min, max)` corners of its texel centres.
+    #[must_use]
+    pub(crate) fn extent_mm(&self) -> (YardPoint, YardPoint) {
+        let [x0, y0] = self.origin_mm;
+        (
+            YardPoint::new(x0, y0),
+            YardPoint::new(
+                x0 + self.width.saturating_sub(1) as f64 * PLATE_MM_PER_TEXEL,
+                y0 + self.height.saturating_sub(1) as f64 * PLATE_MM_PER_TEXEL,
+            ),
+        )
     }
 
     /// Albedo at a yard point of the plate plane: bilinear in the raster on the plate, the floor
@@ -517,6 +607,13 @@ impl CameraRenderer {
 
     /// The ray (yard frame, not unit length) through a pixel, from the interpolated grid.
     fn ray(&self, u: f64, v: f64) -> Vector3<f64> {
+        let [x, y] = self.normalised_ray(u, v);
+        self.pose.yard_from_camera.rotation * Vector3::new(x, y, 1.0)
+    }
+
+    /// The undistorted normalised camera coordinates `[x, y]` (the ray `(x, y, 1)` in the camera
+    /// frame) through a pixel, interpolated bilinearly on the ray grid.
+    pub(crate) fn normalised_ray(&self, u: f64, v: f64) -> [f64; 2] {
         let step = f64::from(RAY_GRID_STEP_PX);
         let gi = (u / step + 1.0).clamp(0.0, (self.grid_columns - 1) as f64);
         let gj = (v / step + 1.0).clamp(0.0, (self.grid_rows - 1) as f64);
@@ -528,8 +625,7 @@ impl CameraRenderer {
             |a: [f64; 2], b: [f64; 2], t: f64| [a[0] + (b[0] - a[0]) * t, a[1] + (b[1] - a[1]) * t];
         let top = lerp(at(i, j), at(i + 1, j), fi);
         let bottom = lerp(at(i, j + 1), at(i + 1, j + 1), fi);
-        let [x, y] = lerp(top, bottom, fj);
-        self.pose.yard_from_camera.rotation * Vector3::new(x, y, 1.0)
+        lerp(top, bottom, fj)
     }
 
     /// Albedo seen along the ray through pixel `(u, v)`.
