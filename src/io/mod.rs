@@ -1,4 +1,6 @@
 //! Adapters to the world: real devices behind the traits of [`crate::hardware`]. They stamp times
 //! with the clock the runtime hands them, never with their own.
 
+pub mod camera;
+pub mod frames_dir;
 pub mod serial;
