@@ -5,7 +5,7 @@
 //! arrivals. The [`VirtualClock`] drives simulation and replay, the [`MonotonicClock`] live runs.
 
 use std::fmt;
-use std::ops::{Add, Sub};
+use std::ops::{Add, Mul, Sub};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicI64, Ordering};
 
@@ -125,6 +125,16 @@ impl Add for Duration {
     fn add(self, other: Duration) -> Duration {
         Duration {
             ns: self.ns.saturating_add(other.ns),
+        }
+    }
+}
+
+/// `k` periods (saturating).
+impl Mul<i64> for Duration {
+    type Output = Duration;
+    fn mul(self, k: i64) -> Duration {
+        Duration {
+            ns: self.ns.saturating_mul(k),
         }
     }
 }

@@ -1,6 +1,7 @@
 //! The sub-commands, one file each. Bad input (a missing or malformed file, an unknown name, a point
 //! outside the room) is a [`Failure::Input`], reported in one line with exit status 2.
 
+mod bench;
 mod calibrate;
 mod marvelmind;
 mod plan;
@@ -54,6 +55,11 @@ enum Command {
         #[command(subcommand)]
         command: stitch::StitchCommand,
     },
+    /// Time the camera pipeline on rendered frames (and both cameras in real time).
+    Bench {
+        #[command(subcommand)]
+        command: bench::BenchCommand,
+    },
 }
 
 /// Why a command failed.
@@ -98,6 +104,7 @@ pub fn run(cli: Cli) -> Result<(), Failure> {
         Command::Marvelmind { command } => marvelmind::run(command),
         Command::Calibrate { command } => calibrate::run(command),
         Command::Stitch { command } => stitch::run(command),
+        Command::Bench { command } => bench::run(command),
     }
 }
 

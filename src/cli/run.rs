@@ -8,6 +8,7 @@ use anyhow::{Context, anyhow};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use yardmaster::runtime::calibration::CameraSetCalibration;
+use yardmaster::runtime::camera::{CameraMode, CameraOptions, DEFAULT_CAMERA_RATE_HZ};
 use yardmaster::vision::calibration_file;
 
 use crate::cli::{Failure, InputContext, folder_of, load_plan, read_input};
@@ -49,6 +50,57 @@ pub struct RunArgs {
     /// The packet family the emulated Marvelmind system streams (default: the world file's).
     #[arg(long, value_enum)]
     marvelmind_family: Option<FamilyArg>,
+    /// Leave the rendered ceiling cameras out.
+    #[arg(long)]
+    no_camera: bool,
+    /// Where the camera pipeline looks: each camera's frame, the stitched panorama (the seed's
+    /// way), or both (reported as `camera` and `camera_stitched`).
+    #[arg(long, value_enum, default_value_t = CameraModeArg::PerCamera)]
+    camera_mode: CameraModeArg,
+    /// Resolution of the rendered camera frames.
+    #[arg(long, value_enum, default_value_t = CameraResArg::R540p)]
+    camera_res: CameraResArg,
+    /// Frame rate of the rendered cameras, Hz.
+    #[arg(long, default_value_t = DEFAULT_CAMERA_RATE_HZ)]
+    camera_rate_hz: f64,
+    /// Send every rendered frame through MJPEG encoding and decoding, as a webcam delivers it.
+    #[arg(long)]
+    camera_mjpeg: bool,
+}
+
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+enum CameraModeArg {
+    PerCamera,
+    Stitched,
+    Both,
+}
+
+/// Frame sizes of the cameras' 3840×2160 sensor.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+enum CameraResArg {
+    /// 3840×2160, full size.
+    #[value(name = "4k")]
+    R4k,
+    /// 1920×1080.
+    #[value(name = "1080p")]
+    R1080p,
+    /// 960×540, the default: the run stays quick.
+    #[value(name = "540p")]
+    R540p,
+    /// 480×270.
+    #[value(name = "270p")]
+    R270p,
+}
+
+impl CameraResArg {
+    fn scale(self) -> f64 {
+        match self {
+            CameraResArg::R4k => 1.0,
+            CameraResArg::R1080p => 0.5,
+            CameraResArg::R540p => 0.25,
+            CameraResArg::R270p => 0.125,
+        }
+    }
 }
 
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]
@@ -65,6 +117,15 @@ pub fn run(args: RunArgs) -> Result<(), Failure> {
     {
         return Err(Failure::Input(anyhow!(
             "--duration-s {d}: must be a positive number of seconds"
+        )));
+    }
+    if !(args.camera_rate_hz.is_finite()
+        && args.camera_rate_hz > 0.0
+        && args.camera_rate_hz <= 100.0)
+    {
+        return Err(Failure::Input(anyhow!(
+            "--camera-rate-hz {}: must be more than 0 and at most 100 (the truth's rate)",
+            args.camera_rate_hz
         )));
     }
     if let Some(lab) = &args.lab {
@@ -87,6 +148,16 @@ pub fn run(args: RunArgs) -> Result<(), Failure> {
         scale: DEFAULT_SCALE,
         scenario_name: scenario.name.clone(),
         marvelmind: !args.no_marvelmind,
+        camera: (!args.no_camera).then_some(CameraOptions {
+            mode: match args.camera_mode {
+                CameraModeArg::PerCamera => CameraMode::PerCamera,
+                CameraModeArg::Stitched => CameraMode::Stitched,
+                CameraModeArg::Both => CameraMode::Both,
+            },
+            scale: args.camera_res.scale(),
+            rate_hz: args.camera_rate_hz,
+            mjpeg: args.camera_mjpeg,
+        }),
     };
     let mut progress = Progress::new(resolved.locos.iter().map(|l| l.moves.len()).sum());
     let outcome = run_simulated(

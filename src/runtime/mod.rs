@@ -6,6 +6,8 @@
 //! GUI, attach.
 
 pub mod calibration;
+pub mod camera;
+pub mod camera_bench;
 mod marvelmind;
 mod simulated;
 

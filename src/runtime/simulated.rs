@@ -3,6 +3,7 @@
 
 use std::sync::Arc;
 
+use super::camera::{CameraOptions, CameraRun, CameraSetupError};
 use super::marvelmind::{MarvelmindRun, MarvelmindSetupError};
 use super::{Observer, RuntimeSnapshot, SNAPSHOT_PERIOD};
 use crate::plan::TrackGraph;
@@ -26,6 +27,8 @@ pub struct SimRunOptions {
     pub scenario_name: String,
     /// Emulate the Marvelmind system and read it through the live pipeline.
     pub marvelmind: bool,
+    /// Render the ceiling cameras' frames and read them through the camera pipeline.
+    pub camera: Option<CameraOptions>,
 }
 
 /// Why a simulated run could not start.
@@ -33,6 +36,8 @@ pub struct SimRunOptions {
 pub enum RunError {
     #[error("Marvelmind: {0}")]
     Marvelmind(#[from] MarvelmindSetupError),
+    #[error("cameras: {0}")]
+    Camera(#[from] CameraSetupError),
 }
 
 /// What a simulated run produced.
@@ -42,6 +47,8 @@ pub struct SimRun {
     /// Ground truth, per control period per locomotive, in time order.
     pub truth: Vec<TruthSample>,
     pub events: Vec<YardEvent>,
+    /// The camera pipelines' measurements (each camera's sensor id), in frame order.
+    pub camera_measurements: Vec<crate::measure::Measurement>,
 }
 
 /// Runs `scenario` on `graph` to its end (or to the duration limit).
@@ -73,6 +80,16 @@ pub fn run_simulated(
     } else {
         None
     };
+    let mut camera = match &options.camera {
+        Some(camera_options) => Some(CameraRun::new(
+            &graph,
+            scenario,
+            world,
+            camera_options,
+            options.seed,
+        )?),
+        None => None,
+    };
     let mut moves_completed = 0;
     while clock.now() < end && !yard.is_finished() {
         let next = (clock.now() + SNAPSHOT_PERIOD).min(end);
@@ -83,6 +100,9 @@ pub fn run_simulated(
         let new_events = yard.advance_to(next, &mut truth);
         if let Some(m) = marvelmind.as_mut() {
             m.step(&truth[first_new..], next);
+        }
+        if let Some(c) = camera.as_mut() {
+            c.step(&truth[first_new..], next, &wall);
         }
         clock.advance_to(next);
         for event in &new_events {
@@ -114,10 +134,18 @@ pub fn run_simulated(
             m.report(&graph, &truth, yard.now()),
         );
     }
+    if let Some(c) = &camera {
+        for (name, system) in c.reports(&graph, &truth, yard.now()) {
+            report.systems.insert(name, system);
+        }
+    }
     Ok(SimRun {
         report,
         truth,
         events,
+        camera_measurements: camera
+            .as_ref()
+            .map_or_else(Vec::new, |c| c.measurements().to_vec()),
     })
 }
 

@@ -65,6 +65,9 @@ pub struct SystemReport {
     pub latency_ms: Option<Percentiles>,
     /// Samples the system's pre-filter refused, by reason; `None` for a system without one.
     pub rejected: Option<BTreeMap<String, u64>>,
+    /// Frames lost between capture and the pipeline (a camera system only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dropped_frames: Option<u64>,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -132,6 +135,7 @@ impl SystemReport {
             consistency_mm: metrics::consistency_mm(&runs),
             latency_ms: metrics::latency_ms(&series.latency_pairs).percentiles,
             rejected: None,
+            dropped_frames: None,
         }
     }
 }

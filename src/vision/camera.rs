@@ -302,6 +302,28 @@ pub struct CameraModel {
 }
 
 impl CameraModel {
+    /// The same camera read out at `scale` times its resolution (a webcam's reduced mode, or a
+    /// reduced decode): focal lengths scale, the principal point keeps OpenCV's pixel-centre
+    /// convention (`c' = (c + ½)·s − ½`), the lens — a function of normalised coordinates — is
+    /// unchanged. The size rounds to whole pixels, so `scale` should divide it (½, ¼, …).
+    #[must_use]
+    pub fn scaled(&self, scale: f64) -> CameraModel {
+        let size = |px: u32| ((f64::from(px) * scale).round().max(1.0)) as u32;
+        let centre = |c: f64| (c + 0.5) * scale - 0.5;
+        let i = &self.intrinsics;
+        CameraModel {
+            intrinsics: Intrinsics {
+                fx_px: i.fx_px * scale,
+                fy_px: i.fy_px * scale,
+                cx_px: centre(i.cx_px),
+                cy_px: centre(i.cy_px),
+                width_px: size(i.width_px),
+                height_px: size(i.height_px),
+            },
+            distortion: self.distortion,
+        }
+    }
+
     /// Distorted normalised coordinates of undistorted normalised `[x, y]` (the formulas on
     /// [`Distortion`]). For the fisheye model, `θ = atan(√(x² + y²))`.
     #[must_use]
@@ -826,6 +848,36 @@ mod tests {
         let a = Vector3::new(a[0], a[1], a[2]);
         let b = Vector3::new(b[0], b[1], b[2]);
         a.angle(&b)
+    }
+
+    #[test]
+    fn a_scaled_camera_sees_the_same_ray_at_the_scaled_pixel() {
+        let full = lab_camera(Distortion::BrownConrady {
+            k1: -0.3,
+            k2: 0.09,
+            k3: 0.0,
+            p1: 0.0004,
+            p2: -0.0003,
+        });
+        let quarter = full.scaled(0.25);
+        assert_eq!(
+            (quarter.intrinsics.width_px, quarter.intrinsics.height_px),
+            (full.intrinsics.width_px / 4, full.intrinsics.height_px / 4)
+        );
+        for pixel in [
+            [0.0, 0.0],
+            [1919.5, 1079.5],
+            [3839.0, 2159.0],
+            [100.0, 2000.0],
+        ] {
+            // The full-resolution pixel (u, v) covers the quarter-resolution point (u + ½)/4 − ½.
+            let small = [(pixel[0] + 0.5) / 4.0 - 0.5, (pixel[1] + 0.5) / 4.0 - 0.5];
+            let a = full.unproject(pixel).unwrap();
+            let b = quarter.unproject(small).unwrap();
+            for axis in 0..3 {
+                assert!((a[axis] / a[2] - b[axis] / b[2]).abs() < 1e-9, "{pixel:?}");
+            }
+        }
     }
 
     #[test]

@@ -15,6 +15,17 @@ pub fn run_builtin(name: &str, seed: u64) -> SimRun {
 /// Runs the built-in scenario `name`, with or without the Marvelmind system.
 #[allow(dead_code, reason = "not every test file uses every helper")]
 pub fn run_builtin_with(name: &str, seed: u64, marvelmind: bool) -> SimRun {
+    run_builtin_full(name, seed, marvelmind, None)
+}
+
+/// Runs the built-in scenario `name` with the chosen sensors.
+#[allow(dead_code, reason = "not every test file uses every helper")]
+pub fn run_builtin_full(
+    name: &str,
+    seed: u64,
+    marvelmind: bool,
+    camera: Option<yardmaster::runtime::camera::CameraOptions>,
+) -> SimRun {
     let Some((_, text)) = BUILTIN_SCENARIOS.iter().find(|(n, _)| *n == name) else {
         panic!("no built-in scenario {name}");
     };
@@ -31,6 +42,7 @@ pub fn run_builtin_with(name: &str, seed: u64, marvelmind: bool) -> SimRun {
         scale: 32.0,
         scenario_name: scenario.name.clone(),
         marvelmind,
+        camera,
     };
     let (_, world_text) = BUILTIN_WORLDS
         .iter()

@@ -1,0 +1,747 @@
+//! The ceiling cameras in a simulated run: frames rendered through the world's *true* cameras,
+//! read by the pipeline through the *calibrated* ones (calibration/sim/), so calibration error
+//! counts.
+//!
+//! Before the run each camera sees the empty yard (wagons standing, no locomotive) for the
+//! background's training frames, as the lab captures its empty plate before the locomotives are
+//! put on. Then a frame of each camera every period of the camera rate, rendered at the truth of
+//! that instant. The two cameras render and process on two threads at once; each camera's work is
+//! its own, so the run stays reproducible.
+//!
+//! `--camera-mode per-camera` (the default) runs one pipeline per camera, each giving fixes where
+//! it sees a locomotive (both, in the overlap); `stitched` runs the seed's way, one pipeline on the
+//! stitched panorama of the plate plane (a virtual camera straight above, so no perspective
+//! correction); `both` runs both and reports the panorama's as `camera_stitched`.
+//!
+//! The latency of a fix is the pipeline's own time for its frame (decode, when frames go through
+//! JPEG, to position), measured on the wall clock: a simulated camera has no USB transfer. It is
+//! reported but never enters the virtual timeline, so everything else in the run stays
+//! reproducible.
+
+use std::sync::Arc;
+
+use image::GrayImage;
+
+use crate::hardware::CameraId;
+use crate::measure::{LocoId, Measurement, SensorId, SensorSystem};
+use crate::plan::TrackGraph;
+use crate::runtime::calibration::{CalibrationLoadError, CameraSetCalibration};
+use crate::sim::frames::{
+    FrameError, FrameOptions, LOCO_BOTTOM_MM, LOCO_WIDTH_MM, LocoBody as RenderedLoco,
+    WAGON_WIDTH_MM, WagonBody, YardFrameRenderer,
+};
+use crate::sim::render::PlateTexture;
+use crate::sim::{ResolvedScenario, TruthSample, World};
+use crate::stats::report::SystemReport;
+use crate::stats::series::{Fix, TruthIndex, fix_series};
+use crate::time::{Clock, Duration, MonotonicClock, Timestamp};
+use crate::vision::calibration_file::CameraCalibration;
+use crate::vision::camera::{CameraModel, Distortion, Intrinsics, Pose};
+use crate::vision::jpeg;
+use crate::vision::pipeline::{
+    CameraPipeline, CameraPipelineConfig, DEFAULT_CALIBRATION_SIGMA_MM, DEFAULT_CENTROID_SIGMA_PX,
+    KnownWagon, LocoBody, LocoHint, PipelineError, Stage, StageClock,
+};
+use crate::vision::position::{BodyBox, FixNoise};
+use crate::vision::stitch::{PanoramaGrid, StitchCamera, StitchError, StitchTable};
+
+/// Default frame rate of the simulated cameras (a divisor of the truth's 100 Hz).
+pub const DEFAULT_CAMERA_RATE_HZ: f64 = 25.0;
+/// Default resolution of the simulated cameras, as a fraction of their 4K.
+pub const DEFAULT_CAMERA_SCALE: f64 = 0.25;
+/// JPEG quality of simulated MJPEG frames (a webcam's usual).
+pub const MJPEG_QUALITY: u8 = 85;
+/// Height of the virtual camera that sees the panorama: far enough that a body's height moves its
+/// image by less than a micrometre on the plate.
+const PANORAMA_CAMERA_HEIGHT_MM: f64 = 1.0e9;
+/// The coarse grid's step at 4K, px.
+const FULL_SIZE_GRID_STEP_PX: f64 = 4.0;
+/// Seed offset of the frames' noise, so it does not repeat the other sensors'.
+const FRAME_SEED_SALT: u64 = 0xCA3E_4A5F_0000_0001;
+
+/// Where the pipeline looks for locomotives.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum CameraMode {
+    /// One pipeline per camera.
+    #[default]
+    PerCamera,
+    /// The seed's way: one pipeline on the stitched panorama.
+    Stitched,
+    /// Both, reported as `camera` and `camera_stitched`.
+    Both,
+}
+
+/// The camera system's settings for a simulated run.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CameraOptions {
+    pub mode: CameraMode,
+    /// Resolution as a fraction of the cameras' own (1 = 4K).
+    pub scale: f64,
+    pub rate_hz: f64,
+    /// Send every frame through MJPEG encoding and decoding, as a webcam delivers it.
+    pub mjpeg: bool,
+}
+
+impl Default for CameraOptions {
+    fn default() -> Self {
+        Self {
+            mode: CameraMode::PerCamera,
+            scale: DEFAULT_CAMERA_SCALE,
+            rate_hz: DEFAULT_CAMERA_RATE_HZ,
+            mjpeg: false,
+        }
+    }
+}
+
+/// Why the camera system could not be set up.
+#[derive(Debug, thiserror::Error)]
+pub enum CameraSetupError {
+    #[error("calibration: {0}")]
+    Calibration(#[from] CalibrationLoadError),
+    #[error("the world has no camera \"{0}\" that the calibration names")]
+    UnknownCamera(String),
+    #[error("camera \"{camera}\": its calibration has no plate pose")]
+    NoPlatePose { camera: String },
+    #[error("rendering: {0}")]
+    Frames(#[from] FrameError),
+    #[error("pipeline of {camera}: {source}")]
+    Pipeline {
+        camera: String,
+        source: PipelineError,
+    },
+    #[error("panorama: {0}")]
+    Stitch(#[from] StitchError),
+    #[error("camera rate {0} Hz: must be positive and at most 100 Hz")]
+    BadRate(f64),
+    #[error("camera scale {0}: must be in (0, 1]")]
+    BadScale(f64),
+}
+
+/// One simulated camera: its true renderer and its calibrated pipeline.
+pub struct SimCamera {
+    pub renderer: YardFrameRenderer,
+    pub pipeline: CameraPipeline,
+}
+
+/// The panorama pipeline of the stitched mode.
+struct Panorama {
+    table: StitchTable,
+    pipeline: CameraPipeline,
+    /// Which channel is the panorama's reference (`to`) camera.
+    reference: usize,
+}
+
+/// What one frame time gave, per pipeline.
+#[derive(Default)]
+struct FrameOutcome {
+    fixes: Vec<Fix>,
+    measurements: Vec<Measurement>,
+    stage_ns: [i64; Stage::ALL.len()],
+    corrupt: bool,
+}
+
+/// The camera system of a simulated run.
+pub(super) struct CameraRun {
+    channels: Vec<SimCamera>,
+    panorama: Option<Panorama>,
+    mode: CameraMode,
+    mjpeg: bool,
+    period: Duration,
+    next_frame: Timestamp,
+    frame_index: u64,
+    specs: Vec<crate::sim::scenario::LocoSpec>,
+    wagons: Vec<WagonBody>,
+    fixes: Vec<Fix>,
+    stitched_fixes: Vec<Fix>,
+    measurements: Vec<Measurement>,
+    /// Where any camera last saw each locomotive.
+    hints: Vec<LocoHint>,
+    frames: u64,
+    corrupt_frames: u64,
+    stage_ns: Vec<[i64; Stage::ALL.len()]>,
+}
+
+impl CameraRun {
+    pub(super) fn new(
+        graph: &Arc<TrackGraph>,
+        scenario: &ResolvedScenario,
+        world: &World,
+        options: &CameraOptions,
+        seed: u64,
+    ) -> Result<Self, CameraSetupError> {
+        if !(options.rate_hz > 0.0 && options.rate_hz <= 100.0) {
+            return Err(CameraSetupError::BadRate(options.rate_hz));
+        }
+        if !(options.scale > 0.0 && options.scale <= 1.0) {
+            return Err(CameraSetupError::BadScale(options.scale));
+        }
+        let (channels, wagons) = sim_cameras(graph, scenario, world, options.scale, seed)?;
+        let calibration = CameraSetCalibration::builtin_sim()?;
+        let locos = pipeline_locos(graph, scenario);
+        let obstacles = known_obstacles(&wagons);
+        let panorama = match options.mode {
+            CameraMode::PerCamera => None,
+            CameraMode::Stitched | CameraMode::Both => Some(panorama(
+                graph,
+                &calibration,
+                &channels,
+                &locos,
+                &obstacles,
+                options.scale,
+            )?),
+        };
+        let mut run = Self {
+            channels,
+            panorama,
+            mode: options.mode,
+            mjpeg: options.mjpeg,
+            period: Duration::from_secs_f64(1.0 / options.rate_hz),
+            next_frame: Timestamp::ZERO,
+            frame_index: 0,
+            specs: scenario.locos.iter().map(|l| l.spec.clone()).collect(),
+            wagons,
+            fixes: Vec::new(),
+            stitched_fixes: Vec::new(),
+            measurements: Vec::new(),
+            hints: Vec::new(),
+            frames: 0,
+            corrupt_frames: 0,
+            stage_ns: Vec::new(),
+        };
+        run.train();
+        Ok(run)
+    }
+
+    /// The empty yard, for the backgrounds' training frames (before the run's time 0).
+    fn train(&mut self) {
+        let training = self
+            .channels
+            .iter()
+            .map(|c| c.pipeline.config().background.training_frames)
+            .max()
+            .unwrap_or(0);
+        for k in 0..training {
+            let t = Timestamp::ZERO - self.period * i64::from(training - k);
+            let wall = MonotonicClock::start();
+            self.frame(t, &[], &wall, false);
+        }
+    }
+
+    /// Renders and reads every frame due by `now`; `truth` holds the samples since the last step.
+    pub(super) fn step(&mut self, truth: &[TruthSample], now: Timestamp, wall: &MonotonicClock) {
+        while self.next_frame <= now {
+            let t = self.next_frame;
+            let at_t: Vec<TruthSample> = latest_before(truth, t);
+            if at_t.len() == self.specs.len() {
+                self.frame(t, &at_t, wall, true);
+            }
+            self.next_frame = self.next_frame + self.period;
+        }
+    }
+
+    /// One frame time: both cameras render and read their frame, each on its own thread.
+    fn frame(&mut self, t: Timestamp, truth: &[TruthSample], wall: &MonotonicClock, record: bool) {
+        let bodies: Vec<RenderedLoco> = truth
+            .iter()
+            .filter_map(|s| {
+                self.specs
+                    .iter()
+                    .find(|spec| spec.id == s.loco)
+                    .map(|spec| RenderedLoco::from_truth(s, spec))
+            })
+            .collect();
+        let index = self.frame_index;
+        self.frame_index += 1;
+        let mjpeg = self.mjpeg;
+        let per_camera = self.mode != CameraMode::Stitched;
+        let wagons = &self.wagons;
+        let hints = self.hints.clone();
+        let mut images: Vec<Option<GrayImage>> = Vec::new();
+        let outcomes: Vec<(FrameOutcome, Option<GrayImage>)> = std::thread::scope(|scope| {
+            let handles: Vec<_> = self
+                .channels
+                .iter_mut()
+                .map(|channel| {
+                    let bodies = &bodies;
+                    let hints = &hints;
+                    scope.spawn(move || {
+                        let frame = channel.renderer.render_gray(t, index, bodies, wagons);
+                        read_frame(
+                            &mut channel.pipeline,
+                            frame,
+                            t,
+                            hints,
+                            mjpeg,
+                            per_camera,
+                            wall,
+                        )
+                    })
+                })
+                .collect();
+            handles
+                .into_iter()
+                .map(|h| h.join().unwrap_or_default())
+                .collect()
+        });
+        let mut stage_ns = [0_i64; Stage::ALL.len()];
+        for (outcome, image) in outcomes {
+            self.corrupt_frames += u64::from(outcome.corrupt);
+            for (sum, ns) in stage_ns.iter_mut().zip(outcome.stage_ns) {
+                *sum += ns;
+            }
+            for m in &outcome.measurements {
+                if let crate::measure::MeasurementKind::Fix2d { xy, .. } = m.kind {
+                    self.hints.retain(|h| h.loco != m.loco);
+                    self.hints.push(LocoHint {
+                        loco: m.loco,
+                        xy,
+                        t: m.t_capture,
+                    });
+                }
+            }
+            if record {
+                self.fixes.extend(outcome.fixes);
+                self.measurements.extend(outcome.measurements);
+            }
+            images.push(image);
+        }
+        if let Some(panorama) = self.panorama.as_mut() {
+            let fixes = read_panorama(panorama, &images, t, wall);
+            if record {
+                self.stitched_fixes.extend(fixes);
+            }
+        }
+        if record {
+            self.frames += self.channels.len() as u64;
+            self.stage_ns.push(stage_ns);
+        }
+    }
+
+    /// `systems.camera` (and `camera_stitched` in the `both` mode) over the run.
+    pub(super) fn reports(
+        &self,
+        graph: &TrackGraph,
+        truth: &[TruthSample],
+        end: Timestamp,
+    ) -> Vec<(String, SystemReport)> {
+        let locos: Vec<LocoId> = self.specs.iter().map(|s| s.id).collect();
+        let index = TruthIndex::new(truth);
+        let report = |fixes: &[Fix]| {
+            let mut sorted = fixes.to_vec();
+            sorted.sort_by_key(|f| (f.t, f.loco));
+            let series = fix_series(graph, &index, &locos, &sorted);
+            let mut report = SystemReport::from_series(&series, 0, end.t_ns);
+            report.dropped_frames = Some(0);
+            if self.mjpeg {
+                report.rejected = Some(
+                    [("corrupt_frame".to_owned(), self.corrupt_frames)]
+                        .into_iter()
+                        .collect(),
+                );
+            }
+            report
+        };
+        match self.mode {
+            CameraMode::PerCamera => vec![("camera".to_owned(), report(&self.fixes))],
+            CameraMode::Stitched => vec![("camera".to_owned(), report(&self.stitched_fixes))],
+            CameraMode::Both => vec![
+                ("camera".to_owned(), report(&self.fixes)),
+                ("camera_stitched".to_owned(), report(&self.stitched_fixes)),
+            ],
+        }
+    }
+
+    /// Every camera's measurements, in frame order (per-camera mode).
+    pub(super) fn measurements(&self) -> &[Measurement] {
+        &self.measurements
+    }
+}
+
+/// The locomotives as the pipeline models them: boxes of the renderer's dimensions (the lab
+/// configures its own), starting where the scenario puts them.
+fn pipeline_locos(graph: &TrackGraph, scenario: &ResolvedScenario) -> Vec<LocoBody> {
+    scenario
+        .locos
+        .iter()
+        .map(|l| LocoBody {
+            loco: l.spec.id,
+            body: BodyBox {
+                length_mm: l.spec.length_mm,
+                width_mm: LOCO_WIDTH_MM,
+                bottom_mm: LOCO_BOTTOM_MM,
+                top_mm: l.spec.marker_height_mm,
+            },
+            start: graph.pose_at(l.start).at,
+            max_speed_mm_per_s: l.spec.max_speed_mm_per_s,
+        })
+        .collect()
+}
+
+/// The wagons where the yard knows they stand.
+fn known_obstacles(wagons: &[WagonBody]) -> Vec<KnownWagon> {
+    wagons
+        .iter()
+        .map(|w| KnownWagon {
+            xy: w.xy,
+            heading_rad: w.heading_rad,
+            half_length_mm: w.length_mm / 2.0,
+            half_width_mm: WAGON_WIDTH_MM / 2.0,
+        })
+        .collect()
+}
+
+/// Every camera of the simulated lab at `scale` of 4K: the world's true camera to render, the
+/// compiled-in calibration (calibration/sim/) to read; and the wagons they see.
+///
+/// # Errors
+///
+/// [`CameraSetupError`] when the calibration names a camera the world lacks, or a renderer or a
+/// pipeline cannot be built.
+pub fn sim_cameras(
+    graph: &Arc<TrackGraph>,
+    scenario: &ResolvedScenario,
+    world: &World,
+    scale: f64,
+    seed: u64,
+) -> Result<(Vec<SimCamera>, Vec<WagonBody>), CameraSetupError> {
+    if !(scale > 0.0 && scale <= 1.0) {
+        return Err(CameraSetupError::BadScale(scale));
+    }
+    let calibration = CameraSetCalibration::builtin_sim()?;
+    let plate = PlateTexture::of_plan(graph, seed);
+    let frame_options = FrameOptions {
+        seed: seed ^ FRAME_SEED_SALT,
+        ..FrameOptions::default()
+    };
+    let locos = pipeline_locos(graph, scenario);
+    let wagons: Vec<WagonBody> = scenario
+        .wagons
+        .iter()
+        .map(|w| WagonBody::on_track(w, graph))
+        .collect();
+    let obstacles = known_obstacles(&wagons);
+    let mut channels = Vec::new();
+    for (index, calibrated) in calibration.cameras.iter().enumerate() {
+        let truth = world
+            .cameras
+            .iter()
+            .find(|c| c.id == calibrated.camera_id)
+            .ok_or_else(|| CameraSetupError::UnknownCamera(calibrated.camera_id.clone()))?;
+        let renderer = YardFrameRenderer::new(truth, scale, &plate, frame_options)?;
+        let (model, pose) = calibrated_at_scale(calibrated, scale)?;
+        let mut config = CameraPipelineConfig::new(
+            camera_sensor(index),
+            model,
+            pose,
+            FixNoise::from_plate_pose(
+                DEFAULT_CENTROID_SIGMA_PX,
+                calibrated.plate_pose.as_ref(),
+                DEFAULT_CALIBRATION_SIGMA_MM,
+            ),
+        );
+        config.background.step_px = grid_step_px(scale);
+        let pipeline = CameraPipeline::new(config, Arc::clone(graph), &locos, &obstacles).map_err(
+            |source| CameraSetupError::Pipeline {
+                camera: calibrated.camera_id.clone(),
+                source,
+            },
+        )?;
+        channels.push(SimCamera { renderer, pipeline });
+    }
+    Ok((channels, wagons))
+}
+
+/// The truth of every locomotive at the last sample at or before `t`.
+fn latest_before(truth: &[TruthSample], t: Timestamp) -> Vec<TruthSample> {
+    let mut latest: Vec<TruthSample> = Vec::new();
+    for sample in truth.iter().filter(|s| s.t <= t) {
+        match latest.iter_mut().find(|l| l.loco == sample.loco) {
+            Some(l) if l.t <= sample.t => *l = *sample,
+            Some(_) => {}
+            None => latest.push(*sample),
+        }
+    }
+    latest.sort_by_key(|s| s.loco);
+    latest
+}
+
+/// The runtime's clock lapped after each stage.
+struct WallStages<'a> {
+    wall: &'a MonotonicClock,
+    last: Timestamp,
+    ns: [i64; Stage::ALL.len()],
+}
+
+impl StageClock for WallStages<'_> {
+    fn lap(&mut self, stage: Stage) {
+        let now = self.wall.now();
+        if let Some(slot) = Stage::ALL.iter().position(|s| *s == stage) {
+            self.ns[slot] += (now - self.last).ns;
+        }
+        self.last = now;
+    }
+}
+
+/// One camera's frame through (MJPEG and) its pipeline. Returns the grey frame for the panorama.
+fn read_frame(
+    pipeline: &mut CameraPipeline,
+    frame: GrayImage,
+    t: Timestamp,
+    hints: &[LocoHint],
+    mjpeg: bool,
+    per_camera: bool,
+    wall: &MonotonicClock,
+) -> (FrameOutcome, Option<GrayImage>) {
+    let mut outcome = FrameOutcome::default();
+    let frame = if mjpeg {
+        let Ok(bytes) = crate::sim::frames::encode_mjpeg(&frame, MJPEG_QUALITY) else {
+            outcome.corrupt = true;
+            return (outcome, None);
+        };
+        let mut stages = WallStages {
+            wall,
+            last: wall.now(),
+            ns: [0; Stage::ALL.len()],
+        };
+        let start = stages.last;
+        let decoded = jpeg::decode_gray(&bytes, jpeg::DecodeScale::Full);
+        stages.lap(Stage::Decode);
+        match decoded {
+            Ok(image) => {
+                if per_camera {
+                    (outcome.fixes, outcome.measurements) =
+                        run_pipeline(pipeline, &image, t, hints, &mut stages, start);
+                }
+                outcome.stage_ns = stages.ns;
+                image
+            }
+            Err(_) => {
+                outcome.corrupt = true;
+                return (outcome, None);
+            }
+        }
+    } else {
+        let mut stages = WallStages {
+            wall,
+            last: wall.now(),
+            ns: [0; Stage::ALL.len()],
+        };
+        let start = stages.last;
+        if per_camera {
+            (outcome.fixes, outcome.measurements) =
+                run_pipeline(pipeline, &frame, t, hints, &mut stages, start);
+        }
+        outcome.stage_ns = stages.ns;
+        frame
+    };
+    (outcome, Some(frame))
+}
+
+/// The pipeline on one grey frame; each fix's output time is its capture time plus the wall time
+/// the frame took from `start`.
+fn run_pipeline(
+    pipeline: &mut CameraPipeline,
+    frame: &GrayImage,
+    t: Timestamp,
+    hints: &[LocoHint],
+    stages: &mut WallStages<'_>,
+    start: Timestamp,
+) -> (Vec<Fix>, Vec<Measurement>) {
+    let Ok(detections) = pipeline.process(frame, t, hints, stages) else {
+        return (Vec::new(), Vec::new());
+    };
+    let took = stages.last - start;
+    let fixes = detections
+        .fixes
+        .iter()
+        .map(|fix| Fix {
+            loco: fix.loco,
+            t,
+            xy: fix.xy,
+            t_output: Some(t + took),
+        })
+        .collect();
+    (fixes, pipeline.measurements(&detections))
+}
+
+/// The panorama of both frames through the panorama's pipeline.
+fn read_panorama(
+    panorama: &mut Panorama,
+    images: &[Option<GrayImage>],
+    t: Timestamp,
+    wall: &MonotonicClock,
+) -> Vec<Fix> {
+    let other = 1 - panorama.reference.min(1);
+    let (Some(Some(reference)), Some(Some(other))) =
+        (images.get(panorama.reference), images.get(other))
+    else {
+        return Vec::new();
+    };
+    let mut stages = WallStages {
+        wall,
+        last: wall.now(),
+        ns: [0; Stage::ALL.len()],
+    };
+    let start = stages.last;
+    let Ok(pixels) = panorama
+        .table
+        .stitch_gray8(reference.as_raw(), other.as_raw())
+    else {
+        return Vec::new();
+    };
+    let grid = panorama.table.grid();
+    let Some(image) = GrayImage::from_raw(grid.width_px, grid.height_px, pixels) else {
+        return Vec::new();
+    };
+    stages.lap(Stage::Decode);
+    run_pipeline(&mut panorama.pipeline, &image, t, &[], &mut stages, start).0
+}
+
+/// The panorama of the plate in yard-aligned pixels at the cameras' resolution on the plate, and
+/// its pipeline with the virtual camera straight above it.
+fn panorama(
+    graph: &Arc<TrackGraph>,
+    calibration: &CameraSetCalibration,
+    channels: &[SimCamera],
+    locos: &[LocoBody],
+    obstacles: &[KnownWagon],
+    scale: f64,
+) -> Result<Panorama, CameraSetupError> {
+    // stitch.toml's order: the `from` camera first, then the `to` camera (the reference).
+    let reference = 1;
+    let (Some(to), Some(from)) = (
+        calibration.cameras.get(reference),
+        calibration.cameras.first(),
+    ) else {
+        return Err(CameraSetupError::UnknownCamera(
+            "the stitch pair".to_owned(),
+        ));
+    };
+    let (to_model, to_pose) = calibrated_at_scale(to, scale)?;
+    let (from_model, _) = calibrated_at_scale(from, scale)?;
+    let (min, max) = graph
+        .plate()
+        .bounds()
+        .ok_or_else(|| CameraSetupError::UnknownCamera("a plate outline".to_owned()))?;
+    let mm_per_px = to_pose.yard_from_camera.translation.vector.z / to_model.intrinsics.fx_px;
+    let grid = PanoramaGrid::covering([min.x_mm, min.y_mm], [max.x_mm, max.y_mm], mm_per_px, 0.0);
+    // The homography maps `from`'s undistorted 4K pixels to `to`'s; at a reduced scale both sides
+    // scale with the intrinsics: H_s = S·H·S⁻¹ for S = diag(s, s, 1) about the pixel centres.
+    let h = calibration.stitch.to_from_from;
+    let s = nalgebra::Matrix3::new(
+        scale,
+        0.0,
+        0.5 * scale - 0.5,
+        0.0,
+        scale,
+        0.5 * scale - 0.5,
+        0.0,
+        0.0,
+        1.0,
+    );
+    let s_inverse = s.try_inverse().unwrap_or_else(nalgebra::Matrix3::identity);
+    let table = StitchTable::build(
+        &grid,
+        StitchCamera {
+            model: &to_model,
+            pose: &to_pose,
+        },
+        &from_model,
+        &(s * h * s_inverse),
+    )?;
+    let virtual_camera = panorama_camera(&grid);
+    let mut config = CameraPipelineConfig::new(
+        SensorId {
+            system: SensorSystem::Camera,
+            instance: u8::try_from(channels.len()).unwrap_or(u8::MAX),
+        },
+        virtual_camera.0,
+        virtual_camera.1,
+        FixNoise::from_plate_pose(
+            DEFAULT_CENTROID_SIGMA_PX,
+            to.plate_pose.as_ref(),
+            DEFAULT_CALIBRATION_SIGMA_MM,
+        ),
+    );
+    // A panorama pixel is a camera pixel on the plate: one cell each.
+    config.background.step_px = 1;
+    let pipeline =
+        CameraPipeline::new(config, Arc::clone(graph), locos, obstacles).map_err(|source| {
+            CameraSetupError::Pipeline {
+                camera: "panorama".to_owned(),
+                source,
+            }
+        })?;
+    Ok(Panorama {
+        table,
+        pipeline,
+        reference,
+    })
+}
+
+/// A pinhole camera straight above the plate whose image of the plane `z = 0` is the panorama:
+/// pixel `(u, v)` sees yard `(origin_x + u·m, origin_y − v·m)`.
+fn panorama_camera(grid: &PanoramaGrid) -> (CameraModel, Pose) {
+    let focal_px = PANORAMA_CAMERA_HEIGHT_MM / grid.mm_per_px;
+    let model = CameraModel {
+        intrinsics: Intrinsics {
+            fx_px: focal_px,
+            fy_px: focal_px,
+            cx_px: 0.0,
+            cy_px: 0.0,
+            width_px: grid.width_px,
+            height_px: grid.height_px,
+        },
+        distortion: Distortion::BrownConrady {
+            k1: 0.0,
+            k2: 0.0,
+            p1: 0.0,
+            p2: 0.0,
+            k3: 0.0,
+        },
+    };
+    let pose = Pose::from_yaw_pitch_roll_deg(
+        [
+            grid.origin_yard_mm[0],
+            grid.origin_yard_mm[1],
+            PANORAMA_CAMERA_HEIGHT_MM,
+        ],
+        0.0,
+        0.0,
+        0.0,
+    );
+    (model, pose)
+}
+
+/// A calibrated camera at `scale` of its calibrated resolution, with its plate pose.
+fn calibrated_at_scale(
+    camera: &CameraCalibration,
+    scale: f64,
+) -> Result<(CameraModel, Pose), CameraSetupError> {
+    let plate_pose = camera
+        .plate_pose
+        .as_ref()
+        .ok_or_else(|| CameraSetupError::NoPlatePose {
+            camera: camera.camera_id.clone(),
+        })?;
+    Ok((camera.camera.scaled(scale), plate_pose.pose()))
+}
+
+/// The coarse grid's step at `scale` of 4K: the same cell on the plate (about 6 mm) at every
+/// resolution, one pixel at 960×540 and below.
+pub fn grid_step_px(scale: f64) -> u32 {
+    ((FULL_SIZE_GRID_STEP_PX * scale).round() as u32).max(1)
+}
+
+/// The sensor id of camera `index`.
+fn camera_sensor(index: usize) -> SensorId {
+    SensorId {
+        system: SensorSystem::Camera,
+        instance: u8::try_from(index).unwrap_or(u8::MAX),
+    }
+}
+
+/// The camera id of channel `index` (the lab set-up's numbering).
+pub fn camera_id(index: usize) -> CameraId {
+    CameraId(u8::try_from(index).unwrap_or(u8::MAX))
+}
