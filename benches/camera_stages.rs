@@ -2,7 +2,10 @@
 //! time: the decode, the coarse foreground, the blobs, the full-resolution refinement of one blob,
 //! the silhouette location of one blob, and the whole frame after the decode.
 
-#![allow(clippy::unwrap_used, reason = "a bench fails loudly on the first surprise")]
+#![allow(
+    clippy::unwrap_used,
+    reason = "a bench fails loudly on the first surprise"
+)]
 
 use std::hint::black_box;
 use std::sync::Arc;
@@ -32,13 +35,8 @@ fn stages(c: &mut Criterion) {
     let camera = &mut cameras[1];
 
     let training = camera.pipeline.config().background.training_frames;
-    let mut background = FastBackground::new(
-        3840,
-        2160,
-        FastBackgroundOptions::default(),
-        None,
-    )
-    .unwrap();
+    let mut background =
+        FastBackground::new(3840, 2160, FastBackgroundOptions::default(), None).unwrap();
     for k in 0..training {
         let t = Timestamp::ZERO - Duration::from_ms(33) * i64::from(training - k);
         let frame = camera.renderer.render_gray(t, u64::from(k), &[], &wagons);
@@ -66,7 +64,11 @@ fn stages(c: &mut Criterion) {
     group.sample_size(20);
     group.bench_function("decode_gray", |b| {
         let mut out = frame.clone();
-        b.iter(|| decoder.decode_into(black_box(&jpeg), DecodeScale::Full, &mut out).unwrap());
+        b.iter(|| {
+            decoder
+                .decode_into(black_box(&jpeg), DecodeScale::Full, &mut out)
+                .unwrap()
+        });
     });
     group.bench_function("foreground_coarse", |b| {
         b.iter(|| {
@@ -131,7 +133,12 @@ fn stages(c: &mut Criterion) {
             k += 1;
             camera
                 .pipeline
-                .process(black_box(&frame), t + Duration::from_ms(k), &[], &mut NoStageClock)
+                .process(
+                    black_box(&frame),
+                    t + Duration::from_ms(k),
+                    &[],
+                    &mut NoStageClock,
+                )
                 .unwrap()
         });
     });
