@@ -16,6 +16,7 @@ use yardmaster::runtime::camera_bench::{
 use yardmaster::sim::{BUILTIN_SCENARIOS, BUILTIN_WORLDS, Scenario, World};
 use yardmaster::stats::metrics::percentile;
 use yardmaster::time::MonotonicClock;
+use yardmaster::vision::jpeg::DecodeScale;
 use yardmaster::vision::pipeline::Stage;
 
 use crate::cli::{Failure, InputContext};
@@ -38,7 +39,7 @@ pub struct CameraArgs {
     /// Print one JSON object on stdout.
     #[arg(long)]
     json: bool,
-    /// Also write camera 0's frames as JPEGs into this folder (for benches/opencv_camera.py).
+    /// Also write the timed camera's frames as JPEGs into this folder (for benches/opencv_camera.py).
     #[arg(long)]
     write_frames: Option<PathBuf>,
     /// Run both cameras at the --rates, one pipeline thread each, and report drops and latency.
@@ -50,9 +51,29 @@ pub struct CameraArgs {
     /// Seconds per rate with --realtime.
     #[arg(long, default_value_t = 10.0)]
     seconds: f64,
+    /// Decode the frames at this fraction of their size (the pipeline then reads them there).
+    #[arg(long, value_enum, default_value_t = DecodeArg::Full)]
+    decode_scale: DecodeArg,
     /// Seed of the rendered frames.
     #[arg(long, default_value_t = 1)]
     seed: u64,
+}
+
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+enum DecodeArg {
+    Full,
+    Half,
+    Quarter,
+}
+
+impl DecodeArg {
+    fn scale(self) -> DecodeScale {
+        match self {
+            DecodeArg::Full => DecodeScale::Full,
+            DecodeArg::Half => DecodeScale::Half,
+            DecodeArg::Quarter => DecodeScale::Quarter,
+        }
+    }
 }
 
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]
@@ -126,11 +147,11 @@ pub fn run(command: BenchCommand) -> Result<(), Failure> {
     }
 }
 
-/// The `q`-th percentile of unsorted values.
+/// The `q`-th percentile (0–100) of unsorted values.
 fn pct(values: &[f64], q: f64) -> Option<f64> {
     let mut sorted = values.to_vec();
     sorted.sort_by(f64::total_cmp);
-    percentile(&sorted, q)
+    percentile(&sorted, q / 100.0)
 }
 
 /// The `q`-th percentile of nanoseconds, in milliseconds.
@@ -181,6 +202,7 @@ fn camera(args: CameraArgs) -> Result<(), Failure> {
         &resolved,
         &world,
         args.res.scale(),
+        args.decode_scale.scale(),
         args.frames,
         args.seed,
         &mut |done, total| {
@@ -207,16 +229,20 @@ fn camera(args: CameraArgs) -> Result<(), Failure> {
 
 fn measure(set: &mut BenchSet, args: &CameraArgs) -> Result<CameraBenchJson, Failure> {
     let clock = MonotonicClock::start();
-    let (Some(camera), Some(frames)) = (set.cameras.first_mut(), set.frames.first()) else {
+    let (Some(camera), Some(frames)) = (
+        set.cameras.get_mut(camera_bench::BENCH_CAMERA),
+        set.frames.get(camera_bench::BENCH_CAMERA),
+    ) else {
         return Err(Failure::Other(anyhow!("the simulated lab has no camera")));
     };
-    let decode: Vec<f64> = bench_decode(frames, &clock)
+    let decode_scale = set.decode;
+    let decode: Vec<f64> = bench_decode(frames, decode_scale, &clock)
         .map_err(|e| Failure::Other(e.into()))?
         .into_iter()
         .map(|ns| ns as f64)
         .collect();
-    let timings: Vec<FrameTiming> =
-        bench_pipeline(camera, frames, &clock).map_err(|e| Failure::Other(e.into()))?;
+    let timings: Vec<FrameTiming> = bench_pipeline(camera, frames, decode_scale, &clock)
+        .map_err(|e| Failure::Other(e.into()))?;
     let pipeline: Vec<f64> = timings.iter().map(|t| t.pipeline_ns() as f64).collect();
     let mut stages = std::collections::BTreeMap::new();
     for (slot, stage) in Stage::ALL.iter().enumerate() {
@@ -261,7 +287,13 @@ fn measure(set: &mut BenchSet, args: &CameraArgs) -> Result<CameraBenchJson, Fai
                 "real time: both cameras at {rate} Hz for {} s",
                 args.seconds
             );
-            let outcome = bench_realtime(&mut set.cameras, &set.frames, rate, args.seconds);
+            let outcome = bench_realtime(
+                &mut set.cameras,
+                &set.frames,
+                decode_scale,
+                rate,
+                args.seconds,
+            );
             outcomes.push(outcome);
         }
         report.highest_rate_without_drops_hz = outcomes
@@ -293,7 +325,7 @@ fn write_frames(set: &BenchSet, dir: &PathBuf) -> Result<(), Failure> {
     std::fs::create_dir_all(dir)
         .with_context(|| format!("cannot create {}", dir.display()))
         .input()?;
-    let Some(frames) = set.frames.first() else {
+    let Some(frames) = set.frames.get(camera_bench::BENCH_CAMERA) else {
         return Ok(());
     };
     let mut index = 0;

@@ -27,6 +27,9 @@ use crate::vision::pipeline::{CameraPipeline, Stage, StageClock};
 const BENCH_FRAME_RATE_HZ: f64 = 30.0;
 /// JPEG quality of the bench's frames.
 pub const BENCH_JPEG_QUALITY: u8 = 85;
+/// The camera [`bench_pipeline`] times: the west one (stitch.toml's `to`), which sees both
+/// locomotives in the scenario's first seconds.
+pub const BENCH_CAMERA: usize = 1;
 /// Frames each real-time queue holds before it drops the oldest.
 pub const REALTIME_QUEUE_FRAMES: usize = 2;
 
@@ -54,11 +57,14 @@ pub enum BenchError {
 
 /// Both cameras, ready, and their frames.
 pub struct BenchSet {
+    /// The pipelines, at the resolution of the decode.
     pub cameras: Vec<SimCamera>,
     pub frames: Vec<BenchFrames>,
+    pub decode: DecodeScale,
 }
 
-/// Renders `frames` frames of every camera at `scale` of 4K (`progress(done, total)` after each).
+/// Renders `frames` frames of every camera at `scale` of 4K (`progress(done, total)` after each),
+/// for pipelines that read them decoded at `decode` (their cameras at that resolution).
 ///
 /// # Errors
 ///
@@ -68,16 +74,30 @@ pub fn render_bench_set(
     scenario: &ResolvedScenario,
     world: &World,
     scale: f64,
+    decode: DecodeScale,
     frames: usize,
     seed: u64,
     progress: &mut dyn FnMut(usize, usize),
 ) -> Result<BenchSet, BenchError> {
-    let (cameras, wagons) = sim_cameras(graph, scenario, world, scale, seed)?;
+    let (renderers, wagons) = sim_cameras(graph, scenario, world, scale, seed)?;
+    let cameras = match decode {
+        DecodeScale::Full => None,
+        reduced => Some(
+            sim_cameras(
+                graph,
+                scenario,
+                world,
+                scale / f64::from(reduced.divisor()),
+                seed,
+            )?
+            .0,
+        ),
+    };
     let specs: Vec<_> = scenario.locos.iter().map(|l| l.spec.clone()).collect();
-    let training_frames = cameras.first().map_or(0, |c| {
+    let training_frames = renderers.first().map_or(0, |c| {
         c.pipeline.config().background.training_frames as usize
     });
-    let total = cameras.len() * (training_frames + frames);
+    let total = renderers.len() * (training_frames + frames);
     let mut done = 0;
     let mut yard = SimYard::new(Arc::clone(graph), scenario, seed);
     let period = Duration::from_secs_f64(1.0 / BENCH_FRAME_RATE_HZ);
@@ -89,12 +109,17 @@ pub fn render_bench_set(
         yard.advance_to(t, &mut scratch);
         truth_at.push((t, yard.truth_now()));
     }
-    let mut sets = Vec::with_capacity(cameras.len());
-    for camera in &cameras {
+    let mut sets = Vec::with_capacity(renderers.len());
+    for (index, camera) in renderers.iter().enumerate() {
+        // The background trains at the resolution its pipeline reads.
+        let trainer = cameras
+            .as_ref()
+            .and_then(|c| c.get(index))
+            .map_or(&camera.renderer, |c| &c.renderer);
         let mut training = Vec::with_capacity(training_frames);
         for k in 0..training_frames {
             let t = Timestamp::ZERO - period * (training_frames - k) as i64;
-            training.push(camera.renderer.render_gray(t, k as u64, &[], &wagons));
+            training.push(trainer.render_gray(t, k as u64, &[], &wagons));
             done += 1;
             progress(done, total);
         }
@@ -128,8 +153,9 @@ pub fn render_bench_set(
         });
     }
     Ok(BenchSet {
-        cameras,
+        cameras: cameras.unwrap_or(renderers),
         frames: sets,
+        decode,
     })
 }
 
@@ -190,7 +216,7 @@ pub fn read_timed(
     Ok(timing)
 }
 
-/// Camera 0's frames through its pipeline on this thread: training, then every frame timed.
+/// One camera's frames through its pipeline on this thread: training, then every frame timed.
 ///
 /// # Errors
 ///
@@ -198,6 +224,7 @@ pub fn read_timed(
 pub fn bench_pipeline(
     camera: &mut SimCamera,
     frames: &BenchFrames,
+    decode: DecodeScale,
     clock: &MonotonicClock,
 ) -> Result<Vec<FrameTiming>, BenchError> {
     let mut untimed = crate::vision::pipeline::NoStageClock;
@@ -209,7 +236,7 @@ pub fn bench_pipeline(
         .jpegs
         .iter()
         .zip(&frames.t)
-        .map(|(jpeg, &t)| read_timed(&mut camera.pipeline, jpeg, t, DecodeScale::Full, clock))
+        .map(|(jpeg, &t)| read_timed(&mut camera.pipeline, jpeg, t, decode, clock))
         .collect()
 }
 
@@ -218,13 +245,17 @@ pub fn bench_pipeline(
 /// # Errors
 ///
 /// [`BenchError::Decode`] for a frame that does not decode.
-pub fn bench_decode(frames: &BenchFrames, clock: &MonotonicClock) -> Result<Vec<i64>, BenchError> {
+pub fn bench_decode(
+    frames: &BenchFrames,
+    decode: DecodeScale,
+    clock: &MonotonicClock,
+) -> Result<Vec<i64>, BenchError> {
     frames
         .jpegs
         .iter()
         .map(|jpeg| {
             let start = clock.now();
-            let frame = decode_gray(jpeg, DecodeScale::Full)?;
+            let frame = decode_gray(jpeg, decode)?;
             let took = (clock.now() - start).ns;
             drop(frame);
             Ok(took)
@@ -286,6 +317,7 @@ impl FrameQueue {
 pub fn bench_realtime(
     cameras: &mut [SimCamera],
     frames: &[BenchFrames],
+    decode: DecodeScale,
     rate_hz: f64,
     seconds: f64,
 ) -> RealtimeOutcome {
@@ -311,7 +343,7 @@ pub fn bench_realtime(
                     let mut latency_ms = Vec::new();
                     let mut untimed = crate::vision::pipeline::NoStageClock;
                     while let Some((t_capture, jpeg)) = queue.pop(done) {
-                        if let Ok(frame) = decode_gray(&jpeg, DecodeScale::Full)
+                        if let Ok(frame) = decode_gray(&jpeg, decode)
                             && camera
                                 .pipeline
                                 .process(&frame, t_capture, &[], &mut untimed)

@@ -429,17 +429,16 @@ impl CameraPipeline {
         }
         let step = coarse.step_px();
         let (cols, rows) = (coarse.cols() as usize, coarse.rows() as usize);
-        let cells: Vec<u8> = coarse.as_slice().iter().map(|&f| u8::from(f)).collect();
         clock.lap(Stage::Foreground);
-
-        let radius = self.config.morphology_radius_cells;
-        let mask = Mask::from_data(cols, rows, cells)?
-            .open(radius)
-            .close(radius);
-        let blobs: Vec<Blob> = crate::vision::blobs::components(&mask)
-            .into_iter()
-            .filter(|b| self.limits.accepts(b))
-            .collect();
+        let blobs: Vec<Blob> = regional_blobs(
+            coarse.as_slice(),
+            cols,
+            rows,
+            self.config.morphology_radius_cells,
+        )?
+        .into_iter()
+        .filter(|b| self.limits.accepts(b))
+        .collect();
         clock.lap(Stage::Blobs);
 
         let mut refined = Vec::with_capacity(blobs.len());
@@ -638,6 +637,66 @@ impl CameraPipeline {
             })
             .collect()
     }
+}
+
+/// Side, in cells, of the tiles [`regional_blobs`] finds the foreground's regions on.
+const REGION_TILE_CELLS: usize = 8;
+
+/// The blobs of a coarse mask, opened and closed by `radius`: the same as opening, closing and
+/// labelling the whole mask, at the cost of the foreground's regions only. The mask is scanned once
+/// for occupied tiles of [`REGION_TILE_CELLS`]; each 8-connected group of tiles (groups are a whole
+/// empty tile apart, more than the closing can bridge) is cropped with a margin, opened, closed and
+/// labelled on its own. A blob seen from two overlapping crops is kept once.
+fn regional_blobs(
+    cells: &[bool],
+    cols: usize,
+    rows: usize,
+    radius: usize,
+) -> Result<Vec<Blob>, PipelineError> {
+    let tile = REGION_TILE_CELLS;
+    let (tile_cols, tile_rows) = (cols.div_ceil(tile), rows.div_ceil(tile));
+    let mut tiles = vec![0_u8; tile_cols * tile_rows];
+    for (y, row) in cells.chunks_exact(cols.max(1)).enumerate().take(rows) {
+        if !row.contains(&true) {
+            continue;
+        }
+        let tile_row = &mut tiles[(y / tile) * tile_cols..(y / tile + 1) * tile_cols];
+        for (x, _) in row.iter().enumerate().filter(|(_, set)| **set) {
+            tile_row[x / tile] = 1;
+        }
+    }
+    let groups = crate::vision::blobs::components(&Mask::from_data(tile_cols, tile_rows, tiles)?);
+    let pad = 2 * radius + 1;
+    let mut blobs: Vec<Blob> = Vec::new();
+    for group in groups {
+        let x0 = (group.bbox.x_min * tile).saturating_sub(pad);
+        let y0 = (group.bbox.y_min * tile).saturating_sub(pad);
+        let x1 = ((group.bbox.x_max + 1) * tile + pad).min(cols);
+        let y1 = ((group.bbox.y_max + 1) * tile + pad).min(rows);
+        let crop = Mask::from_fn(x1 - x0, y1 - y0, |x, y| {
+            cells
+                .get((y0 + y) * cols + x0 + x)
+                .copied()
+                .unwrap_or(false)
+        })?
+        .open(radius)
+        .close(radius);
+        for mut blob in crate::vision::blobs::components(&crop) {
+            blob.bbox.x_min += x0;
+            blob.bbox.x_max += x0;
+            blob.bbox.y_min += y0;
+            blob.bbox.y_max += y0;
+            blob.shape.centroid[0] += x0 as f64;
+            blob.shape.centroid[1] += y0 as f64;
+            if !blobs
+                .iter()
+                .any(|b| b.bbox == blob.bbox && b.area_cells == blob.area_cells)
+            {
+                blobs.push(blob);
+            }
+        }
+    }
+    Ok(blobs)
 }
 
 /// Area limits, in cells, from the bodies' footprints seen straight down at the image centre.
