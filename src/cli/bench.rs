@@ -10,8 +10,8 @@ use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 use yardmaster::plan::builtin_layout;
 use yardmaster::runtime::camera_bench::{
-    self, BenchSet, FrameTiming, RealtimeOutcome, bench_decode, bench_pipeline, bench_realtime,
-    render_bench_set,
+    self, BenchRender, BenchSet, FrameTiming, RealtimeOutcome, bench_decode, bench_pipeline,
+    bench_realtime, render_bench_set,
 };
 use yardmaster::sim::{BUILTIN_SCENARIOS, BUILTIN_WORLDS, Scenario, World};
 use yardmaster::stats::metrics::percentile;
@@ -201,10 +201,12 @@ fn camera(args: CameraArgs) -> Result<(), Failure> {
         &graph,
         &resolved,
         &world,
-        args.res.scale(),
-        args.decode_scale.scale(),
-        args.frames,
-        args.seed,
+        &BenchRender {
+            scale: args.res.scale(),
+            decode: args.decode_scale.scale(),
+            frames: args.frames,
+            seed: args.seed,
+        },
         &mut |done, total| {
             bar.set_length(total as u64);
             bar.set_position(done as u64);

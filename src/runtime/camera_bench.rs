@@ -55,6 +55,18 @@ pub enum BenchError {
     Pipeline(#[from] crate::vision::pipeline::PipelineError),
 }
 
+/// What [`render_bench_set`] renders.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct BenchRender {
+    /// Frame size as a fraction of 4K.
+    pub scale: f64,
+    /// How the pipelines decode the frames.
+    pub decode: DecodeScale,
+    /// Frames timed per camera.
+    pub frames: usize,
+    pub seed: u64,
+}
+
 /// Both cameras, ready, and their frames.
 pub struct BenchSet {
     /// The pipelines, at the resolution of the decode.
@@ -73,12 +85,15 @@ pub fn render_bench_set(
     graph: &Arc<TrackGraph>,
     scenario: &ResolvedScenario,
     world: &World,
-    scale: f64,
-    decode: DecodeScale,
-    frames: usize,
-    seed: u64,
+    what: &BenchRender,
     progress: &mut dyn FnMut(usize, usize),
 ) -> Result<BenchSet, BenchError> {
+    let BenchRender {
+        scale,
+        decode,
+        frames,
+        seed,
+    } = *what;
     let (renderers, wagons) = sim_cameras(graph, scenario, world, scale, seed)?;
     let cameras = match decode {
         DecodeScale::Full => None,
