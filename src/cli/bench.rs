@@ -331,11 +331,8 @@ fn write_frames(set: &BenchSet, dir: &PathBuf) -> Result<(), Failure> {
         return Ok(());
     };
     let mut index = 0;
-    for training in &frames.training {
-        let jpeg =
-            yardmaster::sim::frames::encode_mjpeg(training, camera_bench::BENCH_JPEG_QUALITY)
-                .map_err(|e| Failure::Other(e.into()))?;
-        write(dir, index, &jpeg)?;
+    for jpeg in &frames.training_jpegs {
+        write(dir, index, jpeg)?;
         index += 1;
     }
     for jpeg in &frames.jpegs {

@@ -35,8 +35,10 @@ pub const REALTIME_QUEUE_FRAMES: usize = 2;
 
 /// One camera's frames for the bench.
 pub struct BenchFrames {
-    /// The empty yard, for the background's training (grey, not timed).
+    /// The empty yard, for the background's training (decoded grey, not timed).
     pub training: Vec<GrayImage>,
+    /// The same as MJPEG (for `--write-frames`).
+    pub training_jpegs: Vec<Arc<[u8]>>,
     /// The timed frames as MJPEG.
     pub jpegs: Vec<Arc<[u8]>>,
     pub t: Vec<Timestamp>,
@@ -125,16 +127,18 @@ pub fn render_bench_set(
         truth_at.push((t, yard.truth_now()));
     }
     let mut sets = Vec::with_capacity(renderers.len());
-    for (index, camera) in renderers.iter().enumerate() {
-        // The background trains at the resolution its pipeline reads.
-        let trainer = cameras
-            .as_ref()
-            .and_then(|c| c.get(index))
-            .map_or(&camera.renderer, |c| &c.renderer);
+    for camera in &renderers {
+        // The background trains on the empty yard's frames through the same MJPEG encoding and
+        // decoding as the timed frames, at the resolution its pipeline reads.
         let mut training = Vec::with_capacity(training_frames);
+        let mut training_jpegs = Vec::with_capacity(training_frames);
         for k in 0..training_frames {
             let t = Timestamp::ZERO - period * (training_frames - k) as i64;
-            training.push(trainer.render_gray(t, k as u64, &[], &wagons));
+            let rgb = camera.renderer.render_rgb(t, k as u64, &[], &wagons);
+            let jpeg = encode_mjpeg(&rgb, BENCH_JPEG_QUALITY)
+                .map_err(|e| BenchError::Encode(e.to_string()))?;
+            training.push(decode_gray(&jpeg, decode)?);
+            training_jpegs.push(Arc::from(jpeg));
             done += 1;
             progress(done, total);
         }
@@ -163,6 +167,7 @@ pub fn render_bench_set(
         }
         sets.push(BenchFrames {
             training,
+            training_jpegs,
             jpegs,
             t: times,
         });
