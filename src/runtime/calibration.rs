@@ -27,6 +27,7 @@ use serde::Serialize;
 use crate::plan::TrackGraph;
 use crate::sim::World;
 use crate::sim::boards::{corner_points_yard, intrinsic_views, plate_views, stereo_views};
+use crate::sim::frames::scaled_camera;
 use crate::sim::render::{
     AlbedoImage, CameraRenderer, ChessboardTarget, PlateTexture, RenderOptions, Scene,
 };
@@ -361,21 +362,6 @@ pub struct SimCalibration {
     pub report: SimCalibrationReport,
 }
 
-/// A world camera rendered at `scale` times its resolution (OpenCV's pixel-centre convention).
-fn scaled(camera: &TrueCamera, scale: f64) -> TrueCamera {
-    let size = |px: u32| ((f64::from(px) * scale).round().max(2.0)) as u32;
-    let centre = |c: f64| (c + 0.5) * scale - 0.5;
-    TrueCamera {
-        width_px: size(camera.width_px),
-        height_px: size(camera.height_px),
-        fx_px: camera.fx_px * scale,
-        fy_px: camera.fy_px * scale,
-        cx_px: centre(camera.cx_px),
-        cy_px: centre(camera.cy_px),
-        ..camera.clone()
-    }
-}
-
 /// One camera of the simulated lab, ready to render.
 struct SimCamera {
     truth: TrueCamera,
@@ -424,7 +410,7 @@ pub fn calibrate_simulated_lab(
     let plate = PlateTexture::of_plan(graph, options.seed);
     let mut cameras = Vec::new();
     for truth in &world.cameras {
-        let truth = scaled(truth, options.image_scale);
+        let truth = scaled_camera(truth, options.image_scale);
         let renderer =
             CameraRenderer::new(&truth).map_err(|source| SimCalibrationError::Render {
                 camera: truth.id.clone(),
@@ -930,7 +916,7 @@ mod tests {
             .unwrap()
             .cameras[0]
             .clone();
-        let half = scaled(&camera, 0.5);
+        let half = crate::sim::frames::scaled_camera(&camera, 0.5);
         assert_eq!((half.width_px, half.height_px), (1920, 1080));
         // The left edge of the image (u = −0.5) stays the left edge.
         assert!(((camera.cx_px + 0.5) * 0.5 - (half.cx_px + 0.5)).abs() < 1e-12);

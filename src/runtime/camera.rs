@@ -22,7 +22,6 @@ use std::sync::Arc;
 
 use image::GrayImage;
 
-use crate::hardware::CameraId;
 use crate::measure::{LocoId, Measurement, SensorId, SensorSystem};
 use crate::plan::TrackGraph;
 use crate::runtime::calibration::{CalibrationLoadError, CameraSetCalibration};
@@ -136,7 +135,6 @@ struct Panorama {
 struct FrameOutcome {
     fixes: Vec<Fix>,
     measurements: Vec<Measurement>,
-    stage_ns: [i64; Stage::ALL.len()],
     corrupt: bool,
 }
 
@@ -156,9 +154,7 @@ pub(super) struct CameraRun {
     measurements: Vec<Measurement>,
     /// Where any camera last saw each locomotive.
     hints: Vec<LocoHint>,
-    frames: u64,
     corrupt_frames: u64,
-    stage_ns: Vec<[i64; Stage::ALL.len()]>,
 }
 
 impl CameraRun {
@@ -171,9 +167,6 @@ impl CameraRun {
     ) -> Result<Self, CameraSetupError> {
         if !(options.rate_hz > 0.0 && options.rate_hz <= 100.0) {
             return Err(CameraSetupError::BadRate(options.rate_hz));
-        }
-        if !(options.scale > 0.0 && options.scale <= 1.0) {
-            return Err(CameraSetupError::BadScale(options.scale));
         }
         let (channels, wagons) = sim_cameras(graph, scenario, world, options.scale, seed)?;
         let calibration = CameraSetCalibration::builtin_sim()?;
@@ -204,9 +197,7 @@ impl CameraRun {
             stitched_fixes: Vec::new(),
             measurements: Vec::new(),
             hints: Vec::new(),
-            frames: 0,
             corrupt_frames: 0,
-            stage_ns: Vec::new(),
         };
         run.train();
         Ok(run)
@@ -283,12 +274,8 @@ impl CameraRun {
                 .map(|h| h.join().unwrap_or_default())
                 .collect()
         });
-        let mut stage_ns = [0_i64; Stage::ALL.len()];
         for (outcome, image) in outcomes {
             self.corrupt_frames += u64::from(outcome.corrupt);
-            for (sum, ns) in stage_ns.iter_mut().zip(outcome.stage_ns) {
-                *sum += ns;
-            }
             for m in &outcome.measurements {
                 if let crate::measure::MeasurementKind::Fix2d { xy, .. } = m.kind {
                     self.hints.retain(|h| h.loco != m.loco);
@@ -310,10 +297,6 @@ impl CameraRun {
             if record {
                 self.stitched_fixes.extend(fixes);
             }
-        }
-        if record {
-            self.frames += self.channels.len() as u64;
-            self.stage_ns.push(stage_ns);
         }
     }
 
@@ -512,7 +495,6 @@ fn read_frame(
                     (outcome.fixes, outcome.measurements) =
                         run_pipeline(pipeline, &image, t, hints, &mut stages, start);
                 }
-                outcome.stage_ns = stages.ns;
                 image
             }
             Err(_) => {
@@ -531,7 +513,6 @@ fn read_frame(
             (outcome.fixes, outcome.measurements) =
                 run_pipeline(pipeline, &frame, t, hints, &mut stages, start);
         }
-        outcome.stage_ns = stages.ns;
         frame
     };
     (outcome, Some(frame))
@@ -739,9 +720,4 @@ fn camera_sensor(index: usize) -> SensorId {
         system: SensorSystem::Camera,
         instance: u8::try_from(index).unwrap_or(u8::MAX),
     }
-}
-
-/// The camera id of channel `index` (the lab set-up's numbering).
-pub fn camera_id(index: usize) -> CameraId {
-    CameraId(u8::try_from(index).unwrap_or(u8::MAX))
 }
