@@ -1,0 +1,282 @@
+//! The bridge's core: sessions, the ATO controller and the Arduino, wired together without IO.
+//!
+//! The `loco-bridge` binary feeds it bytes from its TCP connections and its serial port and a tick at
+//! 100 Hz from the Pi's clock; the simulation feeds it the same bytes over an in-memory transport
+//! and ticks it from the virtual clock. Either way the same code decides.
+//!
+//! Sessions: every connection is a Noise responder ([`LocoEndpoint`]). The first message of a
+//! session is [`ToLoco::Hello`]: a `Controller` session takes over from any earlier controller
+//! session (which is closed), a `Tool` session may only stop the locomotive. Messages before the
+//! hello, and messages a session's role does not allow, are refused with the reason. Every message
+//! taken is acknowledged; the controller session gets the locomotive's status every
+//! [`STATUS_PERIOD_NS`].
+
+use std::collections::BTreeMap;
+
+use crate::arduino::{FromArduino, FromArduinoDecoder, encode_line};
+use crate::ato::{Ato, AtoConfig};
+use crate::link::{LinkCounters, LocoEndpoint, SessionState};
+use crate::protocol::{FromLoco, LocoNumber, LocoStatus, PeerRole, Refusal, ToLoco};
+use crate::secure::{Entropy, Psk};
+
+/// A transport connection, as the node numbers them.
+pub type SessionId = u64;
+
+/// The status goes to the controller this often (20 Hz), ns.
+pub const STATUS_PERIOD_NS: i64 = 50_000_000;
+
+/// What the node counted, summed over every session it has had.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct NodeCounters {
+    pub sessions_opened: u64,
+    /// Sessions closed because their handshake failed.
+    pub handshakes_failed: u64,
+    /// Frames that failed authentication (forged or tampered).
+    pub unauthenticated: u64,
+    /// Frames whose nonce was not above the last one taken.
+    pub replayed: u64,
+    /// Frames that decrypted but did not decode, or spoke another protocol version.
+    pub malformed: u64,
+    /// Messages refused (before the hello, not allowed for the role, or by the ATO).
+    pub refused: u64,
+    /// Lines from the Arduino that did not parse.
+    pub arduino_bad_lines: u64,
+}
+
+struct Session {
+    endpoint: LocoEndpoint,
+    role: Option<PeerRole>,
+    /// The counters already added to the node's totals.
+    counted: LinkCounters,
+    /// Whether its failed handshake is counted.
+    failure_counted: bool,
+}
+
+/// The locomotive's bridge: its sessions, its ATO controller and its Arduino link.
+pub struct BridgeNode {
+    loco: LocoNumber,
+    psk: Psk,
+    entropy: Entropy,
+    ato: Ato,
+    arduino: FromArduinoDecoder,
+    /// The last fault line the Arduino sent.
+    arduino_fault: Option<String>,
+    sessions: BTreeMap<SessionId, Session>,
+    next_session: SessionId,
+    controller: Option<SessionId>,
+    next_status_ns: i64,
+    counters: NodeCounters,
+}
+
+impl BridgeNode {
+    pub fn new(loco: LocoNumber, psk: Psk, ato: AtoConfig, entropy: Entropy) -> Self {
+        Self {
+            loco,
+            psk,
+            entropy,
+            ato: Ato::new(loco, ato),
+            arduino: FromArduinoDecoder::default(),
+            arduino_fault: None,
+            sessions: BTreeMap::new(),
+            next_session: 0,
+            controller: None,
+            next_status_ns: i64::MIN,
+            counters: NodeCounters::default(),
+        }
+    }
+
+    pub fn loco(&self) -> LocoNumber {
+        self.loco
+    }
+
+    /// A transport connection was accepted: a new Noise responder waits for its handshake.
+    pub fn open_session(&mut self, _now_ns: i64) -> SessionId {
+        let id = self.next_session;
+        self.next_session += 1;
+        // Each session draws its own ephemeral keys; a seeded node stays reproducible per session.
+        let entropy = match self.entropy {
+            Entropy::Os => Entropy::Os,
+            Entropy::Seeded(seed) => Entropy::Seeded(seed ^ id.wrapping_mul(0x9E37_79B9_7F4A_7C15)),
+        };
+        match LocoEndpoint::responder(&self.psk, entropy) {
+            Ok(endpoint) => {
+                self.sessions.insert(
+                    id,
+                    Session {
+                        endpoint,
+                        role: None,
+                        counted: LinkCounters::default(),
+                        failure_counted: false,
+                    },
+                );
+                self.counters.sessions_opened += 1;
+            }
+            Err(_) => self.counters.handshakes_failed += 1,
+        }
+        id
+    }
+
+    /// Bytes read from session `id`'s transport.
+    pub fn session_bytes(&mut self, id: SessionId, now_ns: i64, bytes: &[u8]) {
+        let Some(session) = self.sessions.get_mut(&id) else {
+            return;
+        };
+        session.endpoint.receive(bytes);
+        let mut envelopes = Vec::new();
+        while let Some(envelope) = session.endpoint.next_message() {
+            envelopes.push(envelope);
+        }
+        for envelope in envelopes {
+            let reply = match self.take(id, now_ns, &envelope.message) {
+                Ok(()) => FromLoco::Ack { seq: envelope.seq },
+                Err(reason) => {
+                    self.counters.refused += 1;
+                    FromLoco::Refused {
+                        seq: envelope.seq,
+                        reason,
+                    }
+                }
+            };
+            if let Some(session) = self.sessions.get_mut(&id) {
+                // A closed session cannot answer; the transport is closed by its owner.
+                let _ = session.endpoint.send(reply);
+            }
+        }
+        self.count(id);
+    }
+
+    /// Bytes to write to session `id`'s transport now.
+    pub fn session_output(&mut self, id: SessionId) -> Vec<u8> {
+        self.sessions
+            .get_mut(&id)
+            .map_or_else(Vec::new, |s| s.endpoint.take_output())
+    }
+
+    /// Whether session `id` is over (its handshake failed, a newer controller took over, or it
+    /// was never opened): its transport should be closed.
+    pub fn session_closed(&self, id: SessionId) -> bool {
+        self.sessions
+            .get(&id)
+            .is_none_or(|s| matches!(s.endpoint.state(), SessionState::Closed(_)))
+    }
+
+    /// The transport of session `id` went away.
+    pub fn close_session(&mut self, id: SessionId) {
+        self.count(id);
+        self.sessions.remove(&id);
+        if self.controller == Some(id) {
+            self.controller = None;
+        }
+    }
+
+    /// Bytes read from the Arduino's serial port.
+    pub fn arduino_bytes(&mut self, now_ns: i64, bytes: &[u8]) {
+        self.arduino.push(bytes);
+        while let Some(line) = self.arduino.next_message() {
+            match line {
+                FromArduino::Encoder(reading) => {
+                    self.ato.on_encoder(now_ns, reading.ticks, reading.t_us);
+                }
+                FromArduino::Fault(text) => self.arduino_fault = Some(text),
+            }
+        }
+        self.counters.arduino_bad_lines = self.arduino.counters().bad_lines;
+    }
+
+    /// One control step (call at 100 Hz): the ATO decides, the status goes out when due. Returns
+    /// the bytes for the Arduino.
+    pub fn tick(&mut self, now_ns: i64) -> Vec<u8> {
+        let command = self.ato.tick(now_ns);
+        if now_ns >= self.next_status_ns {
+            self.next_status_ns = now_ns.saturating_add(STATUS_PERIOD_NS);
+            let status = self.ato.status(now_ns);
+            if let Some(session) = self.controller.and_then(|id| self.sessions.get_mut(&id)) {
+                let _ = session.endpoint.send(FromLoco::Status(status));
+            }
+        }
+        encode_line(&command)
+    }
+
+    pub fn status(&self, now_ns: i64) -> LocoStatus {
+        self.ato.status(now_ns)
+    }
+
+    pub fn ato(&self) -> &Ato {
+        &self.ato
+    }
+
+    pub fn counters(&self) -> NodeCounters {
+        self.counters
+    }
+
+    /// The last fault the Arduino reported, in its words.
+    pub fn arduino_fault(&self) -> Option<&str> {
+        self.arduino_fault.as_deref()
+    }
+
+    /// Takes one message of session `id`: the hello sets its role, the rest go to the ATO as the
+    /// role allows.
+    fn take(&mut self, id: SessionId, now_ns: i64, message: &ToLoco) -> Result<(), Refusal> {
+        let role = self.sessions.get(&id).and_then(|s| s.role);
+        match (message, role) {
+            (ToLoco::Hello { role, .. }, _) => {
+                if let Some(session) = self.sessions.get_mut(&id) {
+                    session.role = Some(*role);
+                }
+                if *role == PeerRole::Controller {
+                    self.take_over(id);
+                }
+                self.ato
+                    .on_message(now_ns, message, *role == PeerRole::Controller)
+            }
+            // The ATO refuses what a tool's session may not ask.
+            (_, Some(role)) => self
+                .ato
+                .on_message(now_ns, message, role == PeerRole::Controller),
+            (_, None) => Err(Refusal::NotController(format!(
+                "{} before saying hello",
+                what(message)
+            ))),
+        }
+    }
+
+    /// Session `id` becomes the controller's; an earlier controller session is closed.
+    fn take_over(&mut self, id: SessionId) {
+        if let Some(old) = self.controller.replace(id)
+            && old != id
+        {
+            self.close_session(old);
+        }
+    }
+
+    /// Adds what session `id`'s endpoint counted since last time to the node's totals.
+    fn count(&mut self, id: SessionId) {
+        let Some(session) = self.sessions.get_mut(&id) else {
+            return;
+        };
+        let now = session.endpoint.counters();
+        let was = session.counted;
+        self.counters.unauthenticated += now.unauthenticated - was.unauthenticated;
+        self.counters.replayed += now.replayed - was.replayed;
+        self.counters.malformed +=
+            (now.malformed + now.version_mismatch) - (was.malformed + was.version_mismatch);
+        session.counted = now;
+        if matches!(session.endpoint.state(), SessionState::Closed(_)) && !session.failure_counted {
+            session.failure_counted = true;
+            self.counters.handshakes_failed += 1;
+        }
+    }
+}
+
+/// What a message asks for, for a refusal.
+fn what(message: &ToLoco) -> &'static str {
+    match message {
+        ToLoco::Hello { .. } => "say hello",
+        ToLoco::Order(_) => "give orders",
+        ToLoco::Authority(_) => "grant authority",
+        ToLoco::Position(_) => "send positions",
+        ToLoco::Heartbeat { .. } => "send heartbeats",
+        ToLoco::EmergencyStop { .. } => "stop the locomotive",
+        ToLoco::Resume => "resume",
+    }
+}
