@@ -12,9 +12,10 @@ use std::sync::Arc;
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use yardmaster::plan::builtin_layout;
+use yardmaster::runtime::ClosedLoop;
 use yardmaster::runtime::camera::sim_cameras;
 use yardmaster::sim::frames::{LOCO_BOTTOM_MM, LOCO_WIDTH_MM, LocoBody, encode_mjpeg};
-use yardmaster::sim::{BUILTIN_SCENARIOS, BUILTIN_WORLDS, Scenario, SimYard, World};
+use yardmaster::sim::{BUILTIN_SCENARIOS, BUILTIN_WORLDS, Scenario, World};
 use yardmaster::time::{Duration, Timestamp};
 use yardmaster::vision::background::{FastBackground, FastBackgroundOptions, SoftMembership};
 use yardmaster::vision::blobs::{Mask, components};
@@ -46,7 +47,7 @@ fn stages(c: &mut Criterion) {
             .unwrap();
         background.apply(&frame, &[]).unwrap();
     }
-    let mut yard = SimYard::new(Arc::clone(&graph), &resolved, 1);
+    let mut yard = ClosedLoop::new(Arc::clone(&graph), &resolved, 1, None).unwrap();
     let t = Timestamp::from_ms(1000);
     yard.advance_to(t, &mut Vec::new());
     let specs: Vec<_> = resolved.locos.iter().map(|l| l.spec.clone()).collect();

@@ -3,7 +3,12 @@
 //! lab.example.toml shows every section. Each sensor's issue adds its section here (cameras,
 //! Marvelmind, the locomotive link); the foundation holds the lab, the plan, calibration and the
 //! locomotives.
+//!
+//! The locomotive link: a `[[loco]]` with an `address` and a `key_file` can be reached on its
+//! bridge (`loco-bridge` on its Raspberry Pi) by the controller and by `yardmaster estop`. Both are
+//! optional — a locomotive not yet on the link has neither — but one without the other is refused.
 
+use core::net::SocketAddr;
 use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
@@ -82,6 +87,20 @@ pub struct LocoConfig {
     /// Height of the locomotive's roof marker above the rail head: the plane camera rays meet.
     pub marker_height_mm: f64,
     pub max_speed_mm_per_s: f64,
+    /// Where its bridge listens and its key; `None` for a locomotive not on the link.
+    pub link: Option<LocoLink>,
+    /// The service deceleration its bridge brakes with (the bridge's `[limits]`), for the
+    /// controller's braking distances; `None` when lab.toml does not say.
+    pub service_decel_mm_per_s2: Option<f64>,
+}
+
+/// How the controller and the tools reach a locomotive's bridge.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct LocoLink {
+    /// The bridge's listening address, e.g. `10.0.0.11:7401`.
+    pub address: SocketAddr,
+    /// The locomotive's pre-shared key file (64 hex digits), resolved against lab.toml's folder.
+    pub key_file: PathBuf,
 }
 
 /// A lab set-up that could not be loaded.
@@ -103,6 +122,15 @@ pub enum ConfigProblem {
     UnknownLoco { address: u8, loco: u16 },
     #[error("locomotive {loco} has {count} hedges; it needs two (front and rear) or none")]
     HedgeCount { loco: u16, count: usize },
+    #[error(
+        "address = \"{value}\" is not an IP address and port like \"10.0.0.11:7401\" ({reason})"
+    )]
+    BadAddress { value: String, reason: String },
+    #[error("{present} is given but {missing} is not; the link needs both (or neither)")]
+    HalfLink {
+        present: &'static str,
+        missing: &'static str,
+    },
 }
 
 #[derive(Debug, Deserialize)]
@@ -149,6 +177,9 @@ struct LocoSection {
     length_mm: f64,
     marker_height_mm: f64,
     max_speed_mm_per_s: f64,
+    address: Option<String>,
+    key_file: Option<String>,
+    service_decel_mm_per_s2: Option<f64>,
 }
 
 impl LabConfig {
@@ -215,12 +246,18 @@ impl LabConfig {
                     expected: "must be zero or more (mm above the rail head)",
                 })));
             }
+            if let Some(decel) = l.service_decel_mm_per_s2 {
+                BadValue::positive("service_decel_mm_per_s2", decel).map_err(|p| fail(p.into()))?;
+            }
+            let link = loco_link(l.address, l.key_file, base_dir).map_err(fail)?;
             locos.push(LocoConfig {
                 id: LocoId(l.id),
                 name: l.name,
                 length_mm: l.length_mm,
                 marker_height_mm: l.marker_height_mm,
                 max_speed_mm_per_s: l.max_speed_mm_per_s,
+                link,
+                service_decel_mm_per_s2: l.service_decel_mm_per_s2,
             });
         }
         locos.sort_by_key(|l| l.id);
@@ -293,6 +330,42 @@ impl LabConfig {
     }
 }
 
+/// A locomotive's link from its optional `address` and `key_file`: both or neither.
+fn loco_link(
+    address: Option<String>,
+    key_file: Option<String>,
+    base_dir: &Path,
+) -> Result<Option<LocoLink>, ConfigProblem> {
+    match (address, key_file) {
+        (None, None) => Ok(None),
+        (Some(_), None) => Err(ConfigProblem::HalfLink {
+            present: "address",
+            missing: "key_file",
+        }),
+        (None, Some(_)) => Err(ConfigProblem::HalfLink {
+            present: "key_file",
+            missing: "address",
+        }),
+        (Some(address), Some(key_file)) => {
+            let address =
+                address
+                    .trim()
+                    .parse::<SocketAddr>()
+                    .map_err(|e| ConfigProblem::BadAddress {
+                        reason: e.to_string(),
+                        value: address,
+                    })?;
+            if key_file.trim().is_empty() {
+                return Err(ConfigProblem::Empty { field: "key_file" });
+            }
+            Ok(Some(LocoLink {
+                address,
+                key_file: base_dir.join(key_file.trim()),
+            }))
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -357,6 +430,70 @@ mod tests {
         let twice = EXAMPLE.replacen("address = 12", "address = 11", 1);
         let e = parse(&twice).unwrap_err().to_string();
         assert!(e.contains("duplicate hedge \"11\""), "{e}");
+    }
+
+    #[test]
+    fn the_locomotive_link() {
+        let lab = parse(EXAMPLE).unwrap();
+        let link = lab.locos[0].link.as_ref().unwrap();
+        assert_eq!(
+            link.address,
+            "10.0.0.11:7401".parse::<SocketAddr>().unwrap()
+        );
+        assert_eq!(link.key_file, Path::new("/lab/keys/loco-1.key"));
+        assert_eq!(lab.locos[0].service_decel_mm_per_s2, Some(180.0));
+        assert_eq!(
+            lab.locos[1].link.as_ref().unwrap().address,
+            "10.0.0.12:7401".parse::<SocketAddr>().unwrap()
+        );
+
+        // A locomotive without the link (every lab file before the link existed) still parses.
+        let without: String = EXAMPLE
+            .lines()
+            .filter(|l| {
+                !(l.starts_with("address = \"10.")
+                    || l.starts_with("key_file")
+                    || l.starts_with("service_decel"))
+            })
+            .map(|l| format!("{l}\n"))
+            .collect();
+        let lab = parse(&without).unwrap();
+        assert!(lab.locos.iter().all(|l| l.link.is_none()));
+        assert!(
+            lab.locos
+                .iter()
+                .all(|l| l.service_decel_mm_per_s2.is_none())
+        );
+
+        let port = EXAMPLE.replacen("\"10.0.0.11:7401\"", "\"10.0.0.11\"", 1);
+        let e = parse(&port).unwrap_err().to_string();
+        assert!(
+            e.contains("loco 1: address = \"10.0.0.11\" is not an IP address and port"),
+            "{e}"
+        );
+        assert!(e.starts_with("lab.toml:14:"), "{e}"); // the [[loco]] line
+
+        let half = EXAMPLE.replacen("key_file = \"keys/loco-2.key\"\n", "", 1);
+        let e = parse(&half).unwrap_err().to_string();
+        assert!(
+            e.contains("loco 2: address is given but key_file is not"),
+            "{e}"
+        );
+
+        let empty = EXAMPLE.replacen("\"keys/loco-1.key\"", "\" \"", 1);
+        let e = parse(&empty).unwrap_err().to_string();
+        assert!(e.contains("loco 1: key_file is empty"), "{e}");
+
+        let decel = EXAMPLE.replacen(
+            "service_decel_mm_per_s2 = 180.0",
+            "service_decel_mm_per_s2 = 0.0",
+            1,
+        );
+        let e = parse(&decel).unwrap_err().to_string();
+        assert!(
+            e.contains("service_decel_mm_per_s2 = 0: must be positive"),
+            "{e}"
+        );
     }
 
     #[test]

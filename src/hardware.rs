@@ -78,6 +78,16 @@ pub trait LinkTransport {
     fn poll_recv(&mut self) -> Result<Option<Vec<u8>>, SeamError>;
 }
 
+impl<T: LinkTransport + ?Sized> LinkTransport for Box<T> {
+    fn send(&mut self, datagram: &[u8]) -> Result<(), SeamError> {
+        (**self).send(datagram)
+    }
+
+    fn poll_recv(&mut self) -> Result<Option<Vec<u8>>, SeamError> {
+        (**self).poll_recv()
+    }
+}
+
 /// A byte source that plays back a script of chunks and errors.
 #[derive(Debug, Default)]
 pub struct ScriptedBytes {
@@ -290,6 +300,60 @@ impl<T: LinkTransport> LinkTransport for FaultyLink<T> {
     }
 }
 
+/// A switch in a link: both directions go dead the moment it is thrown (a cable pulled, a Wi-Fi
+/// drop), while the ends keep running. [`CutSwitch::cut`] throws it from anywhere that holds a clone.
+#[derive(Clone, Debug, Default)]
+pub struct CutSwitch(Arc<std::sync::atomic::AtomicBool>);
+
+impl CutSwitch {
+    pub fn cut(&self) {
+        self.0.store(true, std::sync::atomic::Ordering::SeqCst);
+    }
+
+    pub fn is_cut(&self) -> bool {
+        self.0.load(std::sync::atomic::Ordering::SeqCst)
+    }
+}
+
+/// Wraps a link transport behind a [`CutSwitch`]: once cut, what is sent is lost and nothing more
+/// arrives (what was in flight is lost too).
+pub struct CuttableLink<T> {
+    inner: T,
+    switch: CutSwitch,
+    /// Datagrams lost to the cut, both ways.
+    pub lost: u64,
+}
+
+impl<T: LinkTransport> CuttableLink<T> {
+    pub fn new(inner: T, switch: CutSwitch) -> Self {
+        Self {
+            inner,
+            switch,
+            lost: 0,
+        }
+    }
+}
+
+impl<T: LinkTransport> LinkTransport for CuttableLink<T> {
+    fn send(&mut self, datagram: &[u8]) -> Result<(), SeamError> {
+        if self.switch.is_cut() {
+            self.lost += 1;
+            return Ok(());
+        }
+        self.inner.send(datagram)
+    }
+
+    fn poll_recv(&mut self) -> Result<Option<Vec<u8>>, SeamError> {
+        while self.switch.is_cut() {
+            match self.inner.poll_recv()? {
+                Some(_) => self.lost += 1,
+                None => return Ok(None),
+            }
+        }
+        self.inner.poll_recv()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -311,6 +375,21 @@ mod tests {
         assert_eq!(b.poll_recv().unwrap().as_deref(), Some(&b"two"[..]));
         assert_eq!(b.poll_recv().unwrap(), None);
         assert_eq!(a.poll_recv().unwrap().as_deref(), Some(&b"back"[..]));
+    }
+
+    #[test]
+    fn a_cut_link_loses_everything_both_ways_from_then_on() {
+        let (a, mut b) = MemoryLink::pair();
+        let switch = CutSwitch::default();
+        let mut a = CuttableLink::new(a, switch.clone());
+        a.send(b"before").unwrap();
+        b.send(b"in flight").unwrap();
+        assert_eq!(b.poll_recv().unwrap().as_deref(), Some(&b"before"[..]));
+        switch.cut();
+        a.send(b"after").unwrap();
+        assert_eq!(b.poll_recv().unwrap(), None);
+        assert_eq!(a.poll_recv().unwrap(), None);
+        assert_eq!(a.lost, 2);
     }
 
     #[test]

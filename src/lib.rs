@@ -9,6 +9,7 @@ pub mod geom;
 pub mod hardware;
 pub mod io;
 pub mod measure;
+pub mod orders;
 pub mod plan;
 pub mod runtime;
 pub mod sim;

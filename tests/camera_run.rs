@@ -11,15 +11,15 @@ use std::sync::{Arc, OnceLock};
 
 use yardmaster::measure::MeasurementKind;
 use yardmaster::plan::{TrackGraph, builtin_layout};
-use yardmaster::runtime::SimRun;
 use yardmaster::runtime::camera::{CameraMode, CameraOptions, SimCamera, sim_cameras};
+use yardmaster::runtime::{ClosedLoop, SimRun};
 use yardmaster::sim::frames::{
     FrameOptions, LOCO_BOTTOM_MM, LOCO_WIDTH_MM, LocoBody, WagonBody, YardFrameRenderer,
     scaled_camera,
 };
 use yardmaster::sim::render::PlateTexture;
 use yardmaster::sim::{
-    BUILTIN_SCENARIOS, BUILTIN_WORLDS, ResolvedScenario, Scenario, SimYard, TruthSample, World,
+    BUILTIN_SCENARIOS, BUILTIN_WORLDS, ResolvedScenario, Scenario, TruthSample, World,
 };
 use yardmaster::stats::series::TruthIndex;
 use yardmaster::time::{Duration, Timestamp};
@@ -68,6 +68,7 @@ fn accuracy_run() -> &'static SimRun {
             scenario_name: "default".into(),
             marvelmind: false,
             camera: Some(CameraOptions::default()),
+            link_cut: None,
         };
         yardmaster::runtime::run_simulated(
             Arc::clone(&s.graph),
@@ -323,7 +324,7 @@ fn the_fast_model_and_the_reference_mixture_agree_on_a_rendered_run() {
         }
     }
     let specs: Vec<_> = s.scenario.locos.iter().map(|l| l.spec.clone()).collect();
-    let mut yard = SimYard::new(Arc::clone(&s.graph), &s.scenario, 3);
+    let mut yard = ClosedLoop::new(Arc::clone(&s.graph), &s.scenario, 3, None).unwrap();
     let mut truth = Vec::new();
     let mut compared = 0;
     let mut largest = 0.0_f64;
@@ -410,6 +411,7 @@ fn the_stitched_mode_reports_beside_the_per_camera_mode() {
             mode: CameraMode::Both,
             ..CameraOptions::default()
         }),
+        link_cut: None,
     };
     let run = yardmaster::runtime::run_simulated(
         Arc::clone(&s.graph),

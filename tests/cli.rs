@@ -61,6 +61,13 @@ fn run_json_runs_the_default_scenario_to_the_end() {
     assert_eq!(json["finished"], true);
     assert_eq!(json["moves_completed"], json["moves_planned"]);
     assert!(json["locos"][0]["distance_mm"].as_f64().unwrap() > 1000.0);
+    // Every stop is the bridge's, under the dispatcher's authority: near the stopping point, short
+    // of the end of authority.
+    for stop in json["stops"].as_array().unwrap() {
+        assert!(stop["error_mm"].as_f64().unwrap().abs() <= 10.0, "{stop}");
+        assert!(stop["eoa_margin_mm"].as_f64().unwrap() > 0.0, "{stop}");
+    }
+    assert!(json["refusals"].is_array());
     let marvelmind = &json["systems"]["marvelmind"];
     for key in [
         "samples",
@@ -85,6 +92,66 @@ fn run_json_runs_the_default_scenario_to_the_end() {
     for reason in ["no_fix", "outside_plate", "jump"] {
         assert!(marvelmind["rejected"][reason].is_u64(), "{reason}");
     }
+}
+
+#[test]
+fn order_plans_a_reversal_through_the_dead_end() {
+    let output = yardmaster(&[
+        "order",
+        "--loco",
+        "1",
+        "--from",
+        "arrival-2-stop",
+        "--to",
+        "hump-1-end",
+    ]);
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let text = String::from_utf8_lossy(&output.stdout);
+    assert!(
+        text.starts_with("order for loco 1: arrival-2-stop → hump-1-end, 2 move(s)"),
+        "{text}"
+    );
+    assert!(
+        text.contains("move 1: drive to hump-1-end, rear first"),
+        "{text}"
+    );
+    let json = stdout_json(&yardmaster(&[
+        "order",
+        "--loco",
+        "1",
+        "--from",
+        "arrival-2-stop",
+        "--to",
+        "hump-1-end",
+        "--json",
+    ]));
+    let moves = json["wire"]["moves"].as_array().unwrap();
+    assert_eq!(moves.len(), 2);
+    assert_eq!(moves[0]["heading"], "FrontFirst");
+    assert_eq!(moves[1]["heading"], "RearFirst");
+    assert!(
+        json["moves"][1]["switches"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|s| s.as_str().unwrap().starts_with("W11 right"))
+    );
+    assert_input_error(
+        &yardmaster(&[
+            "order",
+            "--loco",
+            "1",
+            "--from",
+            "arrival-2-stop",
+            "--to",
+            "nowhere",
+        ]),
+        "nowhere",
+    );
 }
 
 #[test]

@@ -21,6 +21,8 @@ const TARGETS: &[(&str, Target)] = &[
     ("opencv_yaml_parse", fuzzing::opencv_yaml_parse),
     ("calibration_toml_parse", fuzzing::calibration_toml_parse),
     ("mjpeg_headers", fuzzing::mjpeg_headers),
+    ("link_frames", firmware_bridge::link::fuzz_one),
+    ("arduino_lines", firmware_bridge::arduino::fuzz_one),
 ];
 
 #[test]

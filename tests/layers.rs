@@ -24,6 +24,14 @@ const PURE: &[&str] = &[
     "src/sim",
     "src/stats",
     "src/inspect",
+    // The bridge's sans-IO core: the binary and the simulation run the same code.
+    "firmware-bridge/src/protocol.rs",
+    "firmware-bridge/src/framing.rs",
+    "firmware-bridge/src/secure.rs",
+    "firmware-bridge/src/link.rs",
+    "firmware-bridge/src/ato.rs",
+    "firmware-bridge/src/arduino.rs",
+    "firmware-bridge/src/node.rs",
 ];
 
 const FORBIDDEN: &[&str] = &[

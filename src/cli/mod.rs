@@ -3,7 +3,9 @@
 
 mod bench;
 mod calibrate;
+mod estop;
 mod marvelmind;
+mod order;
 mod plan;
 mod run;
 mod stitch;
@@ -60,6 +62,10 @@ enum Command {
         #[command(subcommand)]
         command: bench::BenchCommand,
     },
+    /// Plan a shunting order and print it (routes, switches, speeds, stopping point, authority).
+    Order(order::OrderArgs),
+    /// Emergency-stop the locomotives on their own bridges, whether the controller runs or not.
+    Estop(estop::EstopArgs),
 }
 
 /// Why a command failed.
@@ -105,6 +111,8 @@ pub fn run(cli: Cli) -> Result<(), Failure> {
         Command::Calibrate { command } => calibrate::run(command),
         Command::Stitch { command } => stitch::run(command),
         Command::Bench { command } => bench::run(command),
+        Command::Order(args) => order::run(args),
+        Command::Estop(args) => estop::run(args),
     }
 }
 

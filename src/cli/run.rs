@@ -158,6 +158,7 @@ pub fn run(args: RunArgs) -> Result<(), Failure> {
             rate_hz: args.camera_rate_hz,
             mjpeg: args.camera_mjpeg,
         }),
+        link_cut: None,
     };
     let mut progress = Progress::new(resolved.locos.iter().map(|l| l.moves.len()).sum());
     let outcome = run_simulated(

@@ -3,4 +3,6 @@
 
 pub mod camera;
 pub mod frames_dir;
+pub mod link;
 pub mod serial;
+pub mod tcp_transport;

@@ -16,9 +16,10 @@ use std::sync::{Arc, Condvar, Mutex, PoisonError};
 use image::GrayImage;
 
 use crate::plan::TrackGraph;
+use crate::runtime::ClosedLoop;
 use crate::runtime::camera::{CameraSetupError, SimCamera, sim_cameras};
 use crate::sim::frames::{LocoBody as RenderedLoco, encode_mjpeg};
-use crate::sim::{ResolvedScenario, SimYard, TruthSample, World};
+use crate::sim::{ResolvedScenario, TruthSample, World};
 use crate::time::{Clock, Duration, MonotonicClock, Timestamp};
 use crate::vision::jpeg::{DecodeScale, JpegError, decode_gray};
 use crate::vision::pipeline::{CameraPipeline, Stage, StageClock};
@@ -55,6 +56,8 @@ pub enum BenchError {
     Decode(#[from] JpegError),
     #[error("pipeline: {0}")]
     Pipeline(#[from] crate::vision::pipeline::PipelineError),
+    #[error(transparent)]
+    Link(#[from] crate::runtime::closed_loop::ClosedLoopError),
 }
 
 /// What [`render_bench_set`] renders.
@@ -116,7 +119,7 @@ pub fn render_bench_set(
     });
     let total = renderers.len() * (training_frames + frames);
     let mut done = 0;
-    let mut yard = SimYard::new(Arc::clone(graph), scenario, seed);
+    let mut yard = ClosedLoop::new(Arc::clone(graph), scenario, seed, None)?;
     let period = Duration::from_secs_f64(1.0 / BENCH_FRAME_RATE_HZ);
     let mut truth_at = Vec::with_capacity(frames);
     let mut scratch: Vec<TruthSample> = Vec::new();

@@ -8,9 +8,12 @@
 pub mod calibration;
 pub mod camera;
 pub mod camera_bench;
+pub mod closed_loop;
+pub mod loco_link;
 mod marvelmind;
 mod simulated;
 
+pub use closed_loop::{ClosedLoop, ClosedLoopError, LinkCut, SimLinks};
 pub use marvelmind::{MarvelmindSetupError, SIM_REGISTRATION};
 pub use simulated::{RunError, SimRun, SimRunOptions, run_simulated};
 
@@ -30,6 +33,8 @@ pub struct RuntimeSnapshot {
     pub moves_completed: usize,
     /// Ground truth of every locomotive (simulation only), sorted by id.
     pub truth: Vec<TruthSample>,
+    /// The latest status each locomotive's bridge reported, sorted by id.
+    pub bridges: Vec<firmware_bridge::protocol::LocoStatus>,
 }
 
 /// Something that watches a run: a progress bar, a GUI, a test.

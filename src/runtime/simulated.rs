@@ -4,11 +4,16 @@
 use std::sync::Arc;
 
 use super::camera::{CameraOptions, CameraRun, CameraSetupError};
+use super::closed_loop::{
+    BridgeRefusal, ClosedLoop, ClosedLoopError, LinkCut, OrderRefusal, SimLinks,
+};
 use super::marvelmind::{MarvelmindRun, MarvelmindSetupError};
 use super::{Observer, RuntimeSnapshot, SNAPSHOT_PERIOD};
 use crate::plan::TrackGraph;
-use crate::sim::{ResolvedScenario, SimYard, TruthSample, World, YardEvent};
-use crate::stats::report::{LocoReport, RunReport, StopReport, full_scale_km_per_h, full_scale_m};
+use crate::sim::{ResolvedScenario, TruthSample, World, YardEvent};
+use crate::stats::report::{
+    LocoReport, RefusalReport, RunReport, StopReport, full_scale_km_per_h, full_scale_m,
+};
 use crate::time::{Clock, MonotonicClock, Timestamp, VirtualClock};
 
 /// A run that has not finished after this long is stopped (unless a duration is given).
@@ -29,6 +34,8 @@ pub struct SimRunOptions {
     pub marvelmind: bool,
     /// Render the ceiling cameras' frames and read them through the camera pipeline.
     pub camera: Option<CameraOptions>,
+    /// Cut a locomotive's link at an instant (a fault injected for tests).
+    pub link_cut: Option<LinkCut>,
 }
 
 /// Why a simulated run could not start.
@@ -38,6 +45,8 @@ pub enum RunError {
     Marvelmind(#[from] MarvelmindSetupError),
     #[error("cameras: {0}")]
     Camera(#[from] CameraSetupError),
+    #[error(transparent)]
+    Link(#[from] ClosedLoopError),
 }
 
 /// What a simulated run produced.
@@ -47,6 +56,10 @@ pub struct SimRun {
     /// Ground truth, per control period per locomotive, in time order.
     pub truth: Vec<TruthSample>,
     pub events: Vec<YardEvent>,
+    /// Messages the bridges refused.
+    pub bridge_refusals: Vec<BridgeRefusal>,
+    /// Orders the dispatcher refused (and asked for again later).
+    pub order_refusals: Vec<OrderRefusal>,
     /// The camera pipelines' measurements (each camera's sensor id), in frame order.
     pub camera_measurements: Vec<crate::measure::Measurement>,
 }
@@ -61,12 +74,26 @@ pub fn run_simulated(
 ) -> Result<SimRun, RunError> {
     let wall = MonotonicClock::start();
     let clock = VirtualClock::new(Timestamp::ZERO);
+    let moves_total: usize = scenario.locos.iter().map(|l| l.moves.len()).sum();
     let limit_s = options
         .duration_s
         .or(scenario.duration_s)
         .unwrap_or(MAX_SIM_DURATION_S);
     let end = Timestamp::from_secs_f64(limit_s);
-    let mut yard = SimYard::new(Arc::clone(&graph), scenario, options.seed);
+    // A run that keeps pace with the clock puts the links through real sockets; one that runs
+    // ahead of it keeps them in memory, so that it is reproducible bit for bit.
+    let links = if options.realtime {
+        SimLinks::TcpLoopback
+    } else {
+        SimLinks::Memory
+    };
+    let mut sim = ClosedLoop::with_links(
+        Arc::clone(&graph),
+        scenario,
+        options.seed,
+        options.link_cut,
+        links,
+    )?;
     let mut truth = Vec::new();
     let mut events = Vec::new();
     let mut marvelmind = if options.marvelmind {
@@ -74,7 +101,7 @@ pub fn run_simulated(
             &graph,
             scenario,
             world,
-            yard.truth_now(),
+            sim.truth_now(),
             options.seed,
         )?)
     } else {
@@ -91,13 +118,13 @@ pub fn run_simulated(
         None => None,
     };
     let mut moves_completed = 0;
-    while clock.now() < end && !yard.is_finished() {
+    while clock.now() < end && !sim.is_finished() {
         let next = (clock.now() + SNAPSHOT_PERIOD).min(end);
         if options.realtime {
             pace(&wall, next);
         }
         let first_new = truth.len();
-        let new_events = yard.advance_to(next, &mut truth);
+        let new_events = sim.advance_to(next, &mut truth);
         if let Some(m) = marvelmind.as_mut() {
             m.step(&truth[first_new..], next);
         }
@@ -115,27 +142,49 @@ pub fn run_simulated(
         observer.snapshot(&RuntimeSnapshot {
             t: clock.now(),
             end,
-            moves_total: yard.moves_total(),
+            moves_total,
             moves_completed,
-            truth: yard.truth_now(),
+            truth: sim.truth_now(),
+            bridges: sim.controller().statuses(),
         });
     }
     let mut report = report(
         scenario,
         options,
-        &yard,
+        &sim,
         &truth,
         &events,
         wall.now().as_secs_f64(),
     );
+    report.refusals = sim
+        .controller()
+        .order_refusals()
+        .iter()
+        .map(|r| RefusalReport {
+            t_s: r.t.as_secs_f64(),
+            loco: r.loco.0,
+            by: "dispatcher".to_owned(),
+            reason: r.reason.clone(),
+        })
+        .chain(
+            sim.controller()
+                .bridge_refusals()
+                .iter()
+                .map(|r| RefusalReport {
+                    t_s: r.t.as_secs_f64(),
+                    loco: r.loco.0,
+                    by: "bridge".to_owned(),
+                    reason: r.reason.to_string(),
+                }),
+        )
+        .collect();
     if let Some(m) = &marvelmind {
-        report.systems.insert(
-            "marvelmind".to_owned(),
-            m.report(&graph, &truth, yard.now()),
-        );
+        report
+            .systems
+            .insert("marvelmind".to_owned(), m.report(&graph, &truth, sim.now()));
     }
     if let Some(c) = &camera {
-        for (name, system) in c.reports(&graph, &truth, yard.now()) {
+        for (name, system) in c.reports(&graph, &truth, sim.now()) {
             report.systems.insert(name, system);
         }
     }
@@ -143,6 +192,8 @@ pub fn run_simulated(
         report,
         truth,
         events,
+        bridge_refusals: sim.controller().bridge_refusals().to_vec(),
+        order_refusals: sim.controller().order_refusals().to_vec(),
         camera_measurements: camera
             .as_ref()
             .map_or_else(Vec::new, |c| c.measurements().to_vec()),
@@ -160,12 +211,12 @@ fn pace(wall: &MonotonicClock, t: Timestamp) {
 fn report(
     scenario: &ResolvedScenario,
     options: &SimRunOptions,
-    yard: &SimYard,
+    sim: &ClosedLoop,
     truth: &[TruthSample],
     events: &[YardEvent],
     wall_s: f64,
 ) -> RunReport {
-    let final_truth = yard.truth_now();
+    let final_truth = sim.truth_now();
     let stops: Vec<_> = events
         .iter()
         .filter_map(|e| match e {
@@ -201,12 +252,12 @@ fn report(
     RunReport {
         seed: options.seed,
         scenario: options.scenario_name.clone(),
-        layout: yard.graph().name().to_owned(),
+        layout: sim.yard().graph().name().to_owned(),
         scale: options.scale,
-        sim_duration_s: yard.now().as_secs_f64(),
+        sim_duration_s: sim.now().as_secs_f64(),
         wall_s,
-        finished: yard.is_finished(),
-        moves_planned: yard.moves_total(),
+        finished: sim.is_finished(),
+        moves_planned: scenario.locos.iter().map(|l| l.moves.len()).sum(),
         moves_completed: stops.len(),
         truth_samples: truth.len(),
         locos,
@@ -217,8 +268,9 @@ fn report(
                 loco: s.loco.0,
                 target: s.target.clone(),
                 error_mm: s.error_mm,
-                eoa_margin_mm: None,
+                eoa_margin_mm: s.eoa_margin_mm,
             })
             .collect(),
+        refusals: Vec::new(),
     }
 }

@@ -2,8 +2,8 @@
 //!
 //! Seeded and stepped by virtual time; the runtime owns the clock.
 
+pub mod arduino;
 pub mod boards;
-pub mod driver;
 pub mod frames;
 pub mod marvelmind;
 pub mod plant;
@@ -13,5 +13,9 @@ pub mod world;
 mod yard;
 
 pub use scenario::{BUILTIN_SCENARIOS, ResolvedScenario, Scenario, ScenarioError, ScenarioProblem};
+pub use scenario::{ResolvedLoco, ResolvedMove, ResolvedWagon};
 pub use world::{BUILTIN_WORLDS, World, WorldError};
-pub use yard::{CONTROL_PERIOD, PLANT_SUBSTEPS, SimYard, StopRecord, TruthSample, YardEvent};
+pub use yard::{
+    CONTROL_PERIOD, ExpectedMove, PLANT_SUBSTEPS, SimYard, StopRecord, TruthSample, YardEvent,
+    sim_ato_config, sim_link_key,
+};

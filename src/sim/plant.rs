@@ -13,7 +13,7 @@ pub const MOTOR_LAG_S: f64 = 0.15;
 /// Correlation time of the disturbance.
 const DISTURBANCE_CORRELATION_S: f64 = 1.0;
 /// Emergency brake deceleration relative to the service deceleration.
-const BRAKE_HEADROOM: f64 = 1.25;
+pub const BRAKE_HEADROOM: f64 = 1.25;
 
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct PlantParams {

@@ -1,26 +1,41 @@
-//! The simulated yard: locomotives driving their scenario's moves on the track plan, in virtual time.
+//! The simulated yard: locomotives on the track plan, each driven by its own firmware bridge, in
+//! virtual time.
 //!
-//! Stepped by the runtime with `advance_to(t)`; every [`CONTROL_PERIOD`] the driver decides and the
-//! plant integrates in [`PLANT_SUBSTEPS`] substeps. Each locomotive has its own random source seeded
-//! from the run's seed and its id, so adding a locomotive does not change another's noise. The truth
-//! is a stream of [`TruthSample`]s, one per locomotive per control period.
+//! Every locomotive carries the bridge's core ([`BridgeNode`]) exactly as the Raspberry Pi runs it:
+//! the ATO controller talks to a simulated Arduino over the Arduino line protocol, and the Arduino
+//! drives the one locomotive plant ([`LocoPlant`]) and reports its encoder. The controller reaches the
+//! bridge over a [`LinkTransport`] (an in-memory link in the default run), through the same framing
+//! and Noise session as in the lab.
+//!
+//! Stepped by the runtime with `advance_to(t)`; every [`CONTROL_PERIOD`] each locomotive reads its
+//! encoder, takes what arrived on its link, lets its ATO decide, and integrates the plant in
+//! [`PLANT_SUBSTEPS`] substeps. The track is set for the moves the runtime announces with
+//! [`SimYard::expect_move`] (the interlocking sets the switches, and the simulated locomotive follows
+//! them). Each locomotive has its own random source seeded from the run's seed and its id, so adding
+//! a locomotive does not change another's noise. The truth is a stream of [`TruthSample`]s, one per
+//! locomotive per control period.
 
-use std::collections::VecDeque;
+use std::collections::BTreeMap;
 use std::sync::Arc;
 
-use rand::SeedableRng;
+use firmware_bridge::ato::AtoConfig;
+use firmware_bridge::node::{BridgeNode, SessionId};
+use firmware_bridge::protocol::{AtoState, Heading};
+use firmware_bridge::secure::{Entropy, Psk};
+use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
-use super::driver::{DriverCommand, drive};
+use super::arduino::{SimArduino, SimMotor};
 use super::plant::{LocoPlant, PlantParams};
-use super::scenario::{LocoSpec, ResolvedMove, ResolvedScenario, ResolvedWagon};
+use super::scenario::{LocoSpec, ResolvedScenario, ResolvedWagon};
 use crate::geom::YardPoint;
+use crate::hardware::LinkTransport;
 use crate::measure::LocoId;
 use crate::plan::{Direction, Route, TrackGraph, TrackPos};
 use crate::time::{Duration, Timestamp};
 
-/// The simulation's control period (100 Hz, the rate of the ground truth).
+/// The simulation's control period (100 Hz: the bridge's control rate and the ground truth's).
 pub const CONTROL_PERIOD: Duration = Duration::from_ms(10);
 /// Plant integration steps per control period.
 pub const PLANT_SUBSTEPS: u32 = 10;
@@ -51,10 +66,12 @@ pub struct StopRecord {
     pub loco: LocoId,
     /// Index of the move among this locomotive's moves.
     pub move_index: usize,
-    /// The stopping point as the scenario names it.
+    /// The stopping point as the order names it.
     pub target: String,
-    /// Signed along the route: positive beyond the stopping point, mm.
+    /// Signed along the route, from the truth: positive beyond the stopping point, mm.
     pub error_mm: f64,
+    /// What was left to the end of authority at the stand (negative if it was passed), mm.
+    pub eoa_margin_mm: f64,
     pub route_length_mm: f64,
 }
 
@@ -76,40 +93,68 @@ pub enum YardEvent {
         move_index: usize,
         target: String,
     },
+    /// The bridge stopped on its own (link silent, emergency stop, position disagreement, …).
+    FailSafe {
+        t: Timestamp,
+        loco: LocoId,
+        state: AtoState,
+    },
 }
 
-#[derive(Clone, Debug)]
-enum Activity {
-    Dwelling { until: Timestamp },
-    Driving { route: Route, travelled_mm: f64 },
-    Done,
+/// A move the track is set for: the route a locomotive follows when its bridge runs that move.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ExpectedMove {
+    pub order: u32,
+    pub move_index: u32,
+    /// Index of the move among all of this locomotive's moves in the run.
+    pub run_index: usize,
+    pub route: Route,
+    pub heading: Heading,
+    pub stop_mm: f64,
+    pub target: String,
 }
 
+/// The move a locomotive is running, and how far along it truly is.
 #[derive(Clone, Debug)]
+struct Running {
+    expected: ExpectedMove,
+    travelled_mm: f64,
+    arrived: bool,
+}
+
 struct SimLoco {
     spec: LocoSpec,
     plant: LocoPlant,
     rng: ChaCha8Rng,
+    arduino: SimArduino,
+    node: BridgeNode,
+    session: SessionId,
+    link: Box<dyn LinkTransport + Send>,
     pos: TrackPos,
     travel: Direction,
     /// Which way along the current edge the front end faces.
     front: Direction,
-    /// Whether the current move runs front first.
-    forward: bool,
-    pending: VecDeque<ResolvedMove>,
-    current: Option<(usize, ResolvedMove)>,
-    next_index: usize,
-    activity: Activity,
+    expected: BTreeMap<(u32, u32), ExpectedMove>,
+    running: Option<Running>,
+    last_state: AtoState,
+}
+
+impl std::fmt::Debug for SimLoco {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("SimLoco")
+            .field("loco", &self.spec.id)
+            .field("pos", &self.pos)
+            .finish_non_exhaustive()
+    }
 }
 
 /// The simulated yard.
-#[derive(Clone, Debug)]
+#[derive(Debug)]
 pub struct SimYard {
     graph: Arc<TrackGraph>,
     t: Timestamp,
     locos: Vec<SimLoco>,
     wagons: Vec<ResolvedWagon>,
-    moves_total: usize,
 }
 
 /// The seed of one locomotive's random source.
@@ -117,29 +162,76 @@ fn loco_seed(seed: u64, loco: LocoId) -> u64 {
     seed ^ u64::from(loco.0).wrapping_mul(0x9E37_79B9_7F4A_7C15)
 }
 
+/// The pre-shared link key of a simulated locomotive: drawn from the run's seed, so the controller
+/// side of the simulation can know it and nobody else need.
+pub fn sim_link_key(seed: u64, loco: LocoId) -> Psk {
+    let mut rng = ChaCha8Rng::seed_from_u64(loco_seed(seed, loco) ^ 0x6B65_795F_6C69_6E6B);
+    let mut key = [0u8; 32];
+    for byte in &mut key {
+        *byte = rng.random::<u8>();
+    }
+    Psk::from_bytes(key)
+}
+
+/// The bridge configuration of a simulated locomotive: its scenario limits on the plant's wheels.
+pub fn sim_ato_config(spec: &LocoSpec) -> AtoConfig {
+    let plant = plant_params(spec);
+    AtoConfig {
+        max_speed_mm_per_s: spec.max_speed_mm_per_s,
+        max_accel_mm_per_s2: spec.max_accel_mm_per_s2,
+        service_decel_mm_per_s2: spec.service_decel_mm_per_s2,
+        emergency_decel_mm_per_s2: spec.service_decel_mm_per_s2 * super::plant::BRAKE_HEADROOM,
+        wheel_diameter_mm: plant.wheel_diameter_mm,
+        encoder_ticks_per_rev: plant.encoder_ticks_per_rev,
+        motor_lag_s: super::plant::MOTOR_LAG_S,
+        ..AtoConfig::default()
+    }
+}
+
+fn plant_params(spec: &LocoSpec) -> PlantParams {
+    PlantParams::with_limits(
+        spec.max_speed_mm_per_s,
+        spec.max_accel_mm_per_s2,
+        spec.service_decel_mm_per_s2,
+    )
+}
+
 impl SimYard {
-    pub fn new(graph: Arc<TrackGraph>, scenario: &ResolvedScenario, seed: u64) -> Self {
+    /// The yard with every locomotive of `scenario` at its start, at a stand, its bridge listening
+    /// on the link end `links` gives for it (the controller holds the other end).
+    pub fn new(
+        graph: Arc<TrackGraph>,
+        scenario: &ResolvedScenario,
+        seed: u64,
+        mut links: impl FnMut(LocoId) -> Box<dyn LinkTransport + Send>,
+    ) -> Self {
         let locos = scenario
             .locos
             .iter()
-            .map(|l| SimLoco {
-                plant: LocoPlant::new(PlantParams::with_limits(
-                    l.spec.max_speed_mm_per_s,
-                    l.spec.max_accel_mm_per_s2,
-                    l.spec.service_decel_mm_per_s2,
-                )),
-                rng: ChaCha8Rng::seed_from_u64(loco_seed(seed, l.spec.id)),
-                spec: l.spec.clone(),
-                pos: l.start,
-                travel: Direction::Increasing,
-                front: Direction::Increasing,
-                forward: true,
-                pending: l.moves.iter().cloned().collect(),
-                current: None,
-                next_index: 0,
-                activity: Activity::Dwelling {
-                    until: Timestamp::ZERO,
-                },
+            .map(|l| {
+                let id = l.spec.id;
+                let mut node = BridgeNode::new(
+                    id.0,
+                    sim_link_key(seed, id),
+                    sim_ato_config(&l.spec),
+                    Entropy::Seeded(loco_seed(seed, id)),
+                );
+                let session = node.open_session(0);
+                SimLoco {
+                    plant: LocoPlant::new(plant_params(&l.spec)),
+                    rng: ChaCha8Rng::seed_from_u64(loco_seed(seed, id)),
+                    arduino: SimArduino::default(),
+                    node,
+                    session,
+                    link: links(id),
+                    spec: l.spec.clone(),
+                    pos: l.start,
+                    travel: Direction::Increasing,
+                    front: Direction::Increasing,
+                    expected: BTreeMap::new(),
+                    running: None,
+                    last_state: AtoState::Idle,
+                }
             })
             .collect();
         Self {
@@ -147,7 +239,6 @@ impl SimYard {
             t: Timestamp::ZERO,
             locos,
             wagons: scenario.wagons.clone(),
-            moves_total: scenario.locos.iter().map(|l| l.moves.len()).sum(),
         }
     }
 
@@ -163,15 +254,31 @@ impl SimYard {
         &self.wagons
     }
 
-    pub fn moves_total(&self) -> usize {
-        self.moves_total
+    /// Where locomotive `loco` stands now (its reference point), if it is in the yard.
+    pub fn position_of(&self, loco: LocoId) -> Option<TrackPos> {
+        self.locos.iter().find(|l| l.spec.id == loco).map(|l| l.pos)
     }
 
-    /// Whether every locomotive has finished its moves (or is stuck) and stands.
-    pub fn is_finished(&self) -> bool {
+    /// Sets the track for a move: when `loco`'s bridge runs move `move_index` of order `order`, the
+    /// locomotive follows `route`.
+    pub fn expect_move(&mut self, loco: LocoId, expected: ExpectedMove) {
+        if let Some(l) = self.locos.iter_mut().find(|l| l.spec.id == loco) {
+            l.expected
+                .insert((expected.order, expected.move_index), expected);
+        }
+    }
+
+    /// Whether every locomotive stands.
+    pub fn all_standing(&self) -> bool {
+        self.locos.iter().all(|l| l.plant.is_standing())
+    }
+
+    /// The bridge of `loco` (for its status and counters).
+    pub fn bridge(&self, loco: LocoId) -> Option<&BridgeNode> {
         self.locos
             .iter()
-            .all(|l| matches!(l.activity, Activity::Done))
+            .find(|l| l.spec.id == loco)
+            .map(|l| &l.node)
     }
 
     /// Advances to `t` in whole control periods; returns what happened, in time order.
@@ -216,99 +323,99 @@ impl SimYard {
         }
     }
 
+    /// One control period of locomotive `i`: encoder → bridge, link → bridge, the bridge decides,
+    /// the Arduino drives the plant, bridge → link.
     fn step_loco(&mut self, i: usize, events: &mut Vec<YardEvent>) {
         let t = self.t;
+        let now_ns = t.t_ns;
         let graph = Arc::clone(&self.graph);
         let loco = &mut self.locos[i];
-        if let Activity::Dwelling { until } = loco.activity
-            && t >= until
-        {
-            loco.activity = match loco.pending.pop_front() {
-                None => Activity::Done,
-                Some(next) => {
-                    let index = loco.next_index;
-                    loco.next_index += 1;
-                    match graph.route(loco.pos, next.target) {
-                        Some(route) => {
-                            events.push(YardEvent::MoveStarted {
-                                t,
-                                loco: loco.spec.id,
-                                move_index: index,
-                                target: next.spec.to.clone(),
-                                length_mm: route.length_mm,
-                            });
-                            loco.current = Some((index, next));
-                            loco.forward = route
-                                .steps
-                                .first()
-                                .is_none_or(|d| d.direction == loco.front);
-                            Activity::Driving {
-                                route,
-                                travelled_mm: 0.0,
-                            }
-                        }
-                        None => {
-                            events.push(YardEvent::Stuck {
-                                t,
-                                loco: loco.spec.id,
-                                move_index: index,
-                                target: next.spec.to.clone(),
-                            });
-                            loco.pending.clear();
-                            Activity::Done
-                        }
-                    }
-                }
-            };
+        let reading = loco.arduino.encoder_line(loco.plant.encoder_ticks, now_ns);
+        loco.node.arduino_bytes(now_ns, &reading);
+        // A link that fails is a cut cable: the bridge hears nothing more, and its watchdog acts.
+        while let Ok(Some(datagram)) = loco.link.poll_recv() {
+            loco.node.session_bytes(loco.session, now_ns, &datagram);
         }
-        let Activity::Driving {
-            route,
-            travelled_mm,
-        } = &mut loco.activity
-        else {
-            return;
-        };
-        let Some((index, current)) = &loco.current else {
-            return;
-        };
-        let remaining = route.length_mm - *travelled_mm;
-        let params = loco.plant.params;
-        let speed_limit = current.spec.speed_mm_per_s;
-        let command = drive(&params, remaining, loco.plant.speed_mm_per_s, speed_limit);
-        let dt_s = CONTROL_PERIOD.as_secs_f64() / f64::from(PLANT_SUBSTEPS);
-        match command {
-            DriverCommand::Hold => loco.plant.hold(),
-            DriverCommand::Accelerate { mm_per_s2 } => {
-                for _ in 0..PLANT_SUBSTEPS {
-                    *travelled_mm += loco.plant.step(mm_per_s2, dt_s, &mut loco.rng);
-                }
+        let to_arduino = loco.node.tick(now_ns);
+        loco.arduino.receive(&to_arduino);
+        let status = loco.node.status(now_ns);
+        if status.state != loco.last_state {
+            if matches!(status.state, AtoState::Stopping(_)) {
+                events.push(YardEvent::FailSafe {
+                    t,
+                    loco: loco.spec.id,
+                    state: status.state,
+                });
             }
+            loco.last_state = status.state;
         }
-        let (pos, travel) = position_along(&graph, route, *travelled_mm);
-        loco.pos = pos;
-        loco.travel = travel;
-        loco.front = if loco.forward {
-            travel
-        } else {
-            travel.reversed()
-        };
-        let remaining = route.length_mm - *travelled_mm;
-        // Arrived once the driver holds at the stopping point, or stands past it.
-        let arrived =
-            command == DriverCommand::Hold || (loco.plant.is_standing() && remaining <= 0.0);
-        if arrived {
-            let record = StopRecord {
+        let key = status.order.zip(status.move_index);
+        let is_new = key.is_some_and(|k| {
+            loco.running
+                .as_ref()
+                .is_none_or(|r| (r.expected.order, r.expected.move_index) != k)
+        });
+        if is_new
+            && status.state == AtoState::Driving
+            && let Some(expected) = key.and_then(|k| loco.expected.get(&k))
+        {
+            events.push(YardEvent::MoveStarted {
                 t,
                 loco: loco.spec.id,
-                move_index: *index,
-                target: current.spec.to.clone(),
-                error_mm: -remaining,
-                route_length_mm: route.length_mm,
+                move_index: expected.run_index,
+                target: expected.target.clone(),
+                length_mm: expected.route.length_mm,
+            });
+            loco.running = Some(Running {
+                expected: expected.clone(),
+                travelled_mm: 0.0,
+                arrived: false,
+            });
+        }
+        let dt_s = CONTROL_PERIOD.as_secs_f64() / f64::from(PLANT_SUBSTEPS);
+        let mut driven_mm = 0.0;
+        for _ in 0..PLANT_SUBSTEPS {
+            driven_mm += match loco.arduino.command() {
+                // The brake holds a standing locomotive; a moving one it brakes as hard as it can.
+                SimMotor::Hold if loco.plant.is_standing() => {
+                    loco.plant.hold();
+                    0.0
+                }
+                SimMotor::Hold => loco.plant.step(f64::NEG_INFINITY, dt_s, &mut loco.rng),
+                SimMotor::Accelerate { mm_per_s2 } => {
+                    loco.plant.step(mm_per_s2, dt_s, &mut loco.rng)
+                }
             };
-            let dwell = Duration::from_secs_f64(current.spec.dwell_s);
-            events.push(YardEvent::Stopped(record));
-            loco.current = None;
-            loco.activity = Activity::Dwelling { until: t + dwell };
+        }
+        let out = loco.node.session_output(loco.session);
+        if !out.is_empty() {
+            // A failed link drops what the bridge says, as a cut cable would.
+            let _ = loco.link.send(&out);
+        }
+        let Some(running) = loco.running.as_mut() else {
+            return;
+        };
+        running.travelled_mm += driven_mm;
+        let (pos, travel) = position_along(&graph, &running.expected.route, running.travelled_mm);
+        loco.pos = pos;
+        loco.travel = travel;
+        loco.front = match running.expected.heading {
+            Heading::FrontFirst => travel,
+            Heading::RearFirst => travel.reversed(),
+        };
+        let arrived_now = status.state == AtoState::Arrived
+            && key == Some((running.expected.order, running.expected.move_index));
+        if arrived_now && !running.arrived {
+            running.arrived = true;
+            events.push(YardEvent::Stopped(StopRecord {
+                t,
+                loco: loco.spec.id,
+                move_index: running.expected.run_index,
+                target: running.expected.target.clone(),
+                error_mm: running.travelled_mm - running.expected.stop_mm,
+                eoa_margin_mm: status.eoa_mm - running.travelled_mm,
+                route_length_mm: running.expected.route.length_mm,
+            }));
         }
     }
 }
@@ -329,63 +436,4 @@ fn position_along(graph: &TrackGraph, route: &Route, travelled_mm: f64) -> (Trac
         },
         at.direction,
     )
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::plan::builtin_layout;
-    use crate::sim::Scenario;
-    use crate::sim::scenario::BUILTIN_SCENARIOS;
-
-    fn yard(name: &str, seed: u64) -> SimYard {
-        let (_, text) = BUILTIN_SCENARIOS.iter().find(|(n, _)| *n == name).unwrap();
-        let scenario = Scenario::parse(name, text).unwrap();
-        let graph = Arc::new(builtin_layout(&scenario.layout).unwrap().unwrap());
-        let resolved = scenario.resolve(&graph).unwrap();
-        SimYard::new(graph, &resolved, seed)
-    }
-
-    #[test]
-    fn every_move_ends_at_a_stand_at_its_stopping_point() {
-        let mut yard = yard("default", 11);
-        let mut truth = Vec::new();
-        let events = yard.advance_to(Timestamp::from_secs_f64(600.0), &mut truth);
-        assert!(yard.is_finished());
-        let stops: Vec<_> = events
-            .iter()
-            .filter_map(|e| match e {
-                YardEvent::Stopped(s) => Some(s),
-                _ => None,
-            })
-            .collect();
-        assert_eq!(stops.len(), yard.moves_total());
-        for stop in stops {
-            assert!(stop.error_mm.abs() < 2.0, "{stop:?}");
-        }
-        // Truth every control period per locomotive, in time order, within the speed limits.
-        assert!(truth.windows(2).all(|w| w[0].t <= w[1].t));
-        assert!(
-            truth
-                .iter()
-                .all(|t| t.speed_mm_per_s <= 350.0 && t.xy.is_finite())
-        );
-    }
-
-    #[test]
-    fn positions_move_continuously() {
-        let mut yard = yard("tiny-switch", 5);
-        let mut truth = Vec::new();
-        yard.advance_to(Timestamp::from_secs_f64(120.0), &mut truth);
-        for pair in truth.windows(2) {
-            let step = pair[0].xy.distance_to(pair[1].xy);
-            // 350 mm/s for 10 ms is 3.5 mm; allow for the chord of a curve.
-            assert!(
-                step <= 3.6,
-                "{step} mm between {:?} and {:?}",
-                pair[0].t,
-                pair[1].t
-            );
-        }
-    }
 }

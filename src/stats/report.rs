@@ -28,6 +28,8 @@ pub struct RunReport {
     pub systems: BTreeMap<String, SystemReport>,
     /// In the order they happened.
     pub stops: Vec<StopReport>,
+    /// Orders and messages refused, in the order they happened.
+    pub refusals: Vec<RefusalReport>,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -48,8 +50,19 @@ pub struct StopReport {
     pub target: String,
     /// Signed distance from the stopping point, positive beyond it, mm.
     pub error_mm: f64,
-    /// Distance left to the end of authority; `None` until movement authorities exist.
-    pub eoa_margin_mm: Option<f64>,
+    /// Distance left to the end of authority at the stand, mm (negative had it been passed).
+    pub eoa_margin_mm: f64,
+}
+
+/// Something refused: an order the dispatcher's interlocking would not accept (asked again later),
+/// or a message a bridge would not take.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RefusalReport {
+    pub t_s: f64,
+    pub loco: u16,
+    /// `dispatcher` or `bridge`.
+    pub by: String,
+    pub reason: String,
 }
 
 /// One positioning system's figures (docs/lab.md § Metrics); `None` where a figure does not apply.

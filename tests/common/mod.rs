@@ -43,6 +43,7 @@ pub fn run_builtin_full(
         scenario_name: scenario.name.clone(),
         marvelmind,
         camera,
+        link_cut: None,
     };
     let (_, world_text) = BUILTIN_WORLDS
         .iter()

@@ -1,0 +1,295 @@
+//! `yardmaster order --loco ID --from PLACE --to PLACE [--couple] [--plan FILE] [--scenario NAME]
+//! [--speed MM_PER_S] [--json] [--lab lab.toml]`
+//!
+//! Plans a shunting order and prints it: each move's route, switch positions, speed profile,
+//! stopping point, end of authority and the wagons in the way, as the bridge receives it. The wagons
+//! standing in the yard come from a scenario (the built-in default unless `--scenario` names
+//! another). With `--lab`, the plan and the locomotive's length come from the lab's set-up.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use anyhow::anyhow;
+use clap::Args;
+use serde::Serialize;
+
+use crate::cli::{Failure, InputContext, folder_of, load_plan, read_input};
+use yardmaster::config::LabConfig;
+use yardmaster::measure::LocoId;
+use yardmaster::orders::{OrderRequest, Origin, ParkedWagon, PlanConfig, PlannedMove, plan_order};
+use yardmaster::plan::{Direction, TrackGraph};
+use yardmaster::sim::{BUILTIN_SCENARIOS, Scenario};
+use yardmaster::time::Duration;
+
+/// Line speed of an order when none is given, mm/s.
+const DEFAULT_SPEED_MM_PER_S: f64 = 250.0;
+/// A locomotive's length when neither the lab nor the scenario names it, mm.
+const DEFAULT_LOCO_LENGTH_MM: f64 = 420.0;
+
+#[derive(Debug, Args)]
+pub struct OrderArgs {
+    /// The locomotive, by its number.
+    #[arg(long)]
+    loco: u16,
+    /// Where it stands: a place, a track or TRACK@S_MM.
+    #[arg(long)]
+    from: String,
+    /// Where it goes: a place, a track or TRACK@S_MM; with --couple, or a wagon's name.
+    #[arg(long)]
+    to: String,
+    /// Couple to the first wagon met on the way (or to the wagon --to names).
+    #[arg(long)]
+    couple: bool,
+    /// Line speed, mm/s.
+    #[arg(long, default_value_t = DEFAULT_SPEED_MM_PER_S)]
+    speed: f64,
+    /// The track plan (a file or a built-in name; default: the lab's, else `test-field`).
+    #[arg(long)]
+    plan: Option<PathBuf>,
+    /// The scenario whose wagons stand in the yard (a file or a built-in name; default `default`).
+    #[arg(long)]
+    scenario: Option<PathBuf>,
+    /// The lab's set-up: its plan and the locomotive's length.
+    #[arg(long)]
+    lab: Option<PathBuf>,
+    /// Print the order as JSON (the wire order, with the route's names beside it).
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Debug, Serialize)]
+struct MoveOut {
+    kind: String,
+    heading: String,
+    target: String,
+    length_mm: f64,
+    stop_mm: f64,
+    /// With the whole route locked.
+    eoa_mm: f64,
+    /// Edges in driving order, `+` for increasing s.
+    edges: Vec<String>,
+    switches: Vec<String>,
+    speed_profile: Vec<String>,
+    obstacles: Vec<String>,
+    dwell_s: f64,
+}
+
+#[derive(Debug, Serialize)]
+struct OrderOut {
+    loco: u16,
+    from: String,
+    to: String,
+    moves: Vec<MoveOut>,
+    wire: firmware_bridge::protocol::Order,
+}
+
+pub fn run(args: OrderArgs) -> Result<(), Failure> {
+    if !(args.speed.is_finite() && args.speed > 0.0) {
+        return Err(anyhow!("--speed {} is not a positive speed", args.speed)).input();
+    }
+    let lab = match &args.lab {
+        Some(path) => {
+            let text = read_input(path)?;
+            Some(LabConfig::parse(&path.display().to_string(), &text, &folder_of(path)).input()?)
+        }
+        None => None,
+    };
+    let graph = match (&args.plan, &lab) {
+        (Some(plan), _) => load_plan(plan)?,
+        (None, Some(lab)) => load_plan(&lab.layout)?,
+        (None, None) => load_plan(&PathBuf::from("test-field"))?,
+    };
+    let graph = Arc::new(graph);
+    let (wagons, scenario_length) = scenario_wagons(&graph, args.scenario.as_ref(), args.loco)?;
+    let loco_length_mm = lab
+        .as_ref()
+        .and_then(|l| l.locos.iter().find(|c| c.id.0 == args.loco))
+        .map(|c| c.length_mm)
+        .or(scenario_length)
+        .unwrap_or(DEFAULT_LOCO_LENGTH_MM);
+    if let Some(lab) = &lab
+        && !lab.locos.iter().any(|c| c.id.0 == args.loco)
+    {
+        return Err(anyhow!(
+            "loco {} is not in {}",
+            args.loco,
+            args.lab
+                .as_ref()
+                .map_or_else(String::new, |p| p.display().to_string())
+        ))
+        .input();
+    }
+    let request = OrderRequest {
+        loco: LocoId(args.loco),
+        loco_length_mm,
+        coupled_length_mm: 0.0,
+        from: Origin::Place(args.from.clone()),
+        to: args.to.clone(),
+        couple: args.couple,
+        speed_mm_per_s: args.speed,
+        dwell: Duration::ZERO,
+    };
+    let order = plan_order(&graph, &request, &wagons, &PlanConfig::default()).input()?;
+    let out = OrderOut {
+        loco: args.loco,
+        from: args.from.clone(),
+        to: args.to.clone(),
+        moves: order.moves.iter().map(|m| describe(&graph, m)).collect(),
+        wire: order.to_wire(1),
+    };
+    if args.json {
+        let text = serde_json::to_string_pretty(&out)
+            .map_err(anyhow::Error::from)
+            .input()?;
+        println!("{text}");
+    } else {
+        print!("{}", render(&out));
+    }
+    if args.lab.is_some() {
+        // There is no live controller to hand the order to yet: `run --lab` only validates.
+        eprintln!(
+            "not sent: the live controller (`run --lab`) is not built yet, so nothing runs to take \
+             the order; `yardmaster estop --lab` reaches the bridges directly"
+        );
+    }
+    Ok(())
+}
+
+/// The wagons standing in `scenario` (the built-in default when none is named) and the length it
+/// gives locomotive `loco`.
+fn scenario_wagons(
+    graph: &TrackGraph,
+    scenario: Option<&PathBuf>,
+    loco: u16,
+) -> Result<(Vec<ParkedWagon>, Option<f64>), Failure> {
+    let (file, text) = match scenario {
+        Some(path) if path.exists() => (path.display().to_string(), read_input(path)?),
+        Some(path) => {
+            let name = path.display().to_string();
+            match BUILTIN_SCENARIOS.iter().find(|(n, _)| *n == name) {
+                Some((_, text)) => (name, (*text).to_owned()),
+                None => {
+                    return Err(anyhow!("no scenario file or built-in scenario {name}")).input();
+                }
+            }
+        }
+        None => match BUILTIN_SCENARIOS.iter().find(|(n, _)| *n == "default") {
+            Some((name, text)) => ((*name).to_owned(), (*text).to_owned()),
+            None => return Ok((Vec::new(), None)),
+        },
+    };
+    let scenario = Scenario::parse(&file, &text).input()?;
+    if scenario.layout != graph.name() && !scenario.layout.ends_with(".toml") {
+        // Another plan's wagons would stand on tracks this plan does not have.
+        return Ok((Vec::new(), None));
+    }
+    let resolved = scenario.resolve(graph).input()?;
+    let wagons = resolved
+        .wagons
+        .iter()
+        .map(|w| ParkedWagon {
+            name: w.spec.id.clone(),
+            pos: w.pos,
+            length_mm: w.spec.length_mm,
+        })
+        .collect();
+    let length = resolved
+        .locos
+        .iter()
+        .find(|l| l.spec.id.0 == loco)
+        .map(|l| l.spec.length_mm);
+    Ok((wagons, length))
+}
+
+fn describe(graph: &TrackGraph, m: &PlannedMove) -> MoveOut {
+    MoveOut {
+        kind: format!("{:?}", m.kind).to_lowercase(),
+        heading: match m.heading {
+            firmware_bridge::protocol::Heading::FrontFirst => "front first".to_owned(),
+            firmware_bridge::protocol::Heading::RearFirst => "rear first".to_owned(),
+        },
+        target: m.target.clone(),
+        length_mm: m.route.length_mm,
+        stop_mm: m.stop_mm,
+        eoa_mm: m.end_of_authority_mm(m.units.len()),
+        edges: m
+            .route
+            .steps
+            .iter()
+            .map(|d| {
+                let sign = match d.direction {
+                    Direction::Increasing => '+',
+                    Direction::Decreasing => '-',
+                };
+                format!("{}{sign}", graph.edge(d.edge).name)
+            })
+            .collect(),
+        switches: m
+            .switches
+            .iter()
+            .map(|s| {
+                format!(
+                    "{} {} (fouling point at {:.0} mm)",
+                    graph.switch(s.switch).name,
+                    s.leg,
+                    s.at_mm
+                )
+            })
+            .collect(),
+        speed_profile: m
+            .speed_profile
+            .iter()
+            .map(|s| format!("{:.0} mm/s from {:.0} mm", s.limit_mm_per_s, s.from_mm))
+            .collect(),
+        obstacles: m
+            .obstacles
+            .iter()
+            .map(|o| {
+                format!(
+                    "{} from {:.0} mm ({:.0} mm long)",
+                    o.name, o.from_mm, o.length_mm
+                )
+            })
+            .collect(),
+        dwell_s: m.dwell.as_secs_f64(),
+    }
+}
+
+fn render(out: &OrderOut) -> String {
+    use std::fmt::Write as _;
+    let mut text = String::new();
+    let _ = writeln!(
+        text,
+        "order for loco {}: {} → {}, {} move(s)",
+        out.loco,
+        out.from,
+        out.to,
+        out.moves.len()
+    );
+    for (i, m) in out.moves.iter().enumerate() {
+        let _ = writeln!(
+            text,
+            "move {i}: {} to {}, {}, {:.0} mm; stop at {:.1} mm, authority to {:.1} mm{}",
+            m.kind,
+            m.target,
+            m.heading,
+            m.length_mm,
+            m.stop_mm,
+            m.eoa_mm,
+            if m.dwell_s > 0.0 {
+                format!(", then stand {:.1} s", m.dwell_s)
+            } else {
+                String::new()
+            }
+        );
+        let _ = writeln!(text, "  route: {}", m.edges.join(" "));
+        if !m.switches.is_empty() {
+            let _ = writeln!(text, "  switches: {}", m.switches.join(", "));
+        }
+        let _ = writeln!(text, "  speeds: {}", m.speed_profile.join(", "));
+        if !m.obstacles.is_empty() {
+            let _ = writeln!(text, "  wagons: {}", m.obstacles.join(", "));
+        }
+    }
+    text
+}

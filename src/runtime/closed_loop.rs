@@ -1,0 +1,614 @@
+//! The controller's side of the closed loop: the scenario's moves become shunting orders, the
+//! dispatcher grants authority through the interlocking, and each locomotive's bridge is reached
+//! over its own authenticated link.
+//!
+//! Every [`LINK_PERIOD`] the controller reads what each bridge said (its status, acknowledgements and
+//! refusals), asks the dispatcher for orders and authority, sends them with a heartbeat, and plans a
+//! locomotive's next move once it stands at the end of its last one. A move is planned from where
+//! the controller believes the locomotive stands — its last route at the distance its status
+//! reports — not from where the scenario meant it to stop, so stopping errors do not add up from move
+//! to move. The simulated yard is told the route of every move it will see driven (the interlocking
+//! has set the switches for it).
+
+use std::collections::VecDeque;
+use std::sync::Arc;
+
+use firmware_bridge::ato::STANDSTILL_MM_PER_S;
+use firmware_bridge::protocol::{AtoState, FromLoco, Heading, LocoStatus, Refusal, ToLoco};
+use firmware_bridge::secure::Entropy;
+
+use super::loco_link::{SessionError, SessionLink};
+use crate::hardware::{CutSwitch, CuttableLink, LinkTransport, MemoryLink};
+use crate::io::tcp_transport::TcpTransport;
+use crate::measure::LocoId;
+use crate::orders::{
+    DispatchError, Dispatcher, MoveRequest, ParkedWagon, PlanConfig, PlannedMove, PlannedOrder,
+    plan_move, pulling_reach, standing_units,
+};
+use crate::plan::{Direction, TrackGraph, TrackPos};
+use crate::sim::{
+    CONTROL_PERIOD, ExpectedMove, ResolvedMove, ResolvedScenario, SimYard, TruthSample, YardEvent,
+    sim_link_key,
+};
+use crate::time::{Duration, Timestamp};
+
+/// How often the controller talks to the bridges (20 Hz).
+pub const LINK_PERIOD: Duration = Duration::from_ms(50);
+
+/// A message a bridge refused, as the run reports it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct BridgeRefusal {
+    pub t: Timestamp,
+    pub loco: LocoId,
+    pub reason: Refusal,
+}
+
+/// An order the dispatcher refused (another locomotive's route was in the way); the controller
+/// asks again later.
+#[derive(Clone, Debug, PartialEq)]
+pub struct OrderRefusal {
+    pub t: Timestamp,
+    pub loco: LocoId,
+    pub reason: String,
+}
+
+/// A locomotive as the controller sees it.
+struct Controlled {
+    id: LocoId,
+    length_mm: f64,
+    link: SessionLink<Box<dyn LinkTransport + Send>>,
+    /// The scenario's moves not yet ordered.
+    pending: VecDeque<ResolvedMove>,
+    /// Moves ordered so far.
+    ordered: usize,
+    /// Where it stands (or last stood) and which way its front faces.
+    standing: TrackPos,
+    facing: Direction,
+    /// The move last ordered: its order id and plan.
+    current: Option<(u32, PlannedMove)>,
+    status: Option<LocoStatus>,
+    /// The last order refusal, so a standing refusal is reported once.
+    refused: Option<String>,
+}
+
+/// The controller of the simulated run.
+pub struct Controller {
+    graph: Arc<TrackGraph>,
+    dispatcher: Dispatcher,
+    locos: Vec<Controlled>,
+    wagons: Vec<ParkedWagon>,
+    plan_config: PlanConfig,
+    bridge_refusals: Vec<BridgeRefusal>,
+    order_refusals: Vec<OrderRefusal>,
+}
+
+/// What one exchange with the bridges produced for the rest of the run.
+#[derive(Debug, Default)]
+pub struct Exchange {
+    /// Moves ordered now: the yard sets the track for them.
+    pub expected: Vec<(LocoId, ExpectedMove)>,
+    pub events: Vec<YardEvent>,
+}
+
+impl Controller {
+    /// A controller for `scenario`'s locomotives, each reached over the transport `links` gives
+    /// (the other end is its bridge), with the simulated link keys of `seed`.
+    pub fn new(
+        graph: Arc<TrackGraph>,
+        scenario: &ResolvedScenario,
+        seed: u64,
+        mut links: impl FnMut(LocoId) -> Box<dyn LinkTransport + Send>,
+    ) -> Result<Self, SessionError> {
+        let mut dispatcher = Dispatcher::new(&graph);
+        let mut locos = Vec::with_capacity(scenario.locos.len());
+        for l in &scenario.locos {
+            let id = l.spec.id;
+            let reach = pulling_reach(l.spec.length_mm, 0.0);
+            // Placing the locomotives where the scenario says cannot conflict: the scenario checks
+            // they stand apart.
+            let _ = dispatcher.place(
+                id,
+                &standing_units(&graph, l.start, Direction::Increasing, reach),
+            );
+            let entropy = Entropy::Seeded(seed ^ 0x636F_6E74 ^ u64::from(id.0));
+            locos.push(Controlled {
+                id,
+                length_mm: l.spec.length_mm,
+                link: SessionLink::open(id, &sim_link_key(seed, id), entropy, links(id))?,
+                pending: l.moves.iter().cloned().collect(),
+                ordered: 0,
+                standing: l.start,
+                facing: Direction::Increasing,
+                current: None,
+                status: None,
+                refused: None,
+            });
+        }
+        let wagons = scenario
+            .wagons
+            .iter()
+            .map(|w| ParkedWagon {
+                name: w.spec.id.clone(),
+                pos: w.pos,
+                length_mm: w.spec.length_mm,
+            })
+            .collect();
+        Ok(Self {
+            graph,
+            dispatcher,
+            locos,
+            wagons,
+            plan_config: PlanConfig::default(),
+            bridge_refusals: Vec::new(),
+            order_refusals: Vec::new(),
+        })
+    }
+
+    /// One exchange at `now`: read the bridges, plan and dispatch, send.
+    pub fn exchange(&mut self, now: Timestamp) -> Exchange {
+        let mut exchange = Exchange::default();
+        for loco in &mut self.locos {
+            for message in loco.link.poll() {
+                match message {
+                    FromLoco::Status(status) => loco.status = Some(status),
+                    FromLoco::Refused { reason, .. } => self.bridge_refusals.push(BridgeRefusal {
+                        t: now,
+                        loco: loco.id,
+                        reason,
+                    }),
+                    FromLoco::Ack { .. } => {}
+                }
+            }
+        }
+        for i in 0..self.locos.len() {
+            self.order_next(i, now, &mut exchange);
+        }
+        let statuses: Vec<(LocoId, LocoStatus)> = self
+            .locos
+            .iter()
+            .filter_map(|l| l.status.clone().map(|s| (l.id, s)))
+            .collect();
+        for (loco, message) in self.dispatcher.step(now, &statuses) {
+            if let Some(l) = self.locos.iter_mut().find(|l| l.id == loco) {
+                l.link.send(message);
+            }
+        }
+        for loco in &mut self.locos {
+            loco.link.send(ToLoco::Heartbeat { t_ns: now.t_ns });
+        }
+        exchange
+    }
+
+    /// Whether every scenario move has been ordered and run.
+    pub fn is_done(&self) -> bool {
+        self.locos
+            .iter()
+            .all(|l| l.pending.is_empty() && self.dispatcher.is_idle(l.id))
+    }
+
+    /// The latest status of every locomotive that has reported, sorted by id.
+    pub fn statuses(&self) -> Vec<LocoStatus> {
+        self.locos.iter().filter_map(|l| l.status.clone()).collect()
+    }
+
+    pub fn dispatcher(&self) -> &Dispatcher {
+        &self.dispatcher
+    }
+
+    pub fn bridge_refusals(&self) -> &[BridgeRefusal] {
+        &self.bridge_refusals
+    }
+
+    pub fn order_refusals(&self) -> &[OrderRefusal] {
+        &self.order_refusals
+    }
+
+    /// Orders locomotive `i`'s next scenario move once it stands at the end of its last one.
+    fn order_next(&mut self, i: usize, now: Timestamp, exchange: &mut Exchange) {
+        let loco = &mut self.locos[i];
+        if loco.pending.is_empty() || !self.dispatcher.is_idle(loco.id) {
+            return;
+        }
+        if let Some((id, last)) = &loco.current {
+            let Some(status) = loco.status.as_ref().filter(|s| {
+                // The bridge takes a new order at a stand, once its speed estimate settles.
+                s.state == AtoState::Arrived
+                    && s.order == Some(*id)
+                    && s.speed_mm_per_s <= STANDSTILL_MM_PER_S
+            }) else {
+                return;
+            };
+            let at = last.route.pos_at(&self.graph, status.along_mm);
+            loco.standing = at.pos;
+            loco.facing = match last.heading {
+                Heading::FrontFirst => at.direction,
+                Heading::RearFirst => at.direction.reversed(),
+            };
+        }
+        let Some(next) = loco.pending.front() else {
+            return;
+        };
+        let request = MoveRequest {
+            from: loco.standing,
+            to: next.target,
+            target: next.spec.to.clone(),
+            facing: Some(loco.facing),
+            kind: firmware_bridge::protocol::MoveKind::Drive,
+            reach: pulling_reach(loco.length_mm, 0.0),
+            speed_mm_per_s: next.spec.speed_mm_per_s,
+            dwell: Duration::from_secs_f64(next.spec.dwell_s),
+        };
+        let planned = match plan_move(&self.graph, &request, &self.wagons, &self.plan_config) {
+            Ok(planned) => planned,
+            Err(e) => {
+                exchange.events.push(YardEvent::Stuck {
+                    t: now,
+                    loco: loco.id,
+                    move_index: loco.ordered,
+                    target: format!("{} ({e})", next.spec.to),
+                });
+                loco.pending.clear();
+                return;
+            }
+        };
+        let order = PlannedOrder {
+            loco: loco.id,
+            moves: vec![planned.clone()],
+        };
+        match self.dispatcher.request(order) {
+            Ok(id) => {
+                exchange.expected.push((
+                    loco.id,
+                    ExpectedMove {
+                        order: id,
+                        move_index: 0,
+                        run_index: loco.ordered,
+                        route: planned.route.clone(),
+                        heading: planned.heading,
+                        stop_mm: planned.stop_mm,
+                        target: planned.target.clone(),
+                    },
+                ));
+                loco.pending.pop_front();
+                loco.ordered += 1;
+                loco.current = Some((id, planned));
+                loco.refused = None;
+            }
+            Err(DispatchError::Busy { .. }) => {}
+            Err(e) => {
+                let reason = e.to_string();
+                if loco.refused.as_ref() != Some(&reason) {
+                    self.order_refusals.push(OrderRefusal {
+                        t: now,
+                        loco: loco.id,
+                        reason: reason.clone(),
+                    });
+                    loco.refused = Some(reason);
+                }
+            }
+        }
+    }
+}
+
+/// A locomotive's link cut at an instant: from then on nothing passes either way.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LinkCut {
+    pub loco: LocoId,
+    pub at: Timestamp,
+}
+
+/// The simulated yard and its controller, stepped together by virtual time: the default run's
+/// closed loop, over in-memory links.
+pub struct ClosedLoop {
+    controller: Controller,
+    yard: SimYard,
+    cut: CutSwitch,
+    link_cut: Option<LinkCut>,
+    next_exchange: Timestamp,
+}
+
+/// What carries each locomotive's link in a simulated run.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum SimLinks {
+    /// In-memory links stepped with the virtual clock: the default run, reproducible bit for bit.
+    #[default]
+    Memory,
+    /// A real TCP connection on the loopback interface per locomotive (`--realtime`).
+    TcpLoopback,
+}
+
+/// Why a closed loop could not be set up.
+#[derive(Debug, thiserror::Error)]
+pub enum ClosedLoopError {
+    #[error(transparent)]
+    Session(#[from] SessionError),
+    #[error("a loopback TCP connection for {loco}'s link: {source}")]
+    Loopback {
+        loco: LocoId,
+        #[source]
+        source: std::io::Error,
+    },
+}
+
+type Transport = Box<dyn LinkTransport + Send>;
+
+impl ClosedLoop {
+    /// `scenario` on `graph` at its start over in-memory links; with `link_cut`, that locomotive's
+    /// link dies then.
+    pub fn new(
+        graph: Arc<TrackGraph>,
+        scenario: &ResolvedScenario,
+        seed: u64,
+        link_cut: Option<LinkCut>,
+    ) -> Result<Self, ClosedLoopError> {
+        Self::with_links(graph, scenario, seed, link_cut, SimLinks::Memory)
+    }
+
+    /// As [`ClosedLoop::new`], the links carried by `links`.
+    pub fn with_links(
+        graph: Arc<TrackGraph>,
+        scenario: &ResolvedScenario,
+        seed: u64,
+        link_cut: Option<LinkCut>,
+        links: SimLinks,
+    ) -> Result<Self, ClosedLoopError> {
+        let cut = CutSwitch::default();
+        let mut pairs: Vec<(LocoId, Transport, Transport)> = Vec::new();
+        for l in &scenario.locos {
+            let loco = l.spec.id;
+            let (controller_end, loco_end): (Transport, Transport) = match links {
+                SimLinks::Memory => {
+                    let (a, b) = MemoryLink::pair();
+                    (Box::new(a), Box::new(b))
+                }
+                SimLinks::TcpLoopback => {
+                    let (a, b) = TcpTransport::loopback_pair()
+                        .map_err(|source| ClosedLoopError::Loopback { loco, source })?;
+                    (Box::new(a), Box::new(b))
+                }
+            };
+            let controller_end: Transport = match link_cut {
+                Some(c) if c.loco == loco => {
+                    Box::new(CuttableLink::new(controller_end, cut.clone()))
+                }
+                _ => controller_end,
+            };
+            pairs.push((loco, controller_end, loco_end));
+        }
+        let mut controller_ends = Vec::new();
+        let mut loco_ends = Vec::new();
+        for (loco, c, l) in pairs {
+            controller_ends.push((loco, c));
+            loco_ends.push((loco, l));
+        }
+        let take = |ends: &mut Vec<(LocoId, Transport)>, loco: LocoId| -> Transport {
+            match ends.iter().position(|(l, _)| *l == loco) {
+                Some(i) => ends.swap_remove(i).1,
+                // Every locomotive of the scenario has both ends; an unpaired one hears nothing.
+                None => Box::new(MemoryLink::pair().0),
+            }
+        };
+        let controller = Controller::new(Arc::clone(&graph), scenario, seed, |loco| {
+            take(&mut controller_ends, loco)
+        })?;
+        let yard = SimYard::new(graph, scenario, seed, |loco| take(&mut loco_ends, loco));
+        Ok(Self {
+            controller,
+            yard,
+            cut,
+            link_cut,
+            next_exchange: Timestamp::ZERO,
+        })
+    }
+
+    /// Advances to `t` (in whole control periods), the controller talking to the bridges every
+    /// [`LINK_PERIOD`]; returns what happened, in time order.
+    pub fn advance_to(&mut self, t: Timestamp, truth: &mut Vec<TruthSample>) -> Vec<YardEvent> {
+        let mut events = Vec::new();
+        while self.yard.now() + CONTROL_PERIOD <= t {
+            if self.yard.now() >= self.next_exchange {
+                if self.link_cut.is_some_and(|c| self.yard.now() >= c.at) {
+                    self.cut.cut();
+                }
+                let exchange = self.controller.exchange(self.yard.now());
+                for (loco, expected) in exchange.expected {
+                    self.yard.expect_move(loco, expected);
+                }
+                events.extend(exchange.events);
+                self.next_exchange = self.next_exchange + LINK_PERIOD;
+            }
+            events.extend(self.yard.advance_to(self.next_exchange.min(t), truth));
+        }
+        events
+    }
+
+    /// Whether every move has been ordered and run, and every locomotive stands.
+    pub fn is_finished(&self) -> bool {
+        self.controller.is_done() && self.yard.all_standing()
+    }
+
+    pub fn now(&self) -> Timestamp {
+        self.yard.now()
+    }
+
+    pub fn truth_now(&self) -> Vec<TruthSample> {
+        self.yard.truth_now()
+    }
+
+    pub fn yard(&self) -> &SimYard {
+        &self.yard
+    }
+
+    pub fn controller(&self) -> &Controller {
+        &self.controller
+    }
+}
+
+#[cfg(test)]
+#[allow(
+    clippy::unwrap_used,
+    reason = "a test fails loudly on the first surprise"
+)]
+mod tests {
+    use super::*;
+    use crate::plan::builtin_layout;
+    use crate::sim::{BUILTIN_SCENARIOS, Scenario};
+
+    pub(crate) fn closed_loop(name: &str, seed: u64) -> ClosedLoop {
+        let (_, text) = BUILTIN_SCENARIOS.iter().find(|(n, _)| *n == name).unwrap();
+        let scenario = Scenario::parse(name, text).unwrap();
+        let graph = Arc::new(builtin_layout(&scenario.layout).unwrap().unwrap());
+        let resolved = scenario.resolve(&graph).unwrap();
+        ClosedLoop::new(graph, &resolved, seed, None).unwrap()
+    }
+
+    /// Runs `sim` to its end (at most `limit_s`), returning the truth and events.
+    pub(crate) fn run_to_end(
+        sim: &mut ClosedLoop,
+        limit_s: f64,
+    ) -> (Vec<TruthSample>, Vec<YardEvent>) {
+        let mut truth = Vec::new();
+        let mut events = Vec::new();
+        let limit = Timestamp::from_secs_f64(limit_s);
+        while !sim.is_finished() && sim.now() < limit {
+            let next = sim.now() + LINK_PERIOD;
+            events.extend(sim.advance_to(next, &mut truth));
+        }
+        (truth, events)
+    }
+
+    fn stops(events: &[YardEvent]) -> Vec<&crate::sim::StopRecord> {
+        events
+            .iter()
+            .filter_map(|e| match e {
+                YardEvent::Stopped(s) => Some(s),
+                _ => None,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_default_shunting_sequence_runs_in_closed_loop_to_every_stopping_point() {
+        let mut sim = closed_loop("default", 1);
+        let (truth, events) = run_to_end(&mut sim, 600.0);
+        assert!(sim.is_finished(), "{:?}", sim.controller().statuses());
+        let stops = stops(&events);
+        assert_eq!(stops.len(), 6, "{events:?}");
+        for stop in &stops {
+            assert!(stop.error_mm.abs() <= 10.0, "{stop:?}");
+            assert!(stop.eoa_margin_mm > 0.0, "{stop:?}");
+        }
+        // The order of loco 1's stops is the scenario's.
+        let loco1: Vec<_> = stops
+            .iter()
+            .filter(|s| s.loco == LocoId(1))
+            .map(|s| s.target.as_str())
+            .collect();
+        assert_eq!(
+            loco1,
+            [
+                "dead-end-stop",
+                "hump-1-end",
+                "dead-end-stop",
+                "arrival-2-stop"
+            ]
+        );
+        assert!(
+            truth
+                .iter()
+                .all(|t| t.speed_mm_per_s <= 350.0 && t.xy.is_finite())
+        );
+        // Nothing refused by the dispatcher, no fail-safe stops.
+        assert!(sim.controller().order_refusals().is_empty());
+        assert!(
+            !events
+                .iter()
+                .any(|e| matches!(e, YardEvent::FailSafe { .. })),
+            "{events:?}"
+        );
+    }
+
+    #[test]
+    fn positions_move_continuously_across_moves_and_reversals() {
+        let mut sim = closed_loop("default", 5);
+        let (truth, _) = run_to_end(&mut sim, 600.0);
+        for loco in [LocoId(1), LocoId(2)] {
+            let own: Vec<_> = truth.iter().filter(|t| t.loco == loco).collect();
+            for pair in own.windows(2) {
+                let step = pair[0].xy.distance_to(pair[1].xy);
+                // 350 mm/s for 10 ms is 3.5 mm; allow for the chord of a curve.
+                assert!(step <= 3.6, "{step} mm at {:?}", pair[1].t);
+            }
+        }
+    }
+
+    #[test]
+    fn a_link_cut_mid_move_brings_the_locomotive_to_a_stand_within_its_braking_distance() {
+        let (_, text) = BUILTIN_SCENARIOS
+            .iter()
+            .find(|(n, _)| *n == "default")
+            .unwrap();
+        let scenario = Scenario::parse("default", text).unwrap();
+        let graph = Arc::new(builtin_layout(&scenario.layout).unwrap().unwrap());
+        let resolved = scenario.resolve(&graph).unwrap();
+        let spec = resolved.locos[0].spec.clone();
+        // Ten seconds in, loco 1 runs through the harp's switches at their 200 mm/s.
+        let cut_at = Timestamp::from_secs_f64(10.0);
+        let cut = LinkCut {
+            loco: spec.id,
+            at: cut_at,
+        };
+        let mut sim = ClosedLoop::new(Arc::clone(&graph), &resolved, 1, Some(cut)).unwrap();
+        let mut truth = Vec::new();
+        let events = sim.advance_to(Timestamp::from_secs_f64(30.0), &mut truth);
+        let own: Vec<_> = truth.iter().filter(|t| t.loco == spec.id).collect();
+        let at_cut = own.iter().find(|t| t.t >= cut_at).unwrap();
+        assert!(at_cut.speed_mm_per_s > 150.0, "{at_cut:?}");
+        let last = own.last().unwrap();
+        assert!(!last.moving, "{last:?}");
+        let v = at_cut.speed_mm_per_s;
+        let b = spec.service_decel_mm_per_s2;
+        // The watchdog's 300 ms at speed, then the service brake through the motor's lag (which
+        // acts as if the brake came on one time constant late).
+        let allowed_mm = v * v / (2.0 * b) + v * (0.3 + crate::sim::plant::MOTOR_LAG_S) + 5.0;
+        let ran_mm = last.odometer_mm - at_cut.odometer_mm;
+        assert!(
+            ran_mm <= allowed_mm,
+            "ran {ran_mm:.1} mm, allowed {allowed_mm:.1} mm"
+        );
+        assert!(
+            ran_mm >= v * 0.3,
+            "stopped before the watchdog ran out: {ran_mm:.1} mm"
+        );
+        assert!(
+            events.iter().any(|e| matches!(
+                e,
+                YardEvent::FailSafe {
+                    loco,
+                    state: AtoState::Stopping(firmware_bridge::protocol::StopCause::LinkSilent),
+                    ..
+                } if *loco == spec.id
+            )),
+            "{events:?}"
+        );
+        // The other locomotive carries on: its first move ends at its stopping point.
+        assert!(events.iter().any(|e| matches!(
+            e,
+            YardEvent::Stopped(s) if s.loco == LocoId(2)
+        )));
+    }
+
+    #[test]
+    fn a_run_is_reproducible_bit_for_bit() {
+        let run = |seed| {
+            let mut sim = closed_loop("tiny-switch", seed);
+            run_to_end(&mut sim, 300.0)
+        };
+        let (a, ea) = run(7);
+        let (b, eb) = run(7);
+        assert_eq!(a, b);
+        assert_eq!(ea, eb);
+        let (c, _) = run(8);
+        assert_ne!(a, c);
+    }
+}
