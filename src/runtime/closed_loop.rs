@@ -14,13 +14,16 @@ use std::collections::VecDeque;
 use std::sync::Arc;
 
 use firmware_bridge::ato::STANDSTILL_MM_PER_S;
-use firmware_bridge::protocol::{AtoState, FromLoco, Heading, LocoStatus, Refusal, ToLoco};
+use firmware_bridge::protocol::{
+    AtoState, FromLoco, Heading, LocoStatus, PositionUpdate, Refusal, ToLoco,
+};
 use firmware_bridge::secure::Entropy;
 
 use super::loco_link::{SessionError, SessionLink};
+use crate::geom::YardPoint;
 use crate::hardware::{CutSwitch, CuttableLink, LinkTransport, MemoryLink};
 use crate::io::tcp_transport::TcpTransport;
-use crate::measure::LocoId;
+use crate::measure::{Cov2, LocoId, Measurement, MeasurementKind};
 use crate::orders::{
     DispatchError, Dispatcher, MoveRequest, ParkedWagon, PlanConfig, PlannedMove, PlannedOrder,
     plan_move, pulling_reach, standing_units,
@@ -69,6 +72,17 @@ struct Controlled {
     status: Option<LocoStatus>,
     /// The last order refusal, so a standing refusal is reported once.
     refused: Option<String>,
+    /// The latest position fix, and whether it has gone to the bridge.
+    fix: Option<PositionFix>,
+    fix_sent: bool,
+}
+
+/// A position fix of a locomotive, as the controller last had it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct PositionFix {
+    t_capture: Timestamp,
+    xy: YardPoint,
+    cov: Cov2,
 }
 
 /// The controller of the simulated run.
@@ -122,6 +136,8 @@ impl Controller {
                 current: None,
                 status: None,
                 refused: None,
+                fix: None,
+                fix_sent: false,
             });
         }
         let wagons = scenario
@@ -174,9 +190,34 @@ impl Controller {
             }
         }
         for loco in &mut self.locos {
+            if let Some(update) = position_update(&self.graph, loco) {
+                loco.link.send(ToLoco::Position(update));
+                loco.fix_sent = true;
+            }
             loco.link.send(ToLoco::Heartbeat { t_ns: now.t_ns });
         }
         exchange
+    }
+
+    /// A position fix of a locomotive (its two hedges combined, or a camera's fix): the newest
+    /// goes to its bridge at the next exchange, which checks it against its dead reckoning.
+    ///
+    /// Until the fused state exists this is the controller's estimate: the latest fix, projected
+    /// onto the route the locomotive runs.
+    pub fn observe(&mut self, measurement: &Measurement) {
+        let MeasurementKind::Fix2d { xy, cov } = measurement.kind else {
+            return;
+        };
+        if let Some(loco) = self.locos.iter_mut().find(|l| l.id == measurement.loco)
+            && loco.fix.is_none_or(|f| f.t_capture < measurement.t_capture)
+        {
+            loco.fix = Some(PositionFix {
+                t_capture: measurement.t_capture,
+                xy,
+                cov,
+            });
+            loco.fix_sent = false;
+        }
     }
 
     /// Whether every scenario move has been ordered and run.
@@ -288,6 +329,38 @@ impl Controller {
             }
         }
     }
+}
+
+/// The position update for `loco`'s bridge from its newest fix, if there is a fix it has not had
+/// and a move under way to place it on: the distance along the move's route, with the fix's
+/// standard deviation along the track.
+fn position_update(graph: &TrackGraph, loco: &Controlled) -> Option<PositionUpdate> {
+    if loco.fix_sent {
+        return None;
+    }
+    let fix = loco.fix?;
+    let (order, planned) = loco.current.as_ref()?;
+    let status = loco.status.as_ref().filter(|s| s.order == Some(*order))?;
+    if !matches!(
+        status.state,
+        AtoState::Driving | AtoState::Arrived | AtoState::WaitingForAuthority
+    ) {
+        return None;
+    }
+    let (along_mm, _) = planned.route.project(graph, fix.xy);
+    let heading = graph
+        .pose_at(planned.route.pos_at(graph, along_mm).pos)
+        .heading_rad;
+    let (c, s) = (heading.cos(), heading.sin());
+    let along_var = c * c * fix.cov.xx_mm2 + 2.0 * c * s * fix.cov.xy_mm2 + s * s * fix.cov.yy_mm2;
+    Some(PositionUpdate {
+        order: *order,
+        move_index: 0,
+        t_ns: fix.t_capture.t_ns,
+        along_mm,
+        speed_mm_per_s: status.speed_mm_per_s,
+        sigma_mm: along_var.max(0.0).sqrt(),
+    })
 }
 
 /// A locomotive's link cut at an instant: from then on nothing passes either way.
@@ -429,6 +502,11 @@ impl ClosedLoop {
 
     pub fn now(&self) -> Timestamp {
         self.yard.now()
+    }
+
+    /// A position fix for the controller to pass on (see [`Controller::observe`]).
+    pub fn observe(&mut self, measurement: &Measurement) {
+        self.controller.observe(measurement);
     }
 
     pub fn truth_now(&self) -> Vec<TruthSample> {
@@ -596,6 +674,83 @@ mod tests {
             e,
             YardEvent::Stopped(s) if s.loco == LocoId(2)
         )));
+    }
+
+    /// A fix of `sample`'s locomotive where `sample` says it is, captured then.
+    fn fix_at(sample: &TruthSample, sigma_mm: f64) -> Measurement {
+        Measurement {
+            loco: sample.loco,
+            sensor: crate::measure::SensorId {
+                system: crate::measure::SensorSystem::Marvelmind,
+                instance: 0,
+            },
+            t_capture: sample.t,
+            t_arrival: sample.t,
+            kind: MeasurementKind::Fix2d {
+                xy: sample.xy,
+                cov: Cov2::isotropic(sigma_mm),
+            },
+        }
+    }
+
+    #[test]
+    fn positions_that_agree_are_checked_without_a_stop_and_one_that_disagrees_stops_the_locomotive()
+    {
+        let mut sim = closed_loop("default", 2);
+        let mut truth = Vec::new();
+        let mut events = Vec::new();
+        // Every 50 ms each locomotive's true position, 60 ms late, as fixes with σ = 5 mm.
+        while sim.now() < Timestamp::from_secs_f64(12.0) {
+            let next = sim.now() + LINK_PERIOD;
+            events.extend(sim.advance_to(next, &mut truth));
+            let late = sim.now() - Duration::from_ms(60);
+            for sample in truth.iter().rev().filter(|t| t.t == late) {
+                sim.observe(&fix_at(sample, 5.0));
+            }
+        }
+        assert!(
+            !events
+                .iter()
+                .any(|e| matches!(e, YardEvent::FailSafe { .. })),
+            "{events:?}"
+        );
+        assert!(sim.controller().bridge_refusals().is_empty());
+        // Now a fix of loco 1 where it was a second ago: some 200 mm behind its dead reckoning.
+        let second_ago = sim.now() - Duration::from_ms(1000);
+        let stale = *truth
+            .iter()
+            .find(|t| t.loco == LocoId(1) && t.t == second_ago)
+            .unwrap();
+        let mut moved = stale;
+        moved.t = sim.now();
+        sim.observe(&fix_at(&moved, 5.0));
+        let until = sim.now() + Duration::from_ms(3000);
+        while sim.now() < until {
+            let next = sim.now() + LINK_PERIOD;
+            events.extend(sim.advance_to(next, &mut truth));
+        }
+        let stopped =
+            AtoState::Stopping(firmware_bridge::protocol::StopCause::PositionDisagreement);
+        assert!(
+            events.iter().any(|e| matches!(
+                e,
+                YardEvent::FailSafe { loco, state, .. } if *loco == LocoId(1) && *state == stopped
+            )),
+            "{events:?}"
+        );
+        let status = sim
+            .controller()
+            .statuses()
+            .into_iter()
+            .find(|s| s.loco == 1)
+            .unwrap();
+        assert_eq!(status.state, stopped);
+        assert!(status.faults.iter().any(|f| matches!(
+            f,
+            firmware_bridge::protocol::Fault::PositionDisagreement { difference_mm } if difference_mm.abs() > 100.0
+        )), "{status:?}");
+        let last = truth.iter().rev().find(|t| t.loco == LocoId(1)).unwrap();
+        assert!(!last.moving, "{last:?}");
     }
 
     #[test]

@@ -1,7 +1,7 @@
 //! The Marvelmind system in a simulated run: the emulator's bytes through the same pipeline as the
 //! live serial stream, with the registration the lab's calibration holds.
 
-use crate::measure::LocoId;
+use crate::measure::{LocoId, Measurement};
 use crate::plan::TrackGraph;
 use crate::sim::marvelmind::{Emulator, Family, SIM_UNIX_EPOCH_MS, default_hedges};
 use crate::sim::{ResolvedScenario, TruthSample, World};
@@ -106,8 +106,10 @@ impl MarvelmindRun {
         })
     }
 
-    /// Emulates the period the new truth samples cover and reads what has arrived by `now`.
-    pub(super) fn step(&mut self, new_truth: &[TruthSample], now: Timestamp) {
+    /// Emulates the period the new truth samples cover and reads what has arrived by `now`;
+    /// returns the locomotives' new fixes.
+    pub(super) fn step(&mut self, new_truth: &[TruthSample], now: Timestamp) -> Vec<Measurement> {
+        let mut measurements = Vec::new();
         let per_step = self.previous.len().max(1);
         for group in new_truth.chunks(per_step) {
             self.emulator.step(&self.previous, group);
@@ -116,6 +118,7 @@ impl MarvelmindRun {
         }
         for chunk in self.emulator.drain_arrived(now) {
             for output in self.pipeline.push(&chunk) {
+                measurements.push(output.measurement);
                 self.fixes.push(Fix {
                     loco: output.loco,
                     t: output.measurement.t_capture,
@@ -124,6 +127,7 @@ impl MarvelmindRun {
                 });
             }
         }
+        measurements
     }
 
     pub(super) fn report(

@@ -126,7 +126,9 @@ pub fn run_simulated(
         let first_new = truth.len();
         let new_events = sim.advance_to(next, &mut truth);
         if let Some(m) = marvelmind.as_mut() {
-            m.step(&truth[first_new..], next);
+            for fix in m.step(&truth[first_new..], next) {
+                sim.observe(&fix);
+            }
         }
         if let Some(c) = camera.as_mut() {
             c.step(&truth[first_new..], next, &wall);
