@@ -20,6 +20,10 @@ use crate::source::{BadValue, Duplicate, FileError, FirstLines, SourceText};
 /// Model-to-full-scale factor used when nothing says otherwise (1:32, standard gauge on 45 mm).
 pub const DEFAULT_SCALE: f64 = 32.0;
 
+/// Where the live controller takes orders (`yardmaster order --lab`) when lab.toml does not say:
+/// this machine only.
+pub const DEFAULT_CONTROL_ADDRESS: &str = "127.0.0.1:7400";
+
 /// The validated lab set-up.
 #[derive(Clone, Debug, PartialEq)]
 pub struct LabConfig {
@@ -30,6 +34,8 @@ pub struct LabConfig {
     pub layout: PathBuf,
     /// The calibration folder, resolved against the config file's folder.
     pub calibration: PathBuf,
+    /// Where the live controller listens for orders (`[lab] control`).
+    pub control: SocketAddr,
     /// Sorted by id.
     pub locos: Vec<LocoConfig>,
     pub marvelmind: Option<MarvelmindConfig>,
@@ -123,9 +129,13 @@ pub enum ConfigProblem {
     #[error("locomotive {loco} has {count} hedges; it needs two (front and rear) or none")]
     HedgeCount { loco: u16, count: usize },
     #[error(
-        "address = \"{value}\" is not an IP address and port like \"10.0.0.11:7401\" ({reason})"
+        "{field} = \"{value}\" is not an IP address and port like \"10.0.0.11:7401\" ({reason})"
     )]
-    BadAddress { value: String, reason: String },
+    BadAddress {
+        field: &'static str,
+        value: String,
+        reason: String,
+    },
     #[error("{present} is given but {missing} is not; the link needs both (or neither)")]
     HalfLink {
         present: &'static str,
@@ -163,6 +173,7 @@ struct LabSection {
     scale: f64,
     layout: String,
     calibration: String,
+    control: Option<String>,
 }
 
 fn default_scale() -> f64 {
@@ -319,9 +330,25 @@ impl LabConfig {
                 })
             }
         };
+        let control_text = lab
+            .control
+            .clone()
+            .unwrap_or_else(|| DEFAULT_CONTROL_ADDRESS.to_owned());
+        let control = control_text.trim().parse::<SocketAddr>().map_err(|e| {
+            error(
+                lab_span.clone(),
+                "[lab]".to_owned(),
+                ConfigProblem::BadAddress {
+                    field: "control",
+                    reason: e.to_string(),
+                    value: control_text.clone(),
+                },
+            )
+        })?;
         Ok(LabConfig {
             name: lab.name,
             scale: lab.scale,
+            control,
             layout: base_dir.join(lab.layout),
             calibration: base_dir.join(lab.calibration),
             locos,
@@ -352,6 +379,7 @@ fn loco_link(
                     .trim()
                     .parse::<SocketAddr>()
                     .map_err(|e| ConfigProblem::BadAddress {
+                        field: "address",
                         reason: e.to_string(),
                         value: address,
                     })?;

@@ -348,17 +348,15 @@ fn marvelmind_register_fits_pairs_from_csv() {
 }
 
 #[test]
-fn the_lab_example_is_valid_but_live_runs_are_not_built_yet() {
+fn the_lab_example_needs_its_locomotives_key_files_for_a_live_run() {
     assert!(
         Path::new(env!("CARGO_MANIFEST_DIR"))
             .join("lab.example.toml")
             .is_file()
     );
-    let output = yardmaster(&["run", "--lab", "lab.example.toml"]);
-    let stderr = String::from_utf8_lossy(&output.stderr);
-    assert_eq!(output.status.code(), Some(1), "{stderr}");
-    assert!(
-        stderr.contains("is valid") && stderr.contains("not built yet"),
-        "{stderr}"
+    // The example names key files that are not in the repository (keys are made on each Pi).
+    assert_input_error(
+        &yardmaster(&["run", "--lab", "lab.example.toml"]),
+        "loco-1.key",
     );
 }

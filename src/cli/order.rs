@@ -4,7 +4,9 @@
 //! Plans a shunting order and prints it: each move's route, switch positions, speed profile,
 //! stopping point, end of authority and the wagons in the way, as the bridge receives it. The wagons
 //! standing in the yard come from a scenario (the built-in default unless `--scenario` names
-//! another). With `--lab`, the plan and the locomotive's length come from the lab's set-up.
+//! another). With `--lab`, the plan and the locomotive's length come from the lab's set-up, and the
+//! request goes to the live controller (`run --lab`) on the lab's control port, which plans it again,
+//! locks it and dispatches it, or refuses it with the reason.
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -18,9 +20,12 @@ use yardmaster::config::LabConfig;
 use yardmaster::measure::LocoId;
 use yardmaster::orders::{OrderRequest, Origin, ParkedWagon, PlanConfig, PlannedMove, plan_order};
 use yardmaster::plan::{Direction, TrackGraph};
+use yardmaster::runtime::live::{OrderCommand, OrderReply, send_order};
 use yardmaster::sim::{BUILTIN_SCENARIOS, Scenario};
 use yardmaster::time::Duration;
 
+/// How long to wait for the live controller's answer.
+const CONTROL_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(3);
 /// Line speed of an order when none is given, mm/s.
 const DEFAULT_SPEED_MM_PER_S: f64 = 250.0;
 /// A locomotive's length when neither the lab nor the scenario names it, mm.
@@ -145,12 +150,30 @@ pub fn run(args: OrderArgs) -> Result<(), Failure> {
     } else {
         print!("{}", render(&out));
     }
-    if args.lab.is_some() {
-        // There is no live controller to hand the order to yet: `run --lab` only validates.
-        eprintln!(
-            "not sent: the live controller (`run --lab`) is not built yet, so nothing runs to take \
-             the order; `yardmaster estop --lab` reaches the bridges directly"
-        );
+    if let Some(lab) = &lab {
+        let command = OrderCommand {
+            loco: args.loco,
+            from: args.from.clone(),
+            to: args.to.clone(),
+            couple: args.couple,
+            speed_mm_per_s: args.speed,
+        };
+        let reply = send_order(lab.control, &command, CONTROL_TIMEOUT).map_err(|e| {
+            Failure::Other(anyhow!(
+                "not sent: no controller answers on {} ({e}); start it with `yardmaster run --lab`",
+                lab.control
+            ))
+        })?;
+        match reply {
+            OrderReply::Accepted { order, moves } => {
+                eprintln!("sent: the controller took it as order {order} ({moves} moves)");
+            }
+            OrderReply::Refused { reason } => {
+                return Err(Failure::Other(anyhow!(
+                    "the controller refused it: {reason}"
+                )));
+            }
+        }
     }
     Ok(())
 }

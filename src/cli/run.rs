@@ -14,10 +14,12 @@ use yardmaster::vision::calibration_file;
 use crate::cli::{Failure, InputContext, folder_of, load_plan, read_input};
 use yardmaster::config::{DEFAULT_SCALE, LabConfig};
 use yardmaster::plan::{TrackGraph, builtin_layout};
+use yardmaster::runtime::live::{LiveController, LiveEvent, OrderReply};
 use yardmaster::runtime::{Observer, RuntimeSnapshot, SimRunOptions, run_simulated};
 use yardmaster::sim::marvelmind::Family;
 use yardmaster::sim::{BUILTIN_SCENARIOS, BUILTIN_WORLDS, Scenario, World, YardEvent};
 use yardmaster::stats::report::RunReport;
+use yardmaster::time::Duration;
 
 /// The seed of a run when none is given.
 const DEFAULT_SEED: u64 = 1;
@@ -129,7 +131,7 @@ pub fn run(args: RunArgs) -> Result<(), Failure> {
         )));
     }
     if let Some(lab) = &args.lab {
-        return run_lab(lab);
+        return run_lab(lab, args.duration_s);
     }
     let (scenario, scenario_file) = load_scenario(args.scenario.as_deref())?;
     let graph = Arc::new(scenario_plan(&scenario, scenario_file.as_deref())?);
@@ -181,11 +183,13 @@ pub fn run(args: RunArgs) -> Result<(), Failure> {
     Ok(())
 }
 
-/// The live lab: the set-up is checked, but the live sensor adapters do not exist yet.
-fn run_lab(path: &Path) -> Result<(), Failure> {
+/// The live lab: the controller with a link to every locomotive's bridge, taking orders on its
+/// control port (`yardmaster order --lab`), until `duration_s` or until it is stopped. The live
+/// sensors are not wired yet; the set-up's camera calibration is checked and reported.
+fn run_lab(path: &Path, duration_s: Option<f64>) -> Result<(), Failure> {
     let text = read_input(path)?;
     let lab = LabConfig::parse(&path.display().to_string(), &text, &folder_of(path)).input()?;
-    let graph = load_plan(&lab.layout)?;
+    let graph = Arc::new(load_plan(&lab.layout)?);
     let cameras = if lab
         .calibration
         .join(calibration_file::STITCH_FILE_NAME)
@@ -201,15 +205,50 @@ fn run_lab(path: &Path) -> Result<(), Failure> {
     } else {
         format!("no camera calibration in {} yet", lab.calibration.display())
     };
-    Err(Failure::Other(anyhow!(
-        "the lab set-up {} is valid ({}, plan \"{}\", {} locomotives, {cameras}), but the live run \
-         loop (with the camera and locomotive-link adapters) is not built yet; `yardmaster marvelmind \
-         read --port …` reads the Marvelmind modem live, and a run without --lab plays the simulated yard",
-        path.display(),
+    let until = match duration_s {
+        Some(s) if s.is_finite() && s > 0.0 => Some(Duration::from_secs_f64(s)),
+        Some(s) => return Err(anyhow!("--duration-s {s} is not a positive duration")).input(),
+        None => None,
+    };
+    let mut controller = LiveController::start(&lab, Arc::clone(&graph)).input()?;
+    eprintln!(
+        "{}: plan \"{}\", {} locomotives, {cameras}; orders on {} (`yardmaster order --lab {}`); the \
+         live sensors are not wired yet, so the bridges run on their dead reckoning",
         lab.name,
         graph.name(),
-        lab.locos.len()
-    )))
+        lab.locos.len(),
+        lab.control,
+        path.display()
+    );
+    controller.run(until, &mut |event| eprintln!("{}", describe_live(event)));
+    Ok(())
+}
+
+fn describe_live(event: &LiveEvent) -> String {
+    match event {
+        LiveEvent::Connected { t, loco } => format!("{:8.2} s  {loco}: link up", t.as_secs_f64()),
+        LiveEvent::Disconnected { t, loco, reason } => {
+            format!("{:8.2} s  {loco}: link down ({reason})", t.as_secs_f64())
+        }
+        LiveEvent::Refused { t, loco, reason } => {
+            format!(
+                "{:8.2} s  {loco}: the bridge refused: {reason}",
+                t.as_secs_f64()
+            )
+        }
+        LiveEvent::Order { t, command, reply } => format!(
+            "{:8.2} s  order for loco {} from {} to {}: {}",
+            t.as_secs_f64(),
+            command.loco,
+            command.from,
+            command.to,
+            match reply {
+                OrderReply::Accepted { order, moves } =>
+                    format!("accepted as order {order} ({moves} moves)"),
+                OrderReply::Refused { reason } => format!("refused: {reason}"),
+            }
+        ),
+    }
 }
 
 /// The scenario, and the file it came from (none for a built-in).

@@ -9,6 +9,7 @@ pub mod calibration;
 pub mod camera;
 pub mod camera_bench;
 pub mod closed_loop;
+pub mod live;
 pub mod loco_link;
 mod marvelmind;
 mod simulated;
