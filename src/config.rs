@@ -499,7 +499,18 @@ mod tests {
             e.contains("loco 1: address = \"10.0.0.11\" is not an IP address and port"),
             "{e}"
         );
-        assert!(e.starts_with("lab.toml:14:"), "{e}"); // the [[loco]] line
+        assert!(e.starts_with("lab.toml:15:"), "{e}"); // the [[loco]] line
+
+        let control = EXAMPLE.replacen("\"127.0.0.1:7400\"", "\"localhost\"", 1);
+        let e = parse(&control).unwrap_err().to_string();
+        assert!(
+            e.contains("[lab]: control = \"localhost\" is not an IP address and port"),
+            "{e}"
+        );
+        assert_eq!(
+            parse(EXAMPLE).unwrap().control,
+            DEFAULT_CONTROL_ADDRESS.parse::<SocketAddr>().unwrap()
+        );
 
         let half = EXAMPLE.replacen("key_file = \"keys/loco-2.key\"\n", "", 1);
         let e = parse(&half).unwrap_err().to_string();
