@@ -7,92 +7,22 @@
     reason = "a test fails loudly on the first surprise"
 )]
 
-use std::io::Write;
-use std::os::unix::fs::OpenOptionsExt;
-use std::path::{Path, PathBuf};
-use std::time::Duration;
-
-use firmware_bridge::config::BridgeConfig;
-use firmware_bridge::node::BridgeNode;
 use firmware_bridge::protocol::{AtoState, StopCause};
-use firmware_bridge::secure::{Entropy, Psk};
-use firmware_bridge::serve::{ArduinoLink, MonotonicClock, Server};
+use firmware_bridge::secure::Psk;
 
 mod common;
+use common::bridge::{LoopbackBridge, free_port, lab_dir, wait_until, write_key};
 use common::yardmaster;
-
-const PATIENCE: Duration = Duration::from_secs(10);
-
-/// A fresh folder for this test's lab.
-fn lab_dir() -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("yardmaster-estop-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(dir.join("keys")).unwrap();
-    dir
-}
-
-fn write_key(path: &Path, psk: &Psk) {
-    let mut file = std::fs::OpenOptions::new()
-        .write(true)
-        .create_new(true)
-        .mode(0o600)
-        .open(path)
-        .unwrap();
-    writeln!(file, "{}", psk.to_hex()).unwrap();
-}
-
-/// Waits until `done` holds or the patience runs out.
-fn wait_until(mut done: impl FnMut() -> bool) -> bool {
-    let step = Duration::from_millis(10);
-    let mut waited = Duration::ZERO;
-    while !done() {
-        if waited > PATIENCE {
-            return false;
-        }
-        std::thread::sleep(step);
-        waited += step;
-    }
-    true
-}
 
 #[test]
 fn estop_stops_the_running_bridge_and_reports_the_other() {
     let psk = Psk::from_hex(&"7e".repeat(32)).unwrap();
-    let text = include_str!("../firmware-bridge/loco-bridge.example.toml");
-    let config = BridgeConfig::parse("loco-bridge.toml", text, Path::new(".")).unwrap();
-    let node = BridgeNode::new(1, psk.clone(), config.ato_config(), Entropy::Seeded(5));
-    let server = Server::new(node, MonotonicClock::start());
-    let status = server.status();
-    let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
-    listener.set_nonblocking(true).unwrap();
-    let address = listener.local_addr().unwrap();
-    // A port nothing listens on: bound, then closed again.
-    let silent = std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap();
-    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
-    // The bridge runs on a thread of its own while the binary runs.
-    let bridge = std::thread::Builder::new()
-        .name("bridge".to_owned())
-        .spawn(move || {
-            let runtime = tokio::runtime::Builder::new_current_thread()
-                .enable_all()
-                .build()
-                .unwrap();
-            runtime.block_on(async move {
-                let listener = tokio::net::TcpListener::from_std(listener).unwrap();
-                let (link, mut fake) = ArduinoLink::in_memory();
-                tokio::spawn(async move { while fake.commands.recv().await.is_some() {} });
-                let shutdown = async {
-                    let _ = stopped.await;
-                };
-                server.run(listener, link, shutdown).await.unwrap()
-            })
-        })
-        .unwrap();
+    let bridge = LoopbackBridge::start(1, &psk, 5);
+    let address = bridge.address;
+    let status = bridge.status.clone();
+    let silent = free_port();
 
-    let dir = lab_dir();
+    let dir = lab_dir("estop");
     write_key(&dir.join("keys/loco-1.key"), &psk);
     write_key(&dir.join("keys/loco-2.key"), &psk);
     let lab = include_str!("../lab.example.toml")
@@ -132,8 +62,7 @@ fn estop_stops_the_running_bridge_and_reports_the_other() {
     assert_eq!(unknown.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&unknown.stderr).contains("names no locomotive 9"));
 
-    stop.send(()).unwrap();
-    let counters = bridge.join().unwrap();
+    let counters = bridge.stop();
     assert_eq!(counters.sessions_opened, 2);
     assert_eq!(counters.handshakes_failed, 0);
     std::fs::remove_dir_all(&dir).unwrap();

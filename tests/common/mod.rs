@@ -1,4 +1,7 @@
-//! What several integration tests share: running a built-in scenario, running the binary.
+//! What several integration tests share: running a built-in scenario, running the binary, a bridge
+//! on loopback.
+
+pub mod bridge;
 
 use std::sync::Arc;
 

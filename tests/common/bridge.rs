@@ -1,0 +1,130 @@
+//! A locomotive's bridge on loopback for the command-line tests: the real `loco-bridge` server
+//! (`firmware_bridge::serve`) on a thread of its own, with an in-memory Arduino that answers every
+//! command with the encoder of a standing locomotive; and the lab folder the binary reads.
+
+#![allow(dead_code, reason = "not every test file uses every helper")]
+
+use std::io::Write;
+use std::os::unix::fs::OpenOptionsExt;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use firmware_bridge::arduino::{EncoderReading, FromArduino, encode_line};
+use firmware_bridge::config::BridgeConfig;
+use firmware_bridge::node::{BridgeNode, NodeCounters};
+use firmware_bridge::protocol::LocoStatus;
+use firmware_bridge::secure::{Entropy, Psk};
+use firmware_bridge::serve::{ArduinoEvent, ArduinoLink, MonotonicClock, Server};
+
+/// How long a test waits for something that should happen at once.
+pub const PATIENCE: Duration = Duration::from_secs(20);
+
+/// The Arduino's reading period, µs.
+const ENCODER_PERIOD_US: u64 = 10_000;
+
+/// A bridge listening on a loopback port.
+pub struct LoopbackBridge {
+    pub address: std::net::SocketAddr,
+    pub status: tokio::sync::watch::Receiver<LocoStatus>,
+    stop: tokio::sync::oneshot::Sender<()>,
+    thread: std::thread::JoinHandle<NodeCounters>,
+}
+
+impl LoopbackBridge {
+    /// Locomotive `loco`'s bridge with key `psk`, configured as loco-bridge.example.toml says.
+    pub fn start(loco: u16, psk: &Psk, seed: u64) -> Self {
+        let text = include_str!("../../firmware-bridge/loco-bridge.example.toml");
+        let config = BridgeConfig::parse("loco-bridge.toml", text, Path::new(".")).unwrap();
+        let node = BridgeNode::new(
+            loco,
+            psk.clone(),
+            config.ato_config(),
+            Entropy::Seeded(seed),
+        );
+        let server = Server::new(node, MonotonicClock::start());
+        let status = server.status();
+        let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        listener.set_nonblocking(true).unwrap();
+        let address = listener.local_addr().unwrap();
+        let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+        let thread = std::thread::Builder::new()
+            .name("bridge".to_owned())
+            .spawn(move || {
+                let runtime = tokio::runtime::Builder::new_current_thread()
+                    .enable_all()
+                    .build()
+                    .unwrap();
+                runtime.block_on(async move {
+                    let listener = tokio::net::TcpListener::from_std(listener).unwrap();
+                    let (link, mut fake) = ArduinoLink::in_memory();
+                    tokio::spawn(async move {
+                        let mut t_us = 0u64;
+                        while fake.commands.recv().await.is_some() {
+                            t_us += ENCODER_PERIOD_US;
+                            let reading = EncoderReading { ticks: 0, t_us };
+                            let line = encode_line(&FromArduino::Encoder(reading));
+                            let _ = fake.events.try_send(ArduinoEvent::Bytes(line));
+                        }
+                    });
+                    let shutdown = async {
+                        let _ = stopped.await;
+                    };
+                    server.run(listener, link, shutdown).await.unwrap()
+                })
+            })
+            .unwrap();
+        Self {
+            address,
+            status,
+            stop,
+            thread,
+        }
+    }
+
+    /// Shuts the bridge down; what it counted.
+    pub fn stop(self) -> NodeCounters {
+        self.stop.send(()).unwrap();
+        self.thread.join().unwrap()
+    }
+}
+
+/// A fresh folder for one test's lab, with its `keys/`.
+pub fn lab_dir(tag: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("yardmaster-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(dir.join("keys")).unwrap();
+    dir
+}
+
+/// Writes `psk` as a key file only its owner may read.
+pub fn write_key(path: &Path, psk: &Psk) {
+    let mut file = std::fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .mode(0o600)
+        .open(path)
+        .unwrap();
+    writeln!(file, "{}", psk.to_hex()).unwrap();
+}
+
+/// Waits until `done` holds or [`PATIENCE`] runs out; whether it held.
+pub fn wait_until(mut done: impl FnMut() -> bool) -> bool {
+    let step = Duration::from_millis(10);
+    let mut waited = Duration::ZERO;
+    while !done() {
+        if waited > PATIENCE {
+            return false;
+        }
+        std::thread::sleep(step);
+        waited += step;
+    }
+    true
+}
+
+/// A loopback port nothing listens on (bound, then closed again).
+pub fn free_port() -> std::net::SocketAddr {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+}
