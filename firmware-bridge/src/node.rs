@@ -16,7 +16,7 @@ use std::collections::BTreeMap;
 use crate::arduino::{FromArduino, FromArduinoDecoder, encode_line};
 use crate::ato::{Ato, AtoConfig};
 use crate::link::{LinkCounters, LocoEndpoint, SessionState};
-use crate::protocol::{FromLoco, LocoNumber, LocoStatus, PeerRole, Refusal, ToLoco};
+use crate::protocol::{Fault, FromLoco, LocoNumber, LocoStatus, PeerRole, Refusal, ToLoco};
 use crate::secure::{Entropy, Psk};
 
 /// A transport connection, as the node numbers them.
@@ -189,7 +189,7 @@ impl BridgeNode {
         let command = self.ato.tick(now_ns);
         if now_ns >= self.next_status_ns {
             self.next_status_ns = now_ns.saturating_add(STATUS_PERIOD_NS);
-            let status = self.ato.status(now_ns);
+            let status = self.status(now_ns);
             if let Some(session) = self.controller.and_then(|id| self.sessions.get_mut(&id)) {
                 let _ = session.endpoint.send(FromLoco::Status(status));
             }
@@ -197,8 +197,17 @@ impl BridgeNode {
         encode_line(&command)
     }
 
+    /// The ATO's status, with the frames the link has dropped since power-up among its faults.
     pub fn status(&self, now_ns: i64) -> LocoStatus {
-        self.ato.status(now_ns)
+        let mut status = self.ato.status(now_ns);
+        let c = self.counters;
+        if c.unauthenticated > 0 || c.replayed > 0 {
+            status.faults.push(Fault::LinkDrops {
+                unauthenticated: u32::try_from(c.unauthenticated).unwrap_or(u32::MAX),
+                replayed: u32::try_from(c.replayed).unwrap_or(u32::MAX),
+            });
+        }
+        status
     }
 
     pub fn ato(&self) -> &Ato {
@@ -278,5 +287,147 @@ fn what(message: &ToLoco) -> &'static str {
         ToLoco::Heartbeat { .. } => "send heartbeats",
         ToLoco::EmergencyStop { .. } => "stop the locomotive",
         ToLoco::Resume => "resume",
+    }
+}
+
+#[cfg(test)]
+#[allow(
+    clippy::unwrap_used,
+    reason = "a test fails loudly on the first surprise"
+)]
+mod tests {
+    use super::*;
+    use crate::link::ControllerEndpoint;
+    use crate::protocol::{AtoState, StopCause};
+
+    const KEY: Psk = Psk::from_bytes([0x5a; 32]);
+
+    /// A client's session with the node: the handshake done, `hello` sent if given.
+    struct Client {
+        endpoint: ControllerEndpoint,
+        session: SessionId,
+    }
+
+    impl Client {
+        fn connect(node: &mut BridgeNode, key: &Psk, seed: u64, role: Option<PeerRole>) -> Self {
+            let session = node.open_session(0);
+            let endpoint = ControllerEndpoint::initiator(key, Entropy::Seeded(seed)).unwrap();
+            let mut client = Self { endpoint, session };
+            client.pump(node, 0);
+            if let Some(role) = role {
+                client.say(
+                    node,
+                    0,
+                    ToLoco::Hello {
+                        role,
+                        name: "test".to_owned(),
+                    },
+                );
+            }
+            client
+        }
+
+        fn pump(&mut self, node: &mut BridgeNode, now_ns: i64) {
+            for _ in 0..4 {
+                let out = self.endpoint.take_output();
+                node.session_bytes(self.session, now_ns, &out);
+                self.endpoint.receive(&node.session_output(self.session));
+            }
+        }
+
+        /// Sends `message`; the node's answer to it.
+        fn say(&mut self, node: &mut BridgeNode, now_ns: i64, message: ToLoco) -> FromLoco {
+            let seq = self.endpoint.send(message).unwrap();
+            self.pump(node, now_ns);
+            let mut answer = None;
+            while let Some(envelope) = self.endpoint.next_message() {
+                match envelope.message {
+                    FromLoco::Ack { seq: s } | FromLoco::Refused { seq: s, .. } if s == seq => {
+                        answer = Some(envelope.message);
+                    }
+                    _ => {}
+                }
+            }
+            answer.unwrap()
+        }
+    }
+
+    fn node() -> BridgeNode {
+        BridgeNode::new(3, KEY, AtoConfig::default(), Entropy::Seeded(1))
+    }
+
+    #[test]
+    fn messages_before_hello_and_a_tools_orders_are_refused_but_a_tool_may_stop_the_loco() {
+        let mut node = node();
+        let mut anonymous = Client::connect(&mut node, &KEY, 2, None);
+        let answer = anonymous.say(&mut node, 0, ToLoco::Resume);
+        assert!(
+            matches!(&answer, FromLoco::Refused { reason: Refusal::NotController(what), .. } if what.contains("before saying hello")),
+            "{answer:?}"
+        );
+        let mut tool = Client::connect(&mut node, &KEY, 3, Some(PeerRole::Tool));
+        let answer = tool.say(&mut node, 0, ToLoco::Resume);
+        assert!(matches!(
+            answer,
+            FromLoco::Refused {
+                reason: Refusal::NotController(_),
+                ..
+            }
+        ));
+        let answer = tool.say(
+            &mut node,
+            0,
+            ToLoco::EmergencyStop {
+                reason: "test".to_owned(),
+            },
+        );
+        assert!(matches!(answer, FromLoco::Ack { .. }), "{answer:?}");
+        assert_eq!(
+            node.status(0).state,
+            AtoState::Stopping(StopCause::EmergencyStop)
+        );
+        assert_eq!(node.counters().refused, 2);
+    }
+
+    #[test]
+    fn a_new_controller_takes_over_and_the_old_session_is_closed() {
+        let mut node = node();
+        let first = Client::connect(&mut node, &KEY, 2, Some(PeerRole::Controller));
+        assert!(!node.session_closed(first.session));
+        let second = Client::connect(&mut node, &KEY, 3, Some(PeerRole::Controller));
+        assert!(node.session_closed(first.session));
+        assert!(!node.session_closed(second.session));
+        // Statuses go to the controller's session only.
+        node.tick(0);
+        assert!(!node.session_output(second.session).is_empty());
+    }
+
+    #[test]
+    fn a_forged_session_is_closed_and_counted_and_drops_show_in_the_status() {
+        let mut node = node();
+        let forger = Client::connect(&mut node, &Psk::from_bytes([0x11; 32]), 4, None);
+        assert!(node.session_closed(forger.session));
+        assert_eq!(node.counters().handshakes_failed, 1);
+        assert!(node.counters().unauthenticated >= 1);
+        assert!(
+            node.status(0).faults.iter().any(
+                |f| matches!(f, Fault::LinkDrops { unauthenticated, .. } if *unauthenticated >= 1)
+            ),
+            "{:?}",
+            node.status(0)
+        );
+        // A whole frame of garbage into an established session is dropped; the session goes on.
+        let mut controller = Client::connect(&mut node, &KEY, 5, Some(PeerRole::Controller));
+        let before = node.counters().unauthenticated;
+        node.session_bytes(
+            controller.session,
+            0,
+            &[
+                0, 24, 7, 7, 7, 7, 7, 7, 7, 7, 7, 7, 7, 7, 7, 7, 7, 7, 7, 7, 7, 7, 7, 7, 7, 7,
+            ],
+        );
+        assert_eq!(node.counters().unauthenticated, before + 1);
+        let answer = controller.say(&mut node, 0, ToLoco::Heartbeat { t_ns: 0 });
+        assert!(matches!(answer, FromLoco::Ack { .. }), "{answer:?}");
     }
 }
