@@ -135,6 +135,21 @@ fn load_plan(path_or_name: &Path) -> Result<TrackGraph, Failure> {
     parse_layout(&path_or_name.display().to_string(), &text).input()
 }
 
+/// A route's edges in driving order, each name with `+` for increasing s and `-` for decreasing.
+fn route_edges(graph: &TrackGraph, route: &yardmaster::plan::Route) -> Vec<String> {
+    route
+        .steps
+        .iter()
+        .map(|d| {
+            let sign = match d.direction {
+                yardmaster::plan::Direction::Increasing => '+',
+                yardmaster::plan::Direction::Decreasing => '-',
+            };
+            format!("{}{sign}", graph.edge(d.edge).name)
+        })
+        .collect()
+}
+
 /// `base`'s folder, for resolving paths written inside it.
 fn folder_of(base: &Path) -> PathBuf {
     base.parent()

@@ -15,13 +15,13 @@ use anyhow::anyhow;
 use clap::Args;
 use serde::Serialize;
 
-use crate::cli::{Failure, InputContext, folder_of, load_plan, read_input};
+use crate::cli::run::load_scenario;
+use crate::cli::{Failure, InputContext, folder_of, load_plan, read_input, route_edges};
 use yardmaster::config::LabConfig;
 use yardmaster::measure::LocoId;
 use yardmaster::orders::{OrderRequest, Origin, ParkedWagon, PlanConfig, PlannedMove, plan_order};
-use yardmaster::plan::{Direction, TrackGraph};
+use yardmaster::plan::TrackGraph;
 use yardmaster::runtime::live::{OrderCommand, OrderReply, send_order};
-use yardmaster::sim::{BUILTIN_SCENARIOS, Scenario};
 use yardmaster::time::Duration;
 
 /// How long to wait for the live controller's answer.
@@ -185,23 +185,7 @@ fn scenario_wagons(
     scenario: Option<&PathBuf>,
     loco: u16,
 ) -> Result<(Vec<ParkedWagon>, Option<f64>), Failure> {
-    let (file, text) = match scenario {
-        Some(path) if path.exists() => (path.display().to_string(), read_input(path)?),
-        Some(path) => {
-            let name = path.display().to_string();
-            match BUILTIN_SCENARIOS.iter().find(|(n, _)| *n == name) {
-                Some((_, text)) => (name, (*text).to_owned()),
-                None => {
-                    return Err(anyhow!("no scenario file or built-in scenario {name}")).input();
-                }
-            }
-        }
-        None => match BUILTIN_SCENARIOS.iter().find(|(n, _)| *n == "default") {
-            Some((name, text)) => ((*name).to_owned(), (*text).to_owned()),
-            None => return Ok((Vec::new(), None)),
-        },
-    };
-    let scenario = Scenario::parse(&file, &text).input()?;
+    let (scenario, _) = load_scenario(scenario.map(PathBuf::as_path))?;
     if scenario.layout != graph.name() && !scenario.layout.ends_with(".toml") {
         // Another plan's wagons would stand on tracks this plan does not have.
         return Ok((Vec::new(), None));
@@ -235,18 +219,7 @@ fn describe(graph: &TrackGraph, m: &PlannedMove) -> MoveOut {
         length_mm: m.route.length_mm,
         stop_mm: m.stop_mm,
         eoa_mm: m.end_of_authority_mm(m.units.len()),
-        edges: m
-            .route
-            .steps
-            .iter()
-            .map(|d| {
-                let sign = match d.direction {
-                    Direction::Increasing => '+',
-                    Direction::Decreasing => '-',
-                };
-                format!("{}{sign}", graph.edge(d.edge).name)
-            })
-            .collect(),
+        edges: route_edges(graph, &m.route),
         switches: m
             .switches
             .iter()

@@ -252,7 +252,7 @@ fn describe_live(event: &LiveEvent) -> String {
 }
 
 /// The scenario, and the file it came from (none for a built-in).
-fn load_scenario(arg: Option<&Path>) -> Result<(Scenario, Option<PathBuf>), Failure> {
+pub(super) fn load_scenario(arg: Option<&Path>) -> Result<(Scenario, Option<PathBuf>), Failure> {
     let arg = arg.unwrap_or(Path::new(DEFAULT_SCENARIO));
     if !arg.exists()
         && let Some(name) = arg.to_str()

@@ -6,8 +6,8 @@ use anyhow::{Context, anyhow};
 use clap::Args;
 use serde::Serialize;
 
-use crate::cli::{Failure, InputContext, load_plan};
-use yardmaster::plan::{Direction, Route, TrackGraph};
+use crate::cli::{Failure, InputContext, load_plan, route_edges};
+use yardmaster::plan::{Route, TrackGraph};
 
 #[derive(Debug, Args)]
 pub struct RouteArgs {
@@ -46,17 +46,7 @@ fn describe(graph: &TrackGraph, route: &Route, from: &str, to: &str) -> LegOut {
         from: from.to_owned(),
         to: to.to_owned(),
         length_mm: route.length_mm,
-        edges: route
-            .steps
-            .iter()
-            .map(|d| {
-                let sign = match d.direction {
-                    Direction::Increasing => '+',
-                    Direction::Decreasing => '-',
-                };
-                format!("{}{sign}", graph.edge(d.edge).name)
-            })
-            .collect(),
+        edges: route_edges(graph, route),
         switches: route
             .switches
             .iter()
