@@ -4,5 +4,6 @@
 pub mod camera;
 pub mod frames_dir;
 pub mod link;
+pub mod recording;
 pub mod serial;
 pub mod tcp_transport;

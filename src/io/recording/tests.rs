@@ -1,0 +1,750 @@
+#![allow(clippy::unwrap_used, reason = "tests")]
+
+use std::collections::BTreeMap;
+use std::io::{BufWriter, Cursor, Seek, SeekFrom, Write};
+use std::sync::{Arc, Mutex};
+
+use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use super::*;
+use crate::time::{Duration, Timestamp};
+
+/// Bytes of the MCAP magic.
+const MAGIC_BYTES: usize = 8;
+/// Bytes of a record's opcode and length prefix.
+const PREFIX_BYTES: usize = 9;
+
+/// A serde value with floats that only an exact round trip keeps.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+struct Sample {
+    name: String,
+    x_mm: f64,
+    values: Vec<f64>,
+}
+
+fn awkward_sample() -> Sample {
+    Sample {
+        name: "µ-loco \"7\"".to_owned(),
+        x_mm: 0.1 + 0.2,
+        values: vec![
+            1e-300,
+            f64::MAX,
+            f64::MIN_POSITIVE,
+            5e-324,
+            -0.0,
+            std::f64::consts::PI,
+            123_456_789.012_345_67,
+        ],
+    }
+}
+
+fn header() -> RecordingHeader {
+    RecordingHeader {
+        library: "yardmaster test".to_owned(),
+        metadata: BTreeMap::from([("run".to_owned(), "42".to_owned())]),
+    }
+}
+
+fn t_ms(ms: i64) -> Timestamp {
+    Timestamp::from_ms(ms)
+}
+
+fn camera_pose() -> Isometry3<f64> {
+    Isometry3::from_parts(
+        Translation3::new(1250.5, -300.25, 2800.0),
+        UnitQuaternion::from_euler_angles(3.0, 0.1, -1.2),
+    )
+}
+
+/// Writes one message of every kind (and an attachment and metadata) to `recorder`.
+fn record_every_kind<W: Write + Seek>(recorder: &mut Recorder<W>) {
+    recorder
+        .attach("layout.toml", "application/toml", b"[track]\n", t_ms(0))
+        .unwrap();
+    recorder
+        .metadata(
+            "lab",
+            BTreeMap::from([("cameras".to_owned(), "4".to_owned())]),
+        )
+        .unwrap();
+    recorder
+        .compressed_image(
+            "/camera/0",
+            "camera_0",
+            t_ms(10),
+            &[0xFF, 0xD8, 0, 1, 0xFF, 0xD9],
+        )
+        .unwrap();
+    recorder
+        .raw_bytes("/marvelmind/raw", t_ms(11), &[0xFF, 0x47, 0x11, 0x00, 0x16])
+        .unwrap();
+    recorder
+        .json(
+            "/fusion/sample",
+            "yardmaster.Sample",
+            t_ms(12),
+            &awkward_sample(),
+        )
+        .unwrap();
+    recorder
+        .pose("/loco/7/pose", "yard", t_ms(13), 1234.5, -678.25, 2.5)
+        .unwrap();
+    recorder
+        .frame_transform("/tf", "yard", "camera_0", t_ms(14), &camera_pose())
+        .unwrap();
+}
+
+fn finished_every_kind() -> Vec<u8> {
+    let mut recorder = Recorder::new(Cursor::new(Vec::new()), header()).unwrap();
+    record_every_kind(&mut recorder);
+    recorder.finish().unwrap().into_inner()
+}
+
+/// A writer whose bytes the test can look at while a recorder owns it.
+#[derive(Clone, Default)]
+struct SharedBuffer(Arc<Mutex<Cursor<Vec<u8>>>>);
+
+impl SharedBuffer {
+    fn bytes(&self) -> Vec<u8> {
+        self.0.lock().unwrap().get_ref().clone()
+    }
+}
+
+impl Write for SharedBuffer {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        self.0.lock().unwrap().write(buf)
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        Ok(())
+    }
+}
+
+impl Seek for SharedBuffer {
+    fn seek(&mut self, pos: SeekFrom) -> std::io::Result<u64> {
+        self.0.lock().unwrap().seek(pos)
+    }
+}
+
+/// The top-level records after the magic: (offset, opcode, body length).
+fn top_level_records(bytes: &[u8]) -> Vec<(usize, u8, usize)> {
+    let mut records = Vec::new();
+    let mut at = MAGIC_BYTES;
+    while at + PREFIX_BYTES <= bytes.len() {
+        let len = u64::from_le_bytes(bytes[at + 1..at + PREFIX_BYTES].try_into().unwrap());
+        let len = usize::try_from(len).unwrap();
+        records.push((at, bytes[at], len));
+        at += PREFIX_BYTES + len;
+    }
+    records
+}
+
+#[test]
+fn every_kind_round_trips_exactly() {
+    let recording = Recording::from_bytes(&finished_every_kind());
+
+    assert_eq!(recording.damage, None);
+    assert_eq!(recording.header, header());
+    assert_eq!(
+        recording.attachments,
+        vec![RecordedAttachment {
+            name: "layout.toml".to_owned(),
+            media_type: "application/toml".to_owned(),
+            t: t_ms(0),
+            data: b"[track]\n".to_vec(),
+        }]
+    );
+    assert_eq!(
+        recording.metadata,
+        vec![RecordedMetadata {
+            name: "lab".to_owned(),
+            entries: BTreeMap::from([("cameras".to_owned(), "4".to_owned())]),
+        }]
+    );
+    let [image, raw, json, pose, transform] = recording.messages.as_slice() else {
+        panic!("expected 5 messages, got {:?}", recording.messages);
+    };
+    assert_eq!(
+        image,
+        &Recorded::Image(ImageMessage {
+            topic: "/camera/0".to_owned(),
+            frame_id: "camera_0".to_owned(),
+            t: t_ms(10),
+            jpeg: vec![0xFF, 0xD8, 0, 1, 0xFF, 0xD9],
+        })
+    );
+    assert_eq!(
+        raw,
+        &Recorded::Raw(RawMessage {
+            topic: "/marvelmind/raw".to_owned(),
+            t: t_ms(11),
+            bytes: vec![0xFF, 0x47, 0x11, 0x00, 0x16],
+        })
+    );
+    let Recorded::Json(json) = json else {
+        panic!("expected JSON, got {json:?}");
+    };
+    assert_eq!(json.schema_name, "yardmaster.Sample");
+    assert_eq!(json.t, t_ms(12));
+    let sample: Sample = json.deserialize().unwrap();
+    let expected = awkward_sample();
+    assert_eq!(sample.x_mm.to_bits(), expected.x_mm.to_bits());
+    let bits = |values: &[f64]| values.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+    assert_eq!(bits(&sample.values), bits(&expected.values));
+    assert_eq!(sample.name, expected.name);
+
+    let Recorded::Pose(pose) = pose else {
+        panic!("expected a pose, got {pose:?}");
+    };
+    assert_eq!(
+        (pose.topic.as_str(), pose.frame_id.as_str()),
+        ("/loco/7/pose", "yard")
+    );
+    assert_eq!(pose.t, t_ms(13));
+    assert!((pose.x_mm - 1234.5).abs() < 1e-9, "{}", pose.x_mm);
+    assert!((pose.y_mm + 678.25).abs() < 1e-9, "{}", pose.y_mm);
+    assert!(
+        (pose.heading_rad - 2.5).abs() < 1e-12,
+        "{}",
+        pose.heading_rad
+    );
+
+    let Recorded::Transform(transform) = transform else {
+        panic!("expected a transform, got {transform:?}");
+    };
+    assert_eq!(transform.parent_frame_id, "yard");
+    assert_eq!(transform.child_frame_id, "camera_0");
+    assert_eq!(transform.t, t_ms(14));
+    let error = transform.parent_from_child_mm.inverse() * camera_pose();
+    assert!(error.translation.vector.norm() < 1e-9);
+    assert!(error.rotation.angle() < 1e-12);
+}
+
+#[test]
+fn file_is_valid_mcap_for_the_mcap_crate() {
+    let mut recorder = Recorder::new(Cursor::new(Vec::new()), header()).unwrap();
+    record_every_kind(&mut recorder);
+    // A second camera topic: a second channel, but no second schema.
+    recorder
+        .compressed_image("/camera/1", "camera_1", t_ms(20), &[0xFF, 0xD8, 0xFF, 0xD9])
+        .unwrap();
+    let bytes = recorder.finish().unwrap().into_inner();
+
+    let topics: Vec<String> = mcap::MessageStream::new(&bytes)
+        .unwrap()
+        .map(|message| message.unwrap().channel.topic.clone())
+        .collect();
+    assert_eq!(
+        topics,
+        [
+            "/camera/0",
+            "/marvelmind/raw",
+            "/fusion/sample",
+            "/loco/7/pose",
+            "/tf",
+            "/camera/1"
+        ]
+    );
+
+    let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+    let stats = summary.stats.unwrap();
+    assert_eq!(stats.message_count, 6);
+    assert_eq!(stats.channel_count, 6);
+    assert_eq!(stats.schema_count, 5);
+    assert_eq!(stats.attachment_count, 1);
+    assert_eq!(stats.metadata_count, 2, "the header's and the 'lab' record");
+    assert_eq!(
+        (stats.message_start_time, stats.message_end_time),
+        (10_000_000, 20_000_000)
+    );
+
+    let schema_of = |topic: &str| {
+        let channel = summary
+            .channels
+            .values()
+            .find(|channel| channel.topic == topic)
+            .unwrap();
+        let schema = channel.schema.as_ref().unwrap();
+        (
+            channel.message_encoding.clone(),
+            schema.name.clone(),
+            schema.encoding.clone(),
+            schema.data.to_vec(),
+        )
+    };
+    let (encoding, name, schema_encoding, _) = schema_of("/camera/0");
+    assert_eq!(
+        (encoding.as_str(), name.as_str()),
+        ("protobuf", "foxglove.CompressedImage")
+    );
+    assert_eq!(schema_encoding, "protobuf");
+    assert_eq!(schema_of("/loco/7/pose").1, "foxglove.PoseInFrame");
+    assert_eq!(schema_of("/tf").1, "foxglove.FrameTransform");
+    let (encoding, name, schema_encoding, data) = schema_of("/fusion/sample");
+    assert_eq!(
+        (encoding.as_str(), name.as_str(), schema_encoding.as_str()),
+        ("json", "yardmaster.Sample", "jsonschema")
+    );
+    assert_eq!(data, br#"{"type":"object"}"#);
+
+    // The raw bytes schema is a valid descriptor set of a message with one bytes field.
+    let (encoding, name, schema_encoding, data) = schema_of("/marvelmind/raw");
+    assert_eq!(
+        (encoding.as_str(), name.as_str(), schema_encoding.as_str()),
+        ("protobuf", "yardmaster.RawBytes", "protobuf")
+    );
+    let descriptors =
+        <prost_types::FileDescriptorSet as prost::Message>::decode(&data[..]).unwrap();
+    let file = &descriptors.file[0];
+    assert_eq!(file.package.as_deref(), Some("yardmaster"));
+    let message = &file.message_type[0];
+    assert_eq!(message.name.as_deref(), Some("RawBytes"));
+    assert_eq!(message.field[0].name.as_deref(), Some("data"));
+    assert_eq!(
+        message.field[0].r#type,
+        Some(prost_types::field_descriptor_proto::Type::Bytes as i32)
+    );
+}
+
+#[test]
+fn flush_if_due_writes_out_everything_so_far_once_a_second() {
+    let buffer = SharedBuffer::default();
+    // A large buffered writer: nothing reaches the buffer unless the recorder flushes it.
+    let writer = BufWriter::with_capacity(1 << 20, buffer.clone());
+    let mut recorder = Recorder::new(writer, header()).unwrap();
+    let t0 = t_ms(5_000);
+
+    assert!(recorder.flush_if_due(t0).unwrap(), "the first call flushes");
+    recorder.raw_bytes("/serial", t0, b"abc").unwrap();
+    let half_second = t0 + Duration::from_ms(500);
+    assert!(!recorder.flush_if_due(half_second).unwrap());
+    let unflushed = Recording::from_bytes(&buffer.bytes());
+    assert!(unflushed.messages.is_empty(), "{unflushed:?}");
+
+    recorder.raw_bytes("/serial", half_second, b"def").unwrap();
+    let one_second = t0 + FLUSH_INTERVAL;
+    assert!(recorder.flush_if_due(one_second).unwrap());
+
+    let flushed = buffer.bytes();
+    let recording = Recording::from_bytes(&flushed);
+    let bytes: Vec<(Timestamp, Vec<u8>)> = recording
+        .messages
+        .iter()
+        .map(|message| match message {
+            Recorded::Raw(raw) => (raw.t, raw.bytes.clone()),
+            other => panic!("unexpected {other:?}"),
+        })
+        .collect();
+    assert_eq!(
+        bytes,
+        [(t0, b"abc".to_vec()), (half_second, b"def".to_vec())]
+    );
+    assert_eq!(recording.header, header());
+    assert_eq!(
+        recording.damage,
+        Some(Damage {
+            offset_bytes: flushed.len() as u64,
+            messages_read: 2,
+            reason: DamageReason::Unfinished,
+        })
+    );
+}
+
+#[test]
+fn every_prefix_reads_back_a_prefix_up_to_its_last_complete_chunk() {
+    let buffer = SharedBuffer::default();
+    let mut recorder = Recorder::new(buffer.clone(), header()).unwrap();
+    // (bytes written, messages written) at each flush.
+    let mut flushes = vec![(buffer.bytes().len(), 0)];
+    let mut written = 0;
+    let mut snapshots = Vec::new();
+    for second in 0..4 {
+        let t = t_ms(second * 1000);
+        recorder
+            .compressed_image(
+                "/camera/0",
+                "camera_0",
+                t,
+                &[0xFF, 0xD8, 7, 7, 7, 0xFF, 0xD9],
+            )
+            .unwrap();
+        recorder
+            .raw_bytes("/serial", t, &[second as u8; 5])
+            .unwrap();
+        recorder
+            .json("/fusion/sample", "yardmaster.Sample", t, &awkward_sample())
+            .unwrap();
+        recorder
+            .pose("/loco/7/pose", "yard", t, 1.0, 2.0, 0.5)
+            .unwrap();
+        written += 4;
+        if second == 1 {
+            recorder
+                .attach("calibration.toml", "application/toml", b"fx = 1.0", t)
+                .unwrap();
+        }
+        assert!(recorder.flush_if_due(t).unwrap());
+        let flushed = buffer.bytes();
+        snapshots.push(flushed.clone());
+        flushes.push((flushed.len(), written));
+    }
+    recorder.finish().unwrap();
+    let file = buffer.bytes();
+    let complete = Recording::from_bytes(&file);
+    assert_eq!(complete.damage, None);
+    assert_eq!(complete.messages.len(), written);
+    // The writer only appends: what a flush wrote out is how the finished file starts.
+    for snapshot in &snapshots {
+        assert!(file.starts_with(snapshot));
+    }
+
+    for len in 0..file.len() {
+        let prefix = Recording::from_bytes(&file[..len]);
+        let read = prefix.messages.len();
+        assert_eq!(prefix.messages, complete.messages[..read], "prefix {len}");
+        let damage = prefix.damage.as_ref().unwrap();
+        assert!(damage.offset_bytes <= len as u64, "prefix {len}: {damage}");
+        assert_eq!(damage.messages_read, read as u64, "prefix {len}");
+        // At least everything flushed within the prefix, at most what was flushed next.
+        let floor = flushes.iter().filter(|f| f.0 <= len).map(|f| f.1).max();
+        let ceiling = flushes.iter().find(|f| f.0 >= len).map_or(written, |f| f.1);
+        assert!(
+            floor.unwrap_or(0) <= read && read <= ceiling,
+            "prefix {len}: {read}"
+        );
+        if let Some(&(flushed_len, _)) = flushes.iter().find(|f| f.0 == len) {
+            assert_eq!(damage.reason, DamageReason::Unfinished, "prefix {len}");
+            assert_eq!(damage.offset_bytes, flushed_len as u64);
+        }
+    }
+}
+
+#[test]
+fn a_corrupt_byte_in_a_chunk_stops_reading_at_that_chunk() {
+    let mut recorder = Recorder::new(Cursor::new(Vec::new()), header()).unwrap();
+    recorder
+        .raw_bytes("/serial", t_ms(0), b"first chunk")
+        .unwrap();
+    recorder.flush(t_ms(0)).unwrap();
+    for i in 0..20u8 {
+        recorder.raw_bytes("/serial", t_ms(1000), &[i; 32]).unwrap();
+    }
+    let file = recorder.finish().unwrap().into_inner();
+    let chunks: Vec<_> = top_level_records(&file)
+        .into_iter()
+        .filter(|&(_, opcode, _)| opcode == mcap::records::op::CHUNK)
+        .collect();
+    let &[_, (second_offset, _, second_len)] = chunks.as_slice() else {
+        panic!("expected two chunks, got {chunks:?}");
+    };
+
+    // Corrupt each byte of the second chunk's compressed records, which follow its header: start
+    // and end times, uncompressed size, CRC, compression name, compressed size.
+    let body_start = second_offset + PREFIX_BYTES;
+    let name_len_at = body_start + 28;
+    let name_len = u32::from_le_bytes(file[name_len_at..name_len_at + 4].try_into().unwrap());
+    let records_start = name_len_at + 4 + name_len as usize + 8;
+    let body_end = body_start + second_len;
+    assert_eq!(&file[name_len_at + 4..records_start - 8], b"lz4");
+    let mut crc_mismatches = 0;
+    let complete = Recording::from_bytes(&file).messages;
+    for corrupt_at in records_start..body_end {
+        let mut damaged = file.clone();
+        damaged[corrupt_at] ^= 0x5A;
+        let recording = Recording::from_bytes(&damaged);
+        let Some(damage) = recording.damage else {
+            // A longer final match of the run of equal bytes still decompresses to the same
+            // records (the reader stops at the chunk's uncompressed size): nothing is lost.
+            assert_eq!(recording.messages, complete, "byte {corrupt_at}");
+            continue;
+        };
+        assert_eq!(
+            damage.offset_bytes, second_offset as u64,
+            "byte {corrupt_at}"
+        );
+        assert_eq!(damage.messages_read, 1);
+        assert_eq!(recording.messages.len(), 1);
+        match damage.reason {
+            DamageReason::ChunkCrc { .. } => crc_mismatches += 1,
+            DamageReason::Decompression { .. } => {}
+            other => panic!("byte {corrupt_at}: {other}"),
+        }
+    }
+    assert!(crc_mismatches > 0);
+}
+
+#[test]
+fn a_recording_file_round_trips_through_create_and_read_file() {
+    let path = std::env::temp_dir().join(format!(
+        "yardmaster-recording-test-{}.mcap",
+        std::process::id()
+    ));
+    let mut recorder = Recorder::create(&path, header()).unwrap();
+    record_every_kind(&mut recorder);
+    recorder.finish().unwrap();
+    let from_file = Recording::read_file(&path).unwrap();
+    std::fs::remove_file(&path).unwrap();
+
+    assert_eq!(from_file, Recording::from_bytes(&finished_every_kind()));
+    assert_eq!(from_file.messages.len(), 5);
+}
+
+#[test]
+fn a_missing_file_is_an_error_naming_it() {
+    let path = std::env::temp_dir().join("yardmaster-no-such-recording.mcap");
+    let error = Recording::read_file(&path).unwrap_err();
+    assert!(
+        error
+            .to_string()
+            .contains("yardmaster-no-such-recording.mcap"),
+        "{error}"
+    );
+}
+
+#[test]
+fn a_topic_keeps_its_first_kind() {
+    let mut recorder = Recorder::new(Cursor::new(Vec::new()), header()).unwrap();
+    recorder.raw_bytes("/serial", t_ms(0), b"x").unwrap();
+    let error = recorder
+        .json("/serial", "yardmaster.Sample", t_ms(1), &awkward_sample())
+        .unwrap_err();
+    assert!(
+        matches!(&error, RecordingError::TopicConflict { topic, .. } if topic == "/serial"),
+        "{error}"
+    );
+    // Another JSON schema on a JSON topic is a conflict too.
+    recorder
+        .json("/a", "A", t_ms(2), &awkward_sample())
+        .unwrap();
+    let error = recorder
+        .json("/a", "B", t_ms(3), &awkward_sample())
+        .unwrap_err();
+    assert!(
+        matches!(error, RecordingError::TopicConflict { .. }),
+        "{error}"
+    );
+}
+
+#[test]
+fn times_before_the_clock_zero_are_errors() {
+    let mut recorder = Recorder::new(Cursor::new(Vec::new()), header()).unwrap();
+    let error = recorder
+        .pose("/pose", "yard", Timestamp::from_ns(-1), 0.0, 0.0, 0.0)
+        .unwrap_err();
+    assert!(
+        matches!(error, RecordingError::TimeOutOfRange { t_ns: -1, .. }),
+        "{error}"
+    );
+    let error = recorder
+        .raw_bytes("/serial", Timestamp::from_ns(-5), b"x")
+        .unwrap_err();
+    assert!(
+        matches!(error, RecordingError::TimeOutOfRange { t_ns: -5, .. }),
+        "{error}"
+    );
+}
+
+#[test]
+fn json_must_be_an_object() {
+    let mut recorder = Recorder::new(Cursor::new(Vec::new()), header()).unwrap();
+    let error = recorder.json("/n", "N", t_ms(0), &1.5).unwrap_err();
+    assert!(
+        matches!(error, RecordingError::JsonNotObject { .. }),
+        "{error}"
+    );
+    // The failed message leaves the recorder usable.
+    recorder
+        .json("/n", "N", t_ms(1), &awkward_sample())
+        .unwrap();
+    let recording = Recording::from_bytes(&recorder.finish().unwrap().into_inner());
+    assert_eq!(recording.messages.len(), 1);
+}
+
+#[test]
+fn the_header_metadata_name_is_reserved() {
+    let mut recorder = Recorder::new(Cursor::new(Vec::new()), header()).unwrap();
+    let error = recorder
+        .metadata(HEADER_METADATA_NAME, BTreeMap::new())
+        .unwrap_err();
+    assert!(
+        matches!(error, RecordingError::ReservedMetadataName { .. }),
+        "{error}"
+    );
+}
+
+#[test]
+fn inputs_that_are_not_recordings_say_why() {
+    let reason = |bytes: &[u8]| Recording::from_bytes(bytes).damage.unwrap().reason;
+    assert_eq!(
+        reason(b""),
+        DamageReason::TruncatedMagic { available_bytes: 0 }
+    );
+    assert_eq!(
+        reason(b"\x89MCA"),
+        DamageReason::TruncatedMagic { available_bytes: 4 }
+    );
+    assert_eq!(reason(b"PK\x03\x04 not an mcap"), DamageReason::BadMagic);
+    let mut no_header = mcap::MAGIC.to_vec();
+    no_header.extend_from_slice(&[mcap::records::op::MESSAGE, 0, 0, 0, 0, 0, 0, 0, 0]);
+    assert_eq!(reason(&no_header), DamageReason::NoHeader { opcode: 0x05 });
+    let mut huge = finished_every_kind()[..MAGIC_BYTES].to_vec();
+    huge.extend_from_slice(&[0x01, 0xFF, 0xFF, 0xFF, 0xFF, 0xFF, 0xFF, 0xFF, 0xFF]);
+    assert!(matches!(reason(&huge), DamageReason::RecordTooLarge { .. }));
+    let mut trailing = finished_every_kind();
+    trailing.push(0);
+    assert_eq!(reason(&trailing), DamageReason::TrailingBytes);
+}
+
+/// Regression: mcap 0.26's `parse_record` slices past the end of an attachment body that ends
+/// inside its CRC field; the reader checks the length first.
+#[test]
+fn an_attachment_cut_inside_its_crc_is_damage_not_a_panic() {
+    let file = finished_every_kind();
+    let (offset, _, len) = top_level_records(&file)
+        .into_iter()
+        .find(|&(_, opcode, _)| opcode == mcap::records::op::ATTACHMENT)
+        .unwrap();
+    let body = &file[offset + PREFIX_BYTES..offset + PREFIX_BYTES + len];
+    // The body without its data and 2 of its 4 CRC bytes, with the data length set to 0.
+    let data_len_at = len - 4 - b"[track]\n".len() - 8;
+    let mut short_body = body[..data_len_at].to_vec();
+    short_body.extend_from_slice(&0u64.to_le_bytes());
+    short_body.extend_from_slice(&[0, 0]);
+    let mut damaged = file[..offset].to_vec();
+    damaged.push(mcap::records::op::ATTACHMENT);
+    damaged.extend_from_slice(&(short_body.len() as u64).to_le_bytes());
+    damaged.extend_from_slice(&short_body);
+
+    let damage = Recording::from_bytes(&damaged).damage.unwrap();
+    assert_eq!(damage.offset_bytes, offset as u64);
+    assert!(
+        matches!(damage.reason, DamageReason::BadRecord { opcode: 0x09, .. }),
+        "{damage}"
+    );
+}
+
+#[test]
+fn random_corruption_never_panics_and_yields_a_prefix() {
+    let file = finished_every_kind();
+    let complete = Recording::from_bytes(&file).messages;
+    let mut rng = ChaCha8Rng::seed_from_u64(0x5EED);
+    for _ in 0..3000 {
+        let mut damaged = file.clone();
+        let flips = rng.random_range(1..=4);
+        for _ in 0..flips {
+            let at = rng.random_range(0..damaged.len());
+            damaged[at] = rng.random::<u8>();
+        }
+        let cut = rng.random_range(0..=damaged.len());
+        damaged.truncate(cut);
+        let _ = fuzz_recording(&damaged);
+        let recording = Recording::from_bytes(&damaged);
+        // Corruption outside chunks can change what a message says (a topic in a channel record
+        // is not CRC-checked), never how many come before the damage.
+        assert!(recording.messages.len() <= complete.len());
+    }
+}
+
+mod properties {
+    use proptest::prelude::*;
+
+    use super::*;
+
+    proptest! {
+        #[test]
+        fn raw_bytes_and_json_floats_round_trip(
+            chunks in proptest::collection::vec(
+                (0i64..1_000_000_000_000, proptest::collection::vec(any::<u8>(), 0..64)),
+                0..12,
+            ),
+            x in any::<f64>().prop_filter("JSON has no NaN or infinity", |x| x.is_finite()),
+        ) {
+            let mut recorder = Recorder::new(Cursor::new(Vec::new()), header()).unwrap();
+            for (t_ns, bytes) in &chunks {
+                recorder.raw_bytes("/serial", Timestamp::from_ns(*t_ns), bytes).unwrap();
+            }
+            let sample = Sample { name: String::new(), x_mm: x, values: vec![x, -x] };
+            recorder.json("/sample", "S", t_ms(0), &sample).unwrap();
+            let recording = Recording::from_bytes(&recorder.finish().unwrap().into_inner());
+
+            prop_assert_eq!(recording.damage, None);
+            let (raw, json) = recording.messages.split_at(chunks.len());
+            for ((t_ns, bytes), message) in chunks.iter().zip(raw) {
+                let Recorded::Raw(raw) = message else {
+                    return Err(TestCaseError::fail(format!("{message:?}")));
+                };
+                prop_assert_eq!(raw.t.t_ns, *t_ns);
+                prop_assert_eq!(&raw.bytes, bytes);
+            }
+            let [Recorded::Json(json)] = json else {
+                return Err(TestCaseError::fail(format!("{json:?}")));
+            };
+            let back: Sample = json.deserialize().unwrap();
+            prop_assert_eq!(back.x_mm.to_bits(), x.to_bits());
+            prop_assert_eq!(back.values[1].to_bits(), (-x).to_bits());
+        }
+    }
+}
+
+/// A file of CRC-less chunks, which the reader cannot check, written by the mcap crate with our
+/// channels' schemas: corruption reaches the records inside.
+fn crc_less_file(compression: Option<mcap::Compression>) -> Vec<u8> {
+    let mut writer = mcap::WriteOptions::new()
+        .compression(compression)
+        .calculate_chunk_crcs(false)
+        .create(Cursor::new(Vec::new()))
+        .unwrap();
+    let no_metadata = BTreeMap::new();
+    let pose_schema = writer
+        .add_schema("foxglove.PoseInFrame", "protobuf", b"")
+        .unwrap();
+    let pose = writer
+        .add_channel(pose_schema, "/pose", "protobuf", &no_metadata)
+        .unwrap();
+    let json_schema = writer.add_schema("S", "jsonschema", b"{}").unwrap();
+    let json = writer
+        .add_channel(json_schema, "/json", "json", &no_metadata)
+        .unwrap();
+    for sequence in 0..5 {
+        let header = |channel_id| mcap::records::MessageHeader {
+            channel_id,
+            sequence,
+            log_time: 5,
+            publish_time: 5,
+        };
+        // PoseInFrame { frame_id: "a" }
+        writer
+            .write_to_known_channel(&header(pose), &[0x12, 0x01, b'a'])
+            .unwrap();
+        writer
+            .write_to_known_channel(&header(json), br#"{"a":1.5}"#)
+            .unwrap();
+    }
+    writer.finish().unwrap();
+    writer.into_inner().into_inner()
+}
+
+/// Regression: mcap 0.26's sans-IO reader overflows a subtraction on a record that overruns an
+/// uncompressed chunk; the reader checks the records fit first.
+#[test]
+fn corrupt_records_inside_unchecked_chunks_are_damage_not_panics() {
+    for compression in [None, Some(mcap::Compression::Lz4)] {
+        let file = crc_less_file(compression);
+        let complete = Recording::from_bytes(&file);
+        assert_eq!(complete.damage, None);
+        assert_eq!(complete.messages.len(), 10);
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        for _ in 0..20_000 {
+            let mut damaged = file.clone();
+            for _ in 0..rng.random_range(1..=3) {
+                let at = rng.random_range(0..damaged.len());
+                damaged[at] = rng.random::<u8>();
+            }
+            let recording = Recording::from_bytes(&damaged);
+            assert!(recording.messages.len() <= complete.messages.len());
+        }
+    }
+}
