@@ -8,6 +8,7 @@ mod index;
 mod location;
 mod parse;
 mod route;
+pub mod scan;
 
 pub use error::{PlanError, PlanProblem};
 pub use geometry::{EdgeFoot, EdgeGeometry, Segment};
