@@ -961,6 +961,31 @@ SCENARIOS = {
                (1, "arrival-2-stop", 250.0, 2.0, "reverse: main line back into the harp"),
                (2, "class-lead-stop", 200.0, 2.0, "out of class-2 onto the class lead"),
                (2, "class-4-stop", 200.0, 2.0, "reverse into class-4")]),
+    "stationary": dict(
+        name="stationary",
+        description="the default's journeys with a six-second stand at each of seven stopping points, for the "
+                    "stationary deviation (docs/lab.md: windows of at least 100 samples)",
+        layout="test-field", world="test-field",
+        locos=[(1, "loco-1", "arrival-2-stop", "hump shunter, starts at the west end of arrival-2"),
+               (2, "loco-2", "class-2-stop", "class-fan shunter")],
+        wagons=[("flat-1", "hump-2@600", 300.0, "on the second hump track")],
+        moves=[(1, "dead-end-stop", 250.0, 6.0, "stand 1: the dead-end"),
+               (1, "hump-1-end", 150.0, 6.0, "stand 2: the end of hump-1"),
+               (1, "dead-end-stop", 250.0, 6.0, "stand 3: the dead-end again"),
+               (1, "arrival-2-stop", 250.0, 6.0, "stand 4: back in the harp"),
+               (2, "class-lead-stop", 200.0, 6.0, "stand 5: the class lead"),
+               (2, "class-4-stop", 200.0, 6.0, "stand 6: class-4"),
+               (2, "class-lead-stop", 200.0, 6.0, "stand 7: the class lead again")]),
+    "repeated": dict(
+        name="repeated",
+        description="loco 2 shuttles six times between class-2 and the class lead, for the consistency of "
+                    "repeated journeys along one route (docs/lab.md)",
+        layout="test-field", world="test-field",
+        locos=[(2, "loco-2", "class-2-stop", "class-fan shunter")],
+        wagons=[],
+        moves=[m for _ in range(6) for m in (
+            (2, "class-lead-stop", 200.0, 2.0, "out of class-2 onto the class lead"),
+            (2, "class-2-stop", 200.0, 2.0, "reverse back into class-2"))]),
     "tiny-switch": dict(
         name="tiny-switch", description="one loco: stem -> branch through the switch, then back to the stem",
         layout="tiny-switch", world="test-field",

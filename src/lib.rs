@@ -4,6 +4,7 @@
 //! touch the world.
 
 pub mod config;
+pub mod fusion;
 pub mod fuzzing;
 pub mod geom;
 pub mod hardware;

@@ -69,6 +69,9 @@ fn accuracy_run() -> &'static SimRun {
             marvelmind: false,
             camera: Some(CameraOptions::default()),
             link_cut: None,
+            fusion: yardmaster::fusion::FusionConfig::default(),
+            record: None,
+            stop: None,
         };
         yardmaster::runtime::run_simulated(
             Arc::clone(&s.graph),
@@ -412,6 +415,9 @@ fn the_stitched_mode_reports_beside_the_per_camera_mode() {
             ..CameraOptions::default()
         }),
         link_cut: None,
+        fusion: yardmaster::fusion::FusionConfig::default(),
+        record: None,
+        stop: None,
     };
     let run = yardmaster::runtime::run_simulated(
         Arc::clone(&s.graph),

@@ -23,6 +23,8 @@ const TARGETS: &[(&str, Target)] = &[
     ("mjpeg_headers", fuzzing::mjpeg_headers),
     ("link_frames", firmware_bridge::link::fuzz_one),
     ("arduino_lines", firmware_bridge::arduino::fuzz_one),
+    ("recording_read", yardmaster::io::recording::fuzz_recording),
+    ("scan_parse", yardmaster::plan::scan::fuzz_scan),
 ];
 
 #[test]

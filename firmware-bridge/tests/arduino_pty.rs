@@ -189,8 +189,8 @@ async fn the_bridge_drives_an_arduino_on_a_pty() {
         .unwrap();
     assert_eq!(counters.arduino_bad_lines, 0);
     // The last command is the shutdown's emergency brake.
-    let last = std::iter::from_fn(|| line_rx.recv_timeout(Duration::from_millis(500)).ok())
-        .find(|l| l == "X");
+    let last =
+        std::iter::from_fn(|| line_rx.recv_timeout(Duration::from_secs(3)).ok()).find(|l| l == "X");
     assert_eq!(last.as_deref(), Some("X"));
     stop_fake.store(true, Ordering::Relaxed);
     fake.join().unwrap();

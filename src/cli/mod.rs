@@ -7,6 +7,7 @@ mod estop;
 mod marvelmind;
 mod order;
 mod plan;
+mod replay;
 mod run;
 mod stitch;
 
@@ -37,6 +38,8 @@ pub struct Cli {
 enum Command {
     /// Run the yard headless: the simulated test field unless --lab names the live set-up.
     Run(run::RunArgs),
+    /// Replay a recording (`run --record`) through the same pipelines and fusion, compare, report.
+    Replay(replay::ReplayArgs),
     /// Check, query and draw track plans.
     Plan {
         #[command(subcommand)]
@@ -106,6 +109,7 @@ impl<T, E: Into<anyhow::Error>> InputContext<T> for Result<T, E> {
 pub fn run(cli: Cli) -> Result<(), Failure> {
     match cli.command {
         Command::Run(args) => run::run(args),
+        Command::Replay(args) => replay::run(args),
         Command::Plan { command } => plan::run(command),
         Command::Marvelmind { command } => marvelmind::run(command),
         Command::Calibrate { command } => calibrate::run(command),

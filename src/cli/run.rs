@@ -3,6 +3,7 @@
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::{Context, anyhow};
 use clap::Args;
@@ -13,8 +14,10 @@ use yardmaster::vision::calibration_file;
 
 use crate::cli::{Failure, InputContext, folder_of, load_plan, read_input};
 use yardmaster::config::{DEFAULT_SCALE, LabConfig};
-use yardmaster::plan::{TrackGraph, builtin_layout};
+use yardmaster::fusion::FusionConfig;
+use yardmaster::plan::{BUILTIN_LAYOUTS, TrackGraph, parse_layout};
 use yardmaster::runtime::live::{LiveController, LiveEvent, OrderReply};
+use yardmaster::runtime::recording::{RecordOptions, RunSources};
 use yardmaster::runtime::{Observer, RuntimeSnapshot, SimRunOptions, run_simulated};
 use yardmaster::sim::marvelmind::Family;
 use yardmaster::sim::{BUILTIN_SCENARIOS, BUILTIN_WORLDS, Scenario, World, YardEvent};
@@ -28,7 +31,8 @@ const DEFAULT_SCENARIO: &str = "default";
 
 #[derive(Debug, Args)]
 pub struct RunArgs {
-    /// Scenario file, or the name of a built-in scenario (default, tiny-straight, tiny-switch).
+    /// Scenario file, or the name of a built-in scenario (default, stationary, repeated, tiny-straight,
+    /// tiny-switch).
     #[arg(long)]
     scenario: Option<PathBuf>,
     /// Seed of the simulation's random sources.
@@ -68,6 +72,14 @@ pub struct RunArgs {
     /// Send every rendered frame through MJPEG encoding and decoding, as a webcam delivers it.
     #[arg(long)]
     camera_mjpeg: bool,
+    /// Fusion ignores the interlocking's switch positions: every leg of a switch is equally likely
+    /// until the sensors tell them apart.
+    #[arg(long)]
+    no_switch_prior: bool,
+    /// Record the run to this MCAP file (replay it with `yardmaster replay`); Ctrl-C or SIGTERM
+    /// ends the run early and finishes the file.
+    #[arg(long, value_name = "FILE.mcap")]
+    record: Option<PathBuf>,
 }
 
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]
@@ -133,9 +145,10 @@ pub fn run(args: RunArgs) -> Result<(), Failure> {
     if let Some(lab) = &args.lab {
         return run_lab(lab, args.duration_s);
     }
-    let (scenario, scenario_file) = load_scenario(args.scenario.as_deref())?;
-    let graph = Arc::new(scenario_plan(&scenario, scenario_file.as_deref())?);
-    let mut world = scenario_world(&scenario, scenario_file.as_deref())?;
+    let (scenario, scenario_file, scenario_toml) = load_scenario_text(args.scenario.as_deref())?;
+    let (graph, layout_toml) = scenario_plan(&scenario, scenario_file.as_deref())?;
+    let graph = Arc::new(graph);
+    let (mut world, world_toml) = scenario_world(&scenario, scenario_file.as_deref())?;
     if let Some(family) = args.marvelmind_family {
         world.marvelmind.emulator.family = match family {
             FamilyArg::Realtime => Family::Realtime,
@@ -150,6 +163,10 @@ pub fn run(args: RunArgs) -> Result<(), Failure> {
         scale: DEFAULT_SCALE,
         scenario_name: scenario.name.clone(),
         marvelmind: !args.no_marvelmind,
+        fusion: FusionConfig {
+            use_switch_prior: !args.no_switch_prior,
+            ..FusionConfig::default()
+        },
         camera: (!args.no_camera).then_some(CameraOptions {
             mode: match args.camera_mode {
                 CameraModeArg::PerCamera => CameraMode::PerCamera,
@@ -161,7 +178,20 @@ pub fn run(args: RunArgs) -> Result<(), Failure> {
             mjpeg: args.camera_mjpeg,
         }),
         link_cut: None,
+        record: args.record.clone().map(|path| RecordOptions {
+            path,
+            sources: RunSources {
+                layout_toml,
+                scenario_toml,
+                world_toml,
+            },
+        }),
+        stop: None,
     };
+    let mut options = options;
+    if options.record.is_some() {
+        options.stop = Some(stop_on_signal().map_err(Failure::Other)?);
+    }
     let mut progress = Progress::new(resolved.locos.iter().map(|l| l.moves.len()).sum());
     let outcome = run_simulated(
         Arc::clone(&graph),
@@ -172,6 +202,9 @@ pub fn run(args: RunArgs) -> Result<(), Failure> {
     )
     .map_err(|e| Failure::Other(e.into()))?;
     progress.finish();
+    if let Some(path) = &args.record {
+        eprintln!("recorded {}", path.display());
+    }
     if args.json {
         let json = serde_json::to_string(&outcome.report)
             .context("cannot write JSON")
@@ -181,6 +214,40 @@ pub fn run(args: RunArgs) -> Result<(), Failure> {
         print!("{}", summary_table(&outcome.report, &world));
     }
     Ok(())
+}
+
+/// A flag set when the process gets SIGINT (Ctrl-C) or SIGTERM, watched by a thread of its own.
+fn stop_on_signal() -> anyhow::Result<Arc<AtomicBool>> {
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = Arc::clone(&stop);
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_io()
+        .build()
+        .context("cannot start the signal watcher")?;
+    // Registered here, before the run starts, so a signal from the first instant is caught.
+    let mut terminate = runtime
+        .block_on(async {
+            tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
+        })
+        .context("cannot watch SIGTERM")?;
+    let mut interrupt = runtime
+        .block_on(async {
+            tokio::signal::unix::signal(tokio::signal::unix::SignalKind::interrupt())
+        })
+        .context("cannot watch SIGINT")?;
+    std::thread::Builder::new()
+        .name("signals".to_owned())
+        .spawn(move || {
+            runtime.block_on(async {
+                tokio::select! {
+                    _ = terminate.recv() => {}
+                    _ = interrupt.recv() => {}
+                }
+            });
+            flag.store(true, Ordering::Relaxed);
+        })
+        .context("cannot start the signal watcher")?;
+    Ok(stop)
 }
 
 /// The live lab: the controller with a link to every locomotive's bridge, taking orders on its
@@ -253,22 +320,31 @@ fn describe_live(event: &LiveEvent) -> String {
 
 /// The scenario, and the file it came from (none for a built-in).
 pub(super) fn load_scenario(arg: Option<&Path>) -> Result<(Scenario, Option<PathBuf>), Failure> {
+    load_scenario_text(arg).map(|(scenario, file, _)| (scenario, file))
+}
+
+/// The scenario, its file (none for a built-in one) and its text.
+fn load_scenario_text(arg: Option<&Path>) -> Result<(Scenario, Option<PathBuf>, String), Failure> {
     let arg = arg.unwrap_or(Path::new(DEFAULT_SCENARIO));
     if !arg.exists()
         && let Some(name) = arg.to_str()
         && let Some((name, text)) = BUILTIN_SCENARIOS.iter().find(|(n, _)| *n == name)
     {
         let file = format!("layout/scenarios/{name}.toml");
-        return Ok((Scenario::parse(&file, text).input()?, None));
+        let scenario = Scenario::parse(&file, text).input()?;
+        return Ok((scenario, None, (*text).to_owned()));
     }
     let text = read_input(arg)?;
     let scenario = Scenario::parse(&arg.display().to_string(), &text).input()?;
-    Ok((scenario, Some(arg.to_path_buf())))
+    Ok((scenario, Some(arg.to_path_buf()), text))
 }
 
-/// A scenario's plan: a path relative to the scenario file, the plan beside the scenario folder, or
-/// a built-in plan.
-fn scenario_plan(scenario: &Scenario, scenario_file: Option<&Path>) -> Result<TrackGraph, Failure> {
+/// A scenario's plan and its text: a path relative to the scenario file, the plan beside the scenario
+/// folder, or a built-in plan.
+fn scenario_plan(
+    scenario: &Scenario,
+    scenario_file: Option<&Path>,
+) -> Result<(TrackGraph, String), Failure> {
     if let Some(file) = scenario_file {
         let folder = folder_of(file);
         let candidates = [
@@ -276,22 +352,31 @@ fn scenario_plan(scenario: &Scenario, scenario_file: Option<&Path>) -> Result<Tr
             folder.join("..").join(format!("{}.toml", scenario.layout)),
         ];
         if let Some(path) = candidates.iter().find(|p| p.is_file()) {
-            return load_plan(path);
+            let text = read_input(path)?;
+            let graph = parse_layout(&path.display().to_string(), &text).input()?;
+            return Ok((graph, text));
         }
     }
-    builtin_layout(&scenario.layout)
+    let (name, text) = BUILTIN_LAYOUTS
+        .iter()
+        .find(|(n, _)| *n == scenario.layout)
         .ok_or_else(|| {
             Failure::Input(anyhow!(
                 "{}: unknown layout \"{}\" (neither a file nor a built-in plan)",
                 scenario.file,
                 scenario.layout
             ))
-        })?
-        .input()
+        })?;
+    let graph = parse_layout(&format!("layout/{name}.toml"), text).input()?;
+    Ok((graph, (*text).to_owned()))
 }
 
-/// A scenario's simulated world, found like its plan (in a `worlds/` folder beside the scenarios).
-fn scenario_world(scenario: &Scenario, scenario_file: Option<&Path>) -> Result<World, Failure> {
+/// A scenario's simulated world and its text, found like its plan (in a `worlds/` folder beside the
+/// scenarios).
+fn scenario_world(
+    scenario: &Scenario,
+    scenario_file: Option<&Path>,
+) -> Result<(World, String), Failure> {
     if let Some(file) = scenario_file {
         let folder = folder_of(file);
         let candidates = [
@@ -302,7 +387,8 @@ fn scenario_world(scenario: &Scenario, scenario_file: Option<&Path>) -> Result<W
         ];
         if let Some(path) = candidates.iter().find(|p| p.is_file()) {
             let text = read_input(path)?;
-            return World::parse(&path.display().to_string(), &text).input();
+            let world = World::parse(&path.display().to_string(), &text).input()?;
+            return Ok((world, text));
         }
     }
     let (name, text) = BUILTIN_WORLDS
@@ -315,7 +401,8 @@ fn scenario_world(scenario: &Scenario, scenario_file: Option<&Path>) -> Result<W
                 scenario.world
             ))
         })?;
-    World::parse(&format!("layout/worlds/{name}.toml"), text).input()
+    let world = World::parse(&format!("layout/worlds/{name}.toml"), text).input()?;
+    Ok((world, (*text).to_owned()))
 }
 
 /// The terminal progress bar (hidden when stderr is not a terminal).

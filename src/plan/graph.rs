@@ -337,6 +337,14 @@ impl TrackGraph {
         (0..self.edges.len() as u32).map(EdgeId)
     }
 
+    pub fn switch_ids(&self) -> impl Iterator<Item = SwitchId> + '_ {
+        (0..self.switches.len() as u32).map(SwitchId)
+    }
+
+    pub fn switch_named(&self, name: &str) -> Option<SwitchId> {
+        self.switch_ids().find(|&id| self.switch(id).name == name)
+    }
+
     pub fn edge_named(&self, name: &str) -> Option<EdgeId> {
         self.edge_by_name.get(name).copied()
     }

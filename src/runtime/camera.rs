@@ -32,7 +32,7 @@ use crate::sim::frames::{
 use crate::sim::render::PlateTexture;
 use crate::sim::{ResolvedScenario, TruthSample, World};
 use crate::stats::report::SystemReport;
-use crate::stats::series::{Fix, TruthIndex, fix_series};
+use crate::stats::series::{Fix, Journey, TruthIndex, fix_series, journey_runs};
 use crate::time::{Clock, Duration, MonotonicClock, Timestamp};
 use crate::vision::calibration_file::CameraCalibration;
 use crate::vision::camera::{CameraModel, Distortion, Intrinsics, Pose};
@@ -219,7 +219,14 @@ impl CameraRun {
     }
 
     /// Renders and reads every frame due by `now`; `truth` holds the samples since the last step.
-    pub(super) fn step(&mut self, truth: &[TruthSample], now: Timestamp, wall: &MonotonicClock) {
+    /// Returns the new measurements.
+    pub(super) fn step(
+        &mut self,
+        truth: &[TruthSample],
+        now: Timestamp,
+        wall: &MonotonicClock,
+    ) -> Vec<Measurement> {
+        let first = self.measurements.len();
         while self.next_frame <= now {
             let t = self.next_frame;
             let at_t: Vec<TruthSample> = latest_before(truth, t);
@@ -228,6 +235,7 @@ impl CameraRun {
             }
             self.next_frame = self.next_frame + self.period;
         }
+        self.measurements[first..].to_vec()
     }
 
     /// One frame time: both cameras render and read their frame, each on its own thread.
@@ -305,6 +313,7 @@ impl CameraRun {
         &self,
         graph: &TrackGraph,
         truth: &[TruthSample],
+        journeys: &[Journey],
         end: Timestamp,
     ) -> Vec<(String, SystemReport)> {
         let locos: Vec<LocoId> = self.specs.iter().map(|s| s.id).collect();
@@ -312,7 +321,8 @@ impl CameraRun {
         let report = |fixes: &[Fix]| {
             let mut sorted = fixes.to_vec();
             sorted.sort_by_key(|f| (f.t, f.loco));
-            let series = fix_series(graph, &index, &locos, &sorted);
+            let mut series = fix_series(graph, &index, &locos, &sorted);
+            series.runs = journey_runs(graph, &index, journeys, &sorted);
             let mut report = SystemReport::from_series(&series, 0, end.t_ns);
             report.dropped_frames = Some(0);
             if self.mjpeg {

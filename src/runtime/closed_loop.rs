@@ -20,10 +20,11 @@ use firmware_bridge::protocol::{
 use firmware_bridge::secure::Entropy;
 
 use super::loco_link::{SessionError, SessionLink};
+use crate::fusion::FusedState;
 use crate::geom::YardPoint;
 use crate::hardware::{CutSwitch, CuttableLink, LinkTransport, MemoryLink};
 use crate::io::tcp_transport::TcpTransport;
-use crate::measure::{Cov2, LocoId, Measurement, MeasurementKind};
+use crate::measure::{Cov2, LocoId, Measurement, MeasurementKind, SensorId, SensorSystem};
 use crate::orders::{
     DispatchError, Dispatcher, MoveRequest, ParkedWagon, PlanConfig, PlannedMove, PlannedOrder,
     plan_move, pulling_reach, standing_units,
@@ -94,6 +95,8 @@ pub struct Controller {
     plan_config: PlanConfig,
     bridge_refusals: Vec<BridgeRefusal>,
     order_refusals: Vec<OrderRefusal>,
+    /// The wheel encoders' speeds from the statuses received, not yet taken by fusion.
+    odometry: Vec<Measurement>,
 }
 
 /// What one exchange with the bridges produced for the rest of the run.
@@ -157,7 +160,21 @@ impl Controller {
             plan_config: PlanConfig::default(),
             bridge_refusals: Vec::new(),
             order_refusals: Vec::new(),
+            odometry: Vec::new(),
         })
+    }
+
+    /// Where each locomotive stands at the start and which way its front faces, for fusion.
+    pub fn placements(&self) -> Vec<(LocoId, TrackPos, Direction)> {
+        self.locos
+            .iter()
+            .map(|l| (l.id, l.standing, l.facing))
+            .collect()
+    }
+
+    /// The odometry measurements of the statuses received since the last call.
+    pub fn take_odometry(&mut self) -> Vec<Measurement> {
+        std::mem::take(&mut self.odometry)
     }
 
     /// One exchange at `now`: read the bridges, plan and dispatch, send.
@@ -166,7 +183,10 @@ impl Controller {
         for loco in &mut self.locos {
             for message in loco.link.poll() {
                 match message {
-                    FromLoco::Status(status) => loco.status = Some(status),
+                    FromLoco::Status(status) => {
+                        self.odometry.push(odometry(loco, &status, now));
+                        loco.status = Some(status);
+                    }
                     FromLoco::Refused { reason, .. } => self.bridge_refusals.push(BridgeRefusal {
                         t: now,
                         loco: loco.id,
@@ -215,6 +235,21 @@ impl Controller {
                 t_capture: measurement.t_capture,
                 xy,
                 cov,
+            });
+            loco.fix_sent = false;
+        }
+    }
+
+    /// The fused state of a locomotive: the newest goes to its bridge at the next exchange, as a
+    /// fix with the state's along-track covariance.
+    pub fn observe_fused(&mut self, state: &FusedState) {
+        if let Some(loco) = self.locos.iter_mut().find(|l| l.id == state.loco)
+            && loco.fix.is_none_or(|f| f.t_capture < state.t)
+        {
+            loco.fix = Some(PositionFix {
+                t_capture: state.t,
+                xy: state.xy,
+                cov: state.cov_xy,
             });
             loco.fix_sent = false;
         }
@@ -363,6 +398,32 @@ fn position_update(graph: &TrackGraph, loco: &Controlled) -> Option<PositionUpda
     })
 }
 
+/// The speed of a status as an odometry measurement: along the locomotive's forward direction (the
+/// status gives it along the move's heading), captured at the status's time; the distance since the
+/// previous status from the odometer.
+fn odometry(loco: &Controlled, status: &LocoStatus, now: Timestamp) -> Measurement {
+    let forward = match loco.current.as_ref().map(|(_, planned)| planned.heading) {
+        Some(Heading::RearFirst) => -1.0,
+        _ => 1.0,
+    };
+    Measurement {
+        loco: loco.id,
+        sensor: SensorId {
+            system: SensorSystem::Odometry,
+            instance: u8::try_from(loco.id.0).unwrap_or(u8::MAX),
+        },
+        t_capture: Timestamp::from_ns(status.t_ns).min(now),
+        t_arrival: now,
+        kind: MeasurementKind::Odometry {
+            speed_mm_per_s: forward * status.speed_mm_per_s,
+            ds_mm: loco
+                .status
+                .as_ref()
+                .map_or(0.0, |previous| status.odometer_mm - previous.odometer_mm),
+        },
+    }
+}
+
 /// A locomotive's link cut at an instant: from then on nothing passes either way.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct LinkCut {
@@ -507,6 +568,15 @@ impl ClosedLoop {
     /// A position fix for the controller to pass on (see [`Controller::observe`]).
     pub fn observe(&mut self, measurement: &Measurement) {
         self.controller.observe(measurement);
+    }
+
+    /// A fused state for the controller to pass on (see [`Controller::observe_fused`]).
+    pub fn observe_fused(&mut self, state: &FusedState) {
+        self.controller.observe_fused(state);
+    }
+
+    pub fn controller_mut(&mut self) -> &mut Controller {
+        &mut self.controller
     }
 
     pub fn truth_now(&self) -> Vec<TruthSample> {

@@ -1,12 +1,14 @@
 //! The Marvelmind system in a simulated run: the emulator's bytes through the same pipeline as the
 //! live serial stream, with the registration the lab's calibration holds.
 
+use crate::hardware::ByteChunk;
 use crate::measure::{LocoId, Measurement};
 use crate::plan::TrackGraph;
 use crate::sim::marvelmind::{Emulator, Family, SIM_UNIX_EPOCH_MS, default_hedges};
+use crate::sim::scenario::LocoSpec;
 use crate::sim::{ResolvedScenario, TruthSample, World};
 use crate::stats::report::SystemReport;
-use crate::stats::series::{Fix, TruthIndex, fix_series};
+use crate::stats::series::{Fix, Journey, TruthIndex, fix_series, journey_runs};
 use crate::time::Timestamp;
 use crate::ultrasonic::pipeline::{LocoHedges, MarvelmindPipeline, SensorClock, Stream};
 use crate::ultrasonic::prefilter::{BodyOffset, HedgePair, PreFilterConfig};
@@ -38,6 +40,58 @@ pub(super) struct MarvelmindRun {
     locos: Vec<LocoId>,
     previous: Vec<TruthSample>,
     fixes: Vec<Fix>,
+    /// The bytes read since the last [`MarvelmindRun::take_chunks`], as they arrived.
+    chunks: Vec<ByteChunk>,
+}
+
+/// The Marvelmind pipeline of the simulated lab for `specs`' locomotives: each one's pair of hedges
+/// as mounted in simulation, the lab's registration, the world's packet family. A replay of a
+/// recording builds the same one.
+pub fn sim_pipeline(
+    graph: &TrackGraph,
+    specs: &[LocoSpec],
+    world: &World,
+) -> Result<MarvelmindPipeline, MarvelmindSetupError> {
+    let hedges = default_hedges(specs);
+    let mut locos = Vec::with_capacity(specs.len());
+    for spec in specs {
+        let mounted: Vec<_> = hedges.iter().filter(|h| h.loco == spec.id).collect();
+        if let [front, rear] = mounted.as_slice() {
+            let pair = HedgePair::new(
+                front.address,
+                rear.address,
+                BodyOffset::new(front.along_mm, front.across_mm),
+                BodyOffset::new(rear.along_mm, rear.across_mm),
+            )
+            .map_err(|source| MarvelmindSetupError::Hedges {
+                loco: spec.id.0,
+                source,
+            })?;
+            locos.push(LocoHedges {
+                loco: spec.id,
+                pair,
+            });
+        }
+    }
+    let mut prefilter = PreFilterConfig::with_defaults(graph.plate().clone());
+    // The IMU-fused stream runs at 100 Hz: a second of consecutive jumps before reacquiring.
+    prefilter.reacquire_after = FUSED_STREAM_REACQUIRE_AFTER;
+    prefilter.max_speed_mm_per_s = specs
+        .iter()
+        .map(|s| s.max_speed_mm_per_s)
+        .fold(prefilter.max_speed_mm_per_s, f64::max);
+    Ok(MarvelmindPipeline::new(
+        Registration::from_toml_str(SIM_REGISTRATION)?,
+        match world.marvelmind.emulator.family {
+            Family::Realtime => SensorClock::UnixMs {
+                run_start_unix_ms: SIM_UNIX_EPOCH_MS,
+            },
+            Family::Old => SensorClock::HedgeLocal,
+        },
+        Stream::FusedImu,
+        locos,
+        &prefilter,
+    )?)
 }
 
 impl MarvelmindRun {
@@ -49,51 +103,12 @@ impl MarvelmindRun {
         seed: u64,
     ) -> Result<Self, MarvelmindSetupError> {
         let specs: Vec<_> = scenario.locos.iter().map(|l| l.spec.clone()).collect();
-        let hedges = default_hedges(&specs);
-        let mut locos = Vec::with_capacity(specs.len());
-        for spec in &specs {
-            let mounted: Vec<_> = hedges.iter().filter(|h| h.loco == spec.id).collect();
-            if let [front, rear] = mounted.as_slice() {
-                let pair = HedgePair::new(
-                    front.address,
-                    rear.address,
-                    BodyOffset::new(front.along_mm, front.across_mm),
-                    BodyOffset::new(rear.along_mm, rear.across_mm),
-                )
-                .map_err(|source| MarvelmindSetupError::Hedges {
-                    loco: spec.id.0,
-                    source,
-                })?;
-                locos.push(LocoHedges {
-                    loco: spec.id,
-                    pair,
-                });
-            }
-        }
-        let mut prefilter = PreFilterConfig::with_defaults(graph.plate().clone());
-        // The IMU-fused stream runs at 100 Hz: a second of consecutive jumps before reacquiring.
-        prefilter.reacquire_after = FUSED_STREAM_REACQUIRE_AFTER;
-        prefilter.max_speed_mm_per_s = specs
-            .iter()
-            .map(|s| s.max_speed_mm_per_s)
-            .fold(prefilter.max_speed_mm_per_s, f64::max);
-        let pipeline = MarvelmindPipeline::new(
-            Registration::from_toml_str(SIM_REGISTRATION)?,
-            match world.marvelmind.emulator.family {
-                Family::Realtime => SensorClock::UnixMs {
-                    run_start_unix_ms: SIM_UNIX_EPOCH_MS,
-                },
-                Family::Old => SensorClock::HedgeLocal,
-            },
-            Stream::FusedImu,
-            locos,
-            &prefilter,
-        )?;
+        let pipeline = sim_pipeline(graph, &specs, world)?;
         let emulator = Emulator::new(
             world.marvelmind.emulator.clone(),
             world.marvelmind.frame,
             world.beacons.clone(),
-            hedges,
+            default_hedges(&specs),
             graph.room().clone(),
             seed,
         );
@@ -103,6 +118,7 @@ impl MarvelmindRun {
             locos: specs.iter().map(|s| s.id).collect(),
             previous: initial_truth,
             fixes: Vec::new(),
+            chunks: Vec::new(),
         })
     }
 
@@ -126,17 +142,26 @@ impl MarvelmindRun {
                     t_output: None,
                 });
             }
+            self.chunks.push(chunk);
         }
         measurements
+    }
+
+    /// The bytes read since the last call, as they arrived.
+    pub(super) fn take_chunks(&mut self) -> Vec<ByteChunk> {
+        std::mem::take(&mut self.chunks)
     }
 
     pub(super) fn report(
         &self,
         graph: &TrackGraph,
         truth: &[TruthSample],
+        journeys: &[Journey],
         end: Timestamp,
     ) -> SystemReport {
-        let series = fix_series(graph, &TruthIndex::new(truth), &self.locos, &self.fixes);
+        let index = TruthIndex::new(truth);
+        let mut series = fix_series(graph, &index, &self.locos, &self.fixes);
+        series.runs = journey_runs(graph, &index, journeys, &self.fixes);
         let mut report = SystemReport::from_series(&series, 0, end.t_ns);
         let r = self.pipeline.counts().rejections;
         report.rejected = Some(

@@ -7,19 +7,30 @@ use super::camera::{CameraOptions, CameraRun, CameraSetupError};
 use super::closed_loop::{
     BridgeRefusal, ClosedLoop, ClosedLoopError, LinkCut, OrderRefusal, SimLinks,
 };
+use super::fusion_run::{FusedFigures, FusionRun};
 use super::marvelmind::{MarvelmindRun, MarvelmindSetupError};
 use super::{Observer, RuntimeSnapshot, SNAPSHOT_PERIOD};
+use crate::fusion::{FusedState, FusionConfig, FusionCounts};
+use crate::measure::{LocoId, SensorSystem};
 use crate::plan::TrackGraph;
 use crate::sim::{ResolvedScenario, TruthSample, World, YardEvent};
+use crate::stats::metrics;
 use crate::stats::report::{
     LocoReport, RefusalReport, RunReport, StopReport, full_scale_km_per_h, full_scale_m,
 };
-use crate::time::{Clock, MonotonicClock, Timestamp, VirtualClock};
+use crate::stats::series::Journey;
+use crate::time::{Clock, Duration, MonotonicClock, Timestamp, VirtualClock};
+use std::collections::BTreeMap;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use super::recording::{RecordOptions, RunRecorder, topic};
+use crate::io::recording::RecordingError;
+use crate::sim::marvelmind::Family;
 
 /// A run that has not finished after this long is stopped (unless a duration is given).
 pub const MAX_SIM_DURATION_S: f64 = 3600.0;
 
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug)]
 pub struct SimRunOptions {
     pub seed: u64,
     /// Stop after this much simulated time even if moves remain.
@@ -36,6 +47,12 @@ pub struct SimRunOptions {
     pub camera: Option<CameraOptions>,
     /// Cut a locomotive's link at an instant (a fault injected for tests).
     pub link_cut: Option<LinkCut>,
+    /// The fusion filter's settings (the switch prior can be turned off here).
+    pub fusion: FusionConfig,
+    /// Record the run to an MCAP file.
+    pub record: Option<RecordOptions>,
+    /// Set (by a signal handler) to end the run early; the recording is finished properly.
+    pub stop: Option<Arc<AtomicBool>>,
 }
 
 /// Why a simulated run could not start.
@@ -47,6 +64,8 @@ pub enum RunError {
     Camera(#[from] CameraSetupError),
     #[error(transparent)]
     Link(#[from] ClosedLoopError),
+    #[error("recording: {0}")]
+    Recording(#[from] RecordingError),
 }
 
 /// What a simulated run produced.
@@ -62,6 +81,10 @@ pub struct SimRun {
     pub order_refusals: Vec<OrderRefusal>,
     /// The camera pipelines' measurements (each camera's sensor id), in frame order.
     pub camera_measurements: Vec<crate::measure::Measurement>,
+    /// Every fused state (100 Hz per locomotive), in time order.
+    pub fused: Vec<FusedState>,
+    /// The fusion's own figures: share on the true edge, counts.
+    pub fused_figures: FusedFigures,
 }
 
 /// Runs `scenario` on `graph` to its end (or to the duration limit).
@@ -117,21 +140,94 @@ pub fn run_simulated(
         )?),
         None => None,
     };
+    let mut fusion = FusionRun::new(
+        Arc::clone(&graph),
+        options.fusion,
+        clock.now(),
+        &sim.controller().placements(),
+    );
+    let mut recorder = match &options.record {
+        Some(record) => {
+            let mut recorder = RunRecorder::create(
+                record,
+                Arc::clone(&graph),
+                run_settings(options, scenario, world),
+                &options.fusion,
+            )?;
+            recorder.placements(clock.now(), &sim.controller().placements())?;
+            Some(recorder)
+        }
+        None => None,
+    };
+    let stopped = || {
+        options
+            .stop
+            .as_ref()
+            .is_some_and(|stop| stop.load(Ordering::Relaxed))
+    };
     let mut moves_completed = 0;
-    while clock.now() < end && !sim.is_finished() {
+    while clock.now() < end && !sim.is_finished() && !stopped() {
         let next = (clock.now() + SNAPSHOT_PERIOD).min(end);
         if options.realtime {
             pace(&wall, next);
         }
         let first_new = truth.len();
         let new_events = sim.advance_to(next, &mut truth);
+        // The inputs go to fusion (and the recording) in one order, which a replay repeats.
         if let Some(m) = marvelmind.as_mut() {
-            for fix in m.step(&truth[first_new..], next) {
-                sim.observe(&fix);
+            let fixes = m.step(&truth[first_new..], next);
+            if let Some(r) = recorder.as_mut() {
+                for chunk in m.take_chunks() {
+                    r.marvelmind_bytes(&chunk)?;
+                }
+                for fix in &fixes {
+                    r.measurement(topic::MARVELMIND_FIX, fix)?;
+                }
+            }
+            for fix in fixes {
+                fusion.measurement(fix);
             }
         }
         if let Some(c) = camera.as_mut() {
-            c.step(&truth[first_new..], next, &wall);
+            for fix in c.step(&truth[first_new..], next, &wall) {
+                if let Some(r) = recorder.as_mut() {
+                    r.measurement(topic::CAMERA_FIX, &fix)?;
+                }
+                fusion.measurement(fix);
+            }
+        }
+        for odometry in sim.controller_mut().take_odometry() {
+            if let Some(r) = recorder.as_mut() {
+                r.measurement(topic::ODOMETRY, &odometry)?;
+            }
+            fusion.measurement(odometry);
+        }
+        let switches = fusion.observe_switches(next, sim.controller().dispatcher().interlocking());
+        // The newest state of each locomotive goes to its bridge at the next exchange.
+        let mut newest: BTreeMap<LocoId, FusedState> = BTreeMap::new();
+        // The tick at `next` waits for the next step: an exchange at exactly `next` is reported
+        // there, and a tick runs only once everything known by its time is in.
+        let outputs = fusion.advance_to(next - Duration::from_ns(1));
+        if let Some(r) = recorder.as_mut() {
+            for set in &switches {
+                r.switch(set)?;
+            }
+            for state in outputs {
+                r.fused(state)?;
+            }
+            for sample in &truth[first_new..] {
+                r.truth(sample)?;
+            }
+            for event in &new_events {
+                r.event(next, event)?;
+            }
+            r.flush_if_due(wall.now())?;
+        }
+        for state in outputs {
+            newest.insert(state.loco, state.clone());
+        }
+        for state in newest.values() {
+            sim.observe_fused(state);
         }
         clock.advance_to(next);
         for event in &new_events {
@@ -149,6 +245,9 @@ pub fn run_simulated(
             truth: sim.truth_now(),
             bridges: sim.controller().statuses(),
         });
+    }
+    if let Some(r) = recorder {
+        r.finish()?;
     }
     let mut report = report(
         scenario,
@@ -180,16 +279,33 @@ pub fn run_simulated(
                 }),
         )
         .collect();
+    let journeys = journeys(&events);
+    let locos: Vec<LocoId> = scenario.locos.iter().map(|l| l.spec.id).collect();
     if let Some(m) = &marvelmind {
-        report
-            .systems
-            .insert("marvelmind".to_owned(), m.report(&graph, &truth, sim.now()));
+        let mut system = m.report(&graph, &truth, &journeys, sim.now());
+        system.latency_ms =
+            metrics::latency_ms(fusion.latency_pairs(SensorSystem::Marvelmind)).percentiles;
+        report.systems.insert("marvelmind".to_owned(), system);
     }
     if let Some(c) = &camera {
-        for (name, system) in c.reports(&graph, &truth, sim.now()) {
+        for (name, system) in c.reports(&graph, &truth, &journeys, sim.now()) {
             report.systems.insert(name, system);
         }
     }
+    let (mut fused, fused_figures) = fusion.report(&graph, &truth, &locos, &journeys, sim.now());
+    fused.correct_edge = fused_figures.correct_edge;
+    fused.correct_after_switches = fused_figures.correct_after_switches;
+    fused.rejected = Some(fused_rejections(&fused_figures.counts));
+    fused.nis_mean = Some(
+        fused_figures
+            .counts
+            .by_sensor
+            .iter()
+            .filter(|(_, t)| t.accepted > 0)
+            .map(|(name, t)| (name.clone(), t.nis_sum / t.accepted as f64))
+            .collect(),
+    );
+    report.systems.insert("fused".to_owned(), fused);
     Ok(SimRun {
         report,
         truth,
@@ -199,7 +315,83 @@ pub fn run_simulated(
         camera_measurements: camera
             .as_ref()
             .map_or_else(Vec::new, |c| c.measurements().to_vec()),
+        fused: fusion.outputs().to_vec(),
+        fused_figures,
     })
+}
+
+/// The run's settings, for the recording's metadata.
+fn run_settings(
+    options: &SimRunOptions,
+    scenario: &ResolvedScenario,
+    world: &World,
+) -> BTreeMap<String, String> {
+    let family = match world.marvelmind.emulator.family {
+        Family::Realtime => "realtime",
+        Family::Old => "old",
+    };
+    [
+        ("marvelmind_family", family.to_owned()),
+        ("seed", options.seed.to_string()),
+        ("scenario", options.scenario_name.clone()),
+        ("marvelmind", options.marvelmind.to_string()),
+        ("camera", options.camera.is_some().to_string()),
+        ("locos", scenario.locos.len().to_string()),
+    ]
+    .into_iter()
+    .map(|(k, v)| (k.to_owned(), v))
+    .collect()
+}
+
+/// The run's journeys from its events: each move from its start to its stop, keyed by where it
+/// came from and where it went.
+fn journeys(events: &[YardEvent]) -> Vec<Journey> {
+    let mut started: BTreeMap<LocoId, (Timestamp, String)> = BTreeMap::new();
+    let mut last_target: BTreeMap<LocoId, String> = BTreeMap::new();
+    let mut journeys = Vec::new();
+    for event in events {
+        match event {
+            YardEvent::MoveStarted {
+                t, loco, target, ..
+            } => {
+                started.insert(*loco, (*t, target.clone()));
+            }
+            YardEvent::Stopped(stop) => {
+                if let Some((start, target)) = started.remove(&stop.loco) {
+                    let from = last_target
+                        .insert(stop.loco, target.clone())
+                        .unwrap_or_else(|| "start".to_owned());
+                    journeys.push(Journey {
+                        loco: stop.loco,
+                        key: format!("{from} → {target}"),
+                        start,
+                        end: stop.t,
+                    });
+                }
+            }
+            _ => {}
+        }
+    }
+    journeys
+}
+
+/// The measurements fusion refused or gated, by reason.
+fn fused_rejections(counts: &FusionCounts) -> BTreeMap<String, u64> {
+    let r = counts.rejected;
+    let mut out: BTreeMap<String, u64> = [
+        ("invalid", r.invalid),
+        ("absurd_time", r.absurd_time),
+        ("too_late", r.too_late),
+        ("unknown_loco", r.unknown_loco),
+        ("reinitialised", counts.reinitialised),
+    ]
+    .into_iter()
+    .map(|(k, v)| (k.to_owned(), v))
+    .collect();
+    for (name, tally) in &counts.by_sensor {
+        out.insert(format!("gated_{name}"), tally.gated);
+    }
+    out
 }
 
 /// Sleeps until the wall clock reaches `t`.

@@ -18,6 +18,14 @@ pub const BUILTIN_SCENARIOS: &[(&str, &str)] = &[
         include_str!("../../layout/scenarios/default.toml"),
     ),
     (
+        "stationary",
+        include_str!("../../layout/scenarios/stationary.toml"),
+    ),
+    (
+        "repeated",
+        include_str!("../../layout/scenarios/repeated.toml"),
+    ),
+    (
         "tiny-straight",
         include_str!("../../layout/scenarios/tiny-straight.toml"),
     ),

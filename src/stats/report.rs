@@ -81,6 +81,17 @@ pub struct SystemReport {
     /// Frames lost between capture and the pipeline (a camera system only).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub dropped_frames: Option<u64>,
+    /// Share of the fused outputs on the edge the locomotive truly is on (`fused` only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub correct_edge: Option<f64>,
+    /// Share of the facing switches passed after which the fused state was on the leg taken,
+    /// judged 150 mm past the switch (`fused` only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub correct_after_switches: Option<f64>,
+    /// Mean normalised innovation squared of each sensor's accepted measurements (`fused` only):
+    /// about 2 for a fix, 1 for a speed, when the noise models are right.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub nis_mean: Option<BTreeMap<String, f64>>,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -149,6 +160,9 @@ impl SystemReport {
             latency_ms: metrics::latency_ms(&series.latency_pairs).percentiles,
             rejected: None,
             dropped_frames: None,
+            correct_edge: None,
+            correct_after_switches: None,
+            nis_mean: None,
         }
     }
 }

@@ -3,7 +3,7 @@
 
 use std::collections::BTreeMap;
 
-use super::metrics::MIN_STATIONARY_SAMPLES;
+use super::metrics::{MIN_STATIONARY_SAMPLES, RunSample};
 use super::report::SystemSeries;
 use crate::geom::{Vec2, YardPoint};
 use crate::measure::LocoId;
@@ -29,6 +29,8 @@ pub struct TruthAt {
     /// Heading of travel, rad.
     pub heading_rad: f64,
     pub moving: bool,
+    /// Distance the locomotive has run, mm.
+    pub odometer_mm: f64,
 }
 
 /// Ground truth by locomotive, for look-ups at any time.
@@ -57,6 +59,7 @@ impl TruthIndex {
                 xy: after.xy,
                 heading_rad: after.heading_rad,
                 moving: after.moving,
+                odometer_mm: after.odometer_mm,
             });
         }
         let before = &samples[i - 1];
@@ -69,6 +72,7 @@ impl TruthIndex {
                 after.heading_rad
             },
             moving: before.moving || after.moving,
+            odometer_mm: before.odometer_mm + (after.odometer_mm - before.odometer_mm) * frac,
         })
     }
 }
@@ -121,4 +125,60 @@ pub fn fix_series(
     }
     series.stream_t_ns = streams.into_values().collect();
     series
+}
+
+/// One journey of a locomotive: a move from one stopping point to the next.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Journey {
+    pub loco: LocoId,
+    /// The journey's route by its ends, e.g. `"siding-1 → hump-1"`: journeys with the same key
+    /// are repetitions.
+    pub key: String,
+    pub start: Timestamp,
+    pub end: Timestamp,
+}
+
+/// The fixes of the most repeated route's journeys (docs/lab.md § Consistency), one run per
+/// journey: each moving fix's distance along the journey (the true odometer since its start) and its
+/// lateral deviation from the plan. Empty when no route was journeyed twice.
+pub fn journey_runs(
+    graph: &TrackGraph,
+    truth: &TruthIndex,
+    journeys: &[Journey],
+    fixes: &[Fix],
+) -> Vec<Vec<RunSample>> {
+    let mut by_key: BTreeMap<&str, Vec<&Journey>> = BTreeMap::new();
+    for journey in journeys {
+        by_key
+            .entry(journey.key.as_str())
+            .or_default()
+            .push(journey);
+    }
+    let Some(repeated) = by_key
+        .values()
+        .filter(|js| js.len() >= 2)
+        .reduce(|best, js| if js.len() > best.len() { js } else { best })
+    else {
+        return Vec::new();
+    };
+    repeated
+        .iter()
+        .map(|journey| {
+            let Some(start) = truth.at(journey.loco, journey.start) else {
+                return Vec::new();
+            };
+            fixes
+                .iter()
+                .filter(|f| f.loco == journey.loco && f.t >= journey.start && f.t <= journey.end)
+                .filter_map(|f| {
+                    let at = truth.at(f.loco, f.t)?;
+                    let projection = graph.project(f.xy)?;
+                    at.moving.then_some(RunSample {
+                        s_mm: at.odometer_mm - start.odometer_mm,
+                        lateral_mm: projection.lateral_mm,
+                    })
+                })
+                .collect()
+        })
+        .collect()
 }

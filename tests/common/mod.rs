@@ -47,6 +47,9 @@ pub fn run_builtin_full(
         marvelmind,
         camera,
         link_cut: None,
+        fusion: yardmaster::fusion::FusionConfig::default(),
+        record: None,
+        stop: None,
     };
     let (_, world_text) = BUILTIN_WORLDS
         .iter()
