@@ -1,6 +1,7 @@
-//! One fusion update: a locomotive driving along the test field's main line at 200 mm/s, a camera
-//! fix (the 2-D update through the track curve), a wheel-speed update, and the 100 Hz output (the
-//! state predicted to the output time), each timed alone on a filter that has run for a second.
+//! Fusion updates: a locomotive driving along the test field's longest edge at 200 mm/s, a second
+//! of camera fixes (the 2-D update through the track curve) and wheel speeds at 100 Hz each pushed
+//! into a filter that has run for a second (its re-ordering window full), timed per update; and the
+//! 100 Hz output (the state predicted to the output time).
 
 use std::hint::black_box;
 use std::sync::Arc;
@@ -76,27 +77,32 @@ fn fusion_update(c: &mut Criterion) {
         let _ = fusion.push(&m, t, &interlocking);
         let _ = fusion.push(&speed(t), t, &interlocking);
     }
-    let t_next = t + step;
-    let s_next = 100.0 + SPEED_MM_PER_S * t_next.as_secs_f64();
-    let next_fix = fix(&graph, TrackPos { edge, s_mm: s_next }, t_next);
-    let next_speed = speed(t_next);
+    // The next second: a camera fix and a wheel speed every 10 ms, pushed in order into the filter
+    // (warm, as in a run), timed per update.
+    let next_second: Vec<Measurement> = (1..=100)
+        .flat_map(|k| {
+            let t_k = t + step * k;
+            let s_mm = 100.0 + SPEED_MM_PER_S * t_k.as_secs_f64();
+            [fix(&graph, TrackPos { edge, s_mm }, t_k), speed(t_k)]
+        })
+        .collect();
+    let t_output = t + step * 101;
     let mut group = c.benchmark_group("fusion");
-    group.bench_function("fix", |b| {
+    group.throughput(criterion::Throughput::Elements(next_second.len() as u64));
+    group.bench_function("update", |b| {
         b.iter_batched_ref(
             || fusion.clone(),
-            |f| black_box(f.push(black_box(&next_fix), t_next, &interlocking)),
-            criterion::BatchSize::SmallInput,
+            |f| {
+                for m in &next_second {
+                    let _ = black_box(f.push(black_box(m), m.t_arrival, &interlocking));
+                }
+            },
+            criterion::BatchSize::LargeInput,
         )
     });
-    group.bench_function("speed", |b| {
-        b.iter_batched_ref(
-            || fusion.clone(),
-            |f| black_box(f.push(black_box(&next_speed), t_next, &interlocking)),
-            criterion::BatchSize::SmallInput,
-        )
-    });
+    group.throughput(criterion::Throughput::Elements(1));
     group.bench_function("output", |b| {
-        b.iter(|| black_box(fusion.state(LocoId(1), black_box(t_next), &interlocking)))
+        b.iter(|| black_box(fusion.state(LocoId(1), black_box(t_output), &interlocking)))
     });
     group.finish();
 }

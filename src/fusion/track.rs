@@ -135,6 +135,20 @@ impl LocoTrack {
         switches: Option<&dyn SwitchState>,
         config: &FusionConfig,
     ) {
+        let on_their_edges = self.hypotheses.iter().all(|h| {
+            let length = graph.edge(h.edge).length_mm();
+            (0.0..=length).contains(&h.x.s_mm)
+        });
+        if on_their_edges {
+            // The common case: nothing to split, only the weights to tidy.
+            if self.hypotheses.len() > 1 {
+                self.normalise_and_prune(graph, config);
+            } else if let Some(only) = self.hypotheses.first_mut() {
+                only.weight = 1.0;
+            }
+            self.note_travel(config);
+            return;
+        }
         let mut settled = Vec::with_capacity(self.hypotheses.len());
         let mut pending: Vec<(Hypothesis, usize)> =
             self.hypotheses.drain(..).map(|h| (h, 0)).collect();
@@ -183,6 +197,11 @@ impl LocoTrack {
         });
         self.hypotheses = settled;
         self.normalise_and_prune(graph, config);
+        self.note_travel(config);
+    }
+
+    /// Keeps the direction of the best hypothesis' motion, unless it stands.
+    fn note_travel(&mut self, config: &FusionConfig) {
         if let Some(best) = self.best()
             && best.x.v_mm_per_s.abs() > config.standstill_mm_per_s
         {
