@@ -51,6 +51,7 @@ fn recorded_run(scenario_name: &str, camera_s: Option<f64>, path: &Path) -> SimR
         marvelmind: true,
         camera: camera_s.map(|_| yardmaster::runtime::camera::CameraOptions {
             scale: 0.125,
+            mjpeg: true,
             ..yardmaster::runtime::camera::CameraOptions::default()
         }),
         link_cut: None,
@@ -62,6 +63,7 @@ fn recorded_run(scenario_name: &str, camera_s: Option<f64>, path: &Path) -> SimR
                 scenario_toml,
                 world_toml,
             },
+            frames_every: 4,
         }),
         stop: None,
     };
@@ -98,6 +100,33 @@ fn a_replay_with_the_cameras_is_bit_for_bit_too() {
     let replayed = replay_file(&path).unwrap();
     assert!(!replayed.camera_fixes.is_empty());
     assert_eq!(as_json(&replayed.fused), as_json(&run.fused));
+    // Every fourth frame time's MJPEG frames, as delivered, both cameras.
+    let recording = Recording::read_file(&path).unwrap();
+    let frames: Vec<_> = recording
+        .messages
+        .iter()
+        .filter_map(|m| match m {
+            yardmaster::io::recording::Recorded::Image(image) => Some(image),
+            _ => None,
+        })
+        .collect();
+    assert!(frames.len() >= 20, "{}", frames.len());
+    assert!(frames.iter().any(|f| f.topic == "/camera/1/image"));
+    for frame in &frames {
+        assert!(
+            yardmaster::vision::jpeg::decode_gray(
+                &frame.jpeg,
+                yardmaster::vision::jpeg::DecodeScale::Full
+            )
+            .is_ok()
+        );
+    }
+    assert!(
+        recording
+            .attachments
+            .iter()
+            .any(|a| a.name == "calibration/ceiling-west.toml")
+    );
 }
 
 #[test]

@@ -80,6 +80,10 @@ pub struct RunArgs {
     /// ends the run early and finishes the file.
     #[arg(long, value_name = "FILE.mcap")]
     record: Option<PathBuf>,
+    /// With --record and --camera-mjpeg, record the cameras' frames (the JPEG as delivered) every
+    /// N-th frame time; 0 records none.
+    #[arg(long, value_name = "N", default_value_t = 1)]
+    record_frames_every: u32,
 }
 
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]
@@ -185,6 +189,7 @@ pub fn run(args: RunArgs) -> Result<(), Failure> {
                 scenario_toml,
                 world_toml,
             },
+            frames_every: args.record_frames_every,
         }),
         stop: None,
     };

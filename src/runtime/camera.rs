@@ -136,6 +136,17 @@ struct FrameOutcome {
     fixes: Vec<Fix>,
     measurements: Vec<Measurement>,
     corrupt: bool,
+    /// The frame as the camera delivered it (MJPEG runs).
+    jpeg: Option<Vec<u8>>,
+}
+
+/// A frame kept for the recording: the JPEG as the camera delivered it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CapturedFrame {
+    /// The camera's index among the run's cameras.
+    pub camera: usize,
+    pub t_capture: Timestamp,
+    pub jpeg: Vec<u8>,
 }
 
 /// The camera system of a simulated run.
@@ -155,9 +166,22 @@ pub(super) struct CameraRun {
     /// Where any camera last saw each locomotive.
     hints: Vec<LocoHint>,
     corrupt_frames: u64,
+    /// Keep every n-th frame time's JPEGs for the recording (MJPEG runs); 0 keeps none.
+    keep_every: u64,
+    kept: Vec<CapturedFrame>,
 }
 
 impl CameraRun {
+    /// Keeps every `n`-th frame time's JPEG frames (an MJPEG run's) for [`Self::take_frames`].
+    pub(super) fn keep_frames(&mut self, every_n: u32) {
+        self.keep_every = u64::from(every_n);
+    }
+
+    /// The frames kept since the last call.
+    pub(super) fn take_frames(&mut self) -> Vec<CapturedFrame> {
+        std::mem::take(&mut self.kept)
+    }
+
     pub(super) fn new(
         graph: &Arc<TrackGraph>,
         scenario: &ResolvedScenario,
@@ -198,6 +222,8 @@ impl CameraRun {
             measurements: Vec::new(),
             hints: Vec::new(),
             corrupt_frames: 0,
+            keep_every: 0,
+            kept: Vec::new(),
         };
         run.train();
         Ok(run)
@@ -282,8 +308,16 @@ impl CameraRun {
                 .map(|h| h.join().unwrap_or_default())
                 .collect()
         });
-        for (outcome, image) in outcomes {
+        let keep = record && self.keep_every > 0 && index.is_multiple_of(self.keep_every);
+        for (camera, (outcome, image)) in outcomes.into_iter().enumerate() {
             self.corrupt_frames += u64::from(outcome.corrupt);
+            if keep && let Some(jpeg) = outcome.jpeg {
+                self.kept.push(CapturedFrame {
+                    camera,
+                    t_capture: t,
+                    jpeg,
+                });
+            }
             for m in &outcome.measurements {
                 if let crate::measure::MeasurementKind::Fix2d { xy, .. } = m.kind {
                     self.hints.retain(|h| h.loco != m.loco);
@@ -499,6 +533,7 @@ fn read_frame(
         let start = stages.last;
         let decoded = jpeg::decode_gray(&bytes, jpeg::DecodeScale::Full);
         stages.lap(Stage::Decode);
+        outcome.jpeg = Some(bytes);
         match decoded {
             Ok(image) => {
                 if per_camera {

@@ -5,8 +5,10 @@
 //! fixes decoded from them, the cameras' fixes, the statuses' odometry, the switch positions fusion
 //! was told, where fusion placed each locomotive, every fused state (JSON, and a
 //! `foxglove.PoseInFrame` per locomotive for Foxglove's 3-D panel), the run's events and the ground
-//! truth; the layout, scenario and world files and the Marvelmind registration as attachments; the
-//! run's settings as metadata.
+//! truth, the bridges' statuses, and with `--camera-mjpeg` the cameras' frames as delivered
+//! (`foxglove.CompressedImage`, every n-th frame time); the layout, scenario and world files, the
+//! Marvelmind registration and the cameras' calibration as attachments; the run's settings as
+//! metadata.
 //!
 //! A replay ([`replay`]) rebuilds the plan, the scenario's locomotives and the Marvelmind pipeline
 //! from the attachments, feeds the recorded bytes through the same decoder, registration and
@@ -22,6 +24,9 @@ use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 
+use firmware_bridge::protocol::LocoStatus;
+
+use super::camera::CapturedFrame;
 use super::fusion_run::{FusionRun, SwitchSet};
 use super::marvelmind::{MarvelmindSetupError, sim_pipeline};
 use crate::fusion::{FusedState, FusionConfig};
@@ -48,6 +53,12 @@ pub mod topic {
     /// Followed by the locomotive's number.
     pub const FUSED_POSE: &str = "/fused/pose/loco-";
     pub const EVENTS: &str = "/yard/events";
+    /// The bridges' statuses as the controller last had them, every 100 ms.
+    pub const STATUS: &str = "/loco/status";
+    /// `/camera/<index>/image`: the frames as the camera delivered them.
+    pub fn camera_image(camera: usize) -> String {
+        format!("/camera/{camera}/image")
+    }
     pub const TRUTH: &str = "/sim/truth";
 }
 
@@ -57,6 +68,8 @@ pub mod attachment {
     pub const SCENARIO: &str = "scenario.toml";
     pub const WORLD: &str = "world.toml";
     pub const MARVELMIND_REGISTRATION: &str = "calibration/marvelmind.toml";
+    /// Followed by the calibration file's name.
+    pub const CALIBRATION: &str = "calibration/";
 }
 
 /// The metadata record of the run's settings.
@@ -76,6 +89,9 @@ pub struct RunSources {
 pub struct RecordOptions {
     pub path: PathBuf,
     pub sources: RunSources,
+    /// Record every n-th frame time's camera frames (MJPEG runs: the JPEG as delivered); 0 records
+    /// none.
+    pub frames_every: u32,
 }
 
 /// Where fusion placed a locomotive at the start.
@@ -134,6 +150,14 @@ impl RunRecorder {
             super::SIM_REGISTRATION.as_bytes(),
             Timestamp::ZERO,
         )?;
+        for (name, text) in super::calibration::SIM_CALIBRATION_FILES {
+            recorder.attach(
+                &format!("{}{name}", attachment::CALIBRATION),
+                TOML,
+                text.as_bytes(),
+                Timestamp::ZERO,
+            )?;
+        }
         let mut settings = settings;
         settings.insert(
             "fusion".to_owned(),
@@ -170,6 +194,20 @@ impl RunRecorder {
     pub fn measurement(&mut self, topic: &str, m: &Measurement) -> Result<(), RecordingError> {
         self.recorder
             .json(topic, "yardmaster.Measurement", m.t_arrival, m)
+    }
+
+    pub fn frame(&mut self, frame: &CapturedFrame) -> Result<(), RecordingError> {
+        self.recorder.compressed_image(
+            &topic::camera_image(frame.camera),
+            &format!("camera-{}", frame.camera),
+            frame.t_capture,
+            &frame.jpeg,
+        )
+    }
+
+    pub fn status(&mut self, t: Timestamp, status: &LocoStatus) -> Result<(), RecordingError> {
+        self.recorder
+            .json(topic::STATUS, "yardmaster.LocoStatus", t, status)
     }
 
     pub fn switch(&mut self, set: &SwitchSet) -> Result<(), RecordingError> {

@@ -140,6 +140,9 @@ pub fn run_simulated(
         )?),
         None => None,
     };
+    if let (Some(c), Some(record)) = (camera.as_mut(), &options.record) {
+        c.keep_frames(record.frames_every);
+    }
     let mut fusion = FusionRun::new(
         Arc::clone(&graph),
         options.fusion,
@@ -189,10 +192,16 @@ pub fn run_simulated(
             }
         }
         if let Some(c) = camera.as_mut() {
-            for fix in c.step(&truth[first_new..], next, &wall) {
-                if let Some(r) = recorder.as_mut() {
-                    r.measurement(topic::CAMERA_FIX, &fix)?;
+            let fixes = c.step(&truth[first_new..], next, &wall);
+            if let Some(r) = recorder.as_mut() {
+                for frame in c.take_frames() {
+                    r.frame(&frame)?;
                 }
+                for fix in &fixes {
+                    r.measurement(topic::CAMERA_FIX, fix)?;
+                }
+            }
+            for fix in fixes {
                 fusion.measurement(fix);
             }
         }
@@ -220,6 +229,9 @@ pub fn run_simulated(
             }
             for event in &new_events {
                 r.event(next, event)?;
+            }
+            for status in sim.controller().statuses() {
+                r.status(next, &status)?;
             }
             r.flush_if_due(wall.now())?;
         }
