@@ -20,16 +20,17 @@
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::ops::Range;
-use std::sync::Once;
 
 use image::ImageEncoder;
 use plotters::coord::Shift;
 use plotters::prelude::*;
-use plotters::style::{FontStyle, register_font};
+
 use serde::Serialize;
 
 use super::metrics::percentile;
-use super::plot::{PlotError, render_plan_png};
+use super::plot::{
+    FONT_FAMILY, MARGIN_MM, PlotError, draw_error, register_bundled_font, render_plan_png,
+};
 use super::report::{RunReport, SystemReport, full_scale_m};
 use crate::geom::YardPoint;
 use crate::plan::TrackGraph;
@@ -69,15 +70,10 @@ const MISSING: &str = "–";
 
 /// The bundled font of [`super::plot`] (DejaVu Sans Mono, Bitstream Vera licence:
 /// fonts/DejaVu-LICENSE.txt), registered under the family plotters' defaults use.
-const FONT_TTF: &[u8] = include_bytes!("fonts/DejaVuSansMono.ttf");
-const FONT_FAMILY: &str = "sans-serif";
 const TITLE_FONT_PX: u32 = 28;
 const LABEL_FONT_PX: u32 = 20;
 const AXIS_DESC_FONT_PX: u32 = 22;
 
-/// Space around the room outline in [`render_plan_png`]; [`plan_frame`] must match it, and
-/// [`report_files`] refuses a plan picture whose size says otherwise.
-const PLAN_MARGIN_MM: f64 = 150.0;
 /// Strip above the plan for its title.
 const PLAN_TITLE_STRIP_PX: u32 = 60;
 const PLAN_TITLE_TOP_PX: i32 = 15;
@@ -194,7 +190,7 @@ pub enum DocumentError {
     PlanDecode(#[from] image::ImageError),
     #[error(
         "the plan picture is {actual_px:?} px but its frame gives {expected_px:?} px: \
-         stats::plot's margin changed, update PLAN_MARGIN_MM in stats::document"
+         the plan frame of stats::document no longer matches stats::plot's"
     )]
     PlanFrame {
         expected_px: (u32, u32),
@@ -354,18 +350,6 @@ fn check_system_names(systems: &[SystemSamples]) -> Result<(), DocumentError> {
         }
     }
     Ok(())
-}
-
-fn register_bundled_font() {
-    static REGISTER: Once = Once::new();
-    REGISTER.call_once(|| {
-        // The bundled bytes are a valid TrueType font; a failure would only lose the labels.
-        let _ = register_font(FONT_FAMILY, FontStyle::Normal, FONT_TTF);
-    });
-}
-
-fn draw_error<E: std::fmt::Debug>(e: E) -> PlotError {
-    PlotError::Draw(format!("{e:?}"))
 }
 
 fn system_colour(index: usize) -> RGBColor {
@@ -741,8 +725,8 @@ fn text_style(font_px: u32, colour: &'static RGBColor) -> TextStyle<'static> {
 fn plan_frame(graph: &TrackGraph) -> Option<(Range<f64>, Range<f64>)> {
     let (lo, hi) = graph.room().bounds()?;
     Some((
-        lo.x_mm - PLAN_MARGIN_MM..hi.x_mm + PLAN_MARGIN_MM,
-        lo.y_mm - PLAN_MARGIN_MM..hi.y_mm + PLAN_MARGIN_MM,
+        lo.x_mm - MARGIN_MM..hi.x_mm + MARGIN_MM,
+        lo.y_mm - MARGIN_MM..hi.y_mm + MARGIN_MM,
     ))
 }
 

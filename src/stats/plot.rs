@@ -13,11 +13,12 @@ use crate::plan::TrackGraph;
 
 /// The bundled font (DejaVu Sans Mono, Bitstream Vera licence: fonts/DejaVu-LICENSE.txt).
 const FONT_TTF: &[u8] = include_bytes!("fonts/DejaVuSansMono.ttf");
-const FONT_FAMILY: &str = "sans-serif";
+/// The family the bundled font is registered under (every plot of `stats` draws with it).
+pub(super) const FONT_FAMILY: &str = "sans-serif";
 /// Spacing of the points drawn along each edge.
 const DRAW_STEP_MM: f64 = 20.0;
-/// Space around the room outline.
-const MARGIN_MM: f64 = 150.0;
+/// Space around the room outline (`stats::document` places its samples on the same frame).
+pub(super) const MARGIN_MM: f64 = 150.0;
 
 const PLATE_FILL: RGBColor = RGBColor(240, 228, 205);
 const PLATE_EDGE: RGBColor = RGBColor(160, 130, 90);
@@ -39,7 +40,8 @@ pub enum PlotError {
     Encode(#[from] image::ImageError),
 }
 
-fn register_bundled_font() {
+/// Registers the bundled font with plotters, once per process.
+pub(super) fn register_bundled_font() {
     static REGISTER: Once = Once::new();
     REGISTER.call_once(|| {
         // The bundled bytes are a valid TrueType font; a failure would only lose the labels.
@@ -47,7 +49,7 @@ fn register_bundled_font() {
     });
 }
 
-fn draw_error<E: std::fmt::Debug>(e: E) -> PlotError {
+pub(super) fn draw_error<E: std::fmt::Debug>(e: E) -> PlotError {
     PlotError::Draw(format!("{e:?}"))
 }
 
