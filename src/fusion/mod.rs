@@ -311,11 +311,16 @@ impl Fusion {
         if m.t_capture > now || m.t_arrival > now + MAX_FUTURE {
             return Err(Rejection::AbsurdTime);
         }
-        let window = self.config.reorder_window;
-        let graph = Arc::clone(&self.graph);
-        let config = self.config;
+        // Borrowed apart: the graph and settings alongside the locomotive's state.
+        let Self {
+            graph,
+            config,
+            locos,
+            ..
+        } = self;
+        let window = config.reorder_window;
         let switches = config.use_switch_prior.then_some(switches);
-        let loco = self.locos.get_mut(&m.loco).ok_or(Rejection::UnknownLoco)?;
+        let loco = locos.get_mut(&m.loco).ok_or(Rejection::UnknownLoco)?;
         let newest = loco.latest().t_newest.max(m.t_capture);
         if m.t_capture < loco.base.t || newest - m.t_capture > window {
             return Err(Rejection::TooLate);
@@ -326,7 +331,7 @@ impl Fusion {
             Some(before) => before.after.clone(),
             None => loco.base.clone(),
         };
-        fuse(&mut state, m, &graph, switches, &config);
+        fuse(&mut state, m, graph, switches, config);
         let entry = Entry {
             key,
             measurement: *m,
@@ -337,16 +342,17 @@ impl Fusion {
         for i in at + 1..loco.entries.len() {
             let mut state = loco.entries[i - 1].after.clone();
             let measurement = loco.entries[i].measurement;
-            fuse(&mut state, &measurement, &graph, switches, &config);
+            fuse(&mut state, &measurement, graph, switches, config);
             loco.entries[i].after = state;
         }
         // The window moves on: what falls out of it becomes the base.
-        while let Some(front) = loco.entries.front()
-            && newest - front.key.0 > window
+        while loco
+            .entries
+            .front()
+            .is_some_and(|front| newest - front.key.0 > window)
+            && let Some(front) = loco.entries.pop_front()
         {
-            if let Some(front) = loco.entries.pop_front() {
-                loco.base = front.after;
-            }
+            loco.base = front.after;
         }
         Ok(())
     }

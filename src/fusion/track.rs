@@ -105,9 +105,7 @@ impl LocoTrack {
 
     /// The most probable hypothesis (the first of equals, so the choice is deterministic).
     pub fn best(&self) -> Option<&Hypothesis> {
-        self.hypotheses
-            .iter()
-            .reduce(|best, h| if h.weight > best.weight { h } else { best })
+        best_of(&self.hypotheses).and_then(|i| self.hypotheses.get(i))
     }
 
     /// Propagates every hypothesis to `t`, splitting where they run off their edge.
@@ -247,7 +245,9 @@ impl LocoTrack {
             let innovation = h.x.update_fix(*residual, *tangent, r);
             h.weight *= innovation.log_likelihood.exp().max(f64::MIN_POSITIVE);
         }
-        let best = self.best_innovation(&innovations);
+        let best = best_of(&self.hypotheses)
+            .and_then(|i| innovations.get(i))
+            .map_or(NO_INNOVATION, |(_, _, i)| *i);
         self.settle(graph, switches, config);
         Outcome::Accepted(best)
     }
@@ -272,30 +272,11 @@ impl LocoTrack {
         for h in &mut self.hypotheses {
             h.x.update_speed(speed_mm_per_s, h.facing.sign(), r);
         }
-        let best = self
-            .best_index()
+        let best = best_of(&self.hypotheses)
             .and_then(|i| innovations.get(i).copied())
-            .unwrap_or(Innovation {
-                nis: 0.0,
-                log_likelihood: 0.0,
-            });
+            .unwrap_or(NO_INNOVATION);
         self.settle(graph, switches, config);
         Outcome::Accepted(best)
-    }
-
-    fn best_index(&self) -> Option<usize> {
-        let best = self.best()?;
-        self.hypotheses.iter().position(|h| std::ptr::eq(h, best))
-    }
-
-    fn best_innovation(&self, innovations: &[(Vec2, Vec2, Innovation)]) -> Innovation {
-        self.best_index().and_then(|i| innovations.get(i)).map_or(
-            Innovation {
-                nis: 0.0,
-                log_likelihood: 0.0,
-            },
-            |(_, _, i)| *i,
-        )
     }
 
     /// A fix every hypothesis gates out; after [`FusionConfig::reinit_after`] of them over at least
@@ -379,10 +360,7 @@ impl LocoTrack {
                 })
                 .at
         };
-        let best_point = merged
-            .iter()
-            .reduce(|best, h| if h.weight > best.weight { h } else { best })
-            .map(point);
+        let best_point = best_of(&merged).and_then(|i| merged.get(i)).map(point);
         for h in &mut merged {
             if best_point.is_some_and(|b| point(h).distance_to(b) < config.undecided_within_mm) {
                 h.weight = h.weight.max(config.prune_below);
@@ -396,6 +374,22 @@ impl LocoTrack {
         normalise(&mut merged);
         self.hypotheses = merged;
     }
+}
+
+/// What an accepted measurement reports when no hypothesis is left to say (never in practice: a
+/// locomotive always keeps one).
+const NO_INNOVATION: Innovation = Innovation {
+    nis: 0.0,
+    log_likelihood: 0.0,
+};
+
+/// The index of the most probable of `hypotheses`, the first of equals.
+fn best_of(hypotheses: &[Hypothesis]) -> Option<usize> {
+    hypotheses
+        .iter()
+        .enumerate()
+        .reduce(|best, h| if h.1.weight > best.1.weight { h } else { best })
+        .map(|(i, _)| i)
 }
 
 fn normalise(hypotheses: &mut [Hypothesis]) {
