@@ -30,7 +30,7 @@ use yardmaster::sim::TruthSample;
 use yardmaster::stats::document::{PlotSample, ReportInput, SystemSamples, report_files};
 use yardmaster::stats::report::{RunReport, SystemReport, SystemSeries};
 use yardmaster::stats::series::{Fix, TruthIndex, fix_series};
-use yardmaster::time::{Clock, MonotonicClock, Timestamp};
+use yardmaster::time::{Clock, MonotonicClock};
 
 #[derive(Debug, Args)]
 pub struct ReplayArgs {
@@ -129,9 +129,16 @@ pub fn run(args: ReplayArgs) -> Result<(), Failure> {
         }
         None => Reference::Plan(plan),
     };
-    let report = report(&args.file, &replay, &reference, wall_s);
+    let truth = truth_samples(&replay);
+    let judged = Judged {
+        index: TruthIndex::new(&truth),
+        locos: locos_of(&truth),
+        reference: &reference,
+    };
+    let systems = system_fixes(&replay);
+    let report = report(&args.file, &replay, &judged, &systems, wall_s);
     if let Some(dir) = &args.report {
-        write_report(dir, &replay, &reference, &report)?;
+        write_report(dir, &replay, &judged, &systems, &report)?;
         if !args.json {
             println!("wrote the report to {}", dir.display());
         }
@@ -218,50 +225,29 @@ fn fit_summary(path: &Path, fit: &ScanFit) -> String {
 fn write_report(
     dir: &Path,
     replay: &Replay,
-    reference: &Reference,
+    judged: &Judged<'_>,
+    systems: &[(&'static str, Vec<Fix>)],
     report: &ReplayReport,
 ) -> Result<(), Failure> {
-    let index = TruthIndex::new(&truth_samples(replay));
-    let samples = |fixes: Vec<(LocoId, Timestamp, YardPoint)>| -> Vec<PlotSample> {
-        fixes
-            .into_iter()
-            .filter_map(|(loco, t, xy)| {
-                let at = index.at(loco, t)?;
-                Some(PlotSample {
-                    xy,
-                    lateral_mm: reference.lateral_mm(xy)?,
-                    along_track_mm: at.odometer_mm,
-                    error_mm: Some((xy - at.xy).dot(Vec2::from_angle(at.heading_rad))),
-                    moving: at.moving,
+    let systems = systems
+        .iter()
+        .map(|(name, fixes)| SystemSamples {
+            name: (*name).to_owned(),
+            samples: fixes
+                .iter()
+                .filter_map(|f| {
+                    let at = judged.index.at(f.loco, f.t)?;
+                    Some(PlotSample {
+                        xy: f.xy,
+                        lateral_mm: judged.reference.lateral_mm(f.xy)?,
+                        along_track_mm: at.odometer_mm,
+                        error_mm: Some((f.xy - at.xy).dot(Vec2::from_angle(at.heading_rad))),
+                        moving: at.moving,
+                    })
                 })
-            })
-            .collect()
-    };
-    let fixes_of = |measurements: &[Measurement]| {
-        measurements
-            .iter()
-            .filter_map(|m| match m.kind {
-                MeasurementKind::Fix2d { xy, .. } => Some((m.loco, m.t_capture, xy)),
-                MeasurementKind::Odometry { .. } => None,
-            })
-            .collect::<Vec<_>>()
-    };
-    let mut systems = Vec::new();
-    for (name, measurements) in [
-        ("marvelmind", &replay.marvelmind_fixes),
-        ("camera", &replay.camera_fixes),
-    ] {
-        if !measurements.is_empty() {
-            systems.push(SystemSamples {
-                name: name.to_owned(),
-                samples: samples(fixes_of(measurements)),
-            });
-        }
-    }
-    systems.push(SystemSamples {
-        name: "fused".to_owned(),
-        samples: samples(replay.fused.iter().map(|s| (s.loco, s.t, s.xy)).collect()),
-    });
+                .collect(),
+        })
+        .collect();
     let run = RunReport {
         seed: replay
             .settings
@@ -283,7 +269,7 @@ fn write_report(
         refusals: Vec::new(),
     };
     let files = report_files(&ReportInput {
-        graph: reference.plan(),
+        graph: judged.reference.plan(),
         run: &run,
         systems,
     })
@@ -301,7 +287,13 @@ fn write_report(
     Ok(())
 }
 
-fn report(file: &Path, replay: &Replay, reference: &Reference, wall_s: f64) -> ReplayReport {
+fn report(
+    file: &Path,
+    replay: &Replay,
+    judged: &Judged<'_>,
+    systems: &[(&'static str, Vec<Fix>)],
+    wall_s: f64,
+) -> ReplayReport {
     let span_s = replay.end.as_secs_f64();
     let first_mismatch_t_s = replay.first_mismatch.and_then(|i| {
         replay.fused.get(i).map(|s| s.t.as_secs_f64()).or_else(|| {
@@ -322,7 +314,7 @@ fn report(file: &Path, replay: &Replay, reference: &Reference, wall_s: f64) -> R
         span_s,
         wall_s,
         speed_x: if wall_s > 0.0 { span_s / wall_s } else { 0.0 },
-        systems: systems(replay, reference),
+        systems: figures(replay, judged, systems),
     }
 }
 
@@ -334,15 +326,25 @@ fn truth_samples(replay: &Replay) -> Vec<TruthSample> {
         .collect()
 }
 
-/// Every system's figures over the recording, against the reference and the recorded truth.
-fn systems(replay: &Replay, reference: &Reference) -> BTreeMap<String, SystemReport> {
-    let truth = truth_samples(replay);
-    let index = TruthIndex::new(&truth);
+/// What the samples are judged against: the recorded truth and the lateral reference.
+struct Judged<'a> {
+    index: TruthIndex,
+    /// The locomotives of the truth, sorted.
+    locos: Vec<LocoId>,
+    reference: &'a Reference,
+}
+
+fn locos_of(truth: &[TruthSample]) -> Vec<LocoId> {
     let mut locos: Vec<LocoId> = truth.iter().map(|t| t.loco).collect();
     locos.sort();
     locos.dedup();
-    let end = replay.end.t_ns;
-    let from_measurements = |measurements: &[Measurement]| {
+    locos
+}
+
+/// Each system's fixes in time order: Marvelmind's as the replay decoded them and the cameras' as
+/// recorded (each only if there are any), the replay's fused states.
+fn system_fixes(replay: &Replay) -> Vec<(&'static str, Vec<Fix>)> {
+    let fixes_of = |measurements: &[Measurement]| {
         let mut fixes: Vec<Fix> = measurements
             .iter()
             .filter_map(|m| match m.kind {
@@ -356,29 +358,41 @@ fn systems(replay: &Replay, reference: &Reference) -> BTreeMap<String, SystemRep
             })
             .collect();
         fixes.sort_by_key(|f| (f.t, f.loco));
-        let mut series = fix_series(reference.plan(), &index, &locos, &fixes);
-        relateral(&mut series, reference, &index, &fixes);
-        SystemReport::from_series(&series, 0, end)
+        fixes
     };
-    let mut systems = BTreeMap::new();
-    if !replay.marvelmind_fixes.is_empty() {
-        systems.insert(
-            "marvelmind".to_owned(),
-            from_measurements(&replay.marvelmind_fixes),
-        );
+    let mut systems = Vec::new();
+    for (name, measurements) in [
+        ("marvelmind", &replay.marvelmind_fixes),
+        ("camera", &replay.camera_fixes),
+    ] {
+        if !measurements.is_empty() {
+            systems.push((name, fixes_of(measurements)));
+        }
     }
-    if !replay.camera_fixes.is_empty() {
-        systems.insert("camera".to_owned(), from_measurements(&replay.camera_fixes));
-    }
-    let fused = fused_fixes(&replay.fused);
-    let mut series = fix_series(reference.plan(), &index, &locos, &fused);
-    relateral(&mut series, reference, &index, &fused);
-    series.latency_pairs = output_ages(&replay.fused);
-    systems.insert(
-        "fused".to_owned(),
-        SystemReport::from_series(&series, 0, end),
-    );
+    systems.push(("fused", fused_fixes(&replay.fused)));
     systems
+}
+
+/// Every system's figures over the recording, against the reference and the recorded truth; the
+/// fused system's latency is its outputs' age.
+fn figures(
+    replay: &Replay,
+    judged: &Judged<'_>,
+    systems: &[(&'static str, Vec<Fix>)],
+) -> BTreeMap<String, SystemReport> {
+    systems
+        .iter()
+        .map(|(name, fixes)| {
+            let mut series =
+                fix_series(judged.reference.plan(), &judged.index, &judged.locos, fixes);
+            relateral(&mut series, judged.reference, &judged.index, fixes);
+            if *name == "fused" {
+                series.latency_pairs = output_ages(&replay.fused);
+            }
+            let report = SystemReport::from_series(&series, 0, replay.end.t_ns);
+            ((*name).to_owned(), report)
+        })
+        .collect()
 }
 
 /// With the scan as the reference, the lateral deviations of the moving fixes against its
