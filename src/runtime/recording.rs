@@ -360,10 +360,11 @@ pub fn replay(recording: &Recording) -> Result<Replay, ReplayError> {
         .map(|m| m.entries.clone())
         .unwrap_or_default();
     // The run may have streamed another packet family than its world file names.
-    match settings.get("marvelmind_family").map(String::as_str) {
-        Some("old") => world.marvelmind.emulator.family = Family::Old,
-        Some("realtime") => world.marvelmind.emulator.family = Family::Realtime,
-        _ => {}
+    if let Some(family) = settings
+        .get("marvelmind_family")
+        .and_then(|name| Family::named(name))
+    {
+        world.marvelmind.emulator.family = family;
     }
     let resolved = scenario.resolve(&graph)?;
     let specs: Vec<_> = resolved.locos.iter().map(|l| l.spec.clone()).collect();

@@ -25,7 +25,6 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use super::recording::{RecordOptions, RunRecorder, topic};
 use crate::io::recording::RecordingError;
-use crate::sim::marvelmind::Family;
 
 /// A run that has not finished after this long is stopped (unless a duration is given).
 pub const MAX_SIM_DURATION_S: f64 = 3600.0;
@@ -338,12 +337,11 @@ fn run_settings(
     scenario: &ResolvedScenario,
     world: &World,
 ) -> BTreeMap<String, String> {
-    let family = match world.marvelmind.emulator.family {
-        Family::Realtime => "realtime",
-        Family::Old => "old",
-    };
     [
-        ("marvelmind_family", family.to_owned()),
+        (
+            "marvelmind_family",
+            world.marvelmind.emulator.family.name().to_owned(),
+        ),
         ("seed", options.seed.to_string()),
         ("scenario", options.scenario_name.clone()),
         ("marvelmind", options.marvelmind.to_string()),

@@ -65,6 +65,23 @@ pub enum Family {
     Old,
 }
 
+impl Family {
+    /// The name the world file (and a recording's settings) gives the family.
+    pub fn name(self) -> &'static str {
+        match self {
+            Family::Realtime => "realtime",
+            Family::Old => "old",
+        }
+    }
+
+    /// The family of [`Self::name`].
+    pub fn named(name: &str) -> Option<Family> {
+        [Family::Realtime, Family::Old]
+            .into_iter()
+            .find(|f| f.name() == name)
+    }
+}
+
 /// How the emulated system behaves (the world file's `[marvelmind.emulator]`).
 #[derive(Clone, Debug, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
