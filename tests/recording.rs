@@ -94,6 +94,56 @@ fn a_replay_gives_the_runs_fused_states_bit_for_bit() {
 }
 
 #[test]
+fn a_replay_derives_the_odometry_from_the_recorded_orders_and_statuses() {
+    let path = temp_file("link.mcap");
+    recorded_run("tiny-switch", None, &path);
+    let recording = Recording::read_file(&path).unwrap();
+    let json_on = |topic: &str| -> Vec<serde_json::Value> {
+        recording
+            .messages
+            .iter()
+            .filter_map(|m| match m {
+                yardmaster::io::recording::Recorded::Json(j) if j.topic == topic => {
+                    Some(j.value.clone())
+                }
+                _ => None,
+            })
+            .collect()
+    };
+    // The link, both ways: the orders and authority as sent, each status as received.
+    let sent = json_on("/loco/1/to");
+    assert!(
+        sent.iter().any(|m| m.get("Order").is_some()),
+        "no order sent"
+    );
+    assert!(sent.iter().any(|m| m.get("Authority").is_some()));
+    assert!(sent.iter().all(|m| m.get("Heartbeat").is_none()));
+    let received = json_on("/loco/1/from");
+    let statuses = received
+        .iter()
+        .filter(|m| m.get("Status").is_some())
+        .count();
+    // A status every 100 ms over a run of tens of seconds.
+    assert!(statuses > 100, "{statuses} statuses");
+    // What the run derived and what the replay derives from those messages are the same.
+    let replayed = replay_file(&path).unwrap();
+    let derived: Vec<serde_json::Value> = replayed
+        .odometry
+        .iter()
+        .map(|m| serde_json::to_value(m).unwrap())
+        .collect();
+    assert_eq!(derived.len(), statuses);
+    assert_eq!(derived, json_on("/loco/odometry"));
+    assert!(
+        replayed.odometry.iter().any(|m| matches!(
+            m.kind,
+            yardmaster::measure::MeasurementKind::Odometry { speed_mm_per_s, .. } if speed_mm_per_s > 50.0
+        )),
+        "the locomotive never drove"
+    );
+}
+
+#[test]
 fn a_replay_with_the_cameras_is_bit_for_bit_too() {
     let path = temp_file("cameras.mcap");
     let run = recorded_run("default", Some(4.0), &path);

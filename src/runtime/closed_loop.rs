@@ -20,11 +20,12 @@ use firmware_bridge::protocol::{
 use firmware_bridge::secure::Entropy;
 
 use super::loco_link::{SessionError, SessionLink};
+use super::odometry::StatusOdometry;
 use crate::fusion::FusedState;
 use crate::geom::YardPoint;
 use crate::hardware::{CutSwitch, CuttableLink, LinkTransport, MemoryLink};
 use crate::io::tcp_transport::TcpTransport;
-use crate::measure::{Cov2, LocoId, Measurement, MeasurementKind, SensorId, SensorSystem};
+use crate::measure::{Cov2, LocoId, Measurement, MeasurementKind};
 use crate::orders::{
     DispatchError, Dispatcher, MoveRequest, ParkedWagon, PlanConfig, PlannedMove, PlannedOrder,
     plan_move, pulling_reach, standing_units,
@@ -54,6 +55,22 @@ pub struct OrderRefusal {
     pub t: Timestamp,
     pub loco: LocoId,
     pub reason: String,
+}
+
+/// A message on a locomotive's link as the controller sent or received it, for the recording
+/// (heartbeats are left out: they say nothing but the time).
+#[derive(Clone, Debug, PartialEq)]
+pub enum LinkMessage {
+    Sent {
+        t: Timestamp,
+        loco: LocoId,
+        message: ToLoco,
+    },
+    Received {
+        t: Timestamp,
+        loco: LocoId,
+        message: FromLoco,
+    },
 }
 
 /// A locomotive as the controller sees it.
@@ -95,8 +112,12 @@ pub struct Controller {
     plan_config: PlanConfig,
     bridge_refusals: Vec<BridgeRefusal>,
     order_refusals: Vec<OrderRefusal>,
+    /// The statuses' odometry, from the orders sent and the statuses received.
+    status_odometry: StatusOdometry,
     /// The wheel encoders' speeds from the statuses received, not yet taken by fusion.
     odometry: Vec<Measurement>,
+    /// The link messages not yet taken, when they are logged.
+    link_log: Option<Vec<LinkMessage>>,
 }
 
 /// What one exchange with the bridges produced for the rest of the run.
@@ -160,7 +181,9 @@ impl Controller {
             plan_config: PlanConfig::default(),
             bridge_refusals: Vec::new(),
             order_refusals: Vec::new(),
+            status_odometry: StatusOdometry::new(),
             odometry: Vec::new(),
+            link_log: None,
         })
     }
 
@@ -177,14 +200,35 @@ impl Controller {
         std::mem::take(&mut self.odometry)
     }
 
+    /// Keeps every link message from now on for [`Self::take_link_log`].
+    pub fn log_links(&mut self) {
+        self.link_log.get_or_insert_with(Vec::new);
+    }
+
+    /// The link messages since the last call, in the order they were sent and received.
+    pub fn take_link_log(&mut self) -> Vec<LinkMessage> {
+        self.link_log
+            .as_mut()
+            .map(std::mem::take)
+            .unwrap_or_default()
+    }
+
     /// One exchange at `now`: read the bridges, plan and dispatch, send.
     pub fn exchange(&mut self, now: Timestamp) -> Exchange {
         let mut exchange = Exchange::default();
         for loco in &mut self.locos {
             for message in loco.link.poll() {
+                if let Some(log) = self.link_log.as_mut() {
+                    log.push(LinkMessage::Received {
+                        t: now,
+                        loco: loco.id,
+                        message: message.clone(),
+                    });
+                }
                 match message {
                     FromLoco::Status(status) => {
-                        self.odometry.push(odometry(loco, &status, now));
+                        self.odometry
+                            .push(self.status_odometry.received(loco.id, &status, now));
                         loco.status = Some(status);
                     }
                     FromLoco::Refused { reason, .. } => self.bridge_refusals.push(BridgeRefusal {
@@ -205,18 +249,36 @@ impl Controller {
             .filter_map(|l| l.status.clone().map(|s| (l.id, s)))
             .collect();
         for (loco, message) in self.dispatcher.step(now, &statuses) {
-            if let Some(l) = self.locos.iter_mut().find(|l| l.id == loco) {
-                l.link.send(message);
+            if let Some(i) = self.locos.iter().position(|l| l.id == loco) {
+                self.send(i, now, message);
             }
         }
-        for loco in &mut self.locos {
-            if let Some(update) = position_update(&self.graph, loco) {
-                loco.link.send(ToLoco::Position(update));
-                loco.fix_sent = true;
+        for i in 0..self.locos.len() {
+            if let Some(update) = position_update(&self.graph, &self.locos[i]) {
+                self.send(i, now, ToLoco::Position(update));
+                self.locos[i].fix_sent = true;
             }
-            loco.link.send(ToLoco::Heartbeat { t_ns: now.t_ns });
+            self.send(i, now, ToLoco::Heartbeat { t_ns: now.t_ns });
         }
         exchange
+    }
+
+    /// Sends `message` to locomotive `i`'s bridge, and tells the odometry and the log.
+    fn send(&mut self, i: usize, now: Timestamp, message: ToLoco) {
+        let Some(loco) = self.locos.get_mut(i) else {
+            return;
+        };
+        self.status_odometry.sent(loco.id, &message);
+        if let Some(log) = self.link_log.as_mut()
+            && !matches!(message, ToLoco::Heartbeat { .. })
+        {
+            log.push(LinkMessage::Sent {
+                t: now,
+                loco: loco.id,
+                message: message.clone(),
+            });
+        }
+        loco.link.send(message);
     }
 
     /// A position fix of a locomotive (its two hedges combined, or a camera's fix): the newest
@@ -396,32 +458,6 @@ fn position_update(graph: &TrackGraph, loco: &Controlled) -> Option<PositionUpda
         speed_mm_per_s: status.speed_mm_per_s,
         sigma_mm: along_var.max(0.0).sqrt(),
     })
-}
-
-/// The speed of a status as an odometry measurement: along the locomotive's forward direction (the
-/// status gives it along the move's heading), captured at the status's time; the distance since the
-/// previous status from the odometer.
-fn odometry(loco: &Controlled, status: &LocoStatus, now: Timestamp) -> Measurement {
-    let forward = match loco.current.as_ref().map(|(_, planned)| planned.heading) {
-        Some(Heading::RearFirst) => -1.0,
-        _ => 1.0,
-    };
-    Measurement {
-        loco: loco.id,
-        sensor: SensorId {
-            system: SensorSystem::Odometry,
-            instance: u8::try_from(loco.id.0).unwrap_or(u8::MAX),
-        },
-        t_capture: Timestamp::from_ns(status.t_ns).min(now),
-        t_arrival: now,
-        kind: MeasurementKind::Odometry {
-            speed_mm_per_s: forward * status.speed_mm_per_s,
-            ds_mm: loco
-                .status
-                .as_ref()
-                .map_or(0.0, |previous| status.odometer_mm - previous.odometer_mm),
-        },
-    }
 }
 
 /// A locomotive's link cut at an instant: from then on nothing passes either way.

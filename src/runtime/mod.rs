@@ -13,6 +13,7 @@ pub mod fusion_run;
 pub mod live;
 pub mod loco_link;
 mod marvelmind;
+pub mod odometry;
 pub mod recording;
 mod simulated;
 

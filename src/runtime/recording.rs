@@ -24,11 +24,13 @@ use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 
-use firmware_bridge::protocol::LocoStatus;
+use firmware_bridge::protocol::{FromLoco, ToLoco};
 
 use super::camera::CapturedFrame;
+use super::closed_loop::LinkMessage;
 use super::fusion_run::{FusionRun, SwitchSet};
 use super::marvelmind::{MarvelmindSetupError, sim_pipeline};
+use super::odometry::StatusOdometry;
 use crate::fusion::{FusedState, FusionConfig};
 use crate::geom::YardPoint;
 use crate::hardware::ByteChunk;
@@ -43,9 +45,13 @@ use crate::time::Timestamp;
 
 /// The topics of a run's recording.
 pub mod topic {
+    use crate::measure::LocoId;
+
     pub const MARVELMIND_RAW: &str = "/marvelmind/raw";
     pub const MARVELMIND_FIX: &str = "/marvelmind/fix";
     pub const CAMERA_FIX: &str = "/camera/fix";
+    /// The odometry the controller derived from each status (for plots: a replay derives its own
+    /// from the link's messages).
     pub const ODOMETRY: &str = "/loco/odometry";
     pub const SWITCH: &str = "/interlocking/switch";
     pub const PLACEMENT: &str = "/fusion/placement";
@@ -53,8 +59,29 @@ pub mod topic {
     /// Followed by the locomotive's number.
     pub const FUSED_POSE: &str = "/fused/pose/loco-";
     pub const EVENTS: &str = "/yard/events";
-    /// The bridges' statuses as the controller last had them, every 100 ms.
-    pub const STATUS: &str = "/loco/status";
+    /// `/loco/<number>/to`: what the controller sent the locomotive's bridge (orders, authority,
+    /// positions; not the heartbeats), as it sent it.
+    pub fn to_loco(loco: LocoId) -> String {
+        format!("{LOCO}{}{TO}", loco.0)
+    }
+    /// `/loco/<number>/from`: what the bridge said (each status, acknowledgement and refusal), as
+    /// the controller received it.
+    pub fn from_loco(loco: LocoId) -> String {
+        format!("{LOCO}{}{FROM}", loco.0)
+    }
+    /// The locomotive whose link a topic of [`to_loco`] or [`from_loco`] records, and whether it
+    /// is the sent direction.
+    pub fn link_of(topic: &str) -> Option<(LocoId, bool)> {
+        let rest = topic.strip_prefix(LOCO)?;
+        let (number, sent) = match rest.strip_suffix(TO) {
+            Some(number) => (number, true),
+            None => (rest.strip_suffix(FROM)?, false),
+        };
+        Some((LocoId(number.parse().ok()?), sent))
+    }
+    const LOCO: &str = "/loco/";
+    const TO: &str = "/to";
+    const FROM: &str = "/from";
     /// `/camera/<index>/image`: the frames as the camera delivered them.
     pub fn camera_image(camera: usize) -> String {
         format!("/camera/{camera}/image")
@@ -205,9 +232,38 @@ impl RunRecorder {
         )
     }
 
-    pub fn status(&mut self, t: Timestamp, status: &LocoStatus) -> Result<(), RecordingError> {
+    /// A message on a locomotive's link, on its topic of [`topic::to_loco`] or
+    /// [`topic::from_loco`].
+    pub fn link(&mut self, message: &LinkMessage) -> Result<(), RecordingError> {
+        match message {
+            LinkMessage::Sent { t, loco, message } => self.to_loco(*t, *loco, message),
+            LinkMessage::Received { t, loco, message } => self.from_loco(*t, *loco, message),
+        }
+    }
+
+    /// A message the controller sent `loco`'s bridge at `t` (a heartbeat is not recorded).
+    pub fn to_loco(
+        &mut self,
+        t: Timestamp,
+        loco: LocoId,
+        message: &ToLoco,
+    ) -> Result<(), RecordingError> {
+        if matches!(message, ToLoco::Heartbeat { .. }) {
+            return Ok(());
+        }
         self.recorder
-            .json(topic::STATUS, "yardmaster.LocoStatus", t, status)
+            .json(&topic::to_loco(loco), "yardmaster.ToLoco", t, message)
+    }
+
+    /// A message the controller received from `loco`'s bridge at `t`.
+    pub fn from_loco(
+        &mut self,
+        t: Timestamp,
+        loco: LocoId,
+        message: &FromLoco,
+    ) -> Result<(), RecordingError> {
+        self.recorder
+            .json(&topic::from_loco(loco), "yardmaster.FromLoco", t, message)
     }
 
     pub fn switch(&mut self, set: &SwitchSet) -> Result<(), RecordingError> {
@@ -305,6 +361,8 @@ pub struct Replay {
     /// The Marvelmind fixes the replay decoded, and the camera fixes recorded.
     pub marvelmind_fixes: Vec<Measurement>,
     pub camera_fixes: Vec<Measurement>,
+    /// The odometry the replay derived from the recorded link messages.
+    pub odometry: Vec<Measurement>,
     pub truth: Vec<RecordedTruth>,
     pub messages: usize,
     /// The recording's span on the run clock.
@@ -375,6 +433,7 @@ pub fn replay(recording: &Recording) -> Result<Replay, ReplayError> {
     };
     let mut placements = Vec::new();
     let mut fusion: Option<FusionRun> = None;
+    let mut odometry = StatusOdometry::new();
     let mut replay = Replay {
         graph: Arc::clone(&graph),
         fused: Vec::new(),
@@ -383,6 +442,7 @@ pub fn replay(recording: &Recording) -> Result<Replay, ReplayError> {
         first_mismatch: None,
         marvelmind_fixes: Vec::new(),
         camera_fixes: Vec::new(),
+        odometry: Vec::new(),
         truth: Vec::new(),
         messages: recording.messages.len(),
         end: Timestamp::ZERO,
@@ -415,11 +475,9 @@ pub fn replay(recording: &Recording) -> Result<Replay, ReplayError> {
                             })?;
                     placements.push((p.loco, TrackPos { edge, s_mm: p.s_mm }, p.facing));
                 }
-                topic::CAMERA_FIX | topic::ODOMETRY => {
+                topic::CAMERA_FIX => {
                     let m: Measurement = parse(json)?;
-                    if json.topic == topic::CAMERA_FIX {
-                        replay.camera_fixes.push(m);
-                    }
+                    replay.camera_fixes.push(m);
                     started(&mut fusion, &graph, config, &placements).measurement(m);
                 }
                 topic::SWITCH => {
@@ -433,7 +491,17 @@ pub fn replay(recording: &Recording) -> Result<Replay, ReplayError> {
                 }
                 topic::FUSED => replay.recorded_fused.push(json.value.clone()),
                 topic::TRUTH => replay.truth.push(parse(json)?),
-                _ => {}
+                name => match topic::link_of(name) {
+                    Some((loco, true)) => odometry.sent(loco, &parse::<ToLoco>(json)?),
+                    Some((loco, false)) => {
+                        if let FromLoco::Status(status) = parse::<FromLoco>(json)? {
+                            let m = odometry.received(loco, &status, json.t);
+                            replay.odometry.push(m);
+                            started(&mut fusion, &graph, config, &placements).measurement(m);
+                        }
+                    }
+                    None => {}
+                },
             },
             _ => {}
         }

@@ -157,6 +157,7 @@ pub fn run_simulated(
                 &options.fusion,
             )?;
             recorder.placements(clock.now(), &sim.controller().placements())?;
+            sim.controller_mut().log_links();
             Some(recorder)
         }
         None => None,
@@ -204,6 +205,11 @@ pub fn run_simulated(
                 fusion.measurement(fix);
             }
         }
+        if let Some(r) = recorder.as_mut() {
+            for message in sim.controller_mut().take_link_log() {
+                r.link(&message)?;
+            }
+        }
         for odometry in sim.controller_mut().take_odometry() {
             if let Some(r) = recorder.as_mut() {
                 r.measurement(topic::ODOMETRY, &odometry)?;
@@ -228,9 +234,6 @@ pub fn run_simulated(
             }
             for event in &new_events {
                 r.event(next, event)?;
-            }
-            for status in sim.controller().statuses() {
-                r.status(next, &status)?;
             }
             r.flush_if_due(wall.now())?;
         }
