@@ -16,7 +16,9 @@ use yardmaster::time::{Clock, MonotonicClock};
 
 use yardmaster::io::recording::Recording;
 use yardmaster::plan::builtin_layout;
-use yardmaster::runtime::recording::{RecordOptions, RunSources, replay, replay_file};
+use yardmaster::runtime::recording::{
+    CameraSource, RecordOptions, ReplayOptions, RunSources, replay, replay_file,
+};
 use yardmaster::runtime::{SimRun, SimRunOptions, Unobserved, run_simulated};
 use yardmaster::sim::{BUILTIN_SCENARIOS, BUILTIN_WORLDS, Scenario, World};
 
@@ -33,8 +35,14 @@ fn builtin(list: &[(&'static str, &'static str)], name: &str) -> String {
         .unwrap_or_else(|| panic!("no built-in {name}"))
 }
 
-/// Runs the built-in `scenario` (with the cameras for `camera_s` seconds when given) and records it.
-fn recorded_run(scenario_name: &str, camera_s: Option<f64>, path: &Path) -> SimRun {
+/// Runs the built-in `scenario` (with the cameras for `camera_s` seconds when given, recording every
+/// `frames_every`-th frame time) and records it.
+fn recorded_run(
+    scenario_name: &str,
+    camera_s: Option<f64>,
+    frames_every: u32,
+    path: &Path,
+) -> SimRun {
     let scenario_toml = builtin(BUILTIN_SCENARIOS, scenario_name);
     let scenario = Scenario::parse(scenario_name, &scenario_toml).unwrap();
     let layout_toml = builtin(yardmaster::plan::BUILTIN_LAYOUTS, &scenario.layout);
@@ -63,7 +71,7 @@ fn recorded_run(scenario_name: &str, camera_s: Option<f64>, path: &Path) -> SimR
                 scenario_toml,
                 world_toml,
             },
-            frames_every: 4,
+            frames_every,
         }),
         stop: None,
     };
@@ -80,8 +88,8 @@ fn as_json(states: &[yardmaster::fusion::FusedState]) -> Vec<serde_json::Value> 
 #[test]
 fn a_replay_gives_the_runs_fused_states_bit_for_bit() {
     let path = temp_file("tiny-switch.mcap");
-    let run = recorded_run("tiny-switch", None, &path);
-    let replayed = replay_file(&path).unwrap();
+    let run = recorded_run("tiny-switch", None, 1, &path);
+    let replayed = replay_file(&path, &ReplayOptions::default()).unwrap();
     assert!(replayed.damage.is_none(), "{:?}", replayed.damage);
     assert!(run.fused.len() > 1000, "{}", run.fused.len());
     assert_eq!(
@@ -96,7 +104,7 @@ fn a_replay_gives_the_runs_fused_states_bit_for_bit() {
 #[test]
 fn a_replay_derives_the_odometry_from_the_recorded_orders_and_statuses() {
     let path = temp_file("link.mcap");
-    recorded_run("tiny-switch", None, &path);
+    recorded_run("tiny-switch", None, 1, &path);
     let recording = Recording::read_file(&path).unwrap();
     let json_on = |topic: &str| -> Vec<serde_json::Value> {
         recording
@@ -126,7 +134,7 @@ fn a_replay_derives_the_odometry_from_the_recorded_orders_and_statuses() {
     // A status every 100 ms over a run of tens of seconds.
     assert!(statuses > 100, "{statuses} statuses");
     // What the run derived and what the replay derives from those messages are the same.
-    let replayed = replay_file(&path).unwrap();
+    let replayed = replay_file(&path, &ReplayOptions::default()).unwrap();
     let derived: Vec<serde_json::Value> = replayed
         .odometry
         .iter()
@@ -144,11 +152,52 @@ fn a_replay_derives_the_odometry_from_the_recorded_orders_and_statuses() {
 }
 
 #[test]
+fn a_replay_runs_the_recorded_frames_through_the_detection_again_bit_for_bit() {
+    let path = temp_file("frames.mcap");
+    let run = recorded_run("default", Some(3.0), 1, &path);
+    let replayed = replay_file(&path, &ReplayOptions::default()).unwrap();
+    // Every frame recorded, the backgrounds' training frames first: both cameras, 25 Hz for 3 s.
+    let recording = Recording::read_file(&path).unwrap();
+    let on = |suffix: &str| {
+        recording
+            .messages
+            .iter()
+            .filter(|m| m.topic().starts_with("/camera/") && m.topic().ends_with(suffix))
+            .count() as u64
+    };
+    let training = u64::from(yardmaster::vision::background::DEFAULT_TRAINING_FRAMES);
+    assert_eq!(on("/training"), 2 * training);
+    assert_eq!(on("/image"), 2 * 75);
+    let expected_frames = on("/training") + on("/image");
+    assert_eq!(
+        replayed.camera,
+        CameraSource::Frames {
+            frames: expected_frames,
+            corrupt_frames: 0,
+            mismatched_fixes: 0
+        }
+    );
+    assert!(run.camera_measurements.len() > 50);
+    assert_eq!(replayed.camera_fixes, run.camera_measurements);
+    assert_eq!(replayed.mismatched, 0);
+    assert_eq!(as_json(&replayed.fused), as_json(&run.fused));
+    // Asked not to, the replay takes the recorded fixes, and comes to the same.
+    let quick = replay_file(&path, &ReplayOptions { frames: false }).unwrap();
+    assert!(matches!(quick.camera, CameraSource::RecordedFixes { .. }));
+    assert_eq!(as_json(&quick.fused), as_json(&run.fused));
+}
+
+#[test]
 fn a_replay_with_the_cameras_is_bit_for_bit_too() {
     let path = temp_file("cameras.mcap");
-    let run = recorded_run("default", Some(4.0), &path);
-    let replayed = replay_file(&path).unwrap();
+    let run = recorded_run("default", Some(4.0), 4, &path);
+    let replayed = replay_file(&path, &ReplayOptions::default()).unwrap();
     assert!(!replayed.camera_fixes.is_empty());
+    // Every fourth frame cannot be detected again: the recorded fixes stand in, and say why.
+    match &replayed.camera {
+        CameraSource::RecordedFixes { why } => assert!(why.contains("every 4th"), "{why}"),
+        other => panic!("{other:?}"),
+    }
     assert_eq!(as_json(&replayed.fused), as_json(&run.fused));
     // Every fourth frame time's MJPEG frames, as delivered, both cameras.
     let recording = Recording::read_file(&path).unwrap();
@@ -182,14 +231,14 @@ fn a_replay_with_the_cameras_is_bit_for_bit_too() {
 #[test]
 fn a_truncated_recording_replays_up_to_its_damage_and_says_where() {
     let path = temp_file("truncated.mcap");
-    let run = recorded_run("tiny-switch", None, &path);
+    let run = recorded_run("tiny-switch", None, 1, &path);
     let bytes = std::fs::read(&path).unwrap();
     let cut = bytes.len() * 3 / 5;
     let recording = Recording::from_bytes(&bytes[..cut]);
     let damage = recording.damage.clone().unwrap();
     assert!(damage.offset_bytes <= cut as u64, "{damage}");
     assert!(damage.offset_bytes > 0);
-    let replayed = replay(&recording).unwrap();
+    let replayed = replay(&recording, &ReplayOptions::default()).unwrap();
     assert!(!replayed.fused.is_empty());
     // What the prefix held replays as the run computed it (the last half second may have lost
     // late measurements with the cut).
@@ -239,7 +288,7 @@ fn a_recorder_killed_with_sigkill_leaves_a_file_that_reads_to_its_last_chunk() {
     let damage = recording.damage.clone().unwrap();
     assert!(damage.to_string().contains("stops at byte"), "{damage}");
     assert!(recording.messages.len() >= 100);
-    let replayed = replay(&recording).unwrap();
+    let replayed = replay(&recording, &ReplayOptions::default()).unwrap();
     assert!(!replayed.fused.is_empty());
 }
 
@@ -258,7 +307,7 @@ fn sigterm_ends_the_run_and_finishes_the_recording() {
     assert_eq!(report["finished"], false);
     let recording = Recording::read_file(&path).unwrap();
     assert_eq!(recording.damage, None);
-    let replayed = replay(&recording).unwrap();
+    let replayed = replay(&recording, &ReplayOptions::default()).unwrap();
     assert_eq!(replayed.mismatched, 0);
 }
 

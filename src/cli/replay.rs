@@ -1,8 +1,10 @@
-//! `yardmaster replay FILE.mcap [--plan FILE.toml] [--scan FILE] [--report DIR] [--json]`
+//! `yardmaster replay FILE.mcap [--plan FILE.toml] [--scan FILE] [--report DIR] [--json] [--no-frames]`
 //!
 //! Replays a recording of `yardmaster run --record`: the recorded Marvelmind bytes through the same
-//! decoder, registration and pre-filter, the recorded camera fixes, odometry and switch positions
-//! through the same fusion; says whether the fused states came out as recorded, bit for bit, how
+//! decoder, registration and pre-filter, the recorded camera frames through the same detection
+//! (when the run recorded every frame; `--no-frames`, or a decimated recording, takes the recorded
+//! camera fixes instead), the orders and statuses through the same odometry, all of it and the
+//! switch positions through the same fusion; says whether the fused states came out as recorded, bit for bit, how
 //! fast the replay ran, and the positioning systems' figures against the recorded ground truth and
 //! the reference: the plan (`--plan` names another), or the room's scan (`--scan`, CSV or PLY of
 //! track-centre points), to which the plan is fitted first, per-track residuals printed, and whose
@@ -25,7 +27,9 @@ use yardmaster::plan::scan::{
 };
 use yardmaster::plan::{Direction, TrackGraph, TrackPos};
 use yardmaster::runtime::fusion_run::{fused_fixes, output_ages};
-use yardmaster::runtime::recording::{RecordedTruth, Replay, replay_file};
+use yardmaster::runtime::recording::{
+    CameraSource, RecordedTruth, Replay, ReplayOptions, replay_file,
+};
 use yardmaster::sim::TruthSample;
 use yardmaster::stats::document::{PlotSample, ReportInput, SystemSamples, report_files};
 use yardmaster::stats::report::{RunReport, SystemReport, SystemSeries};
@@ -48,6 +52,10 @@ pub struct ReplayArgs {
     /// Print the replay's report as one JSON object on stdout.
     #[arg(long)]
     json: bool,
+    /// Use the recorded camera fixes instead of running the recorded frames through the cameras'
+    /// detection again (much faster; the default when the run did not record every frame).
+    #[arg(long)]
+    no_frames: bool,
 }
 
 /// What a sample's lateral deviation is measured against.
@@ -91,6 +99,8 @@ pub struct ReplayReport {
     pub reproduced: bool,
     pub mismatched: usize,
     pub first_mismatch_t_s: Option<f64>,
+    /// Where the camera fixes came from: the frames through the detection, or as recorded.
+    pub camera: CameraSource,
     /// The recording's span on the run clock, s.
     pub span_s: f64,
     pub wall_s: f64,
@@ -107,7 +117,10 @@ pub fn run(args: ReplayArgs) -> Result<(), Failure> {
             args.file.display()
         )));
     }
-    let replay = replay_file(&args.file)
+    let options = ReplayOptions {
+        frames: !args.no_frames,
+    };
+    let replay = replay_file(&args.file, &options)
         .with_context(|| format!("{}", args.file.display()))
         .input()?;
     let wall_s = wall.now().as_secs_f64();
@@ -311,6 +324,7 @@ fn report(
         reproduced: replay.mismatched == 0,
         mismatched: replay.mismatched,
         first_mismatch_t_s,
+        camera: replay.camera.clone(),
         span_s,
         wall_s,
         speed_x: if wall_s > 0.0 { span_s / wall_s } else { 0.0 },
@@ -454,6 +468,26 @@ fn summary(report: &ReplayReport) -> String {
         "  fused states: {} recorded, {} replayed; {verdict}",
         report.fused_recorded, report.fused_replayed
     );
+    match &report.camera {
+        CameraSource::None => {}
+        CameraSource::RecordedFixes { why } => {
+            let _ = writeln!(out, "  cameras: the recorded fixes, not the frames: {why}");
+        }
+        CameraSource::Frames {
+            frames,
+            corrupt_frames,
+            mismatched_fixes,
+        } => {
+            let fixes = match mismatched_fixes {
+                0 => "every recorded fix detected again bit for bit".to_owned(),
+                n => format!("{n} recorded fixes not detected again exactly"),
+            };
+            let _ = writeln!(
+                out,
+                "  cameras: {frames} frames through the detection again ({corrupt_frames} corrupt); {fixes}"
+            );
+        }
+    }
     let _ = writeln!(
         out,
         "  {:<12} {:>8} {:>9} {:>14} {:>14} {:>14}",

@@ -146,6 +146,8 @@ pub struct CapturedFrame {
     /// The camera's index among the run's cameras.
     pub camera: usize,
     pub t_capture: Timestamp,
+    /// One of the empty yard's frames the background trained on, before the run's time 0.
+    pub training: bool,
     pub jpeg: Vec<u8>,
 }
 
@@ -169,10 +171,14 @@ pub(super) struct CameraRun {
     /// Keep every n-th frame time's JPEGs for the recording (MJPEG runs); 0 keeps none.
     keep_every: u64,
     kept: Vec<CapturedFrame>,
+    /// Whether the backgrounds have had their training frames.
+    trained: bool,
 }
 
 impl CameraRun {
-    /// Keeps every `n`-th frame time's JPEG frames (an MJPEG run's) for [`Self::take_frames`].
+    /// Keeps every `n`-th frame time's JPEG frames (an MJPEG run's) for [`Self::take_frames`]; with
+    /// every frame (`n` = 1) the backgrounds' training frames too, so that a replay can run the
+    /// detection again exactly. Takes effect for the training frames only before the first step.
     pub(super) fn keep_frames(&mut self, every_n: u32) {
         self.keep_every = u64::from(every_n);
     }
@@ -207,7 +213,7 @@ impl CameraRun {
                 options.scale,
             )?),
         };
-        let mut run = Self {
+        let run = Self {
             channels,
             panorama,
             mode: options.mode,
@@ -224,9 +230,14 @@ impl CameraRun {
             corrupt_frames: 0,
             keep_every: 0,
             kept: Vec::new(),
+            trained: false,
         };
-        run.train();
         Ok(run)
+    }
+
+    /// The period between two frame times.
+    pub(super) fn period(&self) -> Duration {
+        self.period
     }
 
     /// The empty yard, for the backgrounds' training frames (before the run's time 0).
@@ -238,10 +249,10 @@ impl CameraRun {
             .max()
             .unwrap_or(0);
         for k in 0..training {
-            let t = Timestamp::ZERO - self.period * i64::from(training - k);
             let wall = MonotonicClock::start();
-            self.frame(t, &[], &wall, false);
+            self.frame(training_time(self.period, training, k), &[], &wall, false);
         }
+        self.trained = true;
     }
 
     /// Renders and reads every frame due by `now`; `truth` holds the samples since the last step.
@@ -252,6 +263,9 @@ impl CameraRun {
         now: Timestamp,
         wall: &MonotonicClock,
     ) -> Vec<Measurement> {
+        if !self.trained {
+            self.train();
+        }
         let first = self.measurements.len();
         while self.next_frame <= now {
             let t = self.next_frame;
@@ -308,26 +322,22 @@ impl CameraRun {
                 .map(|h| h.join().unwrap_or_default())
                 .collect()
         });
-        let keep = record && self.keep_every > 0 && index.is_multiple_of(self.keep_every);
+        let keep = if record {
+            self.keep_every > 0 && index.is_multiple_of(self.keep_every)
+        } else {
+            self.keep_every == 1
+        };
         for (camera, (outcome, image)) in outcomes.into_iter().enumerate() {
             self.corrupt_frames += u64::from(outcome.corrupt);
             if keep && let Some(jpeg) = outcome.jpeg {
                 self.kept.push(CapturedFrame {
                     camera,
                     t_capture: t,
+                    training: !record,
                     jpeg,
                 });
             }
-            for m in &outcome.measurements {
-                if let crate::measure::MeasurementKind::Fix2d { xy, .. } = m.kind {
-                    self.hints.retain(|h| h.loco != m.loco);
-                    self.hints.push(LocoHint {
-                        loco: m.loco,
-                        xy,
-                        t: m.t_capture,
-                    });
-                }
-            }
+            note_sightings(&mut self.hints, &outcome.measurements);
             if record {
                 self.fixes.extend(outcome.fixes);
                 self.measurements.extend(outcome.measurements);
@@ -381,6 +391,117 @@ impl CameraRun {
     /// Every camera's measurements, in frame order (per-camera mode).
     pub(super) fn measurements(&self) -> &[Measurement] {
         &self.measurements
+    }
+}
+
+/// The `k`-th of `training` training frames' time: a frame period apart, the last one a period
+/// before the run's time 0.
+pub(super) fn training_time(period: Duration, training: u32, k: u32) -> Timestamp {
+    Timestamp::ZERO - period * i64::from(training.saturating_sub(k))
+}
+
+/// Where the cameras saw each locomotive last, after a frame's `measurements`: the hints every
+/// camera's next frame starts its search from.
+fn note_sightings(hints: &mut Vec<LocoHint>, measurements: &[Measurement]) {
+    for m in measurements {
+        if let crate::measure::MeasurementKind::Fix2d { xy, .. } = m.kind {
+            hints.retain(|h| h.loco != m.loco);
+            hints.push(LocoHint {
+                loco: m.loco,
+                xy,
+                t: m.t_capture,
+            });
+        }
+    }
+}
+
+/// The cameras' detection run again on a recording's frames, as a replay does: the same
+/// pipelines, built from the recorded calibration, fed the same JPEGs in the same order with the
+/// same hints, give the run's measurements bit for bit.
+pub(super) struct FrameReplay {
+    pipelines: Vec<CameraPipeline>,
+    hints: Vec<LocoHint>,
+    wall: MonotonicClock,
+    /// Frames read, and frames whose JPEG did not decode.
+    pub(super) frames: u64,
+    pub(super) corrupt_frames: u64,
+}
+
+impl FrameReplay {
+    /// The per-camera pipelines of a run of `scenario` whose cameras were calibrated as
+    /// `calibration` and ran at `scale` of their resolution.
+    pub(super) fn new(
+        graph: &Arc<TrackGraph>,
+        scenario: &ResolvedScenario,
+        calibration: &CameraSetCalibration,
+        scale: f64,
+    ) -> Result<Self, CameraSetupError> {
+        if !(scale > 0.0 && scale <= 1.0) {
+            return Err(CameraSetupError::BadScale(scale));
+        }
+        let locos = pipeline_locos(graph, scenario);
+        let wagons: Vec<WagonBody> = scenario
+            .wagons
+            .iter()
+            .map(|w| WagonBody::on_track(w, graph))
+            .collect();
+        let obstacles = known_obstacles(&wagons);
+        let pipelines = calibration
+            .cameras
+            .iter()
+            .enumerate()
+            .map(|(index, calibrated)| {
+                calibrated_pipeline(graph, index, calibrated, scale, &locos, &obstacles)
+            })
+            .collect::<Result<_, _>>()?;
+        Ok(Self {
+            pipelines,
+            hints: Vec::new(),
+            wall: MonotonicClock::start(),
+            frames: 0,
+            corrupt_frames: 0,
+        })
+    }
+
+    /// The number of cameras.
+    pub(super) fn cameras(&self) -> usize {
+        self.pipelines.len()
+    }
+
+    /// One frame time's JPEGs (at most one per camera, by camera index), each camera's on its own
+    /// thread as in the run: the measurements they give, in camera order. A frame of a camera the
+    /// calibration lacks is ignored.
+    pub(super) fn frame_time(
+        &mut self,
+        t: Timestamp,
+        jpegs: &[(usize, &[u8])],
+    ) -> Vec<Measurement> {
+        let hints = self.hints.clone();
+        let wall = &self.wall;
+        let outcomes: Vec<FrameOutcome> = std::thread::scope(|scope| {
+            let handles: Vec<_> = self
+                .pipelines
+                .iter_mut()
+                .enumerate()
+                .filter_map(|(camera, pipeline)| {
+                    let (_, jpeg) = jpegs.iter().find(|(c, _)| *c == camera)?;
+                    let hints = &hints;
+                    Some(scope.spawn(move || read_jpeg(pipeline, jpeg, t, hints, true, wall).0))
+                })
+                .collect();
+            handles
+                .into_iter()
+                .map(|h| h.join().unwrap_or_default())
+                .collect()
+        });
+        let mut measurements = Vec::new();
+        for outcome in outcomes {
+            self.frames += 1;
+            self.corrupt_frames += u64::from(outcome.corrupt);
+            note_sightings(&mut self.hints, &outcome.measurements);
+            measurements.extend(outcome.measurements);
+        }
+        measurements
     }
 }
 
@@ -455,27 +576,39 @@ pub fn sim_cameras(
             .find(|c| c.id == calibrated.camera_id)
             .ok_or_else(|| CameraSetupError::UnknownCamera(calibrated.camera_id.clone()))?;
         let renderer = YardFrameRenderer::new(truth, scale, &plate, frame_options)?;
-        let (model, pose) = calibrated_at_scale(calibrated, scale)?;
-        let mut config = CameraPipelineConfig::new(
-            camera_sensor(index),
-            model,
-            pose,
-            FixNoise::from_plate_pose(
-                DEFAULT_CENTROID_SIGMA_PX,
-                calibrated.plate_pose.as_ref(),
-                DEFAULT_CALIBRATION_SIGMA_MM,
-            ),
-        );
-        config.background.step_px = grid_step_px(scale);
-        let pipeline = CameraPipeline::new(config, Arc::clone(graph), &locos, &obstacles).map_err(
-            |source| CameraSetupError::Pipeline {
-                camera: calibrated.camera_id.clone(),
-                source,
-            },
-        )?;
+        let pipeline = calibrated_pipeline(graph, index, calibrated, scale, &locos, &obstacles)?;
         channels.push(SimCamera { renderer, pipeline });
     }
     Ok((channels, wagons))
+}
+
+/// Camera `index`'s pipeline, reading through its calibration at `scale` of its resolution.
+fn calibrated_pipeline(
+    graph: &Arc<TrackGraph>,
+    index: usize,
+    calibrated: &CameraCalibration,
+    scale: f64,
+    locos: &[LocoBody],
+    obstacles: &[KnownWagon],
+) -> Result<CameraPipeline, CameraSetupError> {
+    let (model, pose) = calibrated_at_scale(calibrated, scale)?;
+    let mut config = CameraPipelineConfig::new(
+        camera_sensor(index),
+        model,
+        pose,
+        FixNoise::from_plate_pose(
+            DEFAULT_CENTROID_SIGMA_PX,
+            calibrated.plate_pose.as_ref(),
+            DEFAULT_CALIBRATION_SIGMA_MM,
+        ),
+    );
+    config.background.step_px = grid_step_px(scale);
+    CameraPipeline::new(config, Arc::clone(graph), locos, obstacles).map_err(|source| {
+        CameraSetupError::Pipeline {
+            camera: calibrated.camera_id.clone(),
+            source,
+        }
+    })
 }
 
 /// The truth of every locomotive at the last sample at or before `t`.
@@ -525,28 +658,9 @@ fn read_frame(
             outcome.corrupt = true;
             return (outcome, None);
         };
-        let mut stages = WallStages {
-            wall,
-            last: wall.now(),
-            ns: [0; Stage::ALL.len()],
-        };
-        let start = stages.last;
-        let decoded = jpeg::decode_gray(&bytes, jpeg::DecodeScale::Full);
-        stages.lap(Stage::Decode);
+        let (mut outcome, image) = read_jpeg(pipeline, &bytes, t, hints, per_camera, wall);
         outcome.jpeg = Some(bytes);
-        match decoded {
-            Ok(image) => {
-                if per_camera {
-                    (outcome.fixes, outcome.measurements) =
-                        run_pipeline(pipeline, &image, t, hints, &mut stages, start);
-                }
-                image
-            }
-            Err(_) => {
-                outcome.corrupt = true;
-                return (outcome, None);
-            }
-        }
+        return (outcome, image);
     } else {
         let mut stages = WallStages {
             wall,
@@ -561,6 +675,36 @@ fn read_frame(
         frame
     };
     (outcome, Some(frame))
+}
+
+/// One camera's JPEG frame decoded and (`per_camera`) through its pipeline. Returns the grey frame
+/// for the panorama; a frame that does not decode is counted corrupt.
+fn read_jpeg(
+    pipeline: &mut CameraPipeline,
+    bytes: &[u8],
+    t: Timestamp,
+    hints: &[LocoHint],
+    per_camera: bool,
+    wall: &MonotonicClock,
+) -> (FrameOutcome, Option<GrayImage>) {
+    let mut outcome = FrameOutcome::default();
+    let mut stages = WallStages {
+        wall,
+        last: wall.now(),
+        ns: [0; Stage::ALL.len()],
+    };
+    let start = stages.last;
+    let decoded = jpeg::decode_gray(bytes, jpeg::DecodeScale::Full);
+    stages.lap(Stage::Decode);
+    let Ok(image) = decoded else {
+        outcome.corrupt = true;
+        return (outcome, None);
+    };
+    if per_camera {
+        (outcome.fixes, outcome.measurements) =
+            run_pipeline(pipeline, &image, t, hints, &mut stages, start);
+    }
+    (outcome, Some(image))
 }
 
 /// The pipeline on one grey frame; each fix's output time is its capture time plus the wall time

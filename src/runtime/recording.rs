@@ -1,22 +1,27 @@
 //! A run's recording and its replay.
 //!
 //! A simulated run records (`run --record FILE.mcap`) what it needs to be replayed and what it
-//! produced, on the topics of [`topic`]: the Marvelmind system's raw bytes as they arrived, the
-//! fixes decoded from them, the cameras' fixes, the statuses' odometry, the switch positions fusion
-//! was told, where fusion placed each locomotive, every fused state (JSON, and a
-//! `foxglove.PoseInFrame` per locomotive for Foxglove's 3-D panel), the run's events and the ground
-//! truth, the bridges' statuses, and with `--camera-mjpeg` the cameras' frames as delivered
-//! (`foxglove.CompressedImage`, every n-th frame time); the layout, scenario and world files, the
+//! produced, on the topics of [`topic`]: the Marvelmind system's raw bytes as they arrived and the
+//! fixes decoded from them; with `--camera-mjpeg` the cameras' frames as delivered
+//! (`foxglove.CompressedImage`, every n-th frame time; with every frame also the backgrounds'
+//! training frames of the empty yard) and always their fixes; every message on each locomotive's
+//! link, both ways, as the controller sent and received it (not the heartbeats), and the odometry
+//! it derived from them; the switch positions fusion was told, where fusion placed each
+//! locomotive, every fused state (JSON, and a `foxglove.PoseInFrame` per locomotive for Foxglove's
+//! 3-D panel), the run's events and the ground truth; the layout, scenario and world files, the
 //! Marvelmind registration and the cameras' calibration as attachments; the run's settings as
 //! metadata.
 //!
-//! A replay ([`replay`]) rebuilds the plan, the scenario's locomotives and the Marvelmind pipeline
-//! from the attachments, feeds the recorded bytes through the same decoder, registration and
-//! pre-filter, the recorded camera fixes and odometry and switch positions through the same
-//! [`FusionRun`], and compares what comes out with the recorded fused states: for a recording of
-//! a simulated run they are the same, bit for bit. The recorded camera fixes stand in for the frames
-//! (a run records no frames); a replay of the frames is left to the camera pipeline's replay of a
-//! frame folder (`io::frames_dir`).
+//! A replay ([`replay`]) rebuilds the plan, the scenario's locomotives, the Marvelmind pipeline and
+//! the cameras' pipelines from the attachments and feeds the raw data through the same code as the
+//! run: the bytes through the decoder, registration and pre-filter; the frames, a frame time at a
+//! time with the same hints, through the detection ([`FrameReplay`]); the orders and statuses
+//! through the same [`StatusOdometry`]; all of it and the switch positions through the same
+//! [`FusionRun`]. It compares what comes out with the recorded fused states (and camera fixes):
+//! for a recording of a simulated run they are the same, bit for bit. The detection needs every
+//! frame from the first training frame on; when the run recorded fewer, or the replay is asked not
+//! to (`--no-frames`, much faster), the recorded camera fixes stand in and [`CameraSource`] says
+//! why.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -26,7 +31,10 @@ use serde::{Deserialize, Serialize};
 
 use firmware_bridge::protocol::{FromLoco, ToLoco};
 
-use super::camera::CapturedFrame;
+use super::calibration::CameraSetCalibration;
+use super::camera::{
+    CameraMode, CameraOptions, CameraSetupError, CapturedFrame, FrameReplay, training_time,
+};
 use super::closed_loop::LinkMessage;
 use super::fusion_run::{FusionRun, SwitchSet};
 use super::marvelmind::{MarvelmindSetupError, sim_pipeline};
@@ -41,7 +49,7 @@ use crate::measure::{LocoId, Measurement};
 use crate::plan::{Direction, PlanError, TrackGraph, TrackPos, parse_layout};
 use crate::sim::marvelmind::Family;
 use crate::sim::{Scenario, ScenarioError, TruthSample, World, WorldError};
-use crate::time::Timestamp;
+use crate::time::{Duration, Timestamp};
 
 /// The topics of a run's recording.
 pub mod topic {
@@ -84,8 +92,26 @@ pub mod topic {
     const FROM: &str = "/from";
     /// `/camera/<index>/image`: the frames as the camera delivered them.
     pub fn camera_image(camera: usize) -> String {
-        format!("/camera/{camera}/image")
+        format!("{CAMERA}{camera}{IMAGE}")
     }
+    /// `/camera/<index>/training`: the empty yard's frames the background trained on before the
+    /// run's time 0 (logged at 0, in order), recorded with every frame so the detection replays.
+    pub fn camera_training(camera: usize) -> String {
+        format!("{CAMERA}{camera}{TRAINING}")
+    }
+    /// The camera whose frames a topic of [`camera_image`] or [`camera_training`] records, and
+    /// whether they are training frames.
+    pub fn frames_of(topic: &str) -> Option<(usize, bool)> {
+        let rest = topic.strip_prefix(CAMERA)?;
+        let (number, training) = match rest.strip_suffix(IMAGE) {
+            Some(number) => (number, false),
+            None => (rest.strip_suffix(TRAINING)?, true),
+        };
+        Some((number.parse().ok()?, training))
+    }
+    const CAMERA: &str = "/camera/";
+    const IMAGE: &str = "/image";
+    const TRAINING: &str = "/training";
     pub const TRUTH: &str = "/sim/truth";
 }
 
@@ -101,6 +127,86 @@ pub mod attachment {
 
 /// The metadata record of the run's settings.
 pub const RUN_METADATA: &str = "run";
+
+/// The settings' names for the cameras.
+mod camera_key {
+    pub const MODE: &str = "camera_mode";
+    pub const SCALE: &str = "camera_scale";
+    pub const MJPEG: &str = "camera_mjpeg";
+    pub const PERIOD_NS: &str = "camera_period_ns";
+    pub const FRAMES_EVERY: &str = "frames_every";
+}
+
+/// The cameras' settings for the recording's metadata: what a replay needs to build the same
+/// pipelines and to know whether the frames are all there.
+pub(super) fn camera_settings(options: &CameraOptions, period: Duration) -> Vec<(String, String)> {
+    let mode = match options.mode {
+        CameraMode::PerCamera => "per-camera",
+        CameraMode::Stitched => "stitched",
+        CameraMode::Both => "both",
+    };
+    [
+        (camera_key::MODE, mode.to_owned()),
+        (camera_key::SCALE, options.scale.to_string()),
+        (camera_key::MJPEG, options.mjpeg.to_string()),
+        (camera_key::PERIOD_NS, period.ns.to_string()),
+    ]
+    .into_iter()
+    .map(|(k, v)| (k.to_owned(), v))
+    .collect()
+}
+
+/// Why a recording's frames cannot go through the detection again, when they cannot.
+fn frames_unreplayable(settings: &BTreeMap<String, String>) -> Option<String> {
+    let get = |key: &str| settings.get(key).map(String::as_str);
+    if get(camera_key::MJPEG) != Some("true") {
+        return Some("the run had no MJPEG frames (`run --camera-mjpeg`)".to_owned());
+    }
+    if get(camera_key::FRAMES_EVERY) != Some("1") {
+        return Some(format!(
+            "the run recorded every {}th frame, not every one (`--record-frames-every 1`)",
+            get(camera_key::FRAMES_EVERY).unwrap_or("?")
+        ));
+    }
+    if get(camera_key::MODE) == Some("stitched") {
+        return Some(
+            "the run's cameras fed fusion through the panorama (`--camera-mode stitched`)"
+                .to_owned(),
+        );
+    }
+    None
+}
+
+/// Where a replay's camera fixes come from.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[serde(tag = "source", rename_all = "snake_case")]
+pub enum CameraSource {
+    /// The run had no cameras.
+    None,
+    /// The fixes the run recorded, and why not the frames.
+    RecordedFixes { why: String },
+    /// The recorded frames through the detection again.
+    Frames {
+        frames: u64,
+        corrupt_frames: u64,
+        /// Recorded camera fixes the detection did not give again exactly (or did not give).
+        mismatched_fixes: usize,
+    },
+}
+
+/// How to replay.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ReplayOptions {
+    /// Run the recorded frames through the cameras' detection again, when they are all there;
+    /// otherwise the recorded camera fixes stand in for them.
+    pub frames: bool,
+}
+
+impl Default for ReplayOptions {
+    fn default() -> Self {
+        Self { frames: true }
+    }
+}
 const TOML: &str = "application/toml";
 
 /// The files a run came from, for the recording's attachments.
@@ -223,13 +329,15 @@ impl RunRecorder {
             .json(topic, "yardmaster.Measurement", m.t_arrival, m)
     }
 
+    /// A camera frame as delivered; a training frame (before time 0) is logged at 0.
     pub fn frame(&mut self, frame: &CapturedFrame) -> Result<(), RecordingError> {
-        self.recorder.compressed_image(
-            &topic::camera_image(frame.camera),
-            &format!("camera-{}", frame.camera),
-            frame.t_capture,
-            &frame.jpeg,
-        )
+        let (topic, t) = if frame.training {
+            (topic::camera_training(frame.camera), Timestamp::ZERO)
+        } else {
+            (topic::camera_image(frame.camera), frame.t_capture)
+        };
+        self.recorder
+            .compressed_image(&topic, &format!("camera-{}", frame.camera), t, &frame.jpeg)
     }
 
     /// A message on a locomotive's link, on its topic of [`topic::to_loco`] or
@@ -344,6 +452,12 @@ pub enum ReplayError {
     },
     #[error("a message on {topic} names '{name}', which the recording's layout does not have")]
     UnknownName { topic: String, name: String },
+    #[error("the recording's settings lack '{0}', which a replay of its frames needs")]
+    MissingSetting(&'static str),
+    #[error("the recording's setting {key} = '{value}' does not parse")]
+    BadSetting { key: &'static str, value: String },
+    #[error("the recording's cameras: {0}")]
+    Cameras(CameraSetupError),
 }
 
 /// What a replay produced.
@@ -358,9 +472,11 @@ pub struct Replay {
     /// first one's index.
     pub mismatched: usize,
     pub first_mismatch: Option<usize>,
-    /// The Marvelmind fixes the replay decoded, and the camera fixes recorded.
+    /// The Marvelmind fixes the replay decoded, and the camera fixes (detected again from the
+    /// frames, or as recorded: see [`Self::camera`]).
     pub marvelmind_fixes: Vec<Measurement>,
     pub camera_fixes: Vec<Measurement>,
+    pub camera: CameraSource,
     /// The odometry the replay derived from the recorded link messages.
     pub odometry: Vec<Measurement>,
     pub truth: Vec<RecordedTruth>,
@@ -395,12 +511,12 @@ fn parse<T: serde::de::DeserializeOwned>(
 }
 
 /// Replays the recording at `path` (see the module's documentation).
-pub fn replay_file(path: &Path) -> Result<Replay, ReplayError> {
-    replay(&Recording::read_file(path)?)
+pub fn replay_file(path: &Path, options: &ReplayOptions) -> Result<Replay, ReplayError> {
+    replay(&Recording::read_file(path)?, options)
 }
 
 /// Replays `recording` (see the module's documentation).
-pub fn replay(recording: &Recording) -> Result<Replay, ReplayError> {
+pub fn replay(recording: &Recording, options: &ReplayOptions) -> Result<Replay, ReplayError> {
     let layout = text_attachment(recording, attachment::LAYOUT)?;
     let graph = Arc::new(parse_layout(attachment::LAYOUT, layout)?);
     let scenario = Scenario::parse(
@@ -431,9 +547,11 @@ pub fn replay(recording: &Recording) -> Result<Replay, ReplayError> {
         Some(json) => serde_json::from_str(json).map_err(ReplayError::FusionSettings)?,
         None => FusionConfig::default(),
     };
+    let mut cameras = frame_detection(recording, &graph, &resolved, &settings, options)?;
     let mut placements = Vec::new();
     let mut fusion: Option<FusionRun> = None;
     let mut odometry = StatusOdometry::new();
+    let mut recorded_camera_fixes = Vec::new();
     let mut replay = Replay {
         graph: Arc::clone(&graph),
         fused: Vec::new(),
@@ -442,6 +560,7 @@ pub fn replay(recording: &Recording) -> Result<Replay, ReplayError> {
         first_mismatch: None,
         marvelmind_fixes: Vec::new(),
         camera_fixes: Vec::new(),
+        camera: CameraSource::None,
         odometry: Vec::new(),
         truth: Vec::new(),
         messages: recording.messages.len(),
@@ -451,6 +570,16 @@ pub fn replay(recording: &Recording) -> Result<Replay, ReplayError> {
     };
     for message in &recording.messages {
         replay.end = replay.end.max(message.t());
+        if let Detection::Frames(frames) = &mut cameras {
+            let measurements = match message {
+                Recorded::Image(image) => frames.push(image),
+                _ => frames.flush(),
+            };
+            for m in measurements {
+                replay.camera_fixes.push(m);
+                started(&mut fusion, &graph, config, &placements).measurement(m);
+            }
+        }
         match message {
             Recorded::Raw(raw) if raw.topic == topic::MARVELMIND_RAW => {
                 let chunk = ByteChunk {
@@ -477,8 +606,12 @@ pub fn replay(recording: &Recording) -> Result<Replay, ReplayError> {
                 }
                 topic::CAMERA_FIX => {
                     let m: Measurement = parse(json)?;
-                    replay.camera_fixes.push(m);
-                    started(&mut fusion, &graph, config, &placements).measurement(m);
+                    if matches!(cameras, Detection::Frames(_)) {
+                        recorded_camera_fixes.push(m);
+                    } else {
+                        replay.camera_fixes.push(m);
+                        started(&mut fusion, &graph, config, &placements).measurement(m);
+                    }
                 }
                 topic::SWITCH => {
                     let set: SwitchSet = parse(json)?;
@@ -506,6 +639,23 @@ pub fn replay(recording: &Recording) -> Result<Replay, ReplayError> {
             _ => {}
         }
     }
+    if let Detection::Frames(frames) = &mut cameras {
+        for m in frames.flush() {
+            replay.camera_fixes.push(m);
+            started(&mut fusion, &graph, config, &placements).measurement(m);
+        }
+    }
+    replay.camera = match cameras {
+        Detection::Frames(frames) => CameraSource::Frames {
+            frames: frames.detection.frames,
+            corrupt_frames: frames.detection.corrupt_frames,
+            mismatched_fixes: mismatched_measurements(&recorded_camera_fixes, &replay.camera_fixes),
+        },
+        Detection::Recorded { why } if !replay.camera_fixes.is_empty() => {
+            CameraSource::RecordedFixes { why }
+        }
+        Detection::Recorded { .. } => CameraSource::None,
+    };
     let last_tick = replay
         .recorded_fused
         .last()
@@ -516,6 +666,146 @@ pub fn replay(recording: &Recording) -> Result<Replay, ReplayError> {
     replay.fused = fusion.outputs().to_vec();
     compare(&mut replay);
     Ok(replay)
+}
+
+/// Where the replay's camera fixes come from.
+enum Detection {
+    Recorded { why: String },
+    Frames(FrameGroups),
+}
+
+/// The cameras' detection for a replay of `recording`: the frames through the pipelines when the
+/// options ask for it and the recording holds them all, else the recorded fixes (and why).
+fn frame_detection(
+    recording: &Recording,
+    graph: &Arc<TrackGraph>,
+    scenario: &crate::sim::ResolvedScenario,
+    settings: &BTreeMap<String, String>,
+    options: &ReplayOptions,
+) -> Result<Detection, ReplayError> {
+    if !options.frames {
+        return Ok(Detection::Recorded {
+            why: "`--no-frames` asked for the recorded fixes".to_owned(),
+        });
+    }
+    if let Some(why) = frames_unreplayable(settings) {
+        return Ok(Detection::Recorded { why });
+    }
+    let setting = |key: &'static str| -> Result<&str, ReplayError> {
+        settings
+            .get(key)
+            .map(String::as_str)
+            .ok_or(ReplayError::MissingSetting(key))
+    };
+    let bad = |key: &'static str| ReplayError::BadSetting {
+        key,
+        value: settings.get(key).cloned().unwrap_or_default(),
+    };
+    let scale: f64 = setting(camera_key::SCALE)?
+        .parse()
+        .map_err(|_| bad(camera_key::SCALE))?;
+    let period = Duration::from_ns(
+        setting(camera_key::PERIOD_NS)?
+            .parse()
+            .map_err(|_| bad(camera_key::PERIOD_NS))?,
+    );
+    let calibration = CameraSetCalibration::parse(|name| {
+        let wanted = format!("{}{name}", attachment::CALIBRATION);
+        Ok(recording
+            .attachments
+            .iter()
+            .find(|a| a.name == wanted)
+            .and_then(|a| String::from_utf8(a.data.clone()).ok()))
+    })
+    .map_err(|e| ReplayError::Cameras(CameraSetupError::Calibration(e)))?;
+    let detection =
+        FrameReplay::new(graph, scenario, &calibration, scale).map_err(ReplayError::Cameras)?;
+    // The training frames' times are not recorded (they are before 0): each camera's frames stand
+    // a period apart, the last a period before 0, as in the run.
+    let mut training = vec![0u32; detection.cameras()];
+    for message in &recording.messages {
+        if let Recorded::Image(image) = message
+            && let Some((camera, true)) = topic::frames_of(&image.topic)
+            && let Some(count) = training.get_mut(camera)
+        {
+            *count += 1;
+        }
+    }
+    Ok(Detection::Frames(FrameGroups {
+        detection,
+        period,
+        training_frames: training.into_iter().max().unwrap_or(0),
+        trained: 0,
+        pending: None,
+    }))
+}
+
+/// The recorded frames gathered into the run's frame times (one frame per camera, consecutive in
+/// the file) and read by the detection a frame time at a time.
+struct FrameGroups {
+    detection: FrameReplay,
+    period: Duration,
+    training_frames: u32,
+    /// Training frame times read so far.
+    trained: u32,
+    pending: Option<PendingFrames>,
+}
+
+/// One frame time's frames, as far as they have been read.
+struct PendingFrames {
+    t: Timestamp,
+    training: bool,
+    jpegs: Vec<(usize, Vec<u8>)>,
+}
+
+impl FrameGroups {
+    /// A recorded image: the measurements of the frame time it completes (if it starts the next).
+    fn push(&mut self, image: &crate::io::recording::ImageMessage) -> Vec<Measurement> {
+        let Some((camera, training)) = topic::frames_of(&image.topic) else {
+            return self.flush();
+        };
+        let next_time = self.pending.as_ref().is_some_and(|p| {
+            p.training != training || p.t != image.t || p.jpegs.iter().any(|(c, _)| *c == camera)
+        });
+        let done = if next_time { self.flush() } else { Vec::new() };
+        self.pending
+            .get_or_insert_with(|| PendingFrames {
+                t: image.t,
+                training,
+                jpegs: Vec::new(),
+            })
+            .jpegs
+            .push((camera, image.jpeg.clone()));
+        done
+    }
+
+    /// The pending frame time through the detection: its measurements (none for training).
+    fn flush(&mut self) -> Vec<Measurement> {
+        let Some(pending) = self.pending.take() else {
+            return Vec::new();
+        };
+        let jpegs: Vec<(usize, &[u8])> = pending
+            .jpegs
+            .iter()
+            .map(|(c, j)| (*c, j.as_slice()))
+            .collect();
+        if pending.training {
+            let t = training_time(self.period, self.training_frames, self.trained);
+            self.trained += 1;
+            // As in the run: the backgrounds learn, nothing is reported.
+            self.detection.frame_time(t, &jpegs);
+            return Vec::new();
+        }
+        self.detection.frame_time(pending.t, &jpegs)
+    }
+}
+
+/// How many of `recorded` are not in `replayed` exactly, in order.
+fn mismatched_measurements(recorded: &[Measurement], replayed: &[Measurement]) -> usize {
+    let n = recorded.len().max(replayed.len());
+    (0..n)
+        .filter(|&i| recorded.get(i) != replayed.get(i))
+        .count()
 }
 
 /// Fusion, started from the placements once the first input needs it.

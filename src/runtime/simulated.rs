@@ -153,7 +153,7 @@ pub fn run_simulated(
             let mut recorder = RunRecorder::create(
                 record,
                 Arc::clone(&graph),
-                run_settings(options, scenario, world),
+                run_settings(options, scenario, world, camera.as_ref(), record),
                 &options.fusion,
             )?;
             recorder.placements(clock.now(), &sim.controller().placements())?;
@@ -339,8 +339,10 @@ fn run_settings(
     options: &SimRunOptions,
     scenario: &ResolvedScenario,
     world: &World,
+    camera: Option<&CameraRun>,
+    record: &RecordOptions,
 ) -> BTreeMap<String, String> {
-    [
+    let mut settings: BTreeMap<String, String> = [
         (
             "marvelmind_family",
             world.marvelmind.emulator.family.name().to_owned(),
@@ -350,10 +352,18 @@ fn run_settings(
         ("marvelmind", options.marvelmind.to_string()),
         ("camera", options.camera.is_some().to_string()),
         ("locos", scenario.locos.len().to_string()),
+        ("frames_every", record.frames_every.to_string()),
     ]
     .into_iter()
     .map(|(k, v)| (k.to_owned(), v))
-    .collect()
+    .collect();
+    if let (Some(c), Some(camera_options)) = (camera, &options.camera) {
+        settings.extend(super::recording::camera_settings(
+            camera_options,
+            c.period(),
+        ));
+    }
+    settings
 }
 
 /// The run's journeys from its events: each move from its start to its stop, keyed by where it
