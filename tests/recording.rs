@@ -99,6 +99,9 @@ fn a_replay_gives_the_runs_fused_states_bit_for_bit() {
     );
     assert_eq!(as_json(&replayed.fused), as_json(&run.fused));
     assert!(!replayed.marvelmind_fixes.is_empty());
+    // The events say how far the scenario got.
+    assert!(replayed.moves_planned > 0);
+    assert_eq!(replayed.moves_completed, run.report.moves_completed);
 }
 
 #[test]

@@ -480,6 +480,9 @@ pub struct Replay {
     /// The odometry the replay derived from the recorded link messages.
     pub odometry: Vec<Measurement>,
     pub truth: Vec<RecordedTruth>,
+    /// The scenario's moves, and the moves the recorded events show run to a stop.
+    pub moves_planned: usize,
+    pub moves_completed: usize,
     pub messages: usize,
     /// The recording's span on the run clock.
     pub end: Timestamp,
@@ -563,6 +566,8 @@ pub fn replay(recording: &Recording, options: &ReplayOptions) -> Result<Replay, 
         camera: CameraSource::None,
         odometry: Vec::new(),
         truth: Vec::new(),
+        moves_planned: resolved.locos.iter().map(|l| l.moves.len()).sum(),
+        moves_completed: 0,
         messages: recording.messages.len(),
         end: Timestamp::ZERO,
         damage: recording.damage.clone(),
@@ -624,6 +629,9 @@ pub fn replay(recording: &Recording, options: &ReplayOptions) -> Result<Replay, 
                 }
                 topic::FUSED => replay.recorded_fused.push(json.value.clone()),
                 topic::TRUTH => replay.truth.push(parse(json)?),
+                topic::EVENTS => {
+                    replay.moves_completed += usize::from(json.value.get("Stopped").is_some());
+                }
                 name => match topic::link_of(name) {
                     Some((loco, true)) => odometry.sent(loco, &parse::<ToLoco>(json)?),
                     Some((loco, false)) => {
