@@ -386,7 +386,7 @@ fn replay_against_the_scan_writes_the_report() {
     }
     let md = std::fs::read_to_string(dir.join("report.md")).unwrap();
     assert!(md.contains("fused") && md.contains("marvelmind"));
-    // A scan of another yard: the track without points is named.
+    // A scan of another yard: the tracks without points are named.
     let tiny = temp_file("tiny.mcap");
     common::stdout_json(&common::yardmaster(&[
         "run",
@@ -407,5 +407,5 @@ fn replay_against_the_scan_writes_the_report() {
     ]);
     assert_eq!(wrong.status.code(), Some(2));
     let stderr = String::from_utf8_lossy(&wrong.stderr);
-    assert!(stderr.contains("track"), "{stderr}");
+    assert!(stderr.contains("no scan point lies near track"), "{stderr}");
 }

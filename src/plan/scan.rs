@@ -385,12 +385,15 @@ pub enum ScanError {
     },
     #[error(
         "{found} scan points lie within {max_distance_mm} mm of a track, at least {needed} are needed \
-         for a fit"
+         for a fit; no scan point lies near {} (a scan of another place, or in another frame)",
+        name_list(bare_tracks)
     )]
     TooFewPointsNearTracks {
         found: usize,
         needed: usize,
         max_distance_mm: f64,
+        /// The tracks no scan point lies near, in plan order.
+        bare_tracks: Vec<String>,
     },
     #[error(
         "the scan points near the tracks lie along one line (spread across it {spread_mm:.3} mm, at \
@@ -1178,8 +1181,27 @@ fn check_options(options: &FitOptions) -> Result<(), ScanError> {
     Ok(())
 }
 
+/// Tracks named in an error before the rest are counted.
+const NAMES_SHOWN: usize = 4;
+
+/// `names` for a message: `track "a"`, or `tracks "a", "b" and 3 more`.
+fn name_list(names: &[String]) -> String {
+    let quoted: Vec<String> = names
+        .iter()
+        .take(NAMES_SHOWN)
+        .map(|n| format!("{n:?}"))
+        .collect();
+    match names.len() {
+        0 => "no track".to_owned(),
+        1 => format!("track {}", quoted.join("")),
+        n if n <= NAMES_SHOWN => format!("tracks {}", quoted.join(", ")),
+        n => format!("tracks {} and {} more", quoted.join(", "), n - NAMES_SHOWN),
+    }
+}
+
 /// The rigid `scan_from_plan` that best maps the foot points onto their scan points (Umeyama).
 fn fit_pairs(
+    graph: &TrackGraph,
     points: &[YardPoint],
     assignment: &[Option<Nearest>],
     max_distance_mm: f64,
@@ -1197,10 +1219,23 @@ fn fit_pairs(
         })
         .collect();
     if pairs.len() < MIN_PAIRS {
+        let bare_tracks = graph
+            .tracks()
+            .iter()
+            .enumerate()
+            .filter(|(index, _)| {
+                !assignment
+                    .iter()
+                    .flatten()
+                    .any(|a| usize::try_from(a.track.0).is_ok_and(|t| t == *index))
+            })
+            .map(|(_, track)| track.name.clone())
+            .collect();
         return Err(ScanError::TooFewPointsNearTracks {
             found: pairs.len(),
             needed: MIN_PAIRS,
             max_distance_mm,
+            bare_tracks,
         });
     }
     let registration = Registration::fit(&pairs, RegistrationKind::Rigid).map_err(|e| match e {
@@ -1289,7 +1324,7 @@ pub fn fit_layout(
             });
         }
         iterations += 1;
-        let next = fit_pairs(&points, &assignment, options.max_distance_mm)?;
+        let next = fit_pairs(graph, &points, &assignment, options.max_distance_mm)?;
         change_mm = largest_move_mm(&assignment, transform, next);
         transform = next;
         assignment = assign(graph, &points, transform, options.max_distance_mm);
@@ -2051,10 +2086,22 @@ mod tests {
         let far = Scan {
             points: vec![YardPoint3::default(); 5],
         };
-        assert!(matches!(
-            fit_layout(&graph, &far, FitOptions::default()),
-            Err(ScanError::TooFewPointsNearTracks { found: 0, .. })
-        ));
+        let error = fit_layout(&graph, &far, FitOptions::default()).unwrap_err();
+        assert!(
+            matches!(&error, ScanError::TooFewPointsNearTracks { found: 0, bare_tracks, .. } if bare_tracks.len() == graph.tracks().len()),
+            "{error:?}"
+        );
+        let first = &graph.tracks()[0].name;
+        assert!(
+            error
+                .to_string()
+                .contains(&format!("no scan point lies near tracks {first:?}")),
+            "{error}"
+        );
+        assert!(error.to_string().ends_with(&format!(
+            "and {} more (a scan of another place, or in another frame)",
+            graph.tracks().len() - NAMES_SHOWN
+        )));
     }
 
     // ---- lateral reference --------------------------------------------------------------------
