@@ -198,7 +198,9 @@ fn a_replay_with_the_cameras_is_bit_for_bit_too() {
     assert!(!replayed.camera_fixes.is_empty());
     // Every fourth frame cannot be detected again: the recorded fixes stand in, and say why.
     match &replayed.camera {
-        CameraSource::RecordedFixes { why } => assert!(why.contains("every 4th"), "{why}"),
+        CameraSource::RecordedFixes { why } => {
+            assert!(why.contains("one frame time in 4,"), "{why}")
+        }
         other => panic!("{other:?}"),
     }
     assert_eq!(as_json(&replayed.fused), as_json(&run.fused));

@@ -164,7 +164,7 @@ fn frames_unreplayable(settings: &BTreeMap<String, String>) -> Option<String> {
     }
     if get(camera_key::FRAMES_EVERY) != Some("1") {
         return Some(format!(
-            "the run recorded every {}th frame, not every one (`--record-frames-every 1`)",
+            "the run recorded one frame time in {}, not every one (`--record-frames-every 1`)",
             get(camera_key::FRAMES_EVERY).unwrap_or("?")
         ));
     }
@@ -842,5 +842,69 @@ fn compare(replay: &mut Replay) {
             replay.mismatched += 1;
             replay.first_mismatch.get_or_insert(i);
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_link_topic_names_its_locomotive_and_direction() {
+        for loco in [LocoId(1), LocoId(42), LocoId(u16::MAX)] {
+            assert_eq!(topic::link_of(&topic::to_loco(loco)), Some((loco, true)));
+            assert_eq!(topic::link_of(&topic::from_loco(loco)), Some((loco, false)));
+        }
+        for other in [
+            topic::ODOMETRY,
+            "/loco/x/to",
+            "/loco//from",
+            "/loco/70000/to",
+            "/loco/1/sideways",
+            "",
+        ] {
+            assert_eq!(topic::link_of(other), None, "{other}");
+        }
+    }
+
+    #[test]
+    fn a_frame_topic_names_its_camera_and_whether_it_trained_the_background() {
+        for camera in [0, 1, 7] {
+            assert_eq!(
+                topic::frames_of(&topic::camera_image(camera)),
+                Some((camera, false))
+            );
+            assert_eq!(
+                topic::frames_of(&topic::camera_training(camera)),
+                Some((camera, true))
+            );
+        }
+        for other in [topic::CAMERA_FIX, "/camera/-1/image", "/camera/1/video"] {
+            assert_eq!(topic::frames_of(other), None, "{other}");
+        }
+    }
+
+    #[test]
+    fn frames_replay_only_when_every_mjpeg_frame_was_recorded_per_camera() {
+        let settings = |mjpeg: &str, every: &str, mode: &str| -> BTreeMap<String, String> {
+            [
+                (camera_key::MJPEG, mjpeg),
+                (camera_key::FRAMES_EVERY, every),
+                (camera_key::MODE, mode),
+            ]
+            .into_iter()
+            .map(|(k, v)| (k.to_owned(), v.to_owned()))
+            .collect()
+        };
+        assert_eq!(
+            frames_unreplayable(&settings("true", "1", "per-camera")),
+            None
+        );
+        assert_eq!(frames_unreplayable(&settings("true", "1", "both")), None);
+        let why = |s| frames_unreplayable(&s).unwrap_or_default();
+        assert!(why(settings("false", "1", "per-camera")).contains("--camera-mjpeg"));
+        assert!(why(settings("true", "3", "per-camera")).contains("one frame time in 3,"));
+        assert!(why(settings("true", "1", "stitched")).contains("panorama"));
+        assert!(why(BTreeMap::new()).contains("--camera-mjpeg"));
     }
 }
