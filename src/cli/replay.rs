@@ -16,6 +16,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, anyhow};
 use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 
 use crate::cli::{Failure, InputContext, load_plan};
@@ -28,7 +29,7 @@ use yardmaster::plan::scan::{
 use yardmaster::plan::{Direction, TrackGraph, TrackPos};
 use yardmaster::runtime::fusion_run::{fused_fixes, output_ages};
 use yardmaster::runtime::recording::{
-    CameraSource, RecordedTruth, Replay, ReplayOptions, replay_file,
+    CameraSource, RecordedTruth, Replay, ReplayOptions, ReplayProgress, replay_file_observed,
 };
 use yardmaster::sim::TruthSample;
 use yardmaster::stats::document::{PlotSample, ReportInput, SystemSamples, report_files};
@@ -120,7 +121,20 @@ pub fn run(args: ReplayArgs) -> Result<(), Failure> {
     let options = ReplayOptions {
         frames: !args.no_frames,
     };
-    let replay = replay_file(&args.file, &options)
+    // A progress bar on stderr while the replay runs (hidden when stderr is not a terminal).
+    let bar = ProgressBar::new(0);
+    bar.set_style(
+        ProgressStyle::with_template("{spinner} [{bar:30}] {pos}/{len} messages · {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> "),
+    );
+    let replay = replay_file_observed(&args.file, &options, &mut |p: ReplayProgress| {
+        bar.set_length(p.messages as u64);
+        bar.set_position(p.messages_done as u64);
+        bar.set_message(format!("t = {:.1} s", p.t.as_secs_f64()));
+    });
+    bar.finish_and_clear();
+    let replay = replay
         .with_context(|| format!("{}", args.file.display()))
         .input()?;
     let wall_s = wall.now().as_secs_f64();

@@ -518,8 +518,38 @@ pub fn replay_file(path: &Path, options: &ReplayOptions) -> Result<Replay, Repla
     replay(&Recording::read_file(path)?, options)
 }
 
+/// [`replay_file`] with [`replay_observed`]'s progress.
+pub fn replay_file_observed(
+    path: &Path,
+    options: &ReplayOptions,
+    progress: &mut dyn FnMut(ReplayProgress),
+) -> Result<Replay, ReplayError> {
+    replay_observed(&Recording::read_file(path)?, options, progress)
+}
+
 /// Replays `recording` (see the module's documentation).
 pub fn replay(recording: &Recording, options: &ReplayOptions) -> Result<Replay, ReplayError> {
+    replay_observed(recording, options, &mut |_| {})
+}
+
+/// How far a replay has got, for a progress bar.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ReplayProgress {
+    pub messages_done: usize,
+    pub messages: usize,
+    /// The run clock at the message just replayed.
+    pub t: Timestamp,
+}
+
+/// Messages replayed between two reports of [`ReplayProgress`].
+const PROGRESS_EVERY: usize = 1000;
+
+/// [`replay`], telling `progress` how far it has got every thousand messages and at the end.
+pub fn replay_observed(
+    recording: &Recording,
+    options: &ReplayOptions,
+    progress: &mut dyn FnMut(ReplayProgress),
+) -> Result<Replay, ReplayError> {
     let layout = text_attachment(recording, attachment::LAYOUT)?;
     let graph = Arc::new(parse_layout(attachment::LAYOUT, layout)?);
     let scenario = Scenario::parse(
@@ -573,8 +603,15 @@ pub fn replay(recording: &Recording, options: &ReplayOptions) -> Result<Replay, 
         damage: recording.damage.clone(),
         settings,
     };
-    for message in &recording.messages {
+    for (done, message) in recording.messages.iter().enumerate() {
         replay.end = replay.end.max(message.t());
+        if done.is_multiple_of(PROGRESS_EVERY) {
+            progress(ReplayProgress {
+                messages_done: done,
+                messages: recording.messages.len(),
+                t: replay.end,
+            });
+        }
         if let Detection::Frames(frames) = &mut cameras {
             let measurements = match message {
                 Recorded::Image(image) => frames.push(image),
@@ -647,6 +684,11 @@ pub fn replay(recording: &Recording, options: &ReplayOptions) -> Result<Replay, 
             _ => {}
         }
     }
+    progress(ReplayProgress {
+        messages_done: recording.messages.len(),
+        messages: recording.messages.len(),
+        t: replay.end,
+    });
     if let Detection::Frames(frames) = &mut cameras {
         for m in frames.flush() {
             replay.camera_fixes.push(m);
