@@ -1,35 +1,48 @@
 //! The live controller as the operator meets it: `yardmaster run --lab` links to a bridge running on
 //! loopback, `yardmaster order --lab` hands it a request on the control port, the bridge receives
 //! the order and is granted authority; a second order while the first runs is refused with the
-//! reason.
+//! reason. With the Marvelmind modem streaming on a pseudo-terminal, the run fuses its fixes,
+//! sends the bridge position updates and records all of it to MCAP.
 
 #![allow(
     clippy::unwrap_used,
     reason = "a test fails loudly on the first surprise"
 )]
 
-use std::path::Path;
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
 
-use firmware_bridge::protocol::AtoState;
+use firmware_bridge::protocol::{AtoState, ToLoco};
 use firmware_bridge::secure::Psk;
+use yardmaster::io::recording::{Recorded, Recording};
+use yardmaster::measure::{LocoId, Measurement};
+use yardmaster::plan::parse_layout;
+use yardmaster::runtime::recording::{Placement, topic};
+use yardmaster::ultrasonic::codec::decode_all;
+use yardmaster::ultrasonic::registration::Registration;
 
 mod common;
-use common::bridge::{LoopbackBridge, free_port, lab_dir, wait_until, write_key};
+use common::bridge::{LinkTap, LoopbackBridge, free_port, lab_dir, wait_until, write_key};
+use common::marvelmind::{StandingModem, Streaming, modem_pty};
 use common::yardmaster;
 
-#[test]
-fn run_lab_takes_an_order_from_the_control_port_and_dispatches_it_to_the_bridge() {
-    let psk = Psk::from_hex(&"3c".repeat(32)).unwrap();
-    let bridge = LoopbackBridge::start(1, &psk, 9);
-    let address = bridge.address;
-    let status = bridge.status.clone();
+/// The seed of the loopback bridge's node (and so of its first session's keys).
+const BRIDGE_SEED: u64 = 9;
+/// Where the order starts, and so where the streamed locomotive stands.
+const ORIGIN: &str = "arrival-2-stop";
 
-    let dir = lab_dir("live");
-    write_key(&dir.join("keys/loco-1.key"), &psk);
-    write_key(&dir.join("keys/loco-2.key"), &psk);
+/// lab.example.toml pointed at this repository's plan and `calibration`, the control port
+/// `control`, locomotive 1's bridge at `bridge`, locomotive 2's nowhere, the Marvelmind modem at
+/// `port` with the simulated lab's registration.
+fn lab_toml(
+    control: std::net::SocketAddr,
+    bridge: std::net::SocketAddr,
+    calibration: &Path,
+    port: &str,
+) -> String {
     let repo = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let control = free_port();
-    let lab = include_str!("../lab.example.toml")
+    include_str!("../lab.example.toml")
         .replacen("127.0.0.1:7400", &control.to_string(), 1)
         .replacen(
             "\"layout/test-field.toml\"",
@@ -37,12 +50,113 @@ fn run_lab_takes_an_order_from_the_control_port_and_dispatches_it_to_the_bridge(
             1,
         )
         .replacen(
-            "\"calibration/\"",
-            &format!("{:?}", repo.join("calibration")),
+            "\"calibration/marvelmind.toml\"",
+            &format!("{:?}", repo.join("calibration/sim/marvelmind.toml")),
             1,
         )
-        .replacen("10.0.0.11:7401", &address.to_string(), 1)
-        .replacen("10.0.0.12:7401", &free_port().to_string(), 1);
+        .replacen("\"calibration/\"", &format!("{calibration:?}"), 1)
+        .replacen(
+            "\"/dev/serial/by-id/usb-Marvelmind_Robotics_Marvelmind_Modem-if00\"",
+            &format!("{port:?}"),
+            1,
+        )
+        .replacen("10.0.0.11:7401", &bridge.to_string(), 1)
+        .replacen("10.0.0.12:7401", &free_port().to_string(), 1)
+}
+
+/// A running `yardmaster run --lab`, its stderr collected line by line as it comes.
+struct Controller {
+    child: std::process::Child,
+    log: Arc<Mutex<String>>,
+}
+
+impl Controller {
+    fn start(args: &[&str]) -> Self {
+        let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_yardmaster"))
+            .args(args)
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        let stderr = child.stderr.take().unwrap();
+        let log = Arc::new(Mutex::new(String::new()));
+        let collected = Arc::clone(&log);
+        std::thread::Builder::new()
+            .name("controller-log".to_owned())
+            .spawn(move || {
+                for line in BufReader::new(stderr).lines() {
+                    let Ok(line) = line else { break };
+                    let mut log = collected.lock().unwrap();
+                    log.push_str(&line);
+                    log.push('\n');
+                }
+            })
+            .unwrap();
+        Self { child, log }
+    }
+
+    fn log(&self) -> String {
+        self.log.lock().unwrap().clone()
+    }
+
+    fn wait_for_log(&self, what: &str) {
+        assert!(
+            wait_until(|| self.log().contains(what)),
+            "the controller never logged \"{what}\":\n{}",
+            self.log()
+        );
+    }
+
+    /// Ends the run with SIGTERM, as a service manager does; whether it exited cleanly.
+    fn terminate(mut self) -> (bool, String) {
+        let pid = self.child.id().to_string();
+        let kill = std::process::Command::new("kill")
+            .args(["-TERM", &pid])
+            .status()
+            .unwrap();
+        assert!(kill.success());
+        let status = self.child.wait().unwrap();
+        // The log thread ends with the pipe.
+        assert!(
+            wait_until(|| self.log().contains("recorded") || !status.success()),
+            "{status}:\n{}",
+            self.log()
+        );
+        (status.success(), self.log())
+    }
+}
+
+fn order_args(lab: &str) -> [&str; 9] {
+    [
+        "order",
+        "--lab",
+        lab,
+        "--loco",
+        "1",
+        "--from",
+        ORIGIN,
+        "--to",
+        "dead-end-stop",
+    ]
+}
+
+#[test]
+fn run_lab_takes_an_order_from_the_control_port_and_dispatches_it_to_the_bridge() {
+    let psk = Psk::from_hex(&"3c".repeat(32)).unwrap();
+    let bridge = LoopbackBridge::start(1, &psk, BRIDGE_SEED);
+    let status = bridge.status.clone();
+
+    let dir = lab_dir("live");
+    write_key(&dir.join("keys/loco-1.key"), &psk);
+    write_key(&dir.join("keys/loco-2.key"), &psk);
+    let control = free_port();
+    let repo = Path::new(env!("CARGO_MANIFEST_DIR"));
+    // No modem on this port: the run reports the outage and goes on.
+    let lab = lab_toml(
+        control,
+        bridge.address,
+        &repo.join("calibration"),
+        "/dev/serial/by-id/no-such-modem",
+    );
     let lab_path = dir.join("lab.toml");
     std::fs::write(&lab_path, lab).unwrap();
     let lab_arg = lab_path.to_str().unwrap();
@@ -56,17 +170,7 @@ fn run_lab_takes_an_order_from_the_control_port_and_dispatches_it_to_the_bridge(
         wait_until(|| std::net::TcpStream::connect(control).is_ok()),
         "the controller never opened its control port"
     );
-    let order = [
-        "order",
-        "--lab",
-        lab_arg,
-        "--loco",
-        "1",
-        "--from",
-        "arrival-2-stop",
-        "--to",
-        "dead-end-stop",
-    ];
+    let order = order_args(lab_arg);
     let sent = yardmaster(&order);
     let stderr = String::from_utf8_lossy(&sent.stderr);
     assert!(sent.status.success(), "{stderr}");
@@ -96,6 +200,264 @@ fn run_lab_takes_an_order_from_the_control_port_and_dispatches_it_to_the_bridge(
     let log = String::from_utf8_lossy(&log.stderr);
     assert!(log.contains("loco 1: link up"), "{log}");
     assert!(log.contains("accepted as order 1"), "{log}");
+    assert!(
+        log.contains("Marvelmind: outage (cannot open /dev/serial/by-id/no-such-modem"),
+        "{log}"
+    );
+    assert!(
+        log.contains(&format!(
+            "recording to {}",
+            dir.join("recordings/live-001.mcap").display()
+        )),
+        "{log}"
+    );
+    bridge.stop();
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// Whether `value` holds, at any depth, an object with the key `key`.
+fn has_key(value: &serde_json::Value, key: &str) -> bool {
+    match value {
+        serde_json::Value::Object(map) => {
+            map.contains_key(key) || map.values().any(|v| has_key(v, key))
+        }
+        serde_json::Value::Array(items) => items.iter().any(|v| has_key(v, key)),
+        _ => false,
+    }
+}
+
+fn json_on<'a>(
+    recording: &'a Recording,
+    name: &str,
+) -> Vec<&'a yardmaster::io::recording::JsonMessage> {
+    recording
+        .messages
+        .iter()
+        .filter_map(|m| match m {
+            Recorded::Json(j) if j.topic == name => Some(j),
+            _ => None,
+        })
+        .collect()
+}
+
+#[test]
+fn run_lab_fuses_the_marvelmind_stream_sends_the_bridge_positions_and_records_the_run() {
+    let repo = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let graph = Arc::new(
+        parse_layout("test-field.toml", include_str!("../layout/test-field.toml")).unwrap(),
+    );
+    let origin = graph.locate(ORIGIN).unwrap().pos;
+    // Loco 1 stands at the order's origin with its hedges 11 and 12 as lab.example.toml mounts
+    // them (130 mm either side of its reference point, 150 mm up).
+    let modem = StandingModem::new(
+        Arc::clone(&graph),
+        LocoId(1),
+        origin,
+        &[(11, 130.0), (12, -130.0)],
+        150.0,
+    );
+    let (master, port) = modem_pty();
+
+    let psk = Psk::from_hex(&"5a".repeat(32)).unwrap();
+    let bridge = LoopbackBridge::start(1, &psk, BRIDGE_SEED);
+    let tap = LinkTap::start(bridge.address, &psk, BRIDGE_SEED);
+    let dir = lab_dir("live-fused");
+    write_key(&dir.join("keys/loco-1.key"), &psk);
+    write_key(&dir.join("keys/loco-2.key"), &psk);
+    let control = free_port();
+    // The simulated lab's calibration folder: the registration and the cameras' files.
+    let calibration = repo.join("calibration/sim");
+    let lab_path = dir.join("lab.toml");
+    std::fs::write(
+        &lab_path,
+        lab_toml(control, tap.address, &calibration, &port),
+    )
+    .unwrap();
+    let lab_arg = lab_path.to_str().unwrap();
+
+    let controller = Controller::start(&["run", "--lab", lab_arg]);
+    let recording_path: PathBuf = dir.join("recordings/live-001.mcap");
+    controller.wait_for_log(&format!("recording to {}", recording_path.display()));
+    controller.wait_for_log("Marvelmind: connected");
+    let streaming = Streaming::start(modem, master);
+    controller.wait_for_log("Marvelmind: the modem's clock placed");
+
+    let sent = yardmaster(&order_args(lab_arg));
+    let stderr = String::from_utf8_lossy(&sent.stderr);
+    assert!(sent.status.success(), "{stderr}");
+    controller.wait_for_log("loco 1: placed in fusion at");
+    // The bridge gets the fused state as position updates on the order's move.
+    let positions = || {
+        tap.received()
+            .into_iter()
+            .filter_map(|m| match m {
+                ToLoco::Position(update) => Some(update),
+                _ => None,
+            })
+            .collect::<Vec<_>>()
+    };
+    assert!(
+        wait_until(|| positions().len() >= 20),
+        "{} position updates; the controller said:\n{}",
+        positions().len(),
+        controller.log()
+    );
+    let (clean, log) = controller.terminate();
+    let written = streaming.stop();
+    assert!(clean, "{log}");
+    assert!(written > 0);
+    assert!(
+        log.contains(&format!("recorded {}", recording_path.display())),
+        "{log}"
+    );
+
+    // With the emulator's random faults off, what is left of the fixes' error where the
+    // locomotive stands is the installation's, which the registration's RMS residual measures;
+    // fusion, on the plan, does no worse.
+    let registration =
+        Registration::from_toml_str(include_str!("../calibration/sim/marvelmind.toml")).unwrap();
+    let tolerance_mm = registration.rms_mm;
+    assert!((9.0..10.0).contains(&tolerance_mm), "{tolerance_mm}");
+    for update in positions() {
+        assert_eq!((update.order, update.move_index), (1, 0));
+        // The order's move starts at the origin: the locomotive stands 0 mm along it.
+        assert!(update.along_mm.abs() < tolerance_mm, "{update:?}");
+        assert!(
+            update.sigma_mm > 0.0 && update.sigma_mm < 100.0,
+            "{update:?}"
+        );
+    }
+    let received = tap.received();
+    assert!(
+        received
+            .iter()
+            .any(|m| matches!(m, ToLoco::Order(o) if o.id == 1)),
+        "the bridge never got order 1"
+    );
+
+    let recording = Recording::read_file(&recording_path).unwrap();
+    assert!(recording.damage.is_none(), "{:?}", recording.damage);
+    let attachments: Vec<&str> = recording
+        .attachments
+        .iter()
+        .map(|a| a.name.as_str())
+        .collect();
+    for name in [
+        "layout.toml",
+        "lab.toml",
+        "calibration/marvelmind.toml",
+        "calibration/ceiling-east.toml",
+        "calibration/ceiling-west.toml",
+        "calibration/stereo.toml",
+        "calibration/stitch.toml",
+    ] {
+        assert_eq!(
+            attachments.iter().filter(|a| **a == name).count(),
+            1,
+            "{name} in {attachments:?}"
+        );
+    }
+    let settings = &recording
+        .metadata
+        .iter()
+        .find(|m| m.name == "run")
+        .unwrap()
+        .entries;
+    assert_eq!(settings["mode"], "live");
+    assert_eq!(settings["lab"], "ATO shunting test field");
+    assert_eq!(settings["locos"], "1,2");
+
+    // The raw bytes, as they arrived: whole Marvelmind frames, none broken.
+    let raw: Vec<u8> = recording
+        .messages
+        .iter()
+        .filter_map(|m| match m {
+            Recorded::Raw(r) if r.topic == topic::MARVELMIND_RAW => Some(r.bytes.clone()),
+            _ => None,
+        })
+        .flatten()
+        .collect();
+    let (frames, counters) = decode_all(&raw);
+    assert!(frames.len() > 100, "{} frames", frames.len());
+    assert_eq!(counters.crc_failures, 0);
+    // The decoded fixes: loco 1's, where it stands.
+    let fixes: Vec<Measurement> = json_on(&recording, topic::MARVELMIND_FIX)
+        .iter()
+        .map(|j| j.deserialize().unwrap())
+        .collect();
+    assert!(fixes.len() > 50, "{} fixes", fixes.len());
+    let at = graph.pose_at(origin).at;
+    for fix in &fixes {
+        assert_eq!(fix.loco, LocoId(1));
+        let yardmaster::measure::MeasurementKind::Fix2d { xy, .. } = fix.kind else {
+            panic!("{fix:?}");
+        };
+        let error_mm = (xy.x_mm - at.x_mm).hypot(xy.y_mm - at.y_mm);
+        assert!(error_mm < tolerance_mm, "a fix {error_mm:.1} mm off");
+    }
+    // Placed once, at the origin, when the order was accepted.
+    let placements: Vec<Placement> = json_on(&recording, topic::PLACEMENT)
+        .iter()
+        .map(|j| j.deserialize().unwrap())
+        .collect();
+    let [placement] = placements.as_slice() else {
+        panic!("{placements:?}");
+    };
+    assert_eq!(placement.loco, LocoId(1));
+    assert_eq!(placement.edge, graph.edge(origin.edge).name);
+    assert!((placement.s_mm - origin.s_mm).abs() < 1e-9);
+    let placed_at = json_on(&recording, topic::PLACEMENT)[0].t;
+    // Fused states from the placement on, on the origin's edge within the fixes' error, and
+    // with Marvelmind fixes in them.
+    let fused = json_on(&recording, topic::FUSED);
+    assert!(fused.len() > 50, "{} fused states", fused.len());
+    let origin_edge = serde_json::to_value(origin.edge).unwrap();
+    for state in &fused {
+        assert!(state.t >= placed_at);
+        assert_eq!(state.value["loco"], 1);
+        assert_eq!(state.value["edge"], origin_edge, "{}", state.value);
+        let s_mm = state.value["s_mm"].as_f64().unwrap();
+        assert!(
+            (s_mm - origin.s_mm).abs() < tolerance_mm,
+            "fused {:.1} mm from the origin",
+            s_mm - origin.s_mm
+        );
+    }
+    let fixes_fused = fused
+        .iter()
+        .filter(|s| {
+            serde_json::from_value::<yardmaster::time::Timestamp>(s.value["t_newest"].clone())
+                .unwrap()
+                > placed_at
+        })
+        .count();
+    assert!(
+        fixes_fused > 20,
+        "{fixes_fused} fused states with a fix in them"
+    );
+    // The link both ways: the order sent, the bridge's statuses received, the position updates.
+    let link: Vec<&serde_json::Value> = recording
+        .messages
+        .iter()
+        .filter_map(|m| match m {
+            Recorded::Json(j) if j.topic != topic::EVENTS && j.topic != topic::FUSED => {
+                Some(&j.value)
+            }
+            _ => None,
+        })
+        .collect();
+    for key in ["Order", "Authority", "Position", "Status"] {
+        assert!(
+            link.iter().any(|v| has_key(v, key)),
+            "no {key} message recorded"
+        );
+    }
+    assert!(!link.iter().any(|v| has_key(v, "Heartbeat")));
+    // The controller's events, the order among them.
+    let events = json_on(&recording, topic::EVENTS);
+    assert!(events.iter().any(|e| has_key(&e.value, "order")));
+    assert!(events.iter().any(|e| has_key(&e.value, "placed")));
+
     bridge.stop();
     std::fs::remove_dir_all(&dir).unwrap();
 }

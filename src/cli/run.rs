@@ -1,5 +1,7 @@
-//! `yardmaster run [--scenario FILE] [--seed N] [--duration-s S] [--realtime] [--lab lab.toml] [--json]`
+//! `yardmaster run [--scenario FILE] [--seed N] [--duration-s S] [--realtime] [--json] [--record FILE.mcap]`
+//! and `yardmaster run --lab lab.toml [--duration-s S] [--record FILE.mcap]`
 
+use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -13,11 +15,14 @@ use yardmaster::runtime::camera::{CameraMode, CameraOptions, DEFAULT_CAMERA_RATE
 use yardmaster::vision::calibration_file;
 
 use crate::cli::{Failure, InputContext, folder_of, load_plan, read_input};
-use yardmaster::config::{DEFAULT_SCALE, LabConfig};
+use yardmaster::config::{DEFAULT_SCALE, LabConfig, MarvelmindFamily};
 use yardmaster::fusion::FusionConfig;
 use yardmaster::plan::{BUILTIN_LAYOUTS, TrackGraph, parse_layout};
-use yardmaster::runtime::live::{LiveController, LiveEvent, OrderReply};
-use yardmaster::runtime::recording::{RecordOptions, RunSources};
+use yardmaster::runtime::live::{
+    LiveController, LiveEvent, OrderReply, RECORDINGS_DIR, next_live_recording,
+};
+use yardmaster::runtime::live_sensors::MarvelmindEvent;
+use yardmaster::runtime::recording::{RecordOptions, RunRecorder, RunSources, attachment};
 use yardmaster::runtime::{Observer, RuntimeSnapshot, SimRunOptions, run_simulated};
 use yardmaster::sim::marvelmind::Family;
 use yardmaster::sim::{BUILTIN_SCENARIOS, BUILTIN_WORLDS, Scenario, World, YardEvent};
@@ -76,8 +81,9 @@ pub struct RunArgs {
     /// until the sensors tell them apart.
     #[arg(long)]
     no_switch_prior: bool,
-    /// Record the run to this MCAP file (replay it with `yardmaster replay`); Ctrl-C or SIGTERM
-    /// ends the run early and finishes the file.
+    /// Record the run to this MCAP file (replay a simulated run's with `yardmaster replay`);
+    /// Ctrl-C or SIGTERM ends the run early and finishes the file. A live run (--lab) always
+    /// records: without this flag to recordings/live-NNN.mcap beside lab.toml.
     #[arg(long, value_name = "FILE.mcap")]
     record: Option<PathBuf>,
     /// With --record and --camera-mjpeg, record the cameras' frames (the JPEG as delivered) every
@@ -147,7 +153,7 @@ pub fn run(args: RunArgs) -> Result<(), Failure> {
         )));
     }
     if let Some(lab) = &args.lab {
-        return run_lab(lab, args.duration_s);
+        return run_lab(lab, args.duration_s, args.record.as_deref());
     }
     let (scenario, scenario_file, scenario_toml) = load_scenario_text(args.scenario.as_deref())?;
     let (graph, layout_toml) = scenario_plan(&scenario, scenario_file.as_deref())?;
@@ -256,9 +262,10 @@ fn stop_on_signal() -> anyhow::Result<Arc<AtomicBool>> {
 }
 
 /// The live lab: the controller with a link to every locomotive's bridge, taking orders on its
-/// control port (`yardmaster order --lab`), until `duration_s` or until it is stopped. The live
-/// sensors are not wired yet; the set-up's camera calibration is checked and reported.
-fn run_lab(path: &Path, duration_s: Option<f64>) -> Result<(), Failure> {
+/// control port (`yardmaster order --lab`), fusing the Marvelmind stream, until `duration_s` or
+/// until SIGINT/SIGTERM; recorded to `record` or to recordings/live-NNN.mcap beside lab.toml. The
+/// set-up's camera calibration is checked and reported (the live cameras are not wired yet).
+fn run_lab(path: &Path, duration_s: Option<f64>, record: Option<&Path>) -> Result<(), Failure> {
     let text = read_input(path)?;
     let lab = LabConfig::parse(&path.display().to_string(), &text, &folder_of(path)).input()?;
     let graph = Arc::new(load_plan(&lab.layout)?);
@@ -282,18 +289,133 @@ fn run_lab(path: &Path, duration_s: Option<f64>) -> Result<(), Failure> {
         Some(s) => return Err(anyhow!("--duration-s {s} is not a positive duration")).input(),
         None => None,
     };
-    let mut controller = LiveController::start(&lab, Arc::clone(&graph)).input()?;
+    let stop = stop_on_signal().map_err(Failure::Other)?;
+    let fusion = FusionConfig::default();
+    let mut controller = LiveController::start(&lab, Arc::clone(&graph), fusion).input()?;
+    let sensors = match &lab.marvelmind {
+        Some(m) => format!("Marvelmind on {}", m.port.display()),
+        None => "no Marvelmind system (the bridges run on their dead reckoning)".to_owned(),
+    };
     eprintln!(
-        "{}: plan \"{}\", {} locomotives, {cameras}; orders on {} (`yardmaster order --lab {}`); the \
-         live sensors are not wired yet, so the bridges run on their dead reckoning",
+        "{}: plan \"{}\", {} locomotives, {cameras}, {sensors}; orders on {} (`yardmaster order \
+         --lab {}`); the live cameras are not wired yet",
         lab.name,
         graph.name(),
         lab.locos.len(),
         lab.control,
         path.display()
     );
-    controller.run(until, &mut |event| eprintln!("{}", describe_live(event)));
+    let recording = match live_recorder(path, &text, &lab, &graph, record, &fusion) {
+        Ok((file, recorder)) => {
+            eprintln!("recording to {}", file.display());
+            controller.record(recorder);
+            Some(file)
+        }
+        Err(e) => {
+            eprintln!("cannot record the run ({e:#}); it goes on without a recording");
+            None
+        }
+    };
+    let finished = controller.run(until, &stop, &mut |event| {
+        eprintln!("{}", describe_live(event));
+    });
+    if let Some(file) = recording
+        && finished
+    {
+        eprintln!("recorded {}", file.display());
+    }
     Ok(())
+}
+
+/// The live run's recorder: at `record`, or the next recordings/live-NNN.mcap beside lab.toml
+/// (`lab_path`, whose text is `lab_toml`), with the plan, lab.toml, the Marvelmind registration and
+/// the calibration folder's files attached.
+fn live_recorder(
+    lab_path: &Path,
+    lab_toml: &str,
+    lab: &LabConfig,
+    graph: &Arc<TrackGraph>,
+    record: Option<&Path>,
+    fusion: &FusionConfig,
+) -> anyhow::Result<(PathBuf, RunRecorder)> {
+    let file = match record {
+        Some(file) => file.to_path_buf(),
+        None => next_live_recording(&folder_of(lab_path)).with_context(|| {
+            format!(
+                "cannot make {}",
+                folder_of(lab_path).join(RECORDINGS_DIR).display()
+            )
+        })?,
+    };
+    let mut attachments = vec![
+        (attachment::LAYOUT.to_owned(), layout_text(&lab.layout)?),
+        (RunRecorder::LAB_ATTACHMENT.to_owned(), lab_toml.to_owned()),
+    ];
+    if let Some(m) = &lab.marvelmind {
+        let text = std::fs::read_to_string(&m.registration)
+            .with_context(|| format!("cannot read {}", m.registration.display()))?;
+        attachments.push((attachment::MARVELMIND_REGISTRATION.to_owned(), text));
+    }
+    for (name, text) in calibration_files(&lab.calibration)? {
+        let name = format!("{}{name}", attachment::CALIBRATION);
+        if !attachments.iter().any(|(n, _)| *n == name) {
+            attachments.push((name, text));
+        }
+    }
+    let locos: Vec<String> = lab.locos.iter().map(|l| l.id.0.to_string()).collect();
+    let mut settings: BTreeMap<String, String> = [
+        ("lab", lab.name.clone()),
+        ("locos", locos.join(",")),
+        ("marvelmind", lab.marvelmind.is_some().to_string()),
+    ]
+    .into_iter()
+    .map(|(k, v)| (k.to_owned(), v))
+    .collect();
+    if let Some(m) = &lab.marvelmind {
+        let family = match m.family {
+            MarvelmindFamily::Realtime => Family::Realtime,
+            MarvelmindFamily::Old => Family::Old,
+        };
+        settings.insert("marvelmind_family".to_owned(), family.name().to_owned());
+        settings.insert("marvelmind_port".to_owned(), m.port.display().to_string());
+    }
+    let recorder =
+        RunRecorder::create_live(&file, Arc::clone(graph), &attachments, settings, fusion)?;
+    Ok((file, recorder))
+}
+
+/// The plan's text: its file's, or the built-in plan's of that name (as `load_plan` finds it).
+fn layout_text(path_or_name: &Path) -> anyhow::Result<String> {
+    if !path_or_name.exists()
+        && let Some(name) = path_or_name.to_str()
+        && let Some((_, text)) = BUILTIN_LAYOUTS.iter().find(|(n, _)| *n == name)
+    {
+        return Ok((*text).to_owned());
+    }
+    std::fs::read_to_string(path_or_name)
+        .with_context(|| format!("cannot read {}", path_or_name.display()))
+}
+
+/// Every `*.toml` in the calibration folder, by file name, sorted; none if there is no folder yet.
+fn calibration_files(folder: &Path) -> anyhow::Result<Vec<(String, String)>> {
+    let Ok(entries) = std::fs::read_dir(folder) else {
+        return Ok(Vec::new());
+    };
+    let mut files = Vec::new();
+    for entry in entries {
+        let path = entry?.path();
+        if path.is_file() && path.extension().is_some_and(|e| e == "toml") {
+            let name = path
+                .file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default();
+            let text = std::fs::read_to_string(&path)
+                .with_context(|| format!("cannot read {}", path.display()))?;
+            files.push((name, text));
+        }
+    }
+    files.sort();
+    Ok(files)
 }
 
 fn describe_live(event: &LiveEvent) -> String {
@@ -308,6 +430,21 @@ fn describe_live(event: &LiveEvent) -> String {
                 t.as_secs_f64()
             )
         }
+        LiveEvent::Placed {
+            t,
+            loco,
+            edge,
+            s_mm,
+            facing,
+        } => format!(
+            "{:8.2} s  {loco}: placed in fusion at {edge}@{s_mm:.0}, facing {facing:?}",
+            t.as_secs_f64()
+        ),
+        LiveEvent::Marvelmind(event) => describe_marvelmind(event),
+        LiveEvent::RecordingFailed { t, reason } => format!(
+            "{:8.2} s  the recording failed ({reason}); the run goes on without it",
+            t.as_secs_f64()
+        ),
         LiveEvent::Order { t, command, reply } => format!(
             "{:8.2} s  order for loco {} from {} to {}: {}",
             t.as_secs_f64(),
@@ -319,6 +456,32 @@ fn describe_live(event: &LiveEvent) -> String {
                     format!("accepted as order {order} ({moves} moves)"),
                 OrderReply::Refused { reason } => format!("refused: {reason}"),
             }
+        ),
+    }
+}
+
+fn describe_marvelmind(event: &MarvelmindEvent) -> String {
+    match event {
+        MarvelmindEvent::Connected { t, device } => {
+            format!(
+                "{:8.2} s  Marvelmind: connected to {device}",
+                t.as_secs_f64()
+            )
+        }
+        MarvelmindEvent::Outage { t, reason } => format!(
+            "{:8.2} s  Marvelmind: outage ({reason}); the reader keeps trying",
+            t.as_secs_f64()
+        ),
+        MarvelmindEvent::ClockPlaced {
+            t,
+            run_start_unix_ms,
+        } => format!(
+            "{:8.2} s  Marvelmind: the modem's clock placed (run start at Unix {run_start_unix_ms} ms)",
+            t.as_secs_f64()
+        ),
+        MarvelmindEvent::NoRealtimeClock { t } => format!(
+            "{:8.2} s  Marvelmind: no real-time timestamps in the stream; is lab.toml's family right?",
+            t.as_secs_f64()
         ),
     }
 }

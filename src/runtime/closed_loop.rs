@@ -80,10 +80,21 @@ struct Controlled {
 
 /// A position fix of a locomotive, as the controller last had it.
 #[derive(Clone, Copy, Debug, PartialEq)]
-struct PositionFix {
-    t_capture: Timestamp,
-    xy: YardPoint,
-    cov: Cov2,
+pub(super) struct PositionFix {
+    pub(super) t_capture: Timestamp,
+    pub(super) xy: YardPoint,
+    pub(super) cov: Cov2,
+}
+
+impl PositionFix {
+    /// A fused state as a fix: its tick, its position and its covariance.
+    pub(super) fn fused(state: &FusedState) -> Self {
+        Self {
+            t_capture: state.t,
+            xy: state.xy,
+            cov: state.cov_xy,
+        }
+    }
 }
 
 /// The controller of the simulated run.
@@ -210,7 +221,7 @@ impl Controller {
             }
         }
         for loco in &mut self.locos {
-            if let Some(update) = position_update(&self.graph, loco) {
+            if let Some(update) = position_update_of(&self.graph, loco) {
                 loco.link.send(ToLoco::Position(update));
                 loco.fix_sent = true;
             }
@@ -246,11 +257,7 @@ impl Controller {
         if let Some(loco) = self.locos.iter_mut().find(|l| l.id == state.loco)
             && loco.fix.is_none_or(|f| f.t_capture < state.t)
         {
-            loco.fix = Some(PositionFix {
-                t_capture: state.t,
-                xy: state.xy,
-                cov: state.cov_xy,
-            });
+            loco.fix = Some(PositionFix::fused(state));
             loco.fix_sent = false;
         }
     }
@@ -369,13 +376,29 @@ impl Controller {
 /// The position update for `loco`'s bridge from its newest fix, if there is a fix it has not had
 /// and a move under way to place it on: the distance along the move's route, with the fix's
 /// standard deviation along the track.
-fn position_update(graph: &TrackGraph, loco: &Controlled) -> Option<PositionUpdate> {
+fn position_update_of(graph: &TrackGraph, loco: &Controlled) -> Option<PositionUpdate> {
     if loco.fix_sent {
         return None;
     }
     let fix = loco.fix?;
     let (order, planned) = loco.current.as_ref()?;
-    let status = loco.status.as_ref().filter(|s| s.order == Some(*order))?;
+    position_update(graph, &fix, *order, 0, planned, loco.status.as_ref()?)
+}
+
+/// The position update for a bridge whose `status` shows it running move `move_index`
+/// (`planned`) of order `order`: `fix` placed on the move's route, with its standard deviation
+/// along the track. `None` while the bridge runs another order or is not under way.
+pub(super) fn position_update(
+    graph: &TrackGraph,
+    fix: &PositionFix,
+    order: u32,
+    move_index: u32,
+    planned: &PlannedMove,
+    status: &LocoStatus,
+) -> Option<PositionUpdate> {
+    if status.order != Some(order) {
+        return None;
+    }
     if !matches!(
         status.state,
         AtoState::Driving | AtoState::Arrived | AtoState::WaitingForAuthority
@@ -389,8 +412,8 @@ fn position_update(graph: &TrackGraph, loco: &Controlled) -> Option<PositionUpda
     let (c, s) = (heading.cos(), heading.sin());
     let along_var = c * c * fix.cov.xx_mm2 + 2.0 * c * s * fix.cov.xy_mm2 + s * s * fix.cov.yy_mm2;
     Some(PositionUpdate {
-        order: *order,
-        move_index: 0,
+        order,
+        move_index,
         t_ns: fix.t_capture.t_ns,
         along_mm,
         speed_mm_per_s: status.speed_mm_per_s,

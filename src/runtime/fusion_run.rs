@@ -91,6 +91,13 @@ impl FusionRun {
         }
     }
 
+    /// Places `loco` at `pos`, its front towards `facing`, at `t`: a locomotive the run learns of
+    /// after fusion started (the live lab, once the operator's first order says where it stands).
+    /// Until then fusion counts its measurements as `unknown_loco`.
+    pub fn place(&mut self, loco: LocoId, t: Timestamp, pos: TrackPos, facing: Direction) {
+        self.fusion.place(loco, t, pos, facing);
+    }
+
     /// A measurement, fused at the first tick at or after its arrival.
     pub fn measurement(&mut self, m: Measurement) {
         self.queue(m.t_arrival, Input::Measurement(m));
@@ -165,6 +172,13 @@ impl FusionRun {
             self.next_tick = tick + FUSION_PERIOD;
         }
         &self.outputs[first..]
+    }
+
+    /// Forgets the outputs and latency pairs kept so far: a live run, which reports no figures,
+    /// keeps its memory bounded this way (fusion's own state is untouched).
+    pub fn forget_history(&mut self) {
+        self.outputs.clear();
+        self.latency_pairs.clear();
     }
 
     pub fn outputs(&self) -> &[FusedState] {

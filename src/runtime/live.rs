@@ -1,5 +1,6 @@
 //! The live lab's controller: the dispatcher and a link client per locomotive on the wall clock,
-//! and a control port on which `yardmaster order --lab` hands in shunting requests.
+//! a control port on which `yardmaster order --lab` hands in shunting requests, the live sensors
+//! and fusion, and the run's recording.
 //!
 //! Every [`LINK_PERIOD`] it reads what the bridges said (status, refusals, connections), takes the
 //! requests that arrived on the control port (one JSON object a line: an [`OrderCommand`], answered
@@ -8,28 +9,58 @@
 //! is answered with the reason. Stopping the controller is safe by design: each bridge brakes to a
 //! stand when it has heard nothing for its link timeout.
 //!
-//! Not wired yet: the live sensors (cameras, Marvelmind) and fusion, so the bridges get no position
-//! updates and run on their dead reckoning; the wagons standing in the yard are not known, so no
-//! order carries obstacles.
+//! The sensors ([`super::live_sensors`]): with a `[marvelmind]` section, the modem's stream is read
+//! from its serial port and fused, with the interlocking's switch positions, into a state per
+//! locomotive every exchange. The newest goes to the locomotive's bridge as a `ToLoco::Position`,
+//! placed on the move it runs (the same update a simulated run sends), which the bridge checks
+//! against its dead reckoning; a state without a fix in the last half second is not sent, as no
+//! odometry is fused yet and it would be a bare prediction. The lab does not know where a
+//! locomotive stands until the operator's first order for it names the origin: fusion places it
+//! there, facing the way the order's first move implies, when that order is accepted; until then
+//! fusion counts the locomotive's fixes as `unknown_loco` and its bridge runs on its dead
+//! reckoning. A serial outage is logged and the reader reopens the port by itself. Not wired yet:
+//! the ceiling cameras (the live run captures no frames) and the odometry of the statuses; the
+//! wagons standing in the yard are not known, so no order carries obstacles.
+//!
+//! The recording ([`LiveController::record`]): the Marvelmind bytes as they arrived and the fixes
+//! decoded from them, the switch positions fusion was told, the placements, every fused state,
+//! every link message both ways (heartbeats aside) and the controller's [`LiveEvent`]s, on the
+//! topics of a simulated run's recording. A recording that fails is reported once and dropped:
+//! the locomotives' safety does not depend on it.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::io::{ErrorKind, Read, Write};
 use std::net::{TcpListener, TcpStream};
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 
-use firmware_bridge::protocol::{FromLoco, LocoStatus, ToLoco};
+use firmware_bridge::protocol::{FromLoco, Heading, LocoStatus, ToLoco};
 use serde::{Deserialize, Serialize};
 
-use super::closed_loop::LINK_PERIOD;
+use super::closed_loop::{LINK_PERIOD, PositionFix, position_update};
+use super::live_sensors::{LiveSensorError, LiveSensors, MarvelmindEvent, SensorStep};
+use super::recording::RunRecorder;
 use crate::config::LabConfig;
+use crate::fusion::FusionConfig;
 use crate::io::link::{LinkClient, LinkConfig, LinkEvent};
+use crate::io::recording::RecordingError;
 use crate::measure::LocoId;
-use crate::orders::{Dispatcher, OrderRequest, Origin, PlanConfig, plan_order};
-use crate::plan::TrackGraph;
+use crate::orders::{Dispatcher, OrderRequest, Origin, PlanConfig, PlannedMove, plan_order};
+use crate::plan::{Direction, TrackGraph, TrackPos};
 use crate::time::{Clock, Duration, MonotonicClock, Timestamp};
 
 /// A request line longer than this is refused (and the connection closed).
 const MAX_REQUEST_LEN: usize = 4096;
+
+/// A fused state whose newest measurement is older than this is not sent to the bridge: the live
+/// run fuses no odometry yet, so without fresh fixes (an outage, a modem out of range) the state
+/// is a prediction from a standing start that the bridge's dead reckoning knows better. Half a
+/// second is 50 periods of the IMU-fused stream, 8 of the ultrasonic fixes.
+const MAX_SENT_STATE_AGE: Duration = Duration::from_ms(500);
+
+/// The folder beside lab.toml that a live run records into when not told where.
+pub const RECORDINGS_DIR: &str = "recordings";
 
 /// A shunting request, as `yardmaster order --lab` sends it.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -75,10 +106,13 @@ pub enum LiveError {
     },
     #[error("no locomotive in the lab set-up has a link (address and key_file)")]
     NoLinks,
+    #[error(transparent)]
+    Sensors(#[from] LiveSensorError),
 }
 
-/// Something the live controller did, for its log.
-#[derive(Clone, Debug, PartialEq)]
+/// Something the live controller did, for its log and the recording.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[serde(rename_all = "snake_case")]
 pub enum LiveEvent {
     Connected {
         t: Timestamp,
@@ -99,6 +133,20 @@ pub enum LiveEvent {
         command: OrderCommand,
         reply: OrderReply,
     },
+    /// Fusion placed a locomotive where its first order starts.
+    Placed {
+        t: Timestamp,
+        loco: LocoId,
+        edge: String,
+        s_mm: f64,
+        facing: Direction,
+    },
+    Marvelmind(MarvelmindEvent),
+    /// The recording failed and was dropped; the run goes on without it.
+    RecordingFailed {
+        t: Timestamp,
+        reason: String,
+    },
 }
 
 /// A control-port connection and the bytes of its unfinished line.
@@ -118,11 +166,20 @@ pub struct LiveController {
     connections: Vec<ControlConnection>,
     dispatcher: Dispatcher,
     statuses: BTreeMap<LocoId, LocoStatus>,
+    sensors: LiveSensors,
+    /// The locomotives fusion has placed.
+    placed: BTreeSet<LocoId>,
+    recorder: Option<RunRecorder>,
 }
 
 impl LiveController {
-    /// Opens a link to every locomotive of `lab` that has one and the control port.
-    pub fn start(lab: &LabConfig, graph: Arc<TrackGraph>) -> Result<Self, LiveError> {
+    /// Opens a link to every locomotive of `lab` that has one, the control port, and the live
+    /// sensors, fused with `fusion`.
+    pub fn start(
+        lab: &LabConfig,
+        graph: Arc<TrackGraph>,
+        fusion: FusionConfig,
+    ) -> Result<Self, LiveError> {
         let clock = Arc::new(MonotonicClock::start());
         let mut links = Vec::new();
         for loco in &lab.locos {
@@ -153,6 +210,8 @@ impl LiveController {
         };
         let listener = TcpListener::bind(lab.control).map_err(control)?;
         listener.set_nonblocking(true).map_err(control)?;
+        let shared: Arc<dyn Clock> = clock.clone();
+        let sensors = LiveSensors::start(lab, Arc::clone(&graph), fusion, shared)?;
         Ok(Self {
             dispatcher: Dispatcher::new(&graph),
             graph,
@@ -162,15 +221,29 @@ impl LiveController {
             listener,
             connections: Vec::new(),
             statuses: BTreeMap::new(),
+            sensors,
+            placed: BTreeSet::new(),
+            recorder: None,
         })
     }
 
-    /// Runs until `until` on the controller's clock (or for ever), one exchange every
-    /// [`LINK_PERIOD`]; `log` sees what happens.
-    pub fn run(&mut self, until: Option<Duration>, log: &mut dyn FnMut(&LiveEvent)) {
+    /// Records the run with `recorder` from now on.
+    pub fn record(&mut self, recorder: RunRecorder) {
+        self.recorder = Some(recorder);
+    }
+
+    /// Runs until `until` on the controller's clock (or for ever) or until `stop` is set (by a
+    /// signal handler), one exchange every [`LINK_PERIOD`]; `log` sees what happens. Then finishes
+    /// the recording; returns whether there was one and it was written to its end.
+    pub fn run(
+        &mut self,
+        until: Option<Duration>,
+        stop: &AtomicBool,
+        log: &mut dyn FnMut(&LiveEvent),
+    ) -> bool {
         let end = until.map(|d| Timestamp::ZERO + d);
         let mut next = self.clock.now();
-        while end.is_none_or(|e| self.clock.now() < e) {
+        while end.is_none_or(|e| self.clock.now() < e) && !stop.load(Ordering::Relaxed) {
             for event in self.exchange() {
                 log(&event);
             }
@@ -180,6 +253,19 @@ impl LiveController {
                 std::thread::sleep(std::time::Duration::from_nanos(ahead.ns.unsigned_abs()));
             }
         }
+        let Some(recorder) = self.recorder.take() else {
+            return false;
+        };
+        match recorder.finish() {
+            Ok(()) => true,
+            Err(e) => {
+                log(&LiveEvent::RecordingFailed {
+                    t: self.clock.now(),
+                    reason: e.to_string(),
+                });
+                false
+            }
+        }
     }
 
     /// The latest status of every locomotive that has reported.
@@ -187,10 +273,46 @@ impl LiveController {
         self.statuses.values().cloned().collect()
     }
 
-    /// One exchange: the bridges' news, the control port's requests, the dispatcher's messages.
+    /// One exchange: the bridges' news, the control port's requests, the dispatcher's messages,
+    /// the sensors' fused states to the bridges; all of it recorded.
     pub fn exchange(&mut self) -> Vec<LiveEvent> {
         let now = self.clock.now();
         let mut events = Vec::new();
+        self.read_links(&mut events);
+        for (connection, command) in self.read_requests() {
+            let reply = self.take(&command);
+            respond(&mut self.connections[connection], &reply);
+            if matches!(reply, OrderReply::Accepted { .. }) {
+                self.place_on_first_order(LocoId(command.loco), now, &mut events);
+            }
+            events.push(LiveEvent::Order {
+                t: now,
+                command,
+                reply,
+            });
+        }
+        self.connections.retain(|c| !c.closed);
+        let statuses: Vec<(LocoId, LocoStatus)> =
+            self.statuses.iter().map(|(l, s)| (*l, s.clone())).collect();
+        let mut messages = self.dispatcher.step(now, &statuses);
+        let sensed = self.sensors.step(now, self.dispatcher.interlocking());
+        events.extend(sensed.events.iter().cloned().map(LiveEvent::Marvelmind));
+        messages.extend(self.position_updates(&sensed));
+        for link in &self.links {
+            messages.push((link.loco(), ToLoco::Heartbeat { t_ns: now.t_ns }));
+        }
+        for (loco, message) in &messages {
+            if let Some(link) = self.links.iter().find(|l| l.loco() == *loco) {
+                // A full queue means a dead link: the dispatcher sends again, the bridge brakes.
+                let _ = link.send(message.clone());
+            }
+        }
+        self.record_exchange(now, &sensed, &messages, &mut events);
+        events
+    }
+
+    /// Reads every link's news: connections, statuses (kept, and recorded), refusals.
+    fn read_links(&mut self, events: &mut Vec<LiveEvent>) {
         for link in &self.links {
             let loco = link.loco();
             while let Some(event) = link.try_event() {
@@ -199,42 +321,103 @@ impl LiveController {
                     LinkEvent::Disconnected { t, reason, .. } => {
                         events.push(LiveEvent::Disconnected { t, loco, reason });
                     }
-                    LinkEvent::Message { t, envelope } => match envelope.message {
-                        FromLoco::Status(status) => {
-                            self.statuses.insert(loco, status);
+                    LinkEvent::Message { t, envelope } => {
+                        record(&mut self.recorder, t, events, |r| {
+                            r.from_loco(t, loco, &envelope.message)
+                        });
+                        match envelope.message {
+                            FromLoco::Status(status) => {
+                                self.statuses.insert(loco, status);
+                            }
+                            FromLoco::Refused { reason, .. } => events.push(LiveEvent::Refused {
+                                t,
+                                loco,
+                                reason: reason.to_string(),
+                            }),
+                            FromLoco::Ack { .. } => {}
                         }
-                        FromLoco::Refused { reason, .. } => events.push(LiveEvent::Refused {
-                            t,
-                            loco,
-                            reason: reason.to_string(),
-                        }),
-                        FromLoco::Ack { .. } => {}
-                    },
+                    }
                 }
             }
         }
-        for command in self.read_requests() {
-            let reply = self.take(&command.1);
-            respond(&mut self.connections[command.0], &reply);
-            events.push(LiveEvent::Order {
-                t: now,
-                command: command.1,
-                reply,
-            });
+    }
+
+    /// Places `loco` in fusion where its just accepted order starts, if this is its first.
+    fn place_on_first_order(&mut self, loco: LocoId, now: Timestamp, events: &mut Vec<LiveEvent>) {
+        if self.placed.contains(&loco) {
+            return;
         }
-        self.connections.retain(|c| !c.closed);
-        let statuses: Vec<(LocoId, LocoStatus)> =
-            self.statuses.iter().map(|(l, s)| (*l, s.clone())).collect();
-        for (loco, message) in self.dispatcher.step(now, &statuses) {
-            if let Some(link) = self.links.iter().find(|l| l.loco() == loco) {
-                // A full queue means a dead link: the dispatcher sends again, the bridge brakes.
-                let _ = link.send(message);
+        let Some((_, _, first)) = self.dispatcher.current_move(loco) else {
+            return;
+        };
+        let (pos, facing) = move_start(&self.graph, first);
+        self.sensors.place(loco, now, pos, facing);
+        self.placed.insert(loco);
+        record(&mut self.recorder, now, events, |r| {
+            r.placements(now, &[(loco, pos, facing)])
+        });
+        events.push(LiveEvent::Placed {
+            t: now,
+            loco,
+            edge: self.graph.edge(pos.edge).name.clone(),
+            s_mm: pos.s_mm,
+            facing,
+        });
+    }
+
+    /// The newest fused state of each locomotive, placed on the move its bridge runs, if it holds
+    /// a measurement younger than [`MAX_SENT_STATE_AGE`].
+    fn position_updates(&self, sensed: &SensorStep) -> Vec<(LocoId, ToLoco)> {
+        let mut updates = Vec::new();
+        for (loco, state) in sensed.newest() {
+            if state.t - state.t_newest > MAX_SENT_STATE_AGE {
+                continue;
+            }
+            let (Some((order, move_index, planned)), Some(status)) =
+                (self.dispatcher.current_move(loco), self.statuses.get(&loco))
+            else {
+                continue;
+            };
+            let fix = PositionFix::fused(state);
+            if let Some(update) =
+                position_update(&self.graph, &fix, order, move_index, planned, status)
+            {
+                updates.push((loco, ToLoco::Position(update)));
             }
         }
-        for link in &self.links {
-            let _ = link.send(ToLoco::Heartbeat { t_ns: now.t_ns });
-        }
-        events
+        updates
+    }
+
+    /// Records what the sensors produced, the messages sent and the exchange's events.
+    fn record_exchange(
+        &mut self,
+        now: Timestamp,
+        sensed: &SensorStep,
+        messages: &[(LocoId, ToLoco)],
+        events: &mut Vec<LiveEvent>,
+    ) {
+        let logged = events.clone();
+        record(&mut self.recorder, now, events, |r| {
+            for chunk in &sensed.chunks {
+                r.marvelmind_bytes(chunk)?;
+            }
+            for fix in &sensed.fixes {
+                r.measurement(super::recording::topic::MARVELMIND_FIX, fix)?;
+            }
+            for set in &sensed.switches {
+                r.switch(set)?;
+            }
+            for state in &sensed.fused {
+                r.fused(state)?;
+            }
+            for (loco, message) in messages {
+                r.to_loco(now, *loco, message)?;
+            }
+            for event in &logged {
+                r.event(now, event)?;
+            }
+            r.flush_if_due(now)
+        });
     }
 
     /// Plans and dispatches one request.
@@ -323,6 +506,60 @@ impl LiveController {
     }
 }
 
+/// Where a move starts and which way the locomotive's front faces there.
+fn move_start(graph: &TrackGraph, planned: &PlannedMove) -> (TrackPos, Direction) {
+    let start = planned.route.pos_at(graph, 0.0);
+    let facing = match planned.heading {
+        Heading::FrontFirst => start.direction,
+        Heading::RearFirst => start.direction.reversed(),
+    };
+    (start.pos, facing)
+}
+
+/// Writes with `recorder`, if there is one; a failure is reported once in `events` and the
+/// recording dropped (what was written stays readable up to the failure).
+fn record(
+    recorder: &mut Option<RunRecorder>,
+    t: Timestamp,
+    events: &mut Vec<LiveEvent>,
+    write: impl FnOnce(&mut RunRecorder) -> Result<(), RecordingError>,
+) {
+    let Some(r) = recorder.as_mut() else {
+        return;
+    };
+    if let Err(e) = write(r) {
+        *recorder = None;
+        events.push(LiveEvent::RecordingFailed {
+            t,
+            reason: e.to_string(),
+        });
+    }
+}
+
+/// The file name of the `number`-th live recording: `live-001.mcap` and up.
+pub fn live_recording_name(number: u32) -> String {
+    format!("live-{number:03}.mcap")
+}
+
+/// The first recording number from 1 up whose name `taken` does not hold.
+pub fn first_free_recording(taken: &BTreeSet<String>) -> u32 {
+    (1..=u32::MAX)
+        .find(|&n| !taken.contains(&live_recording_name(n)))
+        .unwrap_or(u32::MAX)
+}
+
+/// Where a live run of the lab set-up in `lab_folder` records when not told:
+/// `recordings/live-NNN.mcap` beside lab.toml, NNN the first free number (the folder is made).
+pub fn next_live_recording(lab_folder: &Path) -> std::io::Result<PathBuf> {
+    let folder = lab_folder.join(RECORDINGS_DIR);
+    std::fs::create_dir_all(&folder)?;
+    let mut taken = BTreeSet::new();
+    for entry in std::fs::read_dir(&folder)? {
+        taken.insert(entry?.file_name().to_string_lossy().into_owned());
+    }
+    Ok(folder.join(live_recording_name(first_free_recording(&taken))))
+}
+
 /// Writes `reply` as one JSON line to `connection` (which is closed if it cannot take it).
 fn respond(connection: &mut ControlConnection, reply: &OrderReply) {
     let Ok(mut line) = serde_json::to_vec(reply) else {
@@ -359,4 +596,56 @@ pub fn send_order(
         }
     }
     serde_json::from_slice(&reply).map_err(std::io::Error::other)
+}
+
+#[cfg(test)]
+#[allow(
+    clippy::unwrap_used,
+    reason = "a test fails loudly on the first surprise"
+)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn live_recordings_are_numbered_from_001() {
+        assert_eq!(live_recording_name(1), "live-001.mcap");
+        assert_eq!(live_recording_name(42), "live-042.mcap");
+        assert_eq!(live_recording_name(1234), "live-1234.mcap");
+    }
+
+    #[test]
+    fn the_first_free_number_fills_a_gap_and_ignores_other_files() {
+        let taken = |names: &[&str]| names.iter().map(|n| (*n).to_owned()).collect();
+        assert_eq!(first_free_recording(&taken(&[])), 1);
+        assert_eq!(
+            first_free_recording(&taken(&["live-001.mcap", "live-002.mcap"])),
+            3
+        );
+        assert_eq!(
+            first_free_recording(&taken(&["live-001.mcap", "live-003.mcap"])),
+            2
+        );
+        assert_eq!(
+            first_free_recording(&taken(&["live-1.mcap", "notes.txt", "live-001.mcap.tmp"])),
+            1
+        );
+    }
+
+    #[test]
+    fn the_next_recording_is_made_in_the_recordings_folder_beside_the_lab_file() {
+        let lab =
+            std::env::temp_dir().join(format!("yardmaster-live-names-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&lab);
+        std::fs::create_dir_all(&lab).unwrap();
+        let first = next_live_recording(&lab).unwrap();
+        assert_eq!(first, lab.join("recordings/live-001.mcap"));
+        assert!(lab.join(RECORDINGS_DIR).is_dir());
+        std::fs::write(&first, b"").unwrap();
+        std::fs::write(lab.join("recordings/live-002.mcap"), b"").unwrap();
+        assert_eq!(
+            next_live_recording(&lab).unwrap(),
+            lab.join("recordings/live-003.mcap")
+        );
+        std::fs::remove_dir_all(&lab).unwrap();
+    }
 }

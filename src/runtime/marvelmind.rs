@@ -18,7 +18,7 @@ use crate::ultrasonic::registration::Registration;
 pub const SIM_REGISTRATION: &str = include_str!("../../calibration/sim/marvelmind.toml");
 
 /// Consecutive jump rejections of the 100 Hz stream (one second) before the pre-filter reacquires.
-const FUSED_STREAM_REACQUIRE_AFTER: u32 = 100;
+pub(super) const FUSED_STREAM_REACQUIRE_AFTER: u32 = 100;
 
 /// Why the Marvelmind system could not be set up.
 #[derive(Debug, thiserror::Error)]

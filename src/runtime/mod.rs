@@ -11,6 +11,7 @@ pub mod camera_bench;
 pub mod closed_loop;
 pub mod fusion_run;
 pub mod live;
+pub mod live_sensors;
 pub mod loco_link;
 mod marvelmind;
 pub mod recording;

@@ -478,3 +478,69 @@ fn compare(replay: &mut Replay) {
         }
     }
 }
+
+/// The live lab's recording (`run --lab`): the same topics as a simulated run's, without the
+/// ground truth, plus every link message; the lab's files as attachments.
+impl RunRecorder {
+    /// The attachment name of the lab set-up a live run came from.
+    pub const LAB_ATTACHMENT: &'static str = "lab.toml";
+
+    /// Creates the file at `path` for a live run on `graph` and writes its sources and settings:
+    /// `attachments` are (name, text) pairs — [`attachment::LAYOUT`], [`Self::LAB_ATTACHMENT`],
+    /// [`attachment::MARVELMIND_REGISTRATION`] and every calibration file as
+    /// [`attachment::CALIBRATION`]`<name>`; `settings` go to the [`RUN_METADATA`] record with
+    /// `mode = "live"` and the fusion settings added.
+    pub fn create_live(
+        path: &Path,
+        graph: Arc<TrackGraph>,
+        attachments: &[(String, String)],
+        settings: BTreeMap<String, String>,
+        fusion: &FusionConfig,
+    ) -> Result<Self, RecordingError> {
+        let header = RecordingHeader {
+            library: format!("yardmaster {}", env!("CARGO_PKG_VERSION")),
+            metadata: BTreeMap::new(),
+        };
+        let mut recorder = Recorder::create(path, header)?;
+        for (name, text) in attachments {
+            recorder.attach(name, TOML, text.as_bytes(), Timestamp::ZERO)?;
+        }
+        let mut settings = settings;
+        settings.insert("mode".to_owned(), "live".to_owned());
+        settings.insert(
+            "fusion".to_owned(),
+            serde_json::to_string(fusion).unwrap_or_default(),
+        );
+        recorder.metadata(RUN_METADATA, settings)?;
+        Ok(Self { recorder, graph })
+    }
+
+    // LEAD-STUB: remove
+    /// A message a locomotive's bridge sent, as the controller received it at `t`.
+    pub fn from_loco(
+        &mut self,
+        t: Timestamp,
+        loco: LocoId,
+        message: &firmware_bridge::protocol::FromLoco,
+    ) -> Result<(), RecordingError> {
+        let record = serde_json::json!({ "loco": loco, "message": message });
+        self.recorder
+            .json("/loco/link/from", "yardmaster.FromLoco", t, &record)
+    }
+
+    // LEAD-STUB: remove
+    /// A message the controller sent to a locomotive's bridge at `t` (heartbeats are skipped).
+    pub fn to_loco(
+        &mut self,
+        t: Timestamp,
+        loco: LocoId,
+        message: &firmware_bridge::protocol::ToLoco,
+    ) -> Result<(), RecordingError> {
+        if matches!(message, firmware_bridge::protocol::ToLoco::Heartbeat { .. }) {
+            return Ok(());
+        }
+        let record = serde_json::json!({ "loco": loco, "message": message });
+        self.recorder
+            .json("/loco/link/to", "yardmaster.ToLoco", t, &record)
+    }
+}

@@ -1,18 +1,21 @@
 //! A locomotive's bridge on loopback for the command-line tests: the real `loco-bridge` server
 //! (`firmware_bridge::serve`) on a thread of its own, with an in-memory Arduino that answers every
-//! command with the encoder of a standing locomotive; and the lab folder the binary reads.
+//! command with the encoder of a standing locomotive; a tap that reads what the controller sends
+//! it; and the lab folder the binary reads.
 
 #![allow(dead_code, reason = "not every test file uses every helper")]
 
-use std::io::Write;
+use std::io::{Read, Write};
 use std::os::unix::fs::OpenOptionsExt;
 use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use firmware_bridge::arduino::{EncoderReading, FromArduino, encode_line};
 use firmware_bridge::config::BridgeConfig;
+use firmware_bridge::link::LocoEndpoint;
 use firmware_bridge::node::{BridgeNode, NodeCounters};
-use firmware_bridge::protocol::LocoStatus;
+use firmware_bridge::protocol::{LocoStatus, ToLoco};
 use firmware_bridge::secure::{Entropy, Psk};
 use firmware_bridge::serve::{ArduinoEvent, ArduinoLink, MonotonicClock, Server};
 
@@ -127,4 +130,92 @@ pub fn free_port() -> std::net::SocketAddr {
         .unwrap()
         .local_addr()
         .unwrap()
+}
+
+/// A tap on a locomotive's link: a loopback port in front of its bridge that passes the bytes both
+/// ways and reads what the controller sends with a twin of the bridge's first session.
+///
+/// The twin is the responder the bridge's node opens for its first connection: the same key and
+/// the same seeded entropy (a node's session 0 draws from the node's seed itself), so fed the
+/// controller's bytes it answers the handshake as the bridge does, derives the same session keys
+/// and opens every message the bridge opens. Later connections pass untapped.
+pub struct LinkTap {
+    pub address: std::net::SocketAddr,
+    received: Arc<Mutex<Vec<ToLoco>>>,
+}
+
+impl LinkTap {
+    /// A tap in front of the bridge at `bridge`, whose node has key `psk` and seed `seed`.
+    pub fn start(bridge: std::net::SocketAddr, psk: &Psk, seed: u64) -> Self {
+        let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        let address = listener.local_addr().unwrap();
+        let received = Arc::new(Mutex::new(Vec::new()));
+        let seen = Arc::clone(&received);
+        let psk = psk.clone();
+        std::thread::Builder::new()
+            .name("link-tap".to_owned())
+            .spawn(move || {
+                let mut twin = Some(LocoEndpoint::responder(&psk, Entropy::Seeded(seed)).unwrap());
+                for controller in listener.incoming() {
+                    let Ok(controller) = controller else {
+                        return;
+                    };
+                    let Ok(bridge) = std::net::TcpStream::connect(bridge) else {
+                        return;
+                    };
+                    pass(
+                        bridge.try_clone().unwrap(),
+                        controller.try_clone().unwrap(),
+                        None,
+                    );
+                    pass(
+                        controller,
+                        bridge,
+                        twin.take().map(|t| (t, Arc::clone(&seen))),
+                    );
+                }
+            })
+            .unwrap();
+        Self { address, received }
+    }
+
+    /// Every message the controller sent on the tapped session so far.
+    pub fn received(&self) -> Vec<ToLoco> {
+        self.received.lock().unwrap().clone()
+    }
+}
+
+/// Copies `from` to `to` on a thread of its own until either end closes; with a twin, opens what
+/// passes and keeps the messages.
+fn pass(
+    mut from: std::net::TcpStream,
+    mut to: std::net::TcpStream,
+    mut twin: Option<(LocoEndpoint, Arc<Mutex<Vec<ToLoco>>>)>,
+) {
+    std::thread::Builder::new()
+        .name("link-tap-pass".to_owned())
+        .spawn(move || {
+            let mut buffer = [0u8; 4096];
+            loop {
+                let n = match from.read(&mut buffer) {
+                    Ok(0) | Err(_) => break,
+                    Ok(n) => n,
+                };
+                let bytes = &buffer[..n];
+                if let Some((endpoint, seen)) = twin.as_mut() {
+                    endpoint.receive(bytes);
+                    // The twin's own answers are the bridge's, which the bridge sends itself.
+                    let _ = endpoint.take_output();
+                    while let Some(envelope) = endpoint.next_message() {
+                        seen.lock().unwrap().push(envelope.message);
+                    }
+                }
+                if to.write_all(bytes).is_err() {
+                    break;
+                }
+            }
+            let _ = to.shutdown(std::net::Shutdown::Both);
+            let _ = from.shutdown(std::net::Shutdown::Both);
+        })
+        .unwrap();
 }

@@ -1,7 +1,8 @@
 //! What several integration tests share: running a built-in scenario, running the binary, a bridge
-//! on loopback.
+//! on loopback, the emulated Marvelmind modem on a pseudo-terminal.
 
 pub mod bridge;
+pub mod marvelmind;
 
 use std::sync::Arc;
 
