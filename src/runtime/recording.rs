@@ -236,6 +236,14 @@ pub struct Placement {
     pub facing: Direction,
 }
 
+/// A link message as recorded: an object (a message without fields, such as `Resume`, serialises
+/// to a bare string, which a JSON channel does not take) naming its locomotive.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct LinkRecord<M> {
+    pub loco: LocoId,
+    pub message: M,
+}
+
 /// A ground-truth sample as recorded (by edge name: a recording outlives the graph's ids).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct RecordedTruth {
@@ -359,8 +367,9 @@ impl RunRecorder {
         if matches!(message, ToLoco::Heartbeat { .. }) {
             return Ok(());
         }
+        let record = LinkRecord { loco, message };
         self.recorder
-            .json(&topic::to_loco(loco), "yardmaster.ToLoco", t, message)
+            .json(&topic::to_loco(loco), "yardmaster.ToLoco", t, &record)
     }
 
     /// A message the controller received from `loco`'s bridge at `t`.
@@ -370,8 +379,9 @@ impl RunRecorder {
         loco: LocoId,
         message: &FromLoco,
     ) -> Result<(), RecordingError> {
+        let record = LinkRecord { loco, message };
         self.recorder
-            .json(&topic::from_loco(loco), "yardmaster.FromLoco", t, message)
+            .json(&topic::from_loco(loco), "yardmaster.FromLoco", t, &record)
     }
 
     pub fn switch(&mut self, set: &SwitchSet) -> Result<(), RecordingError> {
@@ -670,9 +680,13 @@ pub fn replay_observed(
                     replay.moves_completed += usize::from(json.value.get("Stopped").is_some());
                 }
                 name => match topic::link_of(name) {
-                    Some((loco, true)) => odometry.sent(loco, &parse::<ToLoco>(json)?),
+                    Some((loco, true)) => {
+                        odometry.sent(loco, &parse::<LinkRecord<ToLoco>>(json)?.message);
+                    }
                     Some((loco, false)) => {
-                        if let FromLoco::Status(status) = parse::<FromLoco>(json)? {
+                        if let FromLoco::Status(status) =
+                            parse::<LinkRecord<FromLoco>>(json)?.message
+                        {
                             let m = odometry.received(loco, &status, json.t);
                             replay.odometry.push(m);
                             started(&mut fusion, &graph, config, &placements).measurement(m);
@@ -884,6 +898,43 @@ fn compare(replay: &mut Replay) {
             replay.mismatched += 1;
             replay.first_mismatch.get_or_insert(i);
         }
+    }
+}
+
+/// The live lab's recording (`run --lab`): the same topics as a simulated run's, without the
+/// ground truth, plus every link message; the lab's files as attachments.
+impl RunRecorder {
+    /// The attachment name of the lab set-up a live run came from.
+    pub const LAB_ATTACHMENT: &'static str = "lab.toml";
+
+    /// Creates the file at `path` for a live run on `graph` and writes its sources and settings:
+    /// `attachments` are (name, text) pairs — [`attachment::LAYOUT`], [`Self::LAB_ATTACHMENT`],
+    /// [`attachment::MARVELMIND_REGISTRATION`] and every calibration file as
+    /// [`attachment::CALIBRATION`]`<name>`; `settings` go to the [`RUN_METADATA`] record with
+    /// `mode = "live"` and the fusion settings added.
+    pub fn create_live(
+        path: &Path,
+        graph: Arc<TrackGraph>,
+        attachments: &[(String, String)],
+        settings: BTreeMap<String, String>,
+        fusion: &FusionConfig,
+    ) -> Result<Self, RecordingError> {
+        let header = RecordingHeader {
+            library: format!("yardmaster {}", env!("CARGO_PKG_VERSION")),
+            metadata: BTreeMap::new(),
+        };
+        let mut recorder = Recorder::create(path, header)?;
+        for (name, text) in attachments {
+            recorder.attach(name, TOML, text.as_bytes(), Timestamp::ZERO)?;
+        }
+        let mut settings = settings;
+        settings.insert("mode".to_owned(), "live".to_owned());
+        settings.insert(
+            "fusion".to_owned(),
+            serde_json::to_string(fusion).unwrap_or_default(),
+        );
+        recorder.metadata(RUN_METADATA, settings)?;
+        Ok(Self { recorder, graph })
     }
 }
 
