@@ -435,24 +435,30 @@ fn run_lab_fuses_the_marvelmind_stream_sends_the_bridge_positions_and_records_th
         fixes_fused > 20,
         "{fixes_fused} fused states with a fix in them"
     );
-    // The link both ways: the order sent, the bridge's statuses received, the position updates.
-    let link: Vec<&serde_json::Value> = recording
-        .messages
-        .iter()
-        .filter_map(|m| match m {
-            Recorded::Json(j) if j.topic != topic::EVENTS && j.topic != topic::FUSED => {
-                Some(&j.value)
-            }
-            _ => None,
-        })
-        .collect();
-    for key in ["Order", "Authority", "Position", "Status"] {
+    // The link both ways, on the locomotive's topics: the order, authority and position updates
+    // sent (no heartbeats), the bridge's statuses received, and the odometry fused from them.
+    let loco = yardmaster::measure::LocoId(1);
+    let messages = |name: String| -> Vec<serde_json::Value> {
+        json_on(&recording, &name)
+            .iter()
+            .map(|j| j.value["message"].clone())
+            .collect()
+    };
+    let sent = messages(topic::to_loco(loco));
+    for key in ["Order", "Authority", "Position"] {
         assert!(
-            link.iter().any(|v| has_key(v, key)),
+            sent.iter().any(|m| m.get(key).is_some()),
             "no {key} message recorded"
         );
     }
-    assert!(!link.iter().any(|v| has_key(v, "Heartbeat")));
+    assert!(sent.iter().all(|m| m.get("Heartbeat").is_none()));
+    let received = messages(topic::from_loco(loco));
+    let statuses = received
+        .iter()
+        .filter(|m| m.get("Status").is_some())
+        .count();
+    assert!(statuses > 10, "{statuses} statuses recorded");
+    assert_eq!(json_on(&recording, topic::ODOMETRY).len(), statuses);
     // The controller's events, the order among them.
     let events = json_on(&recording, topic::EVENTS);
     assert!(events.iter().any(|e| has_key(&e.value, "order")));

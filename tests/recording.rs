@@ -116,7 +116,12 @@ fn a_replay_derives_the_odometry_from_the_recorded_orders_and_statuses() {
             .filter_map(|m| match m {
                 yardmaster::io::recording::Recorded::Json(j) if j.topic == topic => {
                     // Link messages are recorded in an envelope naming the locomotive.
-                    Some(j.value.get("message").cloned().unwrap_or_else(|| j.value.clone()))
+                    Some(
+                        j.value
+                            .get("message")
+                            .cloned()
+                            .unwrap_or_else(|| j.value.clone()),
+                    )
                 }
                 _ => None,
             })

@@ -13,14 +13,14 @@
 //! from its serial port and fused, with the interlocking's switch positions, into a state per
 //! locomotive every exchange. The newest goes to the locomotive's bridge as a `ToLoco::Position`,
 //! placed on the move it runs (the same update a simulated run sends), which the bridge checks
-//! against its dead reckoning; a state without a fix in the last half second is not sent, as no
-//! odometry is fused yet and it would be a bare prediction. The lab does not know where a
+//! against its dead reckoning; each status's odometry is fused too (taken as captured when it
+//! arrived: the bridge's clock is its own), and a state without a measurement in the last half
+//! second is not sent. The lab does not know where a
 //! locomotive stands until the operator's first order for it names the origin: fusion places it
 //! there, facing the way the order's first move implies, when that order is accepted; until then
 //! fusion counts the locomotive's fixes as `unknown_loco` and its bridge runs on its dead
 //! reckoning. A serial outage is logged and the reader reopens the port by itself. Not wired yet:
-//! the ceiling cameras (the live run captures no frames) and the odometry of the statuses; the
-//! wagons standing in the yard are not known, so no order carries obstacles.
+//! the ceiling cameras (the live run captures no frames); the wagons standing in the yard are not known, so no order carries obstacles.
 //!
 //! The recording ([`LiveController::record`]): the Marvelmind bytes as they arrived and the fixes
 //! decoded from them, the switch positions fusion was told, the placements, every fused state,
@@ -40,7 +40,8 @@ use serde::{Deserialize, Serialize};
 
 use super::closed_loop::{LINK_PERIOD, PositionFix, position_update};
 use super::live_sensors::{LiveSensorError, LiveSensors, MarvelmindEvent, SensorStep};
-use super::recording::RunRecorder;
+use super::odometry::StatusOdometry;
+use super::recording::{RunRecorder, topic};
 use crate::config::LabConfig;
 use crate::fusion::FusionConfig;
 use crate::io::link::{LinkClient, LinkConfig, LinkEvent};
@@ -53,10 +54,10 @@ use crate::time::{Clock, Duration, MonotonicClock, Timestamp};
 /// A request line longer than this is refused (and the connection closed).
 const MAX_REQUEST_LEN: usize = 4096;
 
-/// A fused state whose newest measurement is older than this is not sent to the bridge: the live
-/// run fuses no odometry yet, so without fresh fixes (an outage, a modem out of range) the state
-/// is a prediction from a standing start that the bridge's dead reckoning knows better. Half a
-/// second is 50 periods of the IMU-fused stream, 8 of the ultrasonic fixes.
+/// A fused state whose newest measurement is older than this is not sent to the bridge: without
+/// fresh fixes or statuses (an outage, a link down) it is a prediction that the bridge's own dead
+/// reckoning knows better. Half a second is 50 periods of the IMU-fused stream, 8 of the
+/// ultrasonic fixes, 10 statuses.
 const MAX_SENT_STATE_AGE: Duration = Duration::from_ms(500);
 
 /// The folder beside lab.toml that a live run records into when not told where.
@@ -169,6 +170,8 @@ pub struct LiveController {
     sensors: LiveSensors,
     /// The locomotives fusion has placed.
     placed: BTreeSet<LocoId>,
+    /// The statuses' odometry, from the orders sent and the statuses received.
+    odometry: StatusOdometry,
     recorder: Option<RunRecorder>,
 }
 
@@ -223,6 +226,7 @@ impl LiveController {
             statuses: BTreeMap::new(),
             sensors,
             placed: BTreeSet::new(),
+            odometry: StatusOdometry::new(),
             recorder: None,
         })
     }
@@ -302,6 +306,7 @@ impl LiveController {
             messages.push((link.loco(), ToLoco::Heartbeat { t_ns: now.t_ns }));
         }
         for (loco, message) in &messages {
+            self.odometry.sent(*loco, message);
             if let Some(link) = self.links.iter().find(|l| l.loco() == *loco) {
                 // A full queue means a dead link: the dispatcher sends again, the bridge brakes.
                 let _ = link.send(message.clone());
@@ -327,6 +332,11 @@ impl LiveController {
                         });
                         match envelope.message {
                             FromLoco::Status(status) => {
+                                let m = self.odometry.received_on_arrival(loco, &status, t);
+                                record(&mut self.recorder, t, events, |r| {
+                                    r.measurement(topic::ODOMETRY, &m)
+                                });
+                                self.sensors.measurement(m);
                                 self.statuses.insert(loco, status);
                             }
                             FromLoco::Refused { reason, .. } => events.push(LiveEvent::Refused {
@@ -402,7 +412,7 @@ impl LiveController {
                 r.marvelmind_bytes(chunk)?;
             }
             for fix in &sensed.fixes {
-                r.measurement(super::recording::topic::MARVELMIND_FIX, fix)?;
+                r.measurement(topic::MARVELMIND_FIX, fix)?;
             }
             for set in &sensed.switches {
                 r.switch(set)?;

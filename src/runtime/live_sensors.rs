@@ -398,6 +398,11 @@ impl LiveSensors {
         Ok(Self { marvelmind, fusion })
     }
 
+    /// A measurement from outside the sensors (a status's odometry) for fusion.
+    pub fn measurement(&mut self, m: Measurement) {
+        self.fusion.measurement(m);
+    }
+
     /// Places `loco` in fusion at `pos`, its front towards `facing`, at `t`.
     pub fn place(&mut self, loco: LocoId, t: Timestamp, pos: TrackPos, facing: Direction) {
         self.fusion.place(loco, t, pos, facing);

@@ -54,6 +54,22 @@ impl StatusOdometry {
         }
     }
 
+    /// A status received at `now` from a bridge on a clock other than ours (the lab's: a bridge
+    /// stamps its status with its own clock, whose offset to the controller's the live run does
+    /// not estimate): as [`Self::received`], but taken as captured when it arrived, one network
+    /// hop late.
+    pub fn received_on_arrival(
+        &mut self,
+        loco: LocoId,
+        status: &LocoStatus,
+        now: Timestamp,
+    ) -> Measurement {
+        Measurement {
+            t_capture: now,
+            ..self.received(loco, status, now)
+        }
+    }
+
     /// A status received from `loco`'s bridge at `now`: its speed along the locomotive's forward
     /// direction, captured at the status's time (never later than its arrival), and the distance
     /// since the previous status.
@@ -188,5 +204,17 @@ mod tests {
         assert_eq!(oldest.t_capture, early);
         let newest = odometry.received(LOCO, &status(Some(9), 0, 10.0, 0.0), early);
         assert_eq!(speed_and_ds(&newest).0, -10.0);
+    }
+
+    #[test]
+    fn a_status_on_another_clock_is_taken_as_captured_on_arrival() {
+        let mut odometry = StatusOdometry::new();
+        let now = Timestamp::from_ns(9_000_000);
+        // The bridge's clock is far ahead of ours.
+        let mut ahead = status(None, 0, 30.0, 5.0);
+        ahead.t_ns = 1_000_000_000_000;
+        let m = odometry.received_on_arrival(LOCO, &ahead, now);
+        assert_eq!((m.t_capture, m.t_arrival), (now, now));
+        assert_eq!(speed_and_ds(&m), (30.0, 0.0));
     }
 }
