@@ -18,7 +18,7 @@ use firmware_bridge::secure::Psk;
 use yardmaster::io::recording::{Recorded, Recording};
 use yardmaster::measure::{LocoId, Measurement};
 use yardmaster::plan::parse_layout;
-use yardmaster::runtime::recording::{Placement, topic};
+use yardmaster::runtime::recording::{Placement, ReplayOptions, replay_file, topic};
 use yardmaster::ultrasonic::codec::decode_all;
 use yardmaster::ultrasonic::registration::Registration;
 
@@ -463,6 +463,41 @@ fn run_lab_fuses_the_marvelmind_stream_sends_the_bridge_positions_and_records_th
     let events = json_on(&recording, topic::EVENTS);
     assert!(events.iter().any(|e| has_key(&e.value, "order")));
     assert!(events.iter().any(|e| has_key(&e.value, "placed")));
+
+    // The replay: the same bytes through the same feed, the statuses through the same odometry,
+    // fusion stepped where the run stepped it, give the run's fused states bit for bit.
+    let replayed = replay_file(&recording_path, &ReplayOptions::default()).unwrap();
+    assert!(replayed.recorded_fused.len() > 20);
+    assert_eq!(replayed.fused.len(), replayed.recorded_fused.len());
+    assert_eq!(
+        replayed.mismatched, 0,
+        "first at {:?}",
+        replayed.first_mismatch
+    );
+    let fix_values: Vec<serde_json::Value> = json_on(&recording, topic::MARVELMIND_FIX)
+        .iter()
+        .map(|j| j.value.clone())
+        .collect();
+    let replayed_fixes: Vec<serde_json::Value> = replayed
+        .marvelmind_fixes
+        .iter()
+        .map(|m| serde_json::to_value(m).unwrap())
+        .collect();
+    assert_eq!(replayed_fixes, fix_values);
+    assert_eq!(replayed.odometry.len(), statuses);
+    // And on the command line, with the figures against the plan (a live run has no truth).
+    let cli = yardmaster(&["replay", recording_path.to_str().unwrap(), "--json"]);
+    assert!(
+        cli.status.success(),
+        "{}",
+        String::from_utf8_lossy(&cli.stderr)
+    );
+    let report: serde_json::Value = serde_json::from_slice(&cli.stdout).unwrap();
+    assert_eq!(report["reproduced"], true, "{report}");
+    assert!(
+        report["systems"]["fused"]["samples"].as_u64().unwrap() > 20,
+        "{report}"
+    );
 
     bridge.stop();
     std::fs::remove_dir_all(&dir).unwrap();

@@ -305,10 +305,14 @@ fn run_lab(path: &Path, duration_s: Option<f64>, record: Option<&Path>) -> Resul
         lab.control,
         path.display()
     );
-    let recording = match live_recorder(path, &text, &lab, &graph, record, &fusion) {
-        Ok((file, recorder)) => {
+    let recording = match live_recorder(path, &text, &lab, &graph, record, &fusion).and_then(
+        |(file, recorder)| {
+            controller.record(recorder)?;
+            Ok(file)
+        },
+    ) {
+        Ok(file) => {
             eprintln!("recording to {}", file.display());
-            controller.record(recorder);
             Some(file)
         }
         Err(e) => {

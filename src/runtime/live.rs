@@ -41,7 +41,7 @@ use serde::{Deserialize, Serialize};
 use super::closed_loop::{LINK_PERIOD, PositionFix, position_update};
 use super::live_sensors::{LiveSensorError, LiveSensors, MarvelmindEvent, SensorStep};
 use super::odometry::StatusOdometry;
-use super::recording::{RunRecorder, topic};
+use super::recording::{FusionClock, RunRecorder, topic};
 use crate::config::LabConfig;
 use crate::fusion::FusionConfig;
 use crate::io::link::{LinkClient, LinkConfig, LinkEvent};
@@ -231,9 +231,15 @@ impl LiveController {
         })
     }
 
-    /// Records the run with `recorder` from now on.
-    pub fn record(&mut self, recorder: RunRecorder) {
+    /// Records the run with `recorder` from now on, starting with when fusion started (a replay
+    /// starts its own there).
+    pub fn record(&mut self, mut recorder: RunRecorder) -> Result<(), RecordingError> {
+        let start = FusionClock::Started {
+            t: self.sensors.fusion_started(),
+        };
+        recorder.fusion_clock(self.clock.now(), &start)?;
         self.recorder = Some(recorder);
+        Ok(())
     }
 
     /// Runs until `until` on the controller's clock (or for ever) or until `stop` is set (by a
@@ -417,6 +423,10 @@ impl LiveController {
             for set in &sensed.switches {
                 r.switch(set)?;
             }
+            let advanced = FusionClock::AdvancedTo {
+                t: LiveSensors::advanced_to(now),
+            };
+            r.fusion_clock(now, &advanced)?;
             for state in &sensed.fused {
                 r.fused(state)?;
             }

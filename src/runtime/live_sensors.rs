@@ -370,6 +370,8 @@ struct LiveMarvelmind {
 pub struct LiveSensors {
     marvelmind: Option<LiveMarvelmind>,
     fusion: FusionRun,
+    /// When fusion started, on the controller's clock: its ticks count from here.
+    fusion_started: Timestamp,
 }
 
 impl LiveSensors {
@@ -394,8 +396,23 @@ impl LiveSensors {
             }
             None => None,
         };
-        let fusion = FusionRun::new(graph, config, clock.now(), &[]);
-        Ok(Self { marvelmind, fusion })
+        let fusion_started = clock.now();
+        let fusion = FusionRun::new(graph, config, fusion_started, &[]);
+        Ok(Self {
+            marvelmind,
+            fusion,
+            fusion_started,
+        })
+    }
+
+    /// When fusion started, on the controller's clock (a replay starts its fusion there too).
+    pub fn fusion_started(&self) -> Timestamp {
+        self.fusion_started
+    }
+
+    /// The instant [`Self::step`] at `now` runs fusion's ticks up to.
+    pub fn advanced_to(now: Timestamp) -> Timestamp {
+        now - Duration::from_ns(1)
     }
 
     /// A measurement from outside the sensors (a status's odometry) for fusion.
@@ -435,7 +452,7 @@ impl LiveSensors {
             self.fusion.measurement(*fix);
         }
         step.switches = self.fusion.observe_switches(now, switches);
-        step.fused = self.fusion.advance_to(now - Duration::from_ns(1)).to_vec();
+        step.fused = self.fusion.advance_to(Self::advanced_to(now)).to_vec();
         self.fusion.forget_history();
         step
     }

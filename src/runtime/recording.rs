@@ -37,8 +37,10 @@ use super::camera::{
 };
 use super::closed_loop::LinkMessage;
 use super::fusion_run::{FusionRun, SwitchSet};
+use super::live_sensors::MarvelmindFeed;
 use super::marvelmind::{MarvelmindSetupError, sim_pipeline};
 use super::odometry::StatusOdometry;
+use crate::config::LabConfig;
 use crate::fusion::{FusedState, FusionConfig};
 use crate::geom::YardPoint;
 use crate::hardware::ByteChunk;
@@ -50,6 +52,7 @@ use crate::plan::{Direction, PlanError, TrackGraph, TrackPos, parse_layout};
 use crate::sim::marvelmind::Family;
 use crate::sim::{Scenario, ScenarioError, TruthSample, World, WorldError};
 use crate::time::{Duration, Timestamp};
+use crate::ultrasonic::registration::Registration;
 
 /// The topics of a run's recording.
 pub mod topic {
@@ -63,6 +66,9 @@ pub mod topic {
     pub const ODOMETRY: &str = "/loco/odometry";
     pub const SWITCH: &str = "/interlocking/switch";
     pub const PLACEMENT: &str = "/fusion/placement";
+    /// When fusion started and how far each step ran its ticks (live runs: their steps follow the
+    /// wall clock, so a replay repeats them from here).
+    pub const FUSION_CLOCK: &str = "/fusion/clock";
     pub const FUSED: &str = "/fused/state";
     /// Followed by the locomotive's number.
     pub const FUSED_POSE: &str = "/fused/pose/loco-";
@@ -236,6 +242,15 @@ pub struct Placement {
     pub facing: Direction,
 }
 
+/// Fusion's clock in a live run's recording.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum FusionClock {
+    /// Fusion started at `t`: its ticks count from here.
+    Started { t: Timestamp },
+    /// A step ran fusion's ticks up to `t`, with every input recorded before it.
+    AdvancedTo { t: Timestamp },
+}
+
 /// A link message as recorded: an object (a message without fields, such as `Resume`, serialises
 /// to a bare string, which a JSON channel does not take) naming its locomotive.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -384,6 +399,12 @@ impl RunRecorder {
             .json(&topic::from_loco(loco), "yardmaster.FromLoco", t, &record)
     }
 
+    /// A mark of fusion's clock, logged at `t`.
+    pub fn fusion_clock(&mut self, t: Timestamp, mark: &FusionClock) -> Result<(), RecordingError> {
+        self.recorder
+            .json(topic::FUSION_CLOCK, "yardmaster.FusionClock", t, mark)
+    }
+
     pub fn switch(&mut self, set: &SwitchSet) -> Result<(), RecordingError> {
         self.recorder
             .json(topic::SWITCH, "yardmaster.SwitchSet", set.t, set)
@@ -468,6 +489,17 @@ pub enum ReplayError {
     BadSetting { key: &'static str, value: String },
     #[error("the recording's cameras: {0}")]
     Cameras(CameraSetupError),
+    #[error("the recording's lab set-up: {0}")]
+    Lab(crate::config::ConfigError),
+    #[error("the recording's Marvelmind registration: {0}")]
+    Registration(crate::ultrasonic::registration::RegistrationFileError),
+    #[error("the recording's Marvelmind set-up: {0}")]
+    LiveSensors(super::live_sensors::LiveSensorError),
+    #[error(
+        "a message on {topic} comes before the recording says when fusion started (a live \
+         recording's first message)"
+    )]
+    NoFusionStart { topic: String },
 }
 
 /// What a replay produced.
@@ -560,6 +592,15 @@ pub fn replay_observed(
     options: &ReplayOptions,
     progress: &mut dyn FnMut(ReplayProgress),
 ) -> Result<Replay, ReplayError> {
+    let settings = recording
+        .metadata
+        .iter()
+        .find(|m| m.name == RUN_METADATA)
+        .map(|m| m.entries.clone())
+        .unwrap_or_default();
+    if settings.get("mode").map(String::as_str) == Some(LIVE_MODE) {
+        return replay_live(recording, settings, progress);
+    }
     let layout = text_attachment(recording, attachment::LAYOUT)?;
     let graph = Arc::new(parse_layout(attachment::LAYOUT, layout)?);
     let scenario = Scenario::parse(
@@ -570,12 +611,6 @@ pub fn replay_observed(
         attachment::WORLD,
         text_attachment(recording, attachment::WORLD)?,
     )?;
-    let settings = recording
-        .metadata
-        .iter()
-        .find(|m| m.name == RUN_METADATA)
-        .map(|m| m.entries.clone())
-        .unwrap_or_default();
     // The run may have streamed another packet family than its world file names.
     if let Some(family) = settings
         .get("marvelmind_family")
@@ -586,10 +621,7 @@ pub fn replay_observed(
     let resolved = scenario.resolve(&graph)?;
     let specs: Vec<_> = resolved.locos.iter().map(|l| l.spec.clone()).collect();
     let mut pipeline = sim_pipeline(&graph, &specs, &world)?;
-    let config = match settings.get("fusion") {
-        Some(json) => serde_json::from_str(json).map_err(ReplayError::FusionSettings)?,
-        None => FusionConfig::default(),
-    };
+    let config = fusion_settings(&settings)?;
     let mut cameras = frame_detection(recording, &graph, &resolved, &settings, options)?;
     let mut placements = Vec::new();
     let mut fusion: Option<FusionRun> = None;
@@ -679,21 +711,12 @@ pub fn replay_observed(
                 topic::EVENTS => {
                     replay.moves_completed += usize::from(json.value.get("Stopped").is_some());
                 }
-                name => match topic::link_of(name) {
-                    Some((loco, true)) => {
-                        odometry.sent(loco, &parse::<LinkRecord<ToLoco>>(json)?.message);
+                _ => {
+                    if let Some(m) = link_odometry(json, &mut odometry, StatusTime::Bridge)? {
+                        replay.odometry.push(m);
+                        started(&mut fusion, &graph, config, &placements).measurement(m);
                     }
-                    Some((loco, false)) => {
-                        if let FromLoco::Status(status) =
-                            parse::<LinkRecord<FromLoco>>(json)?.message
-                        {
-                            let m = odometry.received(loco, &status, json.t);
-                            replay.odometry.push(m);
-                            started(&mut fusion, &graph, config, &placements).measurement(m);
-                        }
-                    }
-                    None => {}
-                },
+                }
             },
             _ => {}
         }
@@ -730,6 +753,194 @@ pub fn replay_observed(
     replay.fused = fusion.outputs().to_vec();
     compare(&mut replay);
     Ok(replay)
+}
+
+/// The `mode` setting of a live run's recording.
+pub const LIVE_MODE: &str = "live";
+
+/// The fusion settings the run recorded (the defaults if it recorded none).
+fn fusion_settings(settings: &BTreeMap<String, String>) -> Result<FusionConfig, ReplayError> {
+    match settings.get("fusion") {
+        Some(json) => serde_json::from_str(json).map_err(ReplayError::FusionSettings),
+        None => Ok(FusionConfig::default()),
+    }
+}
+
+/// Whose clock a recorded status's time is on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum StatusTime {
+    /// The run's: a simulated bridge runs on the virtual clock.
+    Bridge,
+    /// The bridge's own (the lab's): the status counts as captured when it arrived.
+    Arrival,
+}
+
+/// A recorded link message through the odometry, as the run did: an order sent is remembered, a
+/// status received gives a measurement.
+fn link_odometry(
+    json: &crate::io::recording::JsonMessage,
+    odometry: &mut StatusOdometry,
+    time: StatusTime,
+) -> Result<Option<Measurement>, ReplayError> {
+    match topic::link_of(&json.topic) {
+        Some((loco, true)) => {
+            odometry.sent(loco, &parse::<LinkRecord<ToLoco>>(json)?.message);
+            Ok(None)
+        }
+        Some((loco, false)) => match parse::<LinkRecord<FromLoco>>(json)?.message {
+            FromLoco::Status(status) => Ok(Some(match time {
+                StatusTime::Bridge => odometry.received(loco, &status, json.t),
+                StatusTime::Arrival => odometry.received_on_arrival(loco, &status, json.t),
+            })),
+            FromLoco::Ack { .. } | FromLoco::Refused { .. } => Ok(None),
+        },
+        None => Ok(None),
+    }
+}
+
+/// Replays a live run's recording: the plan, lab.toml and the registration from its attachments;
+/// the modem's bytes through the same feed (decoder, modem-clock placement, registration,
+/// pre-filter), the orders and statuses through the same odometry, the placements, switch positions
+/// and those into a [`FusionRun`] started where the run's started and advanced where the run's
+/// steps advanced it. No truth: the figures are the systems' against the plan or the scan.
+fn replay_live(
+    recording: &Recording,
+    settings: BTreeMap<String, String>,
+    progress: &mut dyn FnMut(ReplayProgress),
+) -> Result<Replay, ReplayError> {
+    let layout = text_attachment(recording, attachment::LAYOUT)?;
+    let graph = Arc::new(parse_layout(attachment::LAYOUT, layout)?);
+    let lab = LabConfig::parse(
+        RunRecorder::LAB_ATTACHMENT,
+        text_attachment(recording, RunRecorder::LAB_ATTACHMENT)?,
+        Path::new("."),
+    )
+    .map_err(ReplayError::Lab)?;
+    let mut feed = match &lab.marvelmind {
+        Some(marvelmind) => {
+            let registration = Registration::from_toml_str(text_attachment(
+                recording,
+                attachment::MARVELMIND_REGISTRATION,
+            )?)
+            .map_err(ReplayError::Registration)?;
+            Some(
+                MarvelmindFeed::new(&graph, &lab, marvelmind, registration)
+                    .map_err(ReplayError::LiveSensors)?,
+            )
+        }
+        None => None,
+    };
+    let config = fusion_settings(&settings)?;
+    let mut fusion: Option<FusionRun> = None;
+    let mut odometry = StatusOdometry::new();
+    let mut replay = Replay {
+        graph: Arc::clone(&graph),
+        fused: Vec::new(),
+        recorded_fused: Vec::new(),
+        mismatched: 0,
+        first_mismatch: None,
+        marvelmind_fixes: Vec::new(),
+        camera_fixes: Vec::new(),
+        camera: CameraSource::None,
+        odometry: Vec::new(),
+        truth: Vec::new(),
+        moves_planned: 0,
+        moves_completed: 0,
+        messages: recording.messages.len(),
+        end: Timestamp::ZERO,
+        damage: recording.damage.clone(),
+        settings,
+    };
+    let messages = recording.messages.len();
+    for (done, message) in recording.messages.iter().enumerate() {
+        replay.end = replay.end.max(message.t());
+        if done.is_multiple_of(PROGRESS_EVERY) {
+            progress(ReplayProgress {
+                messages_done: done,
+                messages,
+                t: replay.end,
+            });
+        }
+        let json = match message {
+            Recorded::Raw(raw) if raw.topic == topic::MARVELMIND_RAW => {
+                let Some(feed) = feed.as_mut() else {
+                    continue;
+                };
+                let chunk = ByteChunk {
+                    t_arrival: raw.t,
+                    bytes: raw.bytes.clone(),
+                };
+                let fusion = live_fusion(&mut fusion, &raw.topic)?;
+                for fix in feed.push(chunk).fixes {
+                    replay.marvelmind_fixes.push(fix);
+                    fusion.measurement(fix);
+                }
+                continue;
+            }
+            Recorded::Json(json) => json,
+            _ => continue,
+        };
+        match json.topic.as_str() {
+            topic::FUSION_CLOCK => match parse::<FusionClock>(json)? {
+                FusionClock::Started { t } => {
+                    fusion = Some(FusionRun::new(Arc::clone(&graph), config, t, &[]));
+                }
+                FusionClock::AdvancedTo { t } => {
+                    let fusion = live_fusion(&mut fusion, &json.topic)?;
+                    replay.fused.extend_from_slice(fusion.advance_to(t));
+                    fusion.forget_history();
+                }
+            },
+            topic::PLACEMENT => {
+                let p: Placement = parse(json)?;
+                let edge = graph
+                    .edge_named(&p.edge)
+                    .ok_or_else(|| ReplayError::UnknownName {
+                        topic: json.topic.clone(),
+                        name: p.edge.clone(),
+                    })?;
+                live_fusion(&mut fusion, &json.topic)?.place(
+                    p.loco,
+                    json.t,
+                    TrackPos { edge, s_mm: p.s_mm },
+                    p.facing,
+                );
+            }
+            topic::SWITCH => {
+                let set: SwitchSet = parse(json)?;
+                live_fusion(&mut fusion, &json.topic)?
+                    .switch_set(&set)
+                    .ok_or_else(|| ReplayError::UnknownName {
+                        topic: json.topic.clone(),
+                        name: set.switch.clone(),
+                    })?;
+            }
+            topic::FUSED => replay.recorded_fused.push(json.value.clone()),
+            _ => {
+                if let Some(m) = link_odometry(json, &mut odometry, StatusTime::Arrival)? {
+                    replay.odometry.push(m);
+                    live_fusion(&mut fusion, &json.topic)?.measurement(m);
+                }
+            }
+        }
+    }
+    progress(ReplayProgress {
+        messages_done: messages,
+        messages,
+        t: replay.end,
+    });
+    compare(&mut replay);
+    Ok(replay)
+}
+
+/// A live recording's fusion, once its start is read.
+fn live_fusion<'a>(
+    fusion: &'a mut Option<FusionRun>,
+    topic: &str,
+) -> Result<&'a mut FusionRun, ReplayError> {
+    fusion.as_mut().ok_or_else(|| ReplayError::NoFusionStart {
+        topic: topic.to_owned(),
+    })
 }
 
 /// Where the replay's camera fixes come from.
@@ -928,7 +1139,7 @@ impl RunRecorder {
             recorder.attach(name, TOML, text.as_bytes(), Timestamp::ZERO)?;
         }
         let mut settings = settings;
-        settings.insert("mode".to_owned(), "live".to_owned());
+        settings.insert("mode".to_owned(), LIVE_MODE.to_owned());
         settings.insert(
             "fusion".to_owned(),
             serde_json::to_string(fusion).unwrap_or_default(),
