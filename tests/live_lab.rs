@@ -498,6 +498,12 @@ fn run_lab_fuses_the_marvelmind_stream_sends_the_bridge_positions_and_records_th
         report["systems"]["fused"]["samples"].as_u64().unwrap() > 20,
         "{report}"
     );
+    // No truth in the lab: the along-track error is not made up.
+    assert!(
+        report["systems"]["marvelmind"]["along_track_mm"].is_null(),
+        "{report}"
+    );
+    assert_eq!(report["systems"]["marvelmind"]["samples"], fix_values.len());
 
     bridge.stop();
     std::fs::remove_dir_all(&dir).unwrap();

@@ -411,9 +411,14 @@ fn figures(
     systems
         .iter()
         .map(|(name, fixes)| {
-            let mut series =
-                fix_series(judged.reference.plan(), &judged.index, &judged.locos, fixes);
-            relateral(&mut series, judged.reference, &judged.index, fixes);
+            let mut series = if judged.locos.is_empty() {
+                series_without_truth(judged.reference, &replay.fused, fixes)
+            } else {
+                let mut series =
+                    fix_series(judged.reference.plan(), &judged.index, &judged.locos, fixes);
+                relateral(&mut series, judged.reference, &judged.index, fixes);
+                series
+            };
             if *name == "fused" {
                 series.latency_pairs = output_ages(&replay.fused);
             }
@@ -421,6 +426,53 @@ fn figures(
             ((*name).to_owned(), report)
         })
         .collect()
+}
+
+/// A system's series without a recorded truth (a live run's recording): whether a locomotive moved
+/// at a fix is the fused speed's word at the fix's time (the newest state by then), so the lateral
+/// deviation of the moving fixes against the reference and the spread of the standing ones are
+/// measured; the along-track error, which needs the truth, is not.
+fn series_without_truth(
+    reference: &Reference,
+    fused: &[yardmaster::fusion::FusedState],
+    fixes: &[Fix],
+) -> SystemSeries {
+    let mut by_loco: BTreeMap<LocoId, Vec<&yardmaster::fusion::FusedState>> = BTreeMap::new();
+    for state in fused {
+        by_loco.entry(state.loco).or_default().push(state);
+    }
+    let moving_at = |fix: &Fix| -> Option<bool> {
+        let states = by_loco.get(&fix.loco)?;
+        let after = states.partition_point(|s| s.t <= fix.t);
+        let state = states.get(after.checked_sub(1)?)?;
+        Some(state.speed_mm_per_s.abs() > firmware_bridge::ato::STANDSTILL_MM_PER_S)
+    };
+    let mut series = SystemSeries::default();
+    let mut streams: BTreeMap<LocoId, Vec<i64>> = BTreeMap::new();
+    let mut standing: BTreeMap<LocoId, Vec<[f64; 2]>> = BTreeMap::new();
+    let mut windows = Vec::new();
+    for fix in fixes {
+        streams.entry(fix.loco).or_default().push(fix.t.t_ns);
+        match moving_at(fix) {
+            Some(true) => {
+                series.lateral_mm.extend(reference.lateral_mm(fix.xy));
+                windows.extend(standing.remove(&fix.loco));
+            }
+            Some(false) => standing
+                .entry(fix.loco)
+                .or_default()
+                .push([fix.xy.x_mm, fix.xy.y_mm]),
+            // Before fusion placed the locomotive: nothing to say whether it moved.
+            None => {}
+        }
+    }
+    windows.extend(standing.into_values());
+    series.stationary_windows = windows
+        .into_iter()
+        .filter(|w| w.len() >= yardmaster::stats::metrics::MIN_STATIONARY_SAMPLES)
+        .collect();
+    series.stream_t_ns = streams.into_values().collect();
+    series
 }
 
 /// With the scan as the reference, the lateral deviations of the moving fixes against its

@@ -22,6 +22,11 @@
 //! frame from the first training frame on; when the run recorded fewer, or the replay is asked not
 //! to (`--no-frames`, much faster), the recorded camera fixes stand in and [`CameraSource`] says
 //! why.
+//!
+//! A live run (`run --lab`) records the same topics but the truth and the frames, with lab.toml in
+//! place of the scenario and world, and marks on [`topic::FUSION_CLOCK`] when its fusion started
+//! and how far each step (on the wall clock) ran it. Its replay builds the modem's feed from
+//! lab.toml and the registration and repeats those steps: the same fused states, bit for bit.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
