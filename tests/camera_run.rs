@@ -211,20 +211,7 @@ fn standing_locos(s: &Setup) -> Vec<LocoBody> {
         .locos
         .iter()
         .map(|l| {
-            let pose = s.graph.pose_at(l.start);
-            let truth = TruthSample {
-                t: Timestamp::ZERO,
-                loco: l.spec.id,
-                pos: l.start,
-                travel: yardmaster::plan::Direction::Increasing,
-                speed_mm_per_s: 0.0,
-                accel_mm_per_s2: 0.0,
-                xy: pose.at,
-                heading_rad: pose.heading_rad,
-                front_heading_rad: pose.heading_rad,
-                moving: false,
-                odometer_mm: 0.0,
-            };
+            let truth = TruthSample::standing(&s.graph, l.spec.id, l.start, Timestamp::ZERO);
             LocoBody::from_truth(&truth, &l.spec)
         })
         .collect()

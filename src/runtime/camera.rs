@@ -440,12 +440,7 @@ impl FrameReplay {
             return Err(CameraSetupError::BadScale(scale));
         }
         let locos = pipeline_locos(graph, scenario);
-        let wagons: Vec<WagonBody> = scenario
-            .wagons
-            .iter()
-            .map(|w| WagonBody::on_track(w, graph))
-            .collect();
-        let obstacles = known_obstacles(&wagons);
+        let obstacles = known_obstacles(&scenario_wagons(graph, scenario));
         let pipelines = calibration
             .cameras
             .iter()
@@ -525,6 +520,15 @@ fn pipeline_locos(graph: &TrackGraph, scenario: &ResolvedScenario) -> Vec<LocoBo
         .collect()
 }
 
+/// The scenario's wagons as bodies on the plan.
+fn scenario_wagons(graph: &TrackGraph, scenario: &ResolvedScenario) -> Vec<WagonBody> {
+    scenario
+        .wagons
+        .iter()
+        .map(|w| WagonBody::on_track(w, graph))
+        .collect()
+}
+
 /// The wagons where the yard knows they stand.
 fn known_obstacles(wagons: &[WagonBody]) -> Vec<KnownWagon> {
     wagons
@@ -562,11 +566,7 @@ pub fn sim_cameras(
         ..FrameOptions::default()
     };
     let locos = pipeline_locos(graph, scenario);
-    let wagons: Vec<WagonBody> = scenario
-        .wagons
-        .iter()
-        .map(|w| WagonBody::on_track(w, graph))
-        .collect();
+    let wagons = scenario_wagons(graph, scenario);
     let obstacles = known_obstacles(&wagons);
     let mut channels = Vec::new();
     for (index, calibrated) in calibration.cameras.iter().enumerate() {

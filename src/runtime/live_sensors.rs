@@ -479,7 +479,7 @@ fn read_registration(path: &std::path::Path) -> Result<Registration, LiveSensorE
 mod tests {
     use super::*;
     use crate::plan::parse_layout;
-    use crate::sim::marvelmind::{Emulator, EmulatorConfig, SimHedge};
+    use crate::sim::marvelmind::{Emulator, SimHedge};
     use crate::sim::{BUILTIN_WORLDS, TruthSample, World};
 
     const LAYOUT: &str = include_str!("../../layout/test-field.toml");
@@ -497,36 +497,14 @@ mod tests {
     /// loco 1 standing at `place`, its truth sample at `t`.
     fn standing(graph: &TrackGraph, place: &str, t: Timestamp) -> TruthSample {
         let pos = graph.locate(place).unwrap().pos;
-        let pose = graph.pose_at(pos);
-        TruthSample {
-            t,
-            loco: LocoId(1),
-            pos,
-            travel: Direction::Increasing,
-            speed_mm_per_s: 0.0,
-            accel_mm_per_s2: 0.0,
-            xy: pose.at,
-            heading_rad: pose.heading_rad,
-            front_heading_rad: pose.heading_rad,
-            moving: false,
-            odometer_mm: 0.0,
-        }
+        TruthSample::standing(graph, LocoId(1), pos, t)
     }
 
     /// The emulated modem's bytes for loco 1 standing at `place` for `seconds`, with the run's
     /// clock `offset` after the emulator's (as a modem whose clock runs apart from the host's).
     fn stream(graph: &TrackGraph, place: &str, seconds: i64, offset: Duration) -> Vec<ByteChunk> {
         let world = world();
-        let config = EmulatorConfig {
-            range_noise_mm: 0.0,
-            air_temperature_error_c: 0.0,
-            multipath_probability: 0.0,
-            dropout_probability: 0.0,
-            jump_probability: 0.0,
-            latency_jitter_ms: 0.0,
-            imu_noise_mm: 0.0,
-            ..world.marvelmind.emulator.clone()
-        };
+        let config = world.marvelmind.emulator.without_faults();
         let hedges = [(11, 130.0), (12, -130.0)].map(|(address, along_mm)| SimHedge {
             loco: LocoId(1),
             address,

@@ -538,6 +538,55 @@ pub struct Replay {
     pub settings: BTreeMap<String, String>,
 }
 
+impl Replay {
+    /// A replay of `recording` on `graph` about to read its first message.
+    fn started(
+        graph: &Arc<TrackGraph>,
+        recording: &Recording,
+        settings: BTreeMap<String, String>,
+    ) -> Self {
+        Self {
+            graph: Arc::clone(graph),
+            fused: Vec::new(),
+            recorded_fused: Vec::new(),
+            mismatched: 0,
+            first_mismatch: None,
+            marvelmind_fixes: Vec::new(),
+            camera_fixes: Vec::new(),
+            camera: CameraSource::None,
+            odometry: Vec::new(),
+            truth: Vec::new(),
+            moves_planned: 0,
+            moves_completed: 0,
+            messages: recording.messages.len(),
+            end: Timestamp::ZERO,
+            damage: recording.damage.clone(),
+            settings,
+        }
+    }
+
+    /// The `done`-th message is read: the span grows, and `progress` hears every thousandth.
+    fn read(&mut self, done: usize, message: &Recorded, progress: &mut dyn FnMut(ReplayProgress)) {
+        self.end = self.end.max(message.t());
+        if done.is_multiple_of(PROGRESS_EVERY) {
+            progress(ReplayProgress {
+                messages_done: done,
+                messages: self.messages,
+                t: self.end,
+            });
+        }
+    }
+
+    /// Every message is read.
+    fn read_all(&self, progress: &mut dyn FnMut(ReplayProgress)) {
+        progress(ReplayProgress {
+            messages_done: self.messages,
+            messages: self.messages,
+            t: self.end,
+        });
+    }
+}
+
 fn text_attachment<'a>(
     recording: &'a Recording,
     name: &'static str,
@@ -632,33 +681,10 @@ pub fn replay_observed(
     let mut fusion: Option<FusionRun> = None;
     let mut odometry = StatusOdometry::new();
     let mut recorded_camera_fixes = Vec::new();
-    let mut replay = Replay {
-        graph: Arc::clone(&graph),
-        fused: Vec::new(),
-        recorded_fused: Vec::new(),
-        mismatched: 0,
-        first_mismatch: None,
-        marvelmind_fixes: Vec::new(),
-        camera_fixes: Vec::new(),
-        camera: CameraSource::None,
-        odometry: Vec::new(),
-        truth: Vec::new(),
-        moves_planned: resolved.locos.iter().map(|l| l.moves.len()).sum(),
-        moves_completed: 0,
-        messages: recording.messages.len(),
-        end: Timestamp::ZERO,
-        damage: recording.damage.clone(),
-        settings,
-    };
+    let mut replay = Replay::started(&graph, recording, settings);
+    replay.moves_planned = resolved.locos.iter().map(|l| l.moves.len()).sum();
     for (done, message) in recording.messages.iter().enumerate() {
-        replay.end = replay.end.max(message.t());
-        if done.is_multiple_of(PROGRESS_EVERY) {
-            progress(ReplayProgress {
-                messages_done: done,
-                messages: recording.messages.len(),
-                t: replay.end,
-            });
-        }
+        replay.read(done, message, progress);
         if let Detection::Frames(frames) = &mut cameras {
             let measurements = match message {
                 Recorded::Image(image) => frames.push(image),
@@ -682,17 +708,7 @@ pub fn replay_observed(
                 }
             }
             Recorded::Json(json) => match json.topic.as_str() {
-                topic::PLACEMENT => {
-                    let p: Placement = parse(json)?;
-                    let edge =
-                        graph
-                            .edge_named(&p.edge)
-                            .ok_or_else(|| ReplayError::UnknownName {
-                                topic: json.topic.clone(),
-                                name: p.edge.clone(),
-                            })?;
-                    placements.push((p.loco, TrackPos { edge, s_mm: p.s_mm }, p.facing));
-                }
+                topic::PLACEMENT => placements.push(recorded_placement(&graph, json)?),
                 topic::CAMERA_FIX => {
                     let m: Measurement = parse(json)?;
                     if matches!(cameras, Detection::Frames(_)) {
@@ -703,13 +719,7 @@ pub fn replay_observed(
                     }
                 }
                 topic::SWITCH => {
-                    let set: SwitchSet = parse(json)?;
-                    started(&mut fusion, &graph, config, &placements)
-                        .switch_set(&set)
-                        .ok_or_else(|| ReplayError::UnknownName {
-                            topic: json.topic.clone(),
-                            name: set.switch.clone(),
-                        })?;
+                    recorded_switch(started(&mut fusion, &graph, config, &placements), json)?;
                 }
                 topic::FUSED => replay.recorded_fused.push(json.value.clone()),
                 topic::TRUTH => replay.truth.push(parse(json)?),
@@ -726,11 +736,7 @@ pub fn replay_observed(
             _ => {}
         }
     }
-    progress(ReplayProgress {
-        messages_done: recording.messages.len(),
-        messages: recording.messages.len(),
-        t: replay.end,
-    });
+    replay.read_all(progress);
     if let Detection::Frames(frames) = &mut cameras {
         for m in frames.flush() {
             replay.camera_fixes.push(m);
@@ -838,34 +844,9 @@ fn replay_live(
     let config = fusion_settings(&settings)?;
     let mut fusion: Option<FusionRun> = None;
     let mut odometry = StatusOdometry::new();
-    let mut replay = Replay {
-        graph: Arc::clone(&graph),
-        fused: Vec::new(),
-        recorded_fused: Vec::new(),
-        mismatched: 0,
-        first_mismatch: None,
-        marvelmind_fixes: Vec::new(),
-        camera_fixes: Vec::new(),
-        camera: CameraSource::None,
-        odometry: Vec::new(),
-        truth: Vec::new(),
-        moves_planned: 0,
-        moves_completed: 0,
-        messages: recording.messages.len(),
-        end: Timestamp::ZERO,
-        damage: recording.damage.clone(),
-        settings,
-    };
-    let messages = recording.messages.len();
+    let mut replay = Replay::started(&graph, recording, settings);
     for (done, message) in recording.messages.iter().enumerate() {
-        replay.end = replay.end.max(message.t());
-        if done.is_multiple_of(PROGRESS_EVERY) {
-            progress(ReplayProgress {
-                messages_done: done,
-                messages,
-                t: replay.end,
-            });
-        }
+        replay.read(done, message, progress);
         let json = match message {
             Recorded::Raw(raw) if raw.topic == topic::MARVELMIND_RAW => {
                 let Some(feed) = feed.as_mut() else {
@@ -897,29 +878,10 @@ fn replay_live(
                 }
             },
             topic::PLACEMENT => {
-                let p: Placement = parse(json)?;
-                let edge = graph
-                    .edge_named(&p.edge)
-                    .ok_or_else(|| ReplayError::UnknownName {
-                        topic: json.topic.clone(),
-                        name: p.edge.clone(),
-                    })?;
-                live_fusion(&mut fusion, &json.topic)?.place(
-                    p.loco,
-                    json.t,
-                    TrackPos { edge, s_mm: p.s_mm },
-                    p.facing,
-                );
+                let (loco, pos, facing) = recorded_placement(&graph, json)?;
+                live_fusion(&mut fusion, &json.topic)?.place(loco, json.t, pos, facing);
             }
-            topic::SWITCH => {
-                let set: SwitchSet = parse(json)?;
-                live_fusion(&mut fusion, &json.topic)?
-                    .switch_set(&set)
-                    .ok_or_else(|| ReplayError::UnknownName {
-                        topic: json.topic.clone(),
-                        name: set.switch.clone(),
-                    })?;
-            }
+            topic::SWITCH => recorded_switch(live_fusion(&mut fusion, &json.topic)?, json)?,
             topic::FUSED => replay.recorded_fused.push(json.value.clone()),
             _ => {
                 if let Some(m) = link_odometry(json, &mut odometry, StatusTime::Arrival)? {
@@ -929,13 +891,38 @@ fn replay_live(
             }
         }
     }
-    progress(ReplayProgress {
-        messages_done: messages,
-        messages,
-        t: replay.end,
-    });
+    replay.read_all(progress);
     compare(&mut replay);
     Ok(replay)
+}
+
+/// A recorded placement on the recording's plan.
+fn recorded_placement(
+    graph: &TrackGraph,
+    json: &crate::io::recording::JsonMessage,
+) -> Result<(LocoId, TrackPos, Direction), ReplayError> {
+    let p: Placement = parse(json)?;
+    let edge = graph
+        .edge_named(&p.edge)
+        .ok_or_else(|| ReplayError::UnknownName {
+            topic: json.topic.clone(),
+            name: p.edge.clone(),
+        })?;
+    Ok((p.loco, TrackPos { edge, s_mm: p.s_mm }, p.facing))
+}
+
+/// A recorded switch position, told to `fusion`.
+fn recorded_switch(
+    fusion: &mut FusionRun,
+    json: &crate::io::recording::JsonMessage,
+) -> Result<(), ReplayError> {
+    let set: SwitchSet = parse(json)?;
+    fusion
+        .switch_set(&set)
+        .ok_or_else(|| ReplayError::UnknownName {
+            topic: json.topic.clone(),
+            name: set.switch.clone(),
+        })
 }
 
 /// A live recording's fusion, once its start is read.

@@ -140,6 +140,21 @@ impl Default for EmulatorConfig {
 }
 
 impl EmulatorConfig {
+    /// This system with every random fault and noise off: what is left of a fix's error is the
+    /// installation's (beacon placement, registration), as tests that pin a figure need.
+    pub fn without_faults(&self) -> Self {
+        Self {
+            range_noise_mm: 0.0,
+            air_temperature_error_c: 0.0,
+            multipath_probability: 0.0,
+            dropout_probability: 0.0,
+            jump_probability: 0.0,
+            latency_jitter_ms: 0.0,
+            imu_noise_mm: 0.0,
+            ..self.clone()
+        }
+    }
+
     pub(crate) fn check(&self) -> Result<(), BadValue> {
         BadValue::positive("ultrasonic_rate_hz", self.ultrasonic_rate_hz)?;
         BadValue::positive("imu_rate_hz", self.imu_rate_hz)?;

@@ -59,6 +59,27 @@ pub struct TruthSample {
     pub odometer_mm: f64,
 }
 
+impl TruthSample {
+    /// `loco` standing at `pos` (its reference point) at `t`, its front along the edge's
+    /// increasing s, nothing run yet.
+    pub fn standing(graph: &TrackGraph, loco: LocoId, pos: TrackPos, t: Timestamp) -> Self {
+        let pose = graph.pose_at(pos);
+        Self {
+            t,
+            loco,
+            pos,
+            travel: Direction::Increasing,
+            speed_mm_per_s: 0.0,
+            accel_mm_per_s2: 0.0,
+            xy: pose.at,
+            heading_rad: pose.heading_rad,
+            front_heading_rad: pose.heading_rad,
+            moving: false,
+            odometer_mm: 0.0,
+        }
+    }
+}
+
 /// A locomotive came to a stand at the end of a move.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct StopRecord {

@@ -18,8 +18,8 @@ use std::time::Duration as StdDuration;
 use serialport::{SerialPort, TTYPort};
 use yardmaster::geom::YardPoint;
 use yardmaster::measure::LocoId;
-use yardmaster::plan::{Direction, TrackGraph, TrackPos};
-use yardmaster::sim::marvelmind::{Emulator, EmulatorConfig, SimHedge};
+use yardmaster::plan::{TrackGraph, TrackPos};
+use yardmaster::sim::marvelmind::{Emulator, SimHedge};
 use yardmaster::sim::{BUILTIN_WORLDS, TruthSample, World};
 use yardmaster::time::{Clock, MonotonicClock, NS_PER_MS, Timestamp};
 
@@ -33,24 +33,6 @@ pub fn test_field_world() -> World {
         .find(|(n, _)| *n == "test-field")
         .unwrap_or_else(|| panic!("no built-in world test-field"));
     World::parse("test-field", text).unwrap_or_else(|e| panic!("{e}"))
-}
-
-/// A locomotive standing at `pos` (its reference point), front along the edge's increasing s.
-fn standing(graph: &TrackGraph, loco: LocoId, pos: TrackPos, t: Timestamp) -> TruthSample {
-    let pose = graph.pose_at(pos);
-    TruthSample {
-        t,
-        loco,
-        pos,
-        travel: Direction::Increasing,
-        speed_mm_per_s: 0.0,
-        accel_mm_per_s2: 0.0,
-        xy: pose.at,
-        heading_rad: pose.heading_rad,
-        front_heading_rad: pose.heading_rad,
-        moving: false,
-        odometer_mm: 0.0,
-    }
 }
 
 /// The emulated modem of one standing locomotive.
@@ -73,16 +55,7 @@ impl StandingModem {
         height_mm: f64,
     ) -> Self {
         let world = test_field_world();
-        let config = EmulatorConfig {
-            range_noise_mm: 0.0,
-            air_temperature_error_c: 0.0,
-            multipath_probability: 0.0,
-            dropout_probability: 0.0,
-            jump_probability: 0.0,
-            latency_jitter_ms: 0.0,
-            imu_noise_mm: 0.0,
-            ..world.marvelmind.emulator.clone()
-        };
+        let config = world.marvelmind.emulator.without_faults();
         let hedges = hedges
             .iter()
             .map(|&(address, along_mm)| SimHedge {
@@ -101,7 +74,7 @@ impl StandingModem {
             graph.room().clone(),
             1,
         );
-        let before = standing(&graph, loco, pos, Timestamp::ZERO);
+        let before = TruthSample::standing(&graph, loco, pos, Timestamp::ZERO);
         Self {
             emulator,
             graph,
@@ -121,7 +94,7 @@ impl StandingModem {
         let step = TRUTH_STEP_MS * NS_PER_MS;
         while self.before.t.t_ns + step <= t.t_ns {
             let next = Timestamp::from_ns(self.before.t.t_ns + step);
-            let after = standing(&self.graph, self.loco, self.pos, next);
+            let after = TruthSample::standing(&self.graph, self.loco, self.pos, next);
             self.emulator.step(
                 std::slice::from_ref(&self.before),
                 std::slice::from_ref(&after),
