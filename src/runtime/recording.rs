@@ -292,34 +292,42 @@ impl RunRecorder {
         settings: BTreeMap<String, String>,
         fusion: &FusionConfig,
     ) -> Result<Self, RecordingError> {
+        let sources = &options.sources;
+        let mut attachments: Vec<(String, String)> = [
+            (attachment::LAYOUT, sources.layout_toml.as_str()),
+            (attachment::SCENARIO, &sources.scenario_toml),
+            (attachment::WORLD, &sources.world_toml),
+            (attachment::MARVELMIND_REGISTRATION, super::SIM_REGISTRATION),
+        ]
+        .into_iter()
+        .map(|(name, text)| (name.to_owned(), text.to_owned()))
+        .collect();
+        for (name, text) in super::calibration::SIM_CALIBRATION_FILES {
+            attachments.push((
+                format!("{}{name}", attachment::CALIBRATION),
+                (*text).to_owned(),
+            ));
+        }
+        Self::open(&options.path, graph, &attachments, settings, fusion)
+    }
+
+    /// Creates the file at `path` with the TOML `attachments` (name, text) and the metadata of
+    /// `settings` and the fusion settings.
+    fn open(
+        path: &Path,
+        graph: Arc<TrackGraph>,
+        attachments: &[(String, String)],
+        mut settings: BTreeMap<String, String>,
+        fusion: &FusionConfig,
+    ) -> Result<Self, RecordingError> {
         let header = RecordingHeader {
             library: format!("yardmaster {}", env!("CARGO_PKG_VERSION")),
             metadata: BTreeMap::new(),
         };
-        let mut recorder = Recorder::create(&options.path, header)?;
-        let sources = &options.sources;
-        for (name, text) in [
-            (attachment::LAYOUT, &sources.layout_toml),
-            (attachment::SCENARIO, &sources.scenario_toml),
-            (attachment::WORLD, &sources.world_toml),
-        ] {
+        let mut recorder = Recorder::create(path, header)?;
+        for (name, text) in attachments {
             recorder.attach(name, TOML, text.as_bytes(), Timestamp::ZERO)?;
         }
-        recorder.attach(
-            attachment::MARVELMIND_REGISTRATION,
-            TOML,
-            super::SIM_REGISTRATION.as_bytes(),
-            Timestamp::ZERO,
-        )?;
-        for (name, text) in super::calibration::SIM_CALIBRATION_FILES {
-            recorder.attach(
-                &format!("{}{name}", attachment::CALIBRATION),
-                TOML,
-                text.as_bytes(),
-                Timestamp::ZERO,
-            )?;
-        }
-        let mut settings = settings;
         settings.insert(
             "fusion".to_owned(),
             serde_json::to_string(fusion).unwrap_or_default(),
@@ -1122,22 +1130,9 @@ impl RunRecorder {
         settings: BTreeMap<String, String>,
         fusion: &FusionConfig,
     ) -> Result<Self, RecordingError> {
-        let header = RecordingHeader {
-            library: format!("yardmaster {}", env!("CARGO_PKG_VERSION")),
-            metadata: BTreeMap::new(),
-        };
-        let mut recorder = Recorder::create(path, header)?;
-        for (name, text) in attachments {
-            recorder.attach(name, TOML, text.as_bytes(), Timestamp::ZERO)?;
-        }
         let mut settings = settings;
         settings.insert("mode".to_owned(), LIVE_MODE.to_owned());
-        settings.insert(
-            "fusion".to_owned(),
-            serde_json::to_string(fusion).unwrap_or_default(),
-        );
-        recorder.metadata(RUN_METADATA, settings)?;
-        Ok(Self { recorder, graph })
+        Self::open(path, graph, attachments, settings, fusion)
     }
 }
 
