@@ -513,6 +513,8 @@ pub enum ReplayError {
          recording's first message)"
     )]
     NoFusionStart { topic: String },
+    #[error("fusion's clock at {t_s:.3} s: {why}")]
+    FusionClock { t_s: f64, why: String },
 }
 
 /// What a replay produced.
@@ -767,6 +769,17 @@ pub fn replay_observed(
         .last()
         .and_then(|v| Timestamp::deserialize(&v["t"]).ok())
         .unwrap_or(replay.end);
+    if last_tick > replay.end || last_tick - Timestamp::ZERO > MAX_SIMULATED_SPAN {
+        return Err(ReplayError::FusionClock {
+            t_s: last_tick.as_secs_f64(),
+            why: format!(
+                "the last fused state is after the recording's last message ({:.3} s) or beyond \
+                 a simulated run's {} h",
+                replay.end.as_secs_f64(),
+                MAX_SIMULATED_SPAN.as_secs_f64() / 3600.0
+            ),
+        });
+    }
     let fusion = started(&mut fusion, &graph, config, &placements);
     fusion.advance_to(last_tick);
     replay.fused = fusion.outputs().to_vec();
@@ -851,6 +864,8 @@ fn replay_live(
     };
     let config = fusion_settings(&settings)?;
     let mut fusion: Option<FusionRun> = None;
+    // How far the run's steps have run fusion's ticks.
+    let mut fusion_time = Timestamp::ZERO;
     let mut odometry = StatusOdometry::new();
     let mut replay = Replay::started(&graph, recording, settings);
     for (done, message) in recording.messages.iter().enumerate() {
@@ -877,9 +892,26 @@ fn replay_live(
         match json.topic.as_str() {
             topic::FUSION_CLOCK => match parse::<FusionClock>(json)? {
                 FusionClock::Started { t } => {
+                    if fusion.is_some() {
+                        return Err(clock_error(json, "fusion starts a second time"));
+                    }
                     fusion = Some(FusionRun::new(Arc::clone(&graph), config, t, &[]));
+                    fusion_time = t;
                 }
                 FusionClock::AdvancedTo { t } => {
+                    if t < fusion_time || t > json.t || t - fusion_time > MAX_FUSION_STEP {
+                        return Err(clock_error(
+                            json,
+                            &format!(
+                                "a step to {:.3} s from {:.3} s (steps go forward, by at most \
+                                 {} s, and never past their own record)",
+                                t.as_secs_f64(),
+                                fusion_time.as_secs_f64(),
+                                MAX_FUSION_STEP.as_secs_f64()
+                            ),
+                        ));
+                    }
+                    fusion_time = t;
                     let fusion = live_fusion(&mut fusion, &json.topic)?;
                     replay.fused.extend_from_slice(fusion.advance_to(t));
                     fusion.forget_history();
@@ -933,6 +965,23 @@ fn recorded_switch(
         })
 }
 
+/// The longest step a live run's fusion may have taken: the controller steps it every 50 ms, so a
+/// longer one is a stalled host; an hour is no run's. A bound keeps a damaged mark from running
+/// fusion's 10 ms ticks for ever.
+const MAX_FUSION_STEP: Duration = Duration::from_ms(3_600_000);
+/// The longest simulated run a replay runs fusion for (a scenario runs minutes).
+const MAX_SIMULATED_SPAN: Duration = Duration::from_ms(24 * 3_600_000);
+/// The longest frame period a replay takes from a recording's settings (1 Hz cameras).
+const MAX_FRAME_PERIOD: Duration = Duration::from_ms(1000);
+
+/// A mark on fusion's clock the replay cannot follow.
+fn clock_error(json: &crate::io::recording::JsonMessage, why: &str) -> ReplayError {
+    ReplayError::FusionClock {
+        t_s: json.t.as_secs_f64(),
+        why: why.to_owned(),
+    }
+}
+
 /// A live recording's fusion, once its start is read.
 fn live_fusion<'a>(
     fusion: &'a mut Option<FusionRun>,
@@ -984,6 +1033,9 @@ fn frame_detection(
             .parse()
             .map_err(|_| bad(camera_key::PERIOD_NS))?,
     );
+    if period <= Duration::ZERO || period > MAX_FRAME_PERIOD {
+        return Err(bad(camera_key::PERIOD_NS));
+    }
     let calibration = CameraSetCalibration::parse(|name| {
         let wanted = format!("{}{name}", attachment::CALIBRATION);
         Ok(recording
@@ -1197,5 +1249,83 @@ mod tests {
         assert!(why(settings("true", "3", "per-camera")).contains("one frame time in 3,"));
         assert!(why(settings("true", "1", "stitched")).contains("panorama"));
         assert!(why(BTreeMap::new()).contains("--camera-mjpeg"));
+    }
+
+    /// A live recording of the test field with no Marvelmind section and `clock` marks.
+    fn live_recording(marks: &[(i64, FusionClock)]) -> Recording {
+        let lab = include_str!("../../lab.example.toml");
+        let lab = &lab[..lab.find("[marvelmind]").unwrap_or(lab.len())];
+        let attachment = |name: &str, text: &str| crate::io::recording::RecordedAttachment {
+            name: name.to_owned(),
+            media_type: TOML.to_owned(),
+            t: Timestamp::ZERO,
+            data: text.as_bytes().to_vec(),
+        };
+        Recording {
+            header: RecordingHeader {
+                library: "test".to_owned(),
+                metadata: BTreeMap::new(),
+            },
+            messages: marks
+                .iter()
+                .map(|(t_ns, mark)| {
+                    Recorded::Json(crate::io::recording::JsonMessage {
+                        topic: topic::FUSION_CLOCK.to_owned(),
+                        schema_name: "yardmaster.FusionClock".to_owned(),
+                        t: Timestamp::from_ns(*t_ns),
+                        value: serde_json::to_value(mark).unwrap_or_default(),
+                    })
+                })
+                .collect(),
+            attachments: vec![
+                attachment(
+                    attachment::LAYOUT,
+                    include_str!("../../layout/test-field.toml"),
+                ),
+                attachment(RunRecorder::LAB_ATTACHMENT, lab),
+            ],
+            metadata: vec![crate::io::recording::RecordedMetadata {
+                name: RUN_METADATA.to_owned(),
+                entries: [("mode".to_owned(), LIVE_MODE.to_owned())].into(),
+            }],
+            damage: None,
+        }
+    }
+
+    #[test]
+    fn a_live_recording_whose_fusion_clock_runs_away_is_refused_not_followed() {
+        let start = FusionClock::Started {
+            t: Timestamp::from_ns(5),
+        };
+        let step = |t_ns| FusionClock::AdvancedTo {
+            t: Timestamp::from_ns(t_ns),
+        };
+        // A step of 50 ms, as the controller takes them: followed.
+        let fine = live_recording(&[(10, start), (50_000_010, step(50_000_000))]);
+        let replayed = replay(&fine, &ReplayOptions::default());
+        assert!(replayed.is_ok(), "{:?}", replayed.err());
+        // A step past its own record, a step back, a step of a day, a second start: refused.
+        let day_ns = 86_400 * 1_000_000_000;
+        for marks in [
+            vec![(10, start), (1_000, step(2_000))],
+            vec![(10, start), (1_000, step(900)), (2_000, step(800))],
+            vec![(10, start), (day_ns + 10, step(day_ns))],
+            vec![(10, start), (20, start)],
+        ] {
+            let error = replay(&live_recording(&marks), &ReplayOptions::default())
+                .err()
+                .map(|e| e.to_string())
+                .unwrap_or_default();
+            assert!(error.starts_with("fusion's clock at"), "{marks:?}: {error}");
+        }
+        // A mark before fusion starts is named.
+        let error = replay(&live_recording(&[(10, step(5))]), &ReplayOptions::default())
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_default();
+        assert!(
+            error.contains("before the recording says when fusion started"),
+            "{error}"
+        );
     }
 }
