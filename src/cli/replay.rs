@@ -34,7 +34,7 @@ use yardmaster::runtime::recording::{
 use yardmaster::sim::TruthSample;
 use yardmaster::stats::document::{PlotSample, ReportInput, SystemSamples, report_files};
 use yardmaster::stats::report::{RunReport, SystemReport, SystemSeries};
-use yardmaster::stats::series::{Fix, TruthIndex, fix_series};
+use yardmaster::stats::series::{Fix, StandingRuns, TruthIndex, fix_series};
 use yardmaster::time::{Clock, MonotonicClock};
 
 #[derive(Debug, Args)]
@@ -449,28 +449,20 @@ fn series_without_truth(
     };
     let mut series = SystemSeries::default();
     let mut streams: BTreeMap<LocoId, Vec<i64>> = BTreeMap::new();
-    let mut standing: BTreeMap<LocoId, Vec<[f64; 2]>> = BTreeMap::new();
-    let mut windows = Vec::new();
+    let mut standing = StandingRuns::default();
     for fix in fixes {
         streams.entry(fix.loco).or_default().push(fix.t.t_ns);
         match moving_at(fix) {
             Some(true) => {
                 series.lateral_mm.extend(reference.lateral_mm(fix.xy));
-                windows.extend(standing.remove(&fix.loco));
+                standing.moving(fix.loco);
             }
-            Some(false) => standing
-                .entry(fix.loco)
-                .or_default()
-                .push([fix.xy.x_mm, fix.xy.y_mm]),
+            Some(false) => standing.standing(fix),
             // Before fusion placed the locomotive: nothing to say whether it moved.
             None => {}
         }
     }
-    windows.extend(standing.into_values());
-    series.stationary_windows = windows
-        .into_iter()
-        .filter(|w| w.len() >= yardmaster::stats::metrics::MIN_STATIONARY_SAMPLES)
-        .collect();
+    series.stationary_windows = standing.windows();
     series.stream_t_ns = streams.into_values().collect();
     series
 }

@@ -88,13 +88,8 @@ pub fn fix_series(
     fixes: &[Fix],
 ) -> SystemSeries {
     let mut series = SystemSeries::default();
-    let mut standing: BTreeMap<LocoId, Vec<[f64; 2]>> = BTreeMap::new();
+    let mut standing = StandingRuns::default();
     let mut streams: BTreeMap<LocoId, Vec<i64>> = locos.iter().map(|&l| (l, Vec::new())).collect();
-    let close_window = |series: &mut SystemSeries, window: Vec<[f64; 2]>| {
-        if window.len() >= MIN_STATIONARY_SAMPLES {
-            series.stationary_windows.push(window);
-        }
-    };
     for fix in fixes {
         streams.entry(fix.loco).or_default().push(fix.t.t_ns);
         if let Some(t_output) = fix.t_output {
@@ -110,21 +105,54 @@ pub fn fix_series(
             if let Some(projection) = graph.project(fix.xy) {
                 series.lateral_mm.push(projection.lateral_mm);
             }
-            if let Some(window) = standing.remove(&fix.loco) {
-                close_window(&mut series, window);
-            }
+            standing.moving(fix.loco);
         } else {
-            standing
-                .entry(fix.loco)
-                .or_default()
-                .push([fix.xy.x_mm, fix.xy.y_mm]);
+            standing.standing(fix);
         }
     }
-    for window in standing.into_values() {
-        close_window(&mut series, window);
-    }
+    series.stationary_windows = standing.windows();
     series.stream_t_ns = streams.into_values().collect();
     series
+}
+
+/// Each locomotive's runs of standing fixes, each ended by its moving again: the stationary
+/// windows (docs/lab.md § Stationary deviation) of those long enough to judge.
+#[derive(Clone, Debug, Default)]
+pub struct StandingRuns {
+    open: BTreeMap<LocoId, Vec<[f64; 2]>>,
+    windows: Vec<Vec<[f64; 2]>>,
+}
+
+impl StandingRuns {
+    /// A fix taken while its locomotive stood.
+    pub fn standing(&mut self, fix: &Fix) {
+        self.open
+            .entry(fix.loco)
+            .or_default()
+            .push([fix.xy.x_mm, fix.xy.y_mm]);
+    }
+
+    /// `loco` moved: its run of standing fixes, if any, ends.
+    pub fn moving(&mut self, loco: LocoId) {
+        if let Some(window) = self.open.remove(&loco) {
+            self.close(window);
+        }
+    }
+
+    fn close(&mut self, window: Vec<[f64; 2]>) {
+        if window.len() >= MIN_STATIONARY_SAMPLES {
+            self.windows.push(window);
+        }
+    }
+
+    /// The windows of at least [`MIN_STATIONARY_SAMPLES`], in the order they ended (the runs
+    /// still open last, by locomotive).
+    pub fn windows(mut self) -> Vec<Vec<[f64; 2]>> {
+        for window in std::mem::take(&mut self.open).into_values() {
+            self.close(window);
+        }
+        self.windows
+    }
 }
 
 /// One journey of a locomotive: a move from one stopping point to the next.
