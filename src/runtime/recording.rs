@@ -993,20 +993,20 @@ fn live_fusion<'a>(
 }
 
 /// Where the replay's camera fixes come from.
-enum Detection {
+enum Detection<'a> {
     Recorded { why: String },
-    Frames(FrameGroups),
+    Frames(FrameGroups<'a>),
 }
 
 /// The cameras' detection for a replay of `recording`: the frames through the pipelines when the
 /// options ask for it and the recording holds them all, else the recorded fixes (and why).
-fn frame_detection(
-    recording: &Recording,
+fn frame_detection<'a>(
+    recording: &'a Recording,
     graph: &Arc<TrackGraph>,
     scenario: &crate::sim::ResolvedScenario,
     settings: &BTreeMap<String, String>,
     options: &ReplayOptions,
-) -> Result<Detection, ReplayError> {
+) -> Result<Detection<'a>, ReplayError> {
     if !options.frames {
         return Ok(Detection::Recorded {
             why: "`--no-frames` asked for the recorded fixes".to_owned(),
@@ -1069,25 +1069,26 @@ fn frame_detection(
 
 /// The recorded frames gathered into the run's frame times (one frame per camera, consecutive in
 /// the file) and read by the detection a frame time at a time.
-struct FrameGroups {
+struct FrameGroups<'a> {
     detection: FrameReplay,
     period: Duration,
     training_frames: u32,
     /// Training frame times read so far.
     trained: u32,
-    pending: Option<PendingFrames>,
+    pending: Option<PendingFrames<'a>>,
 }
 
 /// One frame time's frames, as far as they have been read.
-struct PendingFrames {
+struct PendingFrames<'a> {
     t: Timestamp,
     training: bool,
-    jpegs: Vec<(usize, Vec<u8>)>,
+    /// The recording's JPEGs, borrowed.
+    jpegs: Vec<(usize, &'a [u8])>,
 }
 
-impl FrameGroups {
+impl<'a> FrameGroups<'a> {
     /// A recorded image: the measurements of the frame time it completes (if it starts the next).
-    fn push(&mut self, image: &crate::io::recording::ImageMessage) -> Vec<Measurement> {
+    fn push(&mut self, image: &'a crate::io::recording::ImageMessage) -> Vec<Measurement> {
         let Some((camera, training)) = topic::frames_of(&image.topic) else {
             return self.flush();
         };
@@ -1102,7 +1103,7 @@ impl FrameGroups {
                 jpegs: Vec::new(),
             })
             .jpegs
-            .push((camera, image.jpeg.clone()));
+            .push((camera, image.jpeg.as_slice()));
         done
     }
 
@@ -1111,19 +1112,14 @@ impl FrameGroups {
         let Some(pending) = self.pending.take() else {
             return Vec::new();
         };
-        let jpegs: Vec<(usize, &[u8])> = pending
-            .jpegs
-            .iter()
-            .map(|(c, j)| (*c, j.as_slice()))
-            .collect();
         if pending.training {
             let t = training_time(self.period, self.training_frames, self.trained);
             self.trained += 1;
             // As in the run: the backgrounds learn, nothing is reported.
-            self.detection.frame_time(t, &jpegs);
+            self.detection.frame_time(t, &pending.jpegs);
             return Vec::new();
         }
-        self.detection.frame_time(pending.t, &jpegs)
+        self.detection.frame_time(pending.t, &pending.jpegs)
     }
 }
 
