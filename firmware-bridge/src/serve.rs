@@ -245,7 +245,9 @@ impl SerialThreads {
 
 impl Drop for SerialThreads {
     fn drop(&mut self) {
-        self.shared.stop.store(true, Ordering::Relaxed);
+        // Not `stop` first: the reader would close the port under the writer, and the queue's
+        // last command (the shutdown's emergency brake) would be lost. `join` stops the reader
+        // once the writer has drained the queue.
         self.join();
     }
 }
