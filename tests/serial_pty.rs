@@ -14,7 +14,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use serialport::{SerialPort, TTYPort};
-use yardmaster::io::serial::{SerialConfig, SerialEvent, SerialReader};
+use yardmaster::io::serial::{SerialEvent, SerialReader, marvelmind_port};
 use yardmaster::time::{Clock, MonotonicClock};
 use yardmaster::ultrasonic::codec::decode_all;
 
@@ -75,7 +75,7 @@ fn survives_unplug_and_reads_everything_after_it_is_back() {
     let (mut master, slave) = fresh_pty();
     point(&link, &slave);
 
-    let mut config = SerialConfig::new(&link);
+    let mut config = marvelmind_port(&link);
     config.backoff_max = Duration::from_millis(200);
     let reader = SerialReader::spawn(config, Arc::new(MonotonicClock::start())).unwrap();
     wait_for(&reader, "the first connection", |e| {
@@ -133,7 +133,7 @@ fn survives_unplug_and_reads_everything_after_it_is_back() {
 
 #[test]
 fn a_missing_port_is_an_outage_not_a_failure() {
-    let config = SerialConfig::new("/dev/serial/by-id/no-such-device");
+    let config = marvelmind_port("/dev/serial/by-id/no-such-device");
     let reader = SerialReader::spawn(config, Arc::new(MonotonicClock::start())).unwrap();
     let events = wait_for(&reader, "the outage", |e| {
         matches!(e, SerialEvent::Outage { .. })

@@ -19,10 +19,20 @@
 //! notices) and never to a panic or an unbounded buffer. The Pi decodes [`FromArduino`] and encodes
 //! [`MotorCommand`]; the (simulated) Arduino decodes [`MotorCommand`] and encodes [`FromArduino`].
 //! The pattern is the sans-IO codec of smoltcp's wire layer and the mcap crate's linear reader.
+//!
+//! The Pi sends a command every control period (10 ms). The Arduino's firmware keeps the last
+//! one, and with no command for [`ARDUINO_COMMAND_TIMEOUT_MS`] it brakes by itself as for `X`:
+//! the last line of defence when the bridge cannot brake (killed outright, a Pi without power, a
+//! cut USB cable). The bridge itself writes `X` on every open of the port and at every shutdown
+//! ([`crate::arduino_link`]).
 
 use std::collections::VecDeque;
 use std::fmt::Write as _;
 use std::marker::PhantomData;
+
+/// The Arduino firmware's watchdog: no command from the Pi for this long, and it brakes the motor
+/// by itself, ms (25 control periods).
+pub const ARDUINO_COMMAND_TIMEOUT_MS: u32 = 250;
 
 /// Longest line either end accepts, without its `\n` (a `T` line at the largest numbers is 42).
 pub const MAX_LINE_LEN: usize = 80;

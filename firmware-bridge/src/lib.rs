@@ -14,9 +14,11 @@
 //! - [`arduino`]: the line protocol to the motor and encoder Arduino.
 //!
 //! The bridge's core, [`node`], combines them. I/O: [`config`] (the bridge's TOML and key files),
-//! [`tcp`] (an endpoint over tokio TCP, a reconnecting client), [`serve`] (the binary's loop: TCP
-//! listener, Arduino serial port, 100 Hz tick), [`tool`] (a session of an emergency-stop tool). The
-//! binary `loco-bridge` runs [`serve`].
+//! [`serial`] (a serial port kept open by a thread, reopened with back-off; yardmaster's
+//! Marvelmind reader uses it too), [`arduino_link`] (the Arduino's port, and the emergency brake
+//! that ends every supervision), [`tcp`] (an endpoint over tokio TCP, a reconnecting client),
+//! [`serve`] (the binary's loop: TCP listener, the Arduino link, 100 Hz tick), [`tool`] (a session
+//! of an emergency-stop tool). The binary `loco-bridge` runs [`serve`].
 
 pub mod arduino;
 pub mod ato;
@@ -26,7 +28,9 @@ pub mod node;
 pub mod protocol;
 pub mod secure;
 
+pub mod arduino_link;
 pub mod config;
+pub mod serial;
 pub mod serve;
 pub mod tcp;
 pub mod tool;

@@ -1,4 +1,4 @@
-//! The bridge's IO shell: TCP sessions, the Arduino's serial port and the 100 Hz tick around a
+//! The bridge's IO shell: TCP sessions, the Arduino's link and the 100 Hz tick around a
 //! [`BridgeNode`], on one tokio task. Used by the `loco-bridge` binary and by the loopback tests.
 //!
 //! Everything that decides lives in the node; this module only moves bytes and reads the clock:
@@ -7,21 +7,16 @@
 //!   newer controller) has its connection closed, and a connection that goes away has its session
 //!   closed. At most [`MAX_SESSIONS`] are open at once; a session that sends nothing for
 //!   [`SESSION_IDLE_NS`] is closed, so half-open or stalled connections cannot pile up;
-//! - the Arduino is an [`ArduinoLink`]: on the Pi a serial port read on a thread of its own (and
-//!   written on another), reopened with back-off after an unplug like the controller's serial
-//!   readers; in tests an in-memory pair ([`ArduinoLink::in_memory`]);
+//! - the Arduino is an [`ArduinoLink`] (a serial port on the Pi, in memory in tests);
 //! - the node ticks every [`TICK_PERIOD`] on the host's monotonic clock ([`MonotonicClock`]), and
 //!   its motor command goes to the Arduino;
-//! - on shutdown the Arduino is told to brake at once ([`MotorCommand::EmergencyBrake`]): with
-//!   no bridge running, nothing would supervise the locomotive.
+//! - shutdown is first of all the emergency brake, delivered and drained before the port closes
+//!   ([`crate::arduino_link::ArduinoSink::brake_and_close`]): with no bridge running, nothing
+//!   would supervise the locomotive. A run that fails to deliver it returns the error; a loop that
+//!   panics brakes as it unwinds.
 
 use std::collections::BTreeMap;
 use std::future::Future;
-use std::io::ErrorKind;
-use std::path::PathBuf;
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::thread::JoinHandle;
 use std::time::Duration as StdDuration;
 
 use anyhow::Context;
@@ -32,8 +27,7 @@ use tokio::sync::{mpsc, watch};
 use tokio::task::JoinHandle as TaskHandle;
 use tokio::time::MissedTickBehavior;
 
-use crate::arduino::{MotorCommand, encode_line};
-use crate::config::ArduinoConfig;
+use crate::arduino_link::{ArduinoEvent, ArduinoLink, ArduinoSink, SHUTDOWN_BRAKE_DEADLINE};
 use crate::node::{BridgeNode, NodeCounters, SessionId};
 use crate::protocol::LocoStatus;
 
@@ -45,21 +39,10 @@ pub const MAX_SESSIONS: usize = 16;
 /// A session that sends nothing for this long is closed (the controller speaks at 20 Hz, a tool's
 /// session lasts a round trip), ns.
 pub const SESSION_IDLE_NS: i64 = 5_000_000_000;
-/// Bytes read from a connection or the serial port per call at most.
+/// Bytes read from a connection per call at most.
 const READ_BUFFER: usize = 4096;
 /// Chunks from the connections queued for the node at most; a reader waits when it is full.
 const NET_QUEUE: usize = 256;
-/// Chunks from the Arduino queued for the node at most; further ones are dropped and counted.
-const ARDUINO_QUEUE: usize = 1024;
-/// Commands queued for the Arduino at most; further ones are dropped (the next tick repeats).
-const COMMAND_QUEUE: usize = 64;
-/// How long a serial read waits before the reader checks whether it should stop.
-const SERIAL_READ_TIMEOUT: StdDuration = StdDuration::from_millis(100);
-/// How long a serial write may take: a few lines at 115200 Bd take well under a millisecond.
-const SERIAL_WRITE_TIMEOUT: StdDuration = StdDuration::from_millis(50);
-/// Back-off between attempts to reopen the serial port, doubling from the first to the last.
-const SERIAL_BACKOFF_INITIAL: StdDuration = StdDuration::from_millis(100);
-const SERIAL_BACKOFF_MAX: StdDuration = StdDuration::from_secs(3);
 /// Pause after a failed accept (out of file descriptors, say) before the next.
 const ACCEPT_BACKOFF: StdDuration = StdDuration::from_millis(100);
 
@@ -88,295 +71,6 @@ impl MonotonicClock {
     )]
     pub fn now_ns(&self) -> i64 {
         i64::try_from(self.origin.elapsed().as_nanos()).unwrap_or(i64::MAX)
-    }
-}
-
-/// What the Arduino's side reports.
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub enum ArduinoEvent {
-    /// The port is open (first time, or again after an outage).
-    Connected { device: String },
-    /// Bytes read from it.
-    Bytes(Vec<u8>),
-    /// The port failed or cannot be opened; the reader keeps trying.
-    Outage { reason: String },
-}
-
-/// The bridge's end of the Arduino link: events from it, bytes to it.
-pub struct ArduinoLink {
-    events: mpsc::Receiver<ArduinoEvent>,
-    sink: ArduinoSink,
-}
-
-/// The writing side of an [`ArduinoLink`], and the serial threads' handles.
-struct ArduinoSink {
-    commands: mpsc::Sender<Vec<u8>>,
-    threads: Option<SerialThreads>,
-}
-
-/// The far end of an in-memory Arduino link, for tests and simulations: play the Arduino. Keep
-/// reading `commands` until it ends: on shutdown the bridge waits for room for its last command.
-pub struct FakeArduino {
-    /// Send what the Arduino "reads out" (`T` and `F` lines as [`ArduinoEvent::Bytes`]).
-    pub events: mpsc::Sender<ArduinoEvent>,
-    /// What the bridge wrote to the Arduino, a tick's bytes at a time.
-    pub commands: mpsc::Receiver<Vec<u8>>,
-}
-
-impl ArduinoLink {
-    /// An in-memory link and its far end.
-    pub fn in_memory() -> (ArduinoLink, FakeArduino) {
-        let (event_tx, events) = mpsc::channel(ARDUINO_QUEUE);
-        let (commands, command_rx) = mpsc::channel(COMMAND_QUEUE);
-        (
-            ArduinoLink {
-                events,
-                sink: ArduinoSink {
-                    commands,
-                    threads: None,
-                },
-            },
-            FakeArduino {
-                events: event_tx,
-                commands: command_rx,
-            },
-        )
-    }
-
-    /// The serial port `config.port`, read and written on threads of their own and reopened after
-    /// an outage with back-off.
-    pub fn serial(config: &ArduinoConfig) -> std::io::Result<ArduinoLink> {
-        let (event_tx, events) = mpsc::channel(ARDUINO_QUEUE);
-        let (commands, command_rx) = mpsc::channel(COMMAND_QUEUE);
-        let shared = Arc::new(SerialShared::default());
-        let reader = SerialReader {
-            path: config.port.clone(),
-            baud: config.baud,
-            events: event_tx,
-            shared: Arc::clone(&shared),
-        };
-        let reader = std::thread::Builder::new()
-            .name("arduino-reader".to_owned())
-            .spawn(move || reader.run())?;
-        let writer_shared = Arc::clone(&shared);
-        let writer = std::thread::Builder::new()
-            .name("arduino-writer".to_owned())
-            .spawn(move || write_commands(command_rx, &writer_shared))?;
-        Ok(ArduinoLink {
-            events,
-            sink: ArduinoSink {
-                commands,
-                threads: Some(SerialThreads {
-                    shared,
-                    reader: Some(reader),
-                    writer: Some(writer),
-                }),
-            },
-        })
-    }
-
-    /// Arduino chunks dropped because the node fell behind (serial links only).
-    pub fn dropped_chunks(&self) -> u64 {
-        self.sink
-            .threads
-            .as_ref()
-            .map_or(0, |t| t.shared.dropped.load(Ordering::Relaxed))
-    }
-}
-
-impl ArduinoSink {
-    /// Queues `bytes` for the Arduino; dropped when the queue is full (the next tick repeats).
-    fn send(&self, bytes: Vec<u8>) {
-        if !bytes.is_empty() {
-            // A full queue or a stopped writer loses one tick's command; the next one follows.
-            let _ = self.commands.try_send(bytes);
-        }
-    }
-
-    /// Sends the last bytes (waiting for room in the queue), then stops the serial threads (if
-    /// any) and waits for them. Runs off the async runtime.
-    fn finish(self, last: Vec<u8>) {
-        // Only fails when the far end is gone; then there is nobody to tell.
-        let _ = self.commands.blocking_send(last);
-        let ArduinoSink { commands, threads } = self;
-        // Dropping the only sender lets the writer drain the queue and end; dropping the threads
-        // stops the reader and waits for both.
-        drop(commands);
-        drop(threads);
-    }
-}
-
-/// State shared by the serial reader and writer threads.
-#[derive(Default)]
-struct SerialShared {
-    stop: AtomicBool,
-    dropped: AtomicU64,
-    /// A handle for writing to the open port; `None` while it is closed.
-    port: std::sync::Mutex<Option<Box<dyn serialport::SerialPort>>>,
-}
-
-impl SerialShared {
-    fn set_port(&self, port: Option<Box<dyn serialport::SerialPort>>) {
-        if let Ok(mut slot) = self.port.lock() {
-            *slot = port;
-        }
-    }
-}
-
-struct SerialThreads {
-    shared: Arc<SerialShared>,
-    reader: Option<JoinHandle<()>>,
-    writer: Option<JoinHandle<()>>,
-}
-
-impl SerialThreads {
-    fn join(&mut self) {
-        // The writer first: it ends once the command queue is drained and closed.
-        if let Some(writer) = self.writer.take() {
-            // A panicked thread has nothing left to clean up.
-            let _ = writer.join();
-        }
-        self.shared.stop.store(true, Ordering::Relaxed);
-        if let Some(reader) = self.reader.take() {
-            let _ = reader.join();
-        }
-    }
-}
-
-impl Drop for SerialThreads {
-    fn drop(&mut self) {
-        // Not `stop` first: the reader would close the port under the writer, and the queue's
-        // last command (the shutdown's emergency brake) would be lost. `join` stops the reader
-        // once the writer has drained the queue.
-        self.join();
-    }
-}
-
-/// Writes each queued command to the open port; commands while it is closed are lost.
-fn write_commands(mut commands: mpsc::Receiver<Vec<u8>>, shared: &SerialShared) {
-    while let Some(bytes) = commands.blocking_recv() {
-        let Ok(mut slot) = shared.port.lock() else {
-            return;
-        };
-        if let Some(port) = slot.as_mut()
-            && port.write_all(&bytes).and_then(|()| port.flush()).is_err()
-        {
-            // The reader sees the failure too and reopens; until then nothing is written.
-            *slot = None;
-        }
-    }
-}
-
-/// Opens the serial port, reads it until it fails, reopens it with back-off.
-struct SerialReader {
-    path: PathBuf,
-    baud: u32,
-    events: mpsc::Sender<ArduinoEvent>,
-    shared: Arc<SerialShared>,
-}
-
-impl SerialReader {
-    fn stopping(&self) -> bool {
-        self.shared.stop.load(Ordering::Relaxed)
-    }
-
-    /// Sends an event; a full queue drops it (counted). False once the bridge is gone.
-    fn send(&self, event: ArduinoEvent) -> bool {
-        match self.events.try_send(event) {
-            Ok(()) => true,
-            Err(mpsc::error::TrySendError::Full(_)) => {
-                self.shared.dropped.fetch_add(1, Ordering::Relaxed);
-                true
-            }
-            Err(mpsc::error::TrySendError::Closed(_)) => false,
-        }
-    }
-
-    fn run(self) {
-        let mut backoff = SERIAL_BACKOFF_INITIAL;
-        let mut reported_outage = false;
-        while !self.stopping() {
-            match self.open() {
-                Ok((mut port, writer)) => {
-                    backoff = SERIAL_BACKOFF_INITIAL;
-                    self.shared.set_port(Some(writer));
-                    let device = self.path.display().to_string();
-                    if !self.send(ArduinoEvent::Connected { device }) {
-                        return;
-                    }
-                    let reason = self.read_until_failure(port.as_mut());
-                    self.shared.set_port(None);
-                    if self.stopping() || !self.send(ArduinoEvent::Outage { reason }) {
-                        return;
-                    }
-                    reported_outage = true;
-                }
-                Err(e) => {
-                    // The first failed open of an outage is reported, not every retry.
-                    if !reported_outage {
-                        reported_outage = true;
-                        let reason = format!("cannot open {}: {e}", self.path.display());
-                        if !self.send(ArduinoEvent::Outage { reason }) {
-                            return;
-                        }
-                    }
-                    self.sleep(backoff);
-                    backoff = (backoff * 2).min(SERIAL_BACKOFF_MAX);
-                }
-            }
-        }
-    }
-
-    /// The port for reading and a second handle on it for writing.
-    #[allow(
-        clippy::type_complexity,
-        reason = "two handles on one port, read here and written by the writer thread"
-    )]
-    fn open(
-        &self,
-    ) -> serialport::Result<(
-        Box<dyn serialport::SerialPort>,
-        Box<dyn serialport::SerialPort>,
-    )> {
-        let port = serialport::new(self.path.to_string_lossy(), self.baud)
-            .timeout(SERIAL_READ_TIMEOUT)
-            .open()?;
-        let mut writer = port.try_clone()?;
-        writer.set_timeout(SERIAL_WRITE_TIMEOUT)?;
-        Ok((port, writer))
-    }
-
-    /// Reads until the port fails or the bridge stops; returns why it stopped.
-    fn read_until_failure(&self, port: &mut dyn serialport::SerialPort) -> String {
-        let mut buffer = [0u8; READ_BUFFER];
-        while !self.stopping() {
-            match port.read(&mut buffer) {
-                Ok(0) => return "the device closed the stream".to_owned(),
-                Ok(n) => {
-                    let bytes = buffer.get(..n).unwrap_or_default().to_vec();
-                    if !self.send(ArduinoEvent::Bytes(bytes)) {
-                        return "the bridge is gone".to_owned();
-                    }
-                }
-                Err(e)
-                    if matches!(
-                        e.kind(),
-                        ErrorKind::TimedOut | ErrorKind::WouldBlock | ErrorKind::Interrupted
-                    ) => {}
-                Err(e) => return format!("read failed: {e}"),
-            }
-        }
-        "stopped".to_owned()
-    }
-
-    /// Sleeps `total`, waking early when asked to stop.
-    fn sleep(&self, total: StdDuration) {
-        let step = StdDuration::from_millis(20);
-        let mut slept = StdDuration::ZERO;
-        while slept < total && !self.stopping() {
-            std::thread::sleep(step);
-            slept += step;
-        }
     }
 }
 
@@ -442,10 +136,7 @@ impl Server {
             "locomotive {} listening on {local}",
             self.node.loco()
         ));
-        let ArduinoLink {
-            events: mut arduino_events,
-            sink: arduino,
-        } = arduino;
+        let (mut arduino_events, arduino) = arduino.split();
         let (net_tx, mut net_rx) = mpsc::channel(NET_QUEUE);
         let mut ticker = tokio::time::interval(TICK_PERIOD);
         ticker.set_missed_tick_behavior(MissedTickBehavior::Delay);
@@ -467,19 +158,28 @@ impl Server {
             }
             self.flush();
         }
-        log("shutting down: emergency brake, sessions closed");
-        let brake = encode_line(&MotorCommand::EmergencyBrake);
+        log("shutting down: emergency brake");
+        // Off the runtime: the brake is written and drained synchronously, retried until its
+        // deadline. Dropped unfinished (this future cancelled, a panic), the sink brakes itself.
+        let brake =
+            tokio::task::spawn_blocking(move || arduino.brake_and_close(SHUTDOWN_BRAKE_DEADLINE))
+                .await
+                .context("the Arduino link's shutdown did not finish")?;
+        match &brake {
+            Ok(attempts) => log(&format!(
+                "emergency brake delivered to the Arduino ({attempts} attempt{})",
+                if *attempts == 1 { "" } else { "s" }
+            )),
+            Err(e) => log(&format!("EMERGENCY BRAKE FAILED: {e}")),
+        }
+        drop(arduino_events);
         let ids: Vec<SessionId> = self.connections.keys().copied().collect();
         for id in ids {
             self.close(id, "the bridge is shutting down");
         }
-        let counters = self.node.counters();
-        // The serial threads are joined off the runtime: a read may take its timeout to notice.
-        drop(arduino_events);
-        tokio::task::spawn_blocking(move || arduino.finish(brake))
-            .await
-            .context("the Arduino link's threads did not stop cleanly")?;
-        Ok(counters)
+        log("sessions closed");
+        brake.map_err(anyhow::Error::from)?;
+        Ok(self.node.counters())
     }
 
     fn tick(&mut self, arduino: &ArduinoSink) {

@@ -1,7 +1,7 @@
 //! The serve loop driving a fake Arduino on a pseudo-terminal: the bridge opens the pty's slave as
 //! its serial port, the fake Arduino on the master integrates the commanded acceleration and
 //! answers with `T` lines; a controller's order and authority make the bridge send `M` lines that
-//! accelerate, and its shutdown ends with an emergency brake.
+//! accelerate; a silent link brakes it to a stand, and its shutdown ends with an emergency brake.
 #![allow(clippy::unwrap_used, reason = "tests fail loudly")]
 
 use std::io::{ErrorKind, Read, Write};
@@ -15,13 +15,14 @@ use serialport::{SerialPort, TTYPort};
 use tokio::net::TcpListener;
 use tokio::sync::oneshot;
 
+use firmware_bridge::arduino_link::ArduinoLink;
 use firmware_bridge::config::{ArduinoConfig, BridgeConfig};
 use firmware_bridge::node::BridgeNode;
 use firmware_bridge::protocol::{
     Heading, MoveKind, MovementAuthority, Order, PeerRole, RouteStep, SpeedSection, ToLoco,
 };
 use firmware_bridge::secure::{Entropy, Psk};
-use firmware_bridge::serve::{ArduinoLink, MonotonicClock, Server};
+use firmware_bridge::serve::{MonotonicClock, Server};
 use firmware_bridge::tool::PeerSession;
 
 /// A guard against a hang, not a timing requirement.
@@ -176,10 +177,25 @@ async fn the_bridge_drives_an_arduino_on_a_pty() {
         }
         assert!(seen.len() < 10_000, "no acceleration in {seen:?}");
     }
+    // The port's open is braked first; then the ticks' holds and demands.
+    assert_eq!(seen.first().map(String::as_str), Some("X"), "{seen:?}");
     assert!(
-        seen.iter().all(|l| l == "H" || l.starts_with("M ")),
+        seen.iter().skip(1).all(|l| l == "H" || l.starts_with("M ")),
         "{seen:?}"
     );
+
+    // The controller falls silent: after the link timeout the bridge brakes the running
+    // locomotive to a stand on its own, and holds it (a running one would see only `M` lines
+    // for seconds yet: its stopping point is 2.5 m away).
+    let mut held = false;
+    for _ in 0..100 {
+        tokio::time::sleep(Duration::from_millis(50)).await;
+        held |= line_rx.try_iter().any(|l| l == "H");
+        if held {
+            break;
+        }
+    }
+    assert!(held, "no hold within 5 s of a silent link");
 
     drop(controller);
     stop.send(()).unwrap();

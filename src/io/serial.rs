@@ -1,56 +1,37 @@
 //! A serial device read on its own thread: the Marvelmind modem or hedge (USB CDC, /dev/ttyACM*).
 //!
 //! The reader never writes (a request would stop the device streaming for 5 s). It stamps each chunk
-//! with the runtime's clock as it arrives, and survives unplug and sleep: on an error it reports the
-//! outage, reopens the port by its configured path — a `/dev/serial/by-id/…` symlink follows the
-//! device to its new node — with back-off from [`SerialConfig::backoff_initial`] doubling up to
-//! [`SerialConfig::backoff_max`], and reports when it is back; the decoder resynchronises on its own.
+//! with the runtime's clock as it arrives, and survives unplug and sleep: the port is kept by the
+//! bridge crate's [`firmware_bridge::serial::keep_port`] — on an error it reports the outage,
+//! reopens the port by its configured path (a `/dev/serial/by-id/…` symlink follows the device to
+//! its new node) with back-off, and reports when it is back; the decoder resynchronises on its own.
 //!
 //! Events travel over a bounded channel of [`EVENT_QUEUE`] entries. When the consumer falls that far
 //! behind, new chunks are dropped and counted ([`SerialReader::dropped_chunks`]); the decoder loses
 //! only the frames in them.
 
-use std::io::ErrorKind;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, SyncSender, TrySendError, sync_channel};
 use std::thread::JoinHandle;
 use std::time::Duration as StdDuration;
 
+use firmware_bridge::serial::{PortOwner, PortSettings, Verdict, keep_port};
+use serialport::SerialPort;
+
 use crate::hardware::{ByteChunk, ByteSource, SeamError};
 use crate::time::{Clock, Timestamp};
 
 /// Events the consumer may fall behind by before chunks are dropped.
 pub const EVENT_QUEUE: usize = 4096;
-/// Bytes read per system call at most.
-const READ_BUFFER: usize = 4096;
 /// Marvelmind's UART default; the rate has no effect on USB CDC devices.
 pub const DEFAULT_BAUD: u32 = 500_000;
 
-/// How to reach and keep a serial device.
-#[derive(Clone, Debug, PartialEq)]
-pub struct SerialConfig {
-    /// The device, or a stable symlink to it (`/dev/serial/by-id/usb-Marvelmind_…`).
-    pub path: PathBuf,
-    pub baud: u32,
-    /// How long one read waits before the thread checks whether it should stop.
-    pub read_timeout: StdDuration,
-    pub backoff_initial: StdDuration,
-    /// The vendor's reader retries every 3 s; so does this one at most.
-    pub backoff_max: StdDuration,
-}
-
-impl SerialConfig {
-    pub fn new(path: impl Into<PathBuf>) -> Self {
-        Self {
-            path: path.into(),
-            baud: DEFAULT_BAUD,
-            read_timeout: StdDuration::from_millis(100),
-            backoff_initial: StdDuration::from_millis(100),
-            backoff_max: StdDuration::from_secs(3),
-        }
-    }
+/// A Marvelmind device's port: [`DEFAULT_BAUD`], reads waiting 100 ms, reopening backing off from
+/// 100 ms to 3 s (as the vendor's reader does).
+pub fn marvelmind_port(path: impl Into<PathBuf>) -> PortSettings {
+    PortSettings::new(path, DEFAULT_BAUD)
 }
 
 /// What the reader thread reports.
@@ -78,21 +59,20 @@ pub struct SerialReader {
 }
 
 impl SerialReader {
-    /// Starts reading `config.path`; arrivals are stamped with `clock`.
-    pub fn spawn(config: SerialConfig, clock: Arc<dyn Clock>) -> std::io::Result<Self> {
+    /// Starts reading `settings.path`; arrivals are stamped with `clock`.
+    pub fn spawn(settings: PortSettings, clock: Arc<dyn Clock>) -> std::io::Result<Self> {
         let (sender, events) = sync_channel(EVENT_QUEUE);
         let stop = Arc::new(AtomicBool::new(false));
         let dropped = Arc::new(AtomicU64::new(0));
-        let worker = Worker {
-            config,
+        let mut owner = Stamper {
             clock,
             sender,
-            stop: Arc::clone(&stop),
             dropped: Arc::clone(&dropped),
         };
+        let stopping = Arc::clone(&stop);
         let thread = std::thread::Builder::new()
             .name("serial-reader".to_owned())
-            .spawn(move || worker.run())?;
+            .spawn(move || keep_port(&settings, &stopping, &mut owner))?;
         Ok(Self {
             events,
             stop,
@@ -142,124 +122,47 @@ impl ByteSource for SerialReader {
     }
 }
 
-struct Worker {
-    config: SerialConfig,
+/// The reader thread's side: stamps what the port gives and queues it.
+struct Stamper {
     clock: Arc<dyn Clock>,
     sender: SyncSender<SerialEvent>,
-    stop: Arc<AtomicBool>,
     dropped: Arc<AtomicU64>,
 }
 
-impl Worker {
-    fn stopping(&self) -> bool {
-        self.stop.load(Ordering::Relaxed)
-    }
-
-    /// Sends an event; a chunk that finds the queue full is dropped and counted. Returns false
+impl Stamper {
+    /// Queues an event; one that finds the queue full is dropped and counted. Stops the reader
     /// once the consumer is gone.
-    fn send(&self, event: SerialEvent) -> bool {
+    fn send(&self, event: SerialEvent) -> Verdict {
         match self.sender.try_send(event) {
-            Ok(()) => true,
+            Ok(()) => Verdict::Go,
             Err(TrySendError::Full(_)) => {
                 self.dropped.fetch_add(1, Ordering::Relaxed);
-                true
+                Verdict::Go
             }
-            Err(TrySendError::Disconnected(_)) => false,
-        }
-    }
-
-    fn run(self) {
-        let mut backoff = self.config.backoff_initial;
-        let mut in_outage = false;
-        while !self.stopping() {
-            match self.open() {
-                Ok(mut port) => {
-                    backoff = self.config.backoff_initial;
-                    let device = resolved_name(&self.config.path);
-                    if !self.send(SerialEvent::Connected {
-                        t: self.clock.now(),
-                        device,
-                    }) {
-                        return;
-                    }
-                    let reason = self.read_until_failure(port.as_mut());
-                    if self.stopping() {
-                        return;
-                    }
-                    in_outage = true;
-                    if !self.send(SerialEvent::Outage {
-                        t: self.clock.now(),
-                        reason,
-                    }) {
-                        return;
-                    }
-                }
-                Err(e) => {
-                    // Report the first failed open of an outage, not every retry.
-                    if !in_outage {
-                        in_outage = true;
-                        let reason = format!("cannot open {}: {e}", self.config.path.display());
-                        if !self.send(SerialEvent::Outage {
-                            t: self.clock.now(),
-                            reason,
-                        }) {
-                            return;
-                        }
-                    }
-                    self.sleep(backoff);
-                    backoff = (backoff * 2).min(self.config.backoff_max);
-                }
-            }
-        }
-    }
-
-    fn open(&self) -> serialport::Result<Box<dyn serialport::SerialPort>> {
-        serialport::new(self.config.path.to_string_lossy(), self.config.baud)
-            .timeout(self.config.read_timeout)
-            .open()
-    }
-
-    /// Reads until the port fails or the reader is asked to stop; returns why it stopped.
-    fn read_until_failure(&self, port: &mut dyn serialport::SerialPort) -> String {
-        let mut buffer = [0u8; READ_BUFFER];
-        while !self.stopping() {
-            match port.read(&mut buffer) {
-                Ok(0) => return "the device closed the stream".to_owned(),
-                Ok(n) => {
-                    let chunk = ByteChunk {
-                        t_arrival: self.clock.now(),
-                        bytes: buffer[..n].to_vec(),
-                    };
-                    if !self.send(SerialEvent::Chunk(chunk)) {
-                        return "the consumer is gone".to_owned();
-                    }
-                }
-                Err(e)
-                    if matches!(
-                        e.kind(),
-                        ErrorKind::TimedOut | ErrorKind::WouldBlock | ErrorKind::Interrupted
-                    ) => {}
-                Err(e) => return format!("read failed: {e}"),
-            }
-        }
-        "stopped".to_owned()
-    }
-
-    /// Sleeps `total`, waking early when asked to stop.
-    fn sleep(&self, total: StdDuration) {
-        let step = StdDuration::from_millis(20);
-        let mut slept = StdDuration::ZERO;
-        while slept < total && !self.stopping() {
-            std::thread::sleep(step);
-            slept += step;
+            Err(TrySendError::Disconnected(_)) => Verdict::Stop,
         }
     }
 }
 
-/// The device a path leads to (a by-id symlink resolved), for the log.
-fn resolved_name(path: &Path) -> String {
-    std::fs::canonicalize(path)
-        .unwrap_or_else(|_| path.to_path_buf())
-        .display()
-        .to_string()
+impl PortOwner for Stamper {
+    fn opened(&mut self, _port: &mut dyn SerialPort, device: &str) -> Verdict {
+        self.send(SerialEvent::Connected {
+            t: self.clock.now(),
+            device: device.to_owned(),
+        })
+    }
+
+    fn bytes(&mut self, bytes: &[u8]) -> Verdict {
+        self.send(SerialEvent::Chunk(ByteChunk {
+            t_arrival: self.clock.now(),
+            bytes: bytes.to_vec(),
+        }))
+    }
+
+    fn outage(&mut self, reason: String) -> Verdict {
+        self.send(SerialEvent::Outage {
+            t: self.clock.now(),
+            reason,
+        })
+    }
 }

@@ -35,7 +35,7 @@ use super::marvelmind::FUSED_STREAM_REACQUIRE_AFTER;
 use crate::config::{LabConfig, MarvelmindConfig, MarvelmindFamily, MarvelmindStream};
 use crate::fusion::{FusedState, FusionConfig};
 use crate::hardware::ByteChunk;
-use crate::io::serial::{SerialConfig, SerialEvent, SerialReader};
+use crate::io::serial::{SerialEvent, SerialReader, marvelmind_port};
 use crate::measure::{LocoId, Measurement};
 use crate::orders::SwitchState;
 use crate::plan::{Direction, TrackGraph, TrackPos};
@@ -387,7 +387,7 @@ impl LiveSensors {
             Some(m) => {
                 let feed =
                     MarvelmindFeed::new(&graph, lab, m, read_registration(&m.registration)?)?;
-                let reader = SerialReader::spawn(SerialConfig::new(&m.port), Arc::clone(&clock))
+                let reader = SerialReader::spawn(marvelmind_port(&m.port), Arc::clone(&clock))
                     .map_err(|source| LiveSensorError::Reader {
                         path: m.port.clone(),
                         source,

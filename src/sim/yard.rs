@@ -358,7 +358,7 @@ impl SimYard {
             loco.node.session_bytes(loco.session, now_ns, &datagram);
         }
         let to_arduino = loco.node.tick(now_ns);
-        loco.arduino.receive(&to_arduino);
+        loco.arduino.receive(now_ns, &to_arduino);
         let status = loco.node.status(now_ns);
         if status.state != loco.last_state {
             if matches!(status.state, AtoState::Stopping(_)) {
@@ -396,7 +396,7 @@ impl SimYard {
         let dt_s = CONTROL_PERIOD.as_secs_f64() / f64::from(PLANT_SUBSTEPS);
         let mut driven_mm = 0.0;
         for _ in 0..PLANT_SUBSTEPS {
-            driven_mm += match loco.arduino.command() {
+            driven_mm += match loco.arduino.command(now_ns) {
                 // The brake holds a standing locomotive; a moving one it brakes as hard as it can.
                 SimMotor::Hold if loco.plant.is_standing() => {
                     loco.plant.hold();

@@ -12,10 +12,11 @@ use anyhow::{Context, bail};
 use clap::{Parser, Subcommand};
 use tokio::net::TcpListener;
 
+use firmware_bridge::arduino_link::ArduinoLink;
 use firmware_bridge::config::{BridgeConfig, read_key_file, write_new_key_file};
 use firmware_bridge::node::BridgeNode;
 use firmware_bridge::secure::Entropy;
-use firmware_bridge::serve::{ArduinoLink, MonotonicClock, Server, log};
+use firmware_bridge::serve::{MonotonicClock, Server, log};
 
 #[derive(Debug, Parser)]
 #[command(
@@ -69,15 +70,24 @@ fn serve(config_path: &Path) -> anyhow::Result<()> {
         .enable_all()
         .build()
         .context("cannot start the tokio runtime")?;
-    let counters = runtime.block_on(async {
-        let listener = TcpListener::bind(config.listen)
-            .await
-            .with_context(|| format!("cannot listen on {}", config.listen))?;
-        let node = BridgeNode::new(config.loco, psk, config.ato_config(), Entropy::Os);
-        Server::new(node, MonotonicClock::start())
-            .run(listener, arduino, shutdown_signal())
-            .await
-    })?;
+    // A panic in the loop unwinds through the Arduino link, which brakes as it is dropped; it is
+    // caught here so that the bridge exits with a failure (systemd restarts it) instead of
+    // aborting half-way.
+    let served = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        runtime.block_on(async {
+            let listener = TcpListener::bind(config.listen)
+                .await
+                .with_context(|| format!("cannot listen on {}", config.listen))?;
+            let node = BridgeNode::new(config.loco, psk, config.ato_config(), Entropy::Os);
+            Server::new(node, MonotonicClock::start())
+                .run(listener, arduino, shutdown_signal())
+                .await
+        })
+    }));
+    let Ok(counters) = served else {
+        bail!("the serve loop panicked; the Arduino was told to brake as it unwound");
+    };
+    let counters = counters?;
     log(&format!("stopped; {counters:?}"));
     Ok(())
 }

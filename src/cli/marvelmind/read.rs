@@ -8,7 +8,7 @@ use anyhow::anyhow;
 use clap::Args;
 
 use crate::cli::Failure;
-use yardmaster::io::serial::{SerialConfig, SerialEvent, SerialReader};
+use yardmaster::io::serial::{SerialEvent, SerialReader, marvelmind_port};
 use yardmaster::time::{Clock, MonotonicClock};
 use yardmaster::ultrasonic::codec::Decoder;
 
@@ -24,7 +24,7 @@ pub struct ReadArgs {
 
 pub fn run(args: ReadArgs) -> Result<(), Failure> {
     let clock = Arc::new(MonotonicClock::start());
-    let reader = SerialReader::spawn(SerialConfig::new(&args.port), clock.clone())
+    let reader = SerialReader::spawn(marvelmind_port(&args.port), clock.clone())
         .map_err(|e| Failure::Other(anyhow!("cannot start the serial reader: {e}")))?;
     let mut decoder = Decoder::new();
     let limit_s = args.duration_s.unwrap_or(f64::INFINITY);
