@@ -4,12 +4,14 @@
 //! touch the world.
 
 pub mod config;
+pub mod fit;
 pub mod fusion;
 pub mod fuzzing;
 pub mod geom;
 pub mod hardware;
 pub mod io;
 pub mod measure;
+pub mod noise;
 pub mod orders;
 pub mod plan;
 pub mod runtime;

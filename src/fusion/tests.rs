@@ -11,8 +11,8 @@ use rand_chacha::ChaCha8Rng;
 
 use super::*;
 use crate::measure::SensorId;
+use crate::noise::standard_normal;
 use crate::plan::{LegPosition, Route, SwitchId, builtin_layout};
-use crate::sim::plant::gaussian;
 
 /// Switch positions as a test sets them.
 #[derive(Default)]
@@ -94,7 +94,11 @@ impl Drive {
                 })
             };
             if k % 4 == 0 {
-                let noisy = xy + Vec2::new(2.0 * gaussian(&mut rng), 2.0 * gaussian(&mut rng));
+                let noisy = xy
+                    + Vec2::new(
+                        2.0 * standard_normal(&mut rng),
+                        2.0 * standard_normal(&mut rng),
+                    );
                 push(
                     SensorSystem::Camera,
                     0,
@@ -109,13 +113,16 @@ impl Drive {
                     SensorSystem::Odometry,
                     1,
                     MeasurementKind::Odometry {
-                        speed_mm_per_s: self.speed_mm_per_s(t_s) + 2.0 * gaussian(&mut rng),
+                        speed_mm_per_s: self.speed_mm_per_s(t_s) + 2.0 * standard_normal(&mut rng),
                         ds_mm: 0.0,
                     },
                 );
             }
             if k % 6 == 0 {
-                marvelmind_error = Vec2::new(12.0 * gaussian(&mut rng), 12.0 * gaussian(&mut rng));
+                marvelmind_error = Vec2::new(
+                    12.0 * standard_normal(&mut rng),
+                    12.0 * standard_normal(&mut rng),
+                );
             }
             push(
                 SensorSystem::Marvelmind,
@@ -266,7 +273,7 @@ fn the_state_is_the_same_whatever_the_arrival_order_within_the_window() {
         .iter()
         .map(|m| Measurement {
             t_arrival: m.t_capture
-                + Duration::from_ms((gaussian(&mut rng).abs() * 150.0) as i64 % 400),
+                + Duration::from_ms((standard_normal(&mut rng).abs() * 150.0) as i64 % 400),
             ..*m
         })
         .collect();

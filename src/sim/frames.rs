@@ -1581,17 +1581,13 @@ fn material_tints() -> Vec<[f32; 3]> {
 
 /// `NOISE_PERIOD + width` Gaussian values of standard deviation `sigma_gray` (Box–Muller, once).
 fn noise_table(seed: u64, sigma_gray: f64, width: usize) -> Vec<f32> {
-    use rand::RngExt;
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ NOISE_TABLE_SALT);
     let len = NOISE_PERIOD + width;
     let mut table = Vec::with_capacity(len + 1);
     while table.len() < len {
-        let u1 = rng.random::<f64>().max(f64::MIN_POSITIVE);
-        let u2 = rng.random::<f64>();
-        let r = (-2.0 * u1.ln()).sqrt() * sigma_gray;
-        let (sin, cos) = (std::f64::consts::TAU * u2).sin_cos();
-        table.push((r * cos) as f32);
-        table.push((r * sin) as f32);
+        let [cos_branch, sin_branch] = crate::noise::normal_pair(&mut rng, sigma_gray);
+        table.push(cos_branch as f32);
+        table.push(sin_branch as f32);
     }
     table.truncate(len);
     table

@@ -18,13 +18,13 @@ use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Deserialize;
 
-use super::plant::gaussian;
 use super::scenario::LocoSpec;
 use super::world::{MarvelmindFrame, TrueBeacon};
 use super::yard::TruthSample;
 use crate::geom::{Outline, Vec2, YardPoint, YardPoint3, wrap_angle};
 use crate::hardware::ByteChunk;
 use crate::measure::LocoId;
+use crate::noise::standard_normal;
 use crate::source::BadValue;
 use crate::time::{Duration, NS_PER_MS, Timestamp};
 use crate::ultrasonic::codec::encode;
@@ -426,7 +426,7 @@ impl Emulator {
     }
 
     fn jittered(&mut self, latency_ms: f64) -> Duration {
-        let jitter = gaussian(&mut self.rng) * self.config.latency_jitter_ms;
+        let jitter = standard_normal(&mut self.rng) * self.config.latency_jitter_ms;
         Duration::from_secs_f64((latency_ms + jitter).max(1.0) / 1000.0)
     }
 
@@ -468,7 +468,8 @@ impl Emulator {
             .enumerate()
             .map(|(k, b)| {
                 let d = distance3(truth, b.at);
-                let mut measured = d * scale + gaussian(&mut self.rng) * self.config.range_noise_mm;
+                let mut measured =
+                    d * scale + standard_normal(&mut self.rng) * self.config.range_noise_mm;
                 if reflected == Some(k) {
                     measured += self.rng.random_range(lo..=hi);
                 }
@@ -557,8 +558,8 @@ impl Emulator {
             z_mm: 0.0,
         });
         let noise = self.config.imu_noise_mm;
-        let x = estimate.x_mm + moved.x_mm + gaussian(&mut self.rng) * noise;
-        let y = estimate.y_mm + moved.y_mm + gaussian(&mut self.rng) * noise;
+        let x = estimate.x_mm + moved.x_mm + standard_normal(&mut self.rng) * noise;
+        let y = estimate.y_mm + moved.y_mm + standard_normal(&mut self.rng) * noise;
         let z = estimate.z_mm;
         let yaw = heading - self.frame.yaw_deg.to_radians();
         let half = yaw / 2.0;
@@ -612,7 +613,8 @@ fn beacon_map(
         .iter()
         .map(|b| {
             let at = frame.marvelmind_from_yard(b.at);
-            let mut noisy = |v: f64| (v + gaussian(&mut rng) * config.map_noise_mm).round() as i32;
+            let mut noisy =
+                |v: f64| (v + standard_normal(&mut rng) * config.map_noise_mm).round() as i32;
             BeaconMm {
                 address: b.address,
                 x_mm: noisy(at.x_mm),
@@ -636,7 +638,7 @@ pub fn survey_pairs(
     use crate::ultrasonic::registration::PointPair;
     let mut rng = ChaCha8Rng::seed_from_u64(INSTALLATION_SEED ^ 1);
     let surveyed = |p: YardPoint3, rng: &mut ChaCha8Rng| {
-        [p.x_mm, p.y_mm, p.z_mm].map(|v| v + gaussian(rng) * SURVEY_NOISE_MM)
+        [p.x_mm, p.y_mm, p.z_mm].map(|v| v + standard_normal(rng) * SURVEY_NOISE_MM)
     };
     let mut pairs: Vec<PointPair> = beacon_map(config, frame, beacons)
         .iter()
@@ -658,7 +660,8 @@ pub fn survey_pairs(
                 .map(|b| {
                     (
                         b.at,
-                        distance3(mark, b.at) * scale + gaussian(&mut rng) * config.range_noise_mm,
+                        distance3(mark, b.at) * scale
+                            + standard_normal(&mut rng) * config.range_noise_mm,
                     )
                 })
                 .collect();

@@ -5,8 +5,9 @@
 //! a seeded random source the caller owns. The plant never moves backwards: it models speed along the
 //! current direction of travel, which the yard reverses between moves.
 
-use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
+
+use crate::noise::standard_normal;
 
 /// Time constant of the motor's response to a demanded acceleration.
 pub const MOTOR_LAG_S: f64 = 0.15;
@@ -88,7 +89,7 @@ impl LocoPlant {
         self.accel_mm_per_s2 += (demanded - self.accel_mm_per_s2) * follow;
         if self.speed_mm_per_s > 0.0 || self.accel_mm_per_s2 > 0.0 {
             let keep = (-dt_s / DISTURBANCE_CORRELATION_S).exp();
-            let kick = gaussian(rng) * p.disturbance_mm_per_s2 * (1.0 - keep * keep).sqrt();
+            let kick = standard_normal(rng) * p.disturbance_mm_per_s2 * (1.0 - keep * keep).sqrt();
             self.disturbance_mm_per_s2 = self.disturbance_mm_per_s2 * keep + kick;
         }
         let accel = self.accel_mm_per_s2 + self.disturbance_mm_per_s2;
@@ -118,13 +119,6 @@ impl LocoPlant {
     }
 }
 
-/// A standard normal sample (Box–Muller), from the caller's seeded source.
-pub fn gaussian(rng: &mut ChaCha8Rng) -> f64 {
-    let u1: f64 = 1.0 - rng.random::<f64>(); // in (0, 1]
-    let u2: f64 = rng.random::<f64>();
-    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -148,19 +142,6 @@ mod tests {
         assert_eq!(
             plant.encoder_ticks,
             (plant.odometer_mm / plant.params.mm_per_tick()).floor() as u64
-        );
-    }
-
-    #[test]
-    fn gaussian_has_unit_variance() {
-        let mut rng = ChaCha8Rng::seed_from_u64(3);
-        let n = 20_000;
-        let samples: Vec<f64> = (0..n).map(|_| gaussian(&mut rng)).collect();
-        let mean = samples.iter().sum::<f64>() / n as f64;
-        let var = samples.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n as f64;
-        assert!(
-            mean.abs() < 0.03 && (var - 1.0).abs() < 0.05,
-            "{mean} {var}"
         );
     }
 }

@@ -26,6 +26,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::geom::YardPoint;
+use crate::noise::normal_pair;
 use crate::plan::TrackGraph;
 use crate::sim::world::TrueCamera;
 use crate::vision::calibrate::Board;
@@ -755,19 +756,11 @@ impl CameraRenderer {
             let row = (index / width as usize) as f64;
             let r2 = ((column - cx).powi(2) + (row - cy).powi(2)) / corner_r2;
             let light = options.exposure_gray * (1.0 - options.vignetting * r2);
-            let noise = options.noise_gray * standard_normal(&mut rng);
+            let noise = options.noise_gray * normal_pair(&mut rng, 1.0)[0];
             pixels.push((f64::from(a) * light + noise).round().clamp(0.0, 255.0) as u8);
         }
         GrayImage::from_raw(width, height, pixels).unwrap_or_else(|| GrayImage::new(width, height))
     }
-}
-
-/// A standard normal sample (Box–Muller).
-fn standard_normal(rng: &mut ChaCha8Rng) -> f64 {
-    use rand::RngExt;
-    let u1 = rng.random::<f64>().max(f64::MIN_POSITIVE);
-    let u2 = rng.random::<f64>();
-    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
 }
 
 #[cfg(test)]

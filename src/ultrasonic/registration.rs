@@ -1,5 +1,5 @@
 //! The registration `yard_from_marvelmind`: the transform from the Marvelmind beacon frame to the
-//! yard frame, estimated from point pairs by Umeyama's least-squares method.
+//! yard frame, estimated from point pairs by Umeyama's least-squares method ([`crate::fit`]).
 //!
 //! Umeyama (1991, "Least-squares estimation of transformation parameters between two point
 //! patterns") minimises `Σ |yard_i − (scale · R · marvelmind_i + t)|²` in closed form: the SVD of
@@ -17,18 +17,13 @@
 //! The result is stored in `calibration/` as TOML ([`Registration::to_toml_string`]); the pairs come
 //! from a CSV file ([`read_pairs_csv`]). Both are strings here: the caller reads and writes files.
 
-use nalgebra::{Matrix3, SVD, SymmetricEigen, Vector3};
+use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
+use crate::fit::{FitError, Side, umeyama};
 use crate::geom::YardPoint;
 
-/// Pairs a fit needs at least: three non-collinear points fix a rotation.
-pub const MIN_PAIRS: usize = 3;
-
-/// Smallest RMS spread of a point set across its main axis for a fit, mm. Points closer to a line
-/// than this leave the rotation about that line undetermined: it is half the ±20 mm ranging accuracy
-/// of docs/lab.md, so such points carry no usable information about it.
-pub const MIN_SPREAD_MM: f64 = 10.0;
+pub use crate::fit::{MIN_PAIRS, MIN_SPREAD_MM};
 
 /// Largest deviation of `RᵀR` from the identity, and of `det R` from 1, accepted in a stored
 /// registration. The fit's own output is orthonormal to about 1e-15.
@@ -43,9 +38,6 @@ pub const PAIRS_CSV_HEADER: [&str; 6] = [
     "yard_y_mm",
     "yard_z_mm",
 ];
-
-/// Iterations allowed to the SVD and eigen decompositions (3×3: they converge in a handful).
-const MAX_ITERATIONS: usize = 1000;
 
 /// One point seen in both frames, mm.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -193,44 +185,6 @@ pub enum PairsCsvError {
     },
 }
 
-/// The centroid of `points` (not empty).
-fn centroid(points: &[Vector3<f64>]) -> Vector3<f64> {
-    points.iter().sum::<Vector3<f64>>() / points.len() as f64
-}
-
-/// The second-largest singular value of the centred points over √n: the RMS spread across the
-/// points' main axis, mm.
-fn spread_across_main_axis_mm(
-    centred: &[Vector3<f64>],
-    points: PointSet,
-) -> Result<f64, RegistrationError> {
-    let covariance = centred
-        .iter()
-        .map(|p| p * p.transpose())
-        .sum::<Matrix3<f64>>()
-        / centred.len() as f64;
-    let eigen = SymmetricEigen::try_new(covariance, f64::EPSILON, MAX_ITERATIONS).ok_or(
-        RegistrationError::NoConvergence {
-            iterations: MAX_ITERATIONS,
-        },
-    )?;
-    let mut variances_mm2: Vec<f64> = eigen.eigenvalues.iter().map(|v| v.max(0.0)).collect();
-    variances_mm2.sort_by(|a, b| b.total_cmp(a));
-    let singular_value_mm = variances_mm2[1].sqrt();
-    if singular_value_mm < MIN_SPREAD_MM {
-        return Err(RegistrationError::Degenerate {
-            points,
-            singular_value_mm,
-            min_mm: MIN_SPREAD_MM,
-        });
-    }
-    Ok(singular_value_mm)
-}
-
-fn to_rows(m: &Matrix3<f64>) -> [[f64; 3]; 3] {
-    [0, 1, 2].map(|r| [0, 1, 2].map(|c| m[(r, c)]))
-}
-
 fn from_rows(rows: &[[f64; 3]; 3]) -> Matrix3<f64> {
     Matrix3::from_fn(|r, c| rows[r][c])
 }
@@ -238,64 +192,35 @@ fn from_rows(rows: &[[f64; 3]; 3]) -> Matrix3<f64> {
 impl Registration {
     /// Fits `yard_from_marvelmind` to `pairs` by Umeyama's method.
     pub fn fit(pairs: &[PointPair], kind: RegistrationKind) -> Result<Self, RegistrationError> {
-        if pairs.len() < MIN_PAIRS {
-            return Err(RegistrationError::TooFewPairs {
-                found: pairs.len(),
-                needed: MIN_PAIRS,
-            });
-        }
-        if let Some(index) = pairs.iter().position(|p| !p.is_finite()) {
-            return Err(RegistrationError::NonFinite { index });
-        }
-        let from: Vec<Vector3<f64>> = pairs
-            .iter()
-            .map(|p| Vector3::from(p.marvelmind_mm))
-            .collect();
-        let to: Vec<Vector3<f64>> = pairs.iter().map(|p| Vector3::from(p.yard_mm)).collect();
-        let mean_from = centroid(&from);
-        let mean_to = centroid(&to);
-        let from_centred: Vec<Vector3<f64>> = from.iter().map(|p| p - mean_from).collect();
-        let to_centred: Vec<Vector3<f64>> = to.iter().map(|p| p - mean_to).collect();
-        spread_across_main_axis_mm(&from_centred, PointSet::Marvelmind)?;
-        spread_across_main_axis_mm(&to_centred, PointSet::Yard)?;
-
+        let pairs_mm: Vec<([f64; 3], [f64; 3])> =
+            pairs.iter().map(|p| (p.marvelmind_mm, p.yard_mm)).collect();
+        let fit =
+            umeyama(&pairs_mm, kind == RegistrationKind::Similarity).map_err(|e| match e {
+                FitError::TooFewPairs { found, needed } => {
+                    RegistrationError::TooFewPairs { found, needed }
+                }
+                FitError::NonFinite { index } => RegistrationError::NonFinite { index },
+                FitError::Degenerate {
+                    side,
+                    singular_value_mm,
+                    min_mm,
+                } => RegistrationError::Degenerate {
+                    points: match side {
+                        Side::From => PointSet::Marvelmind,
+                        Side::To => PointSet::Yard,
+                    },
+                    singular_value_mm,
+                    min_mm,
+                },
+                FitError::NoConvergence { iterations } => {
+                    RegistrationError::NoConvergence { iterations }
+                }
+            })?;
         let n = pairs.len() as f64;
-        let cross_covariance = from_centred
-            .iter()
-            .zip(&to_centred)
-            .map(|(x, y)| y * x.transpose())
-            .sum::<Matrix3<f64>>()
-            / n;
-        let no_convergence = RegistrationError::NoConvergence {
-            iterations: MAX_ITERATIONS,
-        };
-        // `try_new` sorts the singular values in descending order: the last is the smallest.
-        let svd = SVD::try_new(cross_covariance, true, true, f64::EPSILON, MAX_ITERATIONS)
-            .ok_or(no_convergence.clone())?;
-        let (Some(u), Some(v_t)) = (svd.u, svd.v_t) else {
-            return Err(no_convergence);
-        };
-        let reflection = if u.determinant() * v_t.determinant() < 0.0 {
-            -1.0
-        } else {
-            1.0
-        };
-        let s = Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, reflection));
-        let rotation = u * s * v_t;
-        let scale = match kind {
-            RegistrationKind::Rigid => 1.0,
-            RegistrationKind::Similarity => {
-                let variance_from_mm2 =
-                    from_centred.iter().map(|p| p.norm_squared()).sum::<f64>() / n;
-                let d = svd.singular_values;
-                (d[0] + d[1] + reflection * d[2]) / variance_from_mm2
-            }
-        };
-        let translation = mean_to - scale * rotation * mean_from;
         let mut registration = Registration {
-            rotation: to_rows(&rotation),
-            translation_mm: translation.into(),
-            scale,
+            rotation: fit.rotation,
+            translation_mm: fit.translation_mm,
+            scale: fit.scale,
             kind,
             residuals_mm: Vec::new(),
             rms_mm: 0.0,
@@ -917,9 +842,9 @@ marvelmind_x_mm,marvelmind_y_mm,marvelmind_z_mm,yard_x_mm,yard_y_mm,yard_z_mm
             } else {
                 points
             };
-            let centre = centroid(&points.iter().map(|&p| Vector3::from(p)).collect::<Vec<_>>());
+            let centre = crate::fit::centroid(&points.iter().map(|&p| Vector3::from(p)).collect::<Vec<_>>());
             let centred: Vec<_> = points.iter().map(|&p| Vector3::from(p) - centre).collect();
-            let spread = spread_across_main_axis_mm(&centred, PointSet::Marvelmind);
+            let spread = crate::fit::spread_across_main_axis_mm(&centred, crate::fit::Side::From);
             prop_assume!(spread.is_ok_and(|s| s > 200.0));
             let truth = Truth {
                 rotation: Rotation3::from_euler_angles(angles[0], angles[1], angles[2]),
