@@ -91,3 +91,146 @@ fn pure_layers_do_not_reach_the_world() {
         offences.join("\n")
     );
 }
+
+/// The declared order of the pure layers, lowest first. A module may import (`crate::<module>`)
+/// only modules of a lower rank, never one of its own rank or above; each entry is a top-level
+/// module of `src/` (a file or a folder, so new files inside a folder are covered). Test code
+/// (`#[cfg(test)]` modules, inline or in their own file) is exempt, as Cargo exempts
+/// dev-dependencies from a crate's order: `ultrasonic::pipeline`'s tests drive the Marvelmind
+/// emulator of `sim`, which itself encodes with `ultrasonic::codec`.
+const ORDER: &[&[&str]] = &[
+    // Shared types and the maths every layer may use.
+    &["time", "geom", "source", "noise", "fit"],
+    &["measure", "hardware"],
+    &["config"],
+    // The track plan and the sensors' pure pipelines.
+    &["plan"],
+    &["ultrasonic", "vision"],
+    // The simulated lab (its Marvelmind emulator encodes frames, its renderer uses camera models).
+    &["sim"],
+    // Orders, locking and dispatch (their tests read scenarios).
+    &["orders"],
+    // Metrics and reports against the simulated truth.
+    &["stats"],
+    // Fusion (the interlocking's switch states; its run against the truth's figures).
+    &["fusion"],
+    // Bodies of the fuzz targets, one per decoder of any layer.
+    &["fuzzing", "inspect"],
+];
+
+/// The rank of the pure module `name`, if it is one.
+fn rank_of(name: &str) -> Option<usize> {
+    ORDER.iter().position(|rank| rank.contains(&name))
+}
+
+/// The top-level module of a file under `src/`: `src/plan/scan/fit.rs` → `plan`.
+fn module_of(src: &Path, file: &Path) -> Option<String> {
+    let relative = file.strip_prefix(src).ok()?;
+    let first = relative.components().next()?.as_os_str().to_str()?;
+    Some(first.trim_end_matches(".rs").to_owned())
+}
+
+/// The `mod` line a `#[cfg(test)]` at `lines[at]` applies to, past further attributes (which may
+/// span lines), if it applies to a module.
+fn test_module_line<'a>(lines: &[&'a str], at: usize) -> Option<&'a str> {
+    if lines[at].trim() != "#[cfg(test)]" {
+        return None;
+    }
+    let mut in_attribute = false;
+    for line in lines.iter().skip(at + 1).take(8).map(|l| l.trim()) {
+        if in_attribute {
+            in_attribute = !line.ends_with(")]");
+        } else if line.starts_with("#[") {
+            in_attribute = !line.ends_with(']');
+        } else {
+            return ["mod ", "pub mod ", "pub(crate) mod ", "pub(super) mod "]
+                .iter()
+                .any(|p| line.starts_with(p))
+                .then_some(line);
+        }
+    }
+    None
+}
+
+/// Files that are whole test modules: declared `#[cfg(test)] mod name;` in one of `files`.
+fn test_module_files(files: &[PathBuf]) -> Vec<PathBuf> {
+    let mut tests = Vec::new();
+    for file in files {
+        let text = std::fs::read_to_string(file).unwrap();
+        let lines: Vec<&str> = text.lines().collect();
+        for at in 0..lines.len() {
+            let Some(line) = test_module_line(&lines, at) else {
+                continue;
+            };
+            let Some(name) = line.strip_suffix(';').and_then(|l| l.rsplit(' ').next()) else {
+                continue;
+            };
+            let dir = if file.ends_with("mod.rs") {
+                file.parent().unwrap().to_path_buf()
+            } else {
+                file.with_extension("")
+            };
+            tests.push(dir.join(format!("{name}.rs")));
+            tests.push(dir.join(name).join("mod.rs"));
+        }
+    }
+    tests
+}
+
+#[test]
+fn pure_layers_import_only_lower_layers() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let src = root.join("src");
+    let mut files = Vec::new();
+    for rank in ORDER {
+        for module in *rank {
+            let folder = src.join(module);
+            if folder.is_dir() {
+                rust_files(&folder, &mut files);
+            } else if src.join(format!("{module}.rs")).is_file() {
+                files.push(src.join(format!("{module}.rs")));
+            }
+        }
+    }
+    assert!(files.len() > 10, "found only {files:?}");
+    let test_files = test_module_files(&files);
+    let mut offences = Vec::new();
+    for file in &files {
+        if test_files.contains(file) {
+            continue;
+        }
+        let from = module_of(&src, file).unwrap();
+        let from_rank = rank_of(&from).unwrap();
+        let text = std::fs::read_to_string(file).unwrap();
+        let lines: Vec<&str> = text.lines().collect();
+        for (i, line) in lines.iter().enumerate() {
+            // The test module at the bottom of a file: the rest of the file is test code.
+            if test_module_line(&lines, i).is_some_and(|l| l.ends_with('{')) {
+                break;
+            }
+            let code = line.split("//").next().unwrap_or("");
+            for (at, _) in code.match_indices("crate::") {
+                let to: String = code[at + "crate::".len()..]
+                    .chars()
+                    .take_while(|c| c.is_ascii_alphanumeric() || *c == '_')
+                    .collect();
+                let Some(to_rank) = rank_of(&to) else {
+                    continue; // not a pure layer: the rule above forbids io, runtime and gui
+                };
+                if to != from && to_rank >= from_rank {
+                    offences.push(format!(
+                        "{}:{}: `{from}` (rank {from_rank}) imports `crate::{to}` (rank {to_rank}): {}",
+                        file.display(),
+                        i + 1,
+                        line.trim()
+                    ));
+                }
+            }
+        }
+    }
+    assert!(
+        offences.is_empty(),
+        "a pure layer imports one of its own rank or above (the order is ORDER in tests/layers.rs):\n{}",
+        offences.join("\n")
+    );
+}
