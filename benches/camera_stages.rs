@@ -17,11 +17,13 @@ use yardmaster::runtime::camera::sim_cameras;
 use yardmaster::sim::frames::{LOCO_BOTTOM_MM, LOCO_WIDTH_MM, LocoBody, encode_mjpeg};
 use yardmaster::sim::{BUILTIN_SCENARIOS, BUILTIN_WORLDS, Scenario, World};
 use yardmaster::time::{Duration, Timestamp};
-use yardmaster::vision::background::{FastBackground, FastBackgroundOptions, SoftMembership};
-use yardmaster::vision::blobs::{Mask, components};
+use yardmaster::vision::detect::background::{
+    FastBackground, FastBackgroundOptions, SoftMembership,
+};
+use yardmaster::vision::detect::blobs::{Mask, components};
+use yardmaster::vision::detect::pipeline::NoStageClock;
+use yardmaster::vision::detect::position::{BodyBox, locate_body};
 use yardmaster::vision::jpeg::{DecodeScale, GrayDecoder};
-use yardmaster::vision::pipeline::NoStageClock;
-use yardmaster::vision::position::{BodyBox, locate_body};
 
 fn stages(c: &mut Criterion) {
     let (_, text) = BUILTIN_SCENARIOS
@@ -91,7 +93,7 @@ fn stages(c: &mut Criterion) {
     let blobs = components(&Mask::from_data(cols, rows, cells.clone()).unwrap());
     let largest = blobs.iter().max_by_key(|b| b.area_cells).unwrap();
     let step = mask.step_px();
-    let rect = yardmaster::vision::background::PixelRect {
+    let rect = yardmaster::vision::detect::background::PixelRect {
         x_px: largest.bbox.x_min as u32 * step,
         y_px: largest.bbox.y_min as u32 * step,
         width_px: (largest.bbox.width_cells() as u32 + 1) * step,

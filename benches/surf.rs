@@ -14,8 +14,8 @@ use image::{GrayImage, Luma};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+use yardmaster::vision::features::surf::Surf;
 use yardmaster::vision::features::{FeatureExtractor, MatchOptions, match_features};
-use yardmaster::vision::surf::Surf;
 
 /// Frame width of the ceiling webcams.
 const WIDTH_PX: u32 = 3840;

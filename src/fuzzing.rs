@@ -108,12 +108,12 @@ pub fn marvelmind_decode(data: &[u8]) -> bool {
 
 /// OpenCV FileStorage YAML: parse; what parses must write and read back equal.
 pub fn opencv_yaml_parse(data: &[u8]) -> bool {
-    crate::vision::calibration_file::fuzz_opencv_yaml(data)
+    crate::vision::calib::file::fuzz_opencv_yaml(data)
 }
 
 /// The calibration TOML files (camera, stereo, stitch): parse; what parses must round-trip.
 pub fn calibration_toml_parse(data: &[u8]) -> bool {
-    crate::vision::calibration_file::fuzz_calibration_toml(data)
+    crate::vision::calib::file::fuzz_calibration_toml(data)
 }
 
 /// Frames decoded in the fuzz body at the scale the input picks only up to this many pixels; larger

@@ -23,9 +23,9 @@ use yardmaster::sim::{
 };
 use yardmaster::stats::series::TruthIndex;
 use yardmaster::time::{Duration, Timestamp};
-use yardmaster::vision::blobs::{Mask, components};
-use yardmaster::vision::foreground::{ForegroundDetector, ForegroundDetectorOptions};
-use yardmaster::vision::pipeline::{BlobKind, NoStageClock};
+use yardmaster::vision::detect::blobs::{Mask, components};
+use yardmaster::vision::detect::foreground::{ForegroundDetector, ForegroundDetectorOptions};
+use yardmaster::vision::detect::pipeline::{BlobKind, NoStageClock};
 
 /// The simulated seconds of the accuracy run: both locomotives drive, through switches, in both
 /// cameras and across their overlap.
@@ -319,7 +319,7 @@ fn the_fast_model_and_the_reference_mixture_agree_on_a_rendered_run() {
     let mut compared = 0;
     let mut largest = 0.0_f64;
     // With MATLAB's semantics the reference absorbs a body that stands or creeps into its
-    // background after 62 frames at its learning rate (see vision::foreground's tests); the fast
+    // background after 62 frames at its learning rate (see vision::detect::foreground's tests); the fast
     // model never learns under a locomotive. The comparison covers the frames before that.
     for k in 1..=COMPARED_FRAMES {
         let t = Timestamp::ZERO + Duration::from_ms(40) * k;
@@ -340,7 +340,7 @@ fn the_fast_model_and_the_reference_mixture_agree_on_a_rendered_run() {
             .process(&frame, t, &[], &mut NoStageClock)
             .unwrap();
         let mixture = blob_centroids(w as usize, h as usize, mask.as_slice(), 20);
-        let in_rect = |m: &[f64; 3], r: &yardmaster::vision::background::PixelRect| {
+        let in_rect = |m: &[f64; 3], r: &yardmaster::vision::detect::background::PixelRect| {
             let grow = 5.0;
             m[0] >= f64::from(r.x_px) - grow
                 && m[0] <= f64::from(r.x_px + r.width_px) + grow

@@ -20,15 +20,16 @@ use yardmaster::sim::render::{
     CameraRenderer, ChessboardTarget, PlateTexture, RenderOptions, Scene,
 };
 use yardmaster::sim::{BUILTIN_WORLDS, World};
-use yardmaster::vision::calibrate::{
+use yardmaster::vision::calib::chessboard::{BoardSize, DetectOptions, find_chessboard_corners};
+use yardmaster::vision::calib::intrinsics::{
     Board, BoardView, CalibrationOptions, DistortionModel, ImageSize, calibrate_intrinsics,
 };
 use yardmaster::vision::camera::{CameraModel, Distortion, Intrinsics, Pose};
-use yardmaster::vision::chessboard::{BoardSize, DetectOptions, find_chessboard_corners};
+use yardmaster::vision::features::surf::Surf;
 use yardmaster::vision::features::{FeatureExtractor, MatchOptions, match_features};
-use yardmaster::vision::geometry2view::{Correspondence, apply_homography, estimate_homography};
-use yardmaster::vision::ransac::RansacOptions;
-use yardmaster::vision::surf::Surf;
+use yardmaster::vision::geometry::homography::{apply_homography, estimate_homography};
+use yardmaster::vision::geometry::ransac::RansacOptions;
+use yardmaster::vision::geometry::two_view::Correspondence;
 
 const OPENCV: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/opencv");
 
@@ -149,8 +150,8 @@ fn calibrate_intrinsics_prints_the_issues_json_and_writes_the_file() {
     );
     std::fs::remove_file(&no_board).unwrap();
     let text = std::fs::read_to_string(&out).unwrap();
-    let file = yardmaster::vision::calibration_file::CameraCalibration::from_toml_str("out", &text)
-        .unwrap();
+    let file =
+        yardmaster::vision::calib::file::CameraCalibration::from_toml_str("out", &text).unwrap();
     assert_eq!(file.camera_id, "opencv-left");
     std::fs::remove_file(&out).unwrap();
 }
@@ -654,11 +655,9 @@ fn calibrate_stereo_on_opencvs_pair_finds_its_baseline() {
     assert!((70.0..95.0).contains(&baseline), "baseline {baseline} mm");
     assert!(json["epipolar_rms_px"].as_f64().unwrap() < 0.5, "{json}");
     let stereo = std::fs::read_to_string(dir.join("stereo.toml")).unwrap();
-    let file = yardmaster::vision::calibration_file::StereoCalibration::from_toml_str(
-        "stereo.toml",
-        &stereo,
-    )
-    .unwrap();
+    let file =
+        yardmaster::vision::calib::file::StereoCalibration::from_toml_str("stereo.toml", &stereo)
+            .unwrap();
     assert_eq!(
         (file.left_camera_id.as_str(), file.right_camera_id.as_str()),
         ("left", "right")
@@ -715,7 +714,7 @@ fn calibrate_plate_from_marked_points_recovers_a_cameras_place() {
     assert!(json["rms_px"].as_f64().unwrap() < 1.0, "{json}");
     let text = std::fs::read_to_string(&file).unwrap();
     let written =
-        yardmaster::vision::calibration_file::CameraCalibration::from_toml_str("f", &text).unwrap();
+        yardmaster::vision::calib::file::CameraCalibration::from_toml_str("f", &text).unwrap();
     assert!(written.plate_pose.is_some());
     // Three marks cannot place a camera.
     std::fs::write(
@@ -826,7 +825,7 @@ fn export_opencv_writes_yaml_that_reads_back_to_the_same_camera() {
     let text = String::from_utf8(output.stdout).unwrap();
     assert!(text.starts_with("%YAML"), "{text}");
     let imported =
-        yardmaster::vision::calibration_file::opencv_yaml_from_str("exported.yml", &text).unwrap();
+        yardmaster::vision::calib::file::opencv_yaml_from_str("exported.yml", &text).unwrap();
     let calibration = CameraSetCalibration::builtin_sim().unwrap();
     let west = calibration
         .cameras
@@ -860,7 +859,7 @@ fn import_opencv_makes_a_camera_file_from_opencvs_yaml() {
     );
     let text = std::fs::read_to_string(&out).unwrap();
     let file =
-        yardmaster::vision::calibration_file::CameraCalibration::from_toml_str("left.toml", &text)
+        yardmaster::vision::calib::file::CameraCalibration::from_toml_str("left.toml", &text)
             .unwrap();
     // The file's values, as its decimal text gives them.
     assert_eq!(

@@ -174,7 +174,7 @@ fn a_replay_runs_the_recorded_frames_through_the_detection_again_bit_for_bit() {
             .filter(|m| m.topic().starts_with("/camera/") && m.topic().ends_with(suffix))
             .count() as u64
     };
-    let training = u64::from(yardmaster::vision::background::DEFAULT_TRAINING_FRAMES);
+    let training = u64::from(yardmaster::vision::detect::background::DEFAULT_TRAINING_FRAMES);
     assert_eq!(on("/training"), 2 * training);
     assert_eq!(on("/image"), 2 * 75);
     let expected_frames = on("/training") + on("/image");

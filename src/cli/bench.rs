@@ -16,8 +16,8 @@ use yardmaster::runtime::camera_bench::{
 use yardmaster::sim::{BUILTIN_SCENARIOS, BUILTIN_WORLDS, Scenario, World};
 use yardmaster::stats::metrics::percentile;
 use yardmaster::time::MonotonicClock;
+use yardmaster::vision::detect::pipeline::Stage;
 use yardmaster::vision::jpeg::DecodeScale;
-use yardmaster::vision::pipeline::Stage;
 
 use crate::cli::{Failure, InputContext};
 

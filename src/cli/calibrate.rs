@@ -14,15 +14,15 @@ use yardmaster::runtime::calibration::{
     SIM_BOARD, SimCalibrationOptions, SimCalibrationStep, calibrate_simulated_lab,
 };
 use yardmaster::sim::{BUILTIN_WORLDS, World};
-use yardmaster::vision::calibrate::{
+use yardmaster::vision::calib::chessboard::{BoardSize, DetectOptions, find_chessboard_corners};
+use yardmaster::vision::calib::file::{
+    self as calibration_file, CalibrationQuality, CameraCalibration, StereoCalibration,
+};
+use yardmaster::vision::calib::intrinsics::{
     Board, BoardView, CalibrationOptions, DistortionModel, ImageSize, StereoView,
     calibrate_intrinsics_without_outliers, calibrate_stereo, plate_pose_from_board,
     plate_pose_from_points,
 };
-use yardmaster::vision::calibration_file::{
-    self, CalibrationQuality, CameraCalibration, StereoCalibration,
-};
-use yardmaster::vision::chessboard::{BoardSize, DetectOptions, find_chessboard_corners};
 
 /// Where `calibrate sim` writes by default.
 const SIM_CALIBRATION_DIR: &str = "calibration/sim";

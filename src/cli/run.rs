@@ -12,7 +12,7 @@ use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use yardmaster::runtime::calibration::CameraSetCalibration;
 use yardmaster::runtime::camera::{CameraMode, CameraOptions, DEFAULT_CAMERA_RATE_HZ};
-use yardmaster::vision::calibration_file;
+use yardmaster::vision::calib::file as calibration_file;
 
 use crate::cli::{Failure, InputContext, folder_of, load_plan, read_input};
 use yardmaster::config::{DEFAULT_SCALE, LabConfig, MarvelmindFamily};

@@ -8,13 +8,14 @@ use serde_json::json;
 
 use crate::cli::{Failure, InputContext};
 use yardmaster::runtime::calibration::CameraSetCalibration;
+use yardmaster::vision::features::surf::{Surf, SurfOptions};
 use yardmaster::vision::features::{FeatureExtractor, MatchOptions, match_features};
-use yardmaster::vision::geometry2view::{
-    Correspondence, HOMOGRAPHY_DEFAULT_THRESHOLD_PX, estimate_homography,
+use yardmaster::vision::geometry::homography::{
+    HOMOGRAPHY_DEFAULT_THRESHOLD_PX, estimate_homography,
 };
-use yardmaster::vision::ransac::RansacOptions;
+use yardmaster::vision::geometry::ransac::RansacOptions;
+use yardmaster::vision::geometry::two_view::Correspondence;
 use yardmaster::vision::stitch::{PanoramaGrid, StitchCamera, StitchTable};
-use yardmaster::vision::surf::{Surf, SurfOptions};
 
 #[derive(Debug, Subcommand)]
 pub enum StitchCommand {

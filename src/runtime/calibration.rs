@@ -32,22 +32,22 @@ use crate::sim::render::{
     AlbedoImage, CameraRenderer, ChessboardTarget, PlateTexture, RenderOptions, Scene,
 };
 use crate::sim::world::TrueCamera;
-use crate::vision::calibrate::{
+use crate::vision::calib::chessboard::{BoardSize, DetectOptions, find_chessboard_corners};
+use crate::vision::calib::file::{
+    self as calibration_file, CalibrationFileError, CalibrationQuality, CameraCalibration,
+    Panorama, StitchCalibration,
+};
+use crate::vision::calib::intrinsics::{
     Board, BoardView, CalibrationError, CalibrationOptions, DistortionModel, ImageSize, StereoView,
     calibrate_intrinsics_without_outliers, calibrate_stereo, plate_pose_from_points,
 };
-use crate::vision::calibration_file::{
-    self, CalibrationFileError, CalibrationQuality, CameraCalibration, Panorama, StitchCalibration,
-};
 use crate::vision::camera::{CameraModel, Intrinsics, Pose, remap_gray8};
-use crate::vision::chessboard::{BoardSize, DetectOptions, find_chessboard_corners};
+use crate::vision::features::surf::{Surf, SurfOptions};
 use crate::vision::features::{FeatureExtractor, MatchOptions, match_features};
-use crate::vision::geometry2view::{
-    Correspondence, GeometryError, apply_homography, estimate_homography,
-};
-use crate::vision::ransac::RansacOptions;
+use crate::vision::geometry::homography::{apply_homography, estimate_homography};
+use crate::vision::geometry::ransac::RansacOptions;
+use crate::vision::geometry::two_view::{Correspondence, GeometryError};
 use crate::vision::stitch::PanoramaGrid;
-use crate::vision::surf::{Surf, SurfOptions};
 
 /// The board the simulated lab is calibrated with: 9 × 6 inner corners, 40 mm squares.
 pub const SIM_BOARD: Board = Board {

@@ -34,14 +34,14 @@ use crate::sim::{ResolvedScenario, TruthSample, World};
 use crate::stats::report::SystemReport;
 use crate::stats::series::{Fix, Journey, TruthIndex, fix_series, journey_runs};
 use crate::time::{Clock, Duration, MonotonicClock, Timestamp};
-use crate::vision::calibration_file::CameraCalibration;
+use crate::vision::calib::file::CameraCalibration;
 use crate::vision::camera::{CameraModel, Distortion, Intrinsics, Pose};
-use crate::vision::jpeg;
-use crate::vision::pipeline::{
+use crate::vision::detect::pipeline::{
     CameraPipeline, CameraPipelineConfig, DEFAULT_CALIBRATION_SIGMA_MM, DEFAULT_CENTROID_SIGMA_PX,
     KnownWagon, LocoBody, LocoHint, PipelineError, Stage, StageClock,
 };
-use crate::vision::position::{BodyBox, FixNoise};
+use crate::vision::detect::position::{BodyBox, FixNoise};
+use crate::vision::jpeg;
 use crate::vision::stitch::{PanoramaGrid, StitchCamera, StitchError, StitchTable};
 
 /// Default frame rate of the simulated cameras (a divisor of the truth's 100 Hz).

@@ -21,8 +21,8 @@ use crate::runtime::camera::{CameraSetupError, SimCamera, sim_cameras};
 use crate::sim::frames::{LocoBody as RenderedLoco, encode_mjpeg};
 use crate::sim::{ResolvedScenario, TruthSample, World};
 use crate::time::{Clock, Duration, MonotonicClock, Timestamp};
+use crate::vision::detect::pipeline::{CameraPipeline, Stage, StageClock};
 use crate::vision::jpeg::{DecodeScale, JpegError, decode_gray};
-use crate::vision::pipeline::{CameraPipeline, Stage, StageClock};
 
 /// The webcam's rate the frames are rendered at.
 const BENCH_FRAME_RATE_HZ: f64 = 30.0;
@@ -55,7 +55,7 @@ pub enum BenchError {
     #[error("decoding a frame: {0}")]
     Decode(#[from] JpegError),
     #[error("pipeline: {0}")]
-    Pipeline(#[from] crate::vision::pipeline::PipelineError),
+    Pipeline(#[from] crate::vision::detect::pipeline::PipelineError),
     #[error(transparent)]
     Link(#[from] crate::runtime::closed_loop::ClosedLoopError),
 }
@@ -250,7 +250,7 @@ pub fn bench_pipeline(
     decode: DecodeScale,
     clock: &MonotonicClock,
 ) -> Result<Vec<FrameTiming>, BenchError> {
-    let mut untimed = crate::vision::pipeline::NoStageClock;
+    let mut untimed = crate::vision::detect::pipeline::NoStageClock;
     for (k, frame) in frames.training.iter().enumerate() {
         let t = Timestamp::ZERO - Duration::from_ms(1) * (frames.training.len() - k) as i64;
         camera.pipeline.process(frame, t, &[], &mut untimed)?;
@@ -364,7 +364,7 @@ pub fn bench_realtime(
                 let (clock, done) = (&clock, &done);
                 scope.spawn(move || {
                     let mut latency_ms = Vec::new();
-                    let mut untimed = crate::vision::pipeline::NoStageClock;
+                    let mut untimed = crate::vision::detect::pipeline::NoStageClock;
                     while let Some((t_capture, jpeg)) = queue.pop(done) {
                         if let Ok(frame) = decode_gray(&jpeg, decode)
                             && camera
@@ -416,7 +416,7 @@ pub fn bench_realtime(
 ///
 /// [`BenchError::Pipeline`] for a frame of the wrong size.
 pub fn train(cameras: &mut [SimCamera], frames: &[BenchFrames]) -> Result<(), BenchError> {
-    let mut untimed = crate::vision::pipeline::NoStageClock;
+    let mut untimed = crate::vision::detect::pipeline::NoStageClock;
     for (camera, set) in cameras.iter_mut().zip(frames) {
         for (k, frame) in set.training.iter().enumerate() {
             let t = Timestamp::ZERO - Duration::from_ms(1) * (set.training.len() - k) as i64;

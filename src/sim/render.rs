@@ -28,7 +28,7 @@ use rand_chacha::ChaCha8Rng;
 use crate::geom::YardPoint;
 use crate::plan::TrackGraph;
 use crate::sim::world::TrueCamera;
-use crate::vision::calibrate::Board;
+use crate::vision::calib::intrinsics::Board;
 use crate::vision::camera::{CameraModel, Pose};
 
 /// Pixels between the nodes of the per-camera ray grid.
@@ -773,7 +773,7 @@ fn standard_normal(rng: &mut ChaCha8Rng) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::vision::chessboard::BoardSize;
+    use crate::vision::calib::chessboard::BoardSize;
 
     fn small_camera() -> TrueCamera {
         TrueCamera {

@@ -1,20 +1,21 @@
-//! The ceiling cameras (pure): camera models, and with issue #7 calibration, features, RANSAC and
-//! stitching; with issue #4 MJPEG decoding, foreground detection, blobs and positions in the yard,
-//! and the per-frame pipeline that chains them.
+//! The ceiling cameras (pure), one room per concern:
+//!
+//! - [`camera`]: the camera model (intrinsics, lens distortion, pose in the yard), undistortion
+//!   maps and remapping, the lens's derivatives;
+//! - [`calib`]: calibration from chessboards (detection, Zhang, the radial start, intrinsics,
+//!   stereo, PnP and plate poses) and the calibration files;
+//! - [`geometry`]: two-view and rigid geometry (homography, essential matrix, rotations), RANSAC and
+//!   Levenberg–Marquardt;
+//! - [`features`]: local features (the extractor trait, matching, SURF);
+//! - [`stitch`]: the panorama of the two ceiling views;
+//! - [`detect`]: locomotives in a frame (masks, background models, blobs, positions in the yard,
+//!   the per-frame pipeline);
+//! - [`jpeg`]: Motion-JPEG frames in and out.
 
-pub mod background;
-pub mod blobs;
-pub mod calibrate;
-pub mod calibration_file;
+pub mod calib;
 pub mod camera;
-pub mod chessboard;
+pub mod detect;
 pub mod features;
-pub mod foreground;
-pub mod geometry2view;
+pub mod geometry;
 pub mod jpeg;
-pub mod lm;
-pub mod pipeline;
-pub mod position;
-pub mod ransac;
 pub mod stitch;
-pub mod surf;

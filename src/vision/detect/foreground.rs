@@ -37,7 +37,7 @@
 //! - A variance floor is needed: on a noiseless (rendered) pixel `σ²` would shrink to 0 and one
 //!   grey level of change would be foreground. OpenCV floors at `noiseSigma² = 225`; the default
 //!   here, [`DEFAULT_MINIMUM_VARIANCE_GRAY2`] = 8² grey², makes the match band `2.5σ ≥ 20` grey
-//!   levels, the fast model's minimum contrast (`vision::background`), so the two agree.
+//!   levels, the fast model's minimum contrast (`vision::detect::background`), so the two agree.
 //! - A component whose weight decays below [`EMPTY_WEIGHT`] is emptied (weight 0), as OpenCV skips
 //!   them; this also keeps denormal floats out of the loop.
 //! - During training the mask is computed by the same rule and returned, as MATLAB does. The first

@@ -1881,107 +1881,107 @@ mod tests {
     const OPENCV_VIEWS: [(&str, &[u8]); 26] = [
         (
             "left01",
-            include_bytes!("../../tests/data/opencv/left01.jpg"),
+            include_bytes!("../../../../tests/data/opencv/left01.jpg"),
         ),
         (
             "left02",
-            include_bytes!("../../tests/data/opencv/left02.jpg"),
+            include_bytes!("../../../../tests/data/opencv/left02.jpg"),
         ),
         (
             "left03",
-            include_bytes!("../../tests/data/opencv/left03.jpg"),
+            include_bytes!("../../../../tests/data/opencv/left03.jpg"),
         ),
         (
             "left04",
-            include_bytes!("../../tests/data/opencv/left04.jpg"),
+            include_bytes!("../../../../tests/data/opencv/left04.jpg"),
         ),
         (
             "left05",
-            include_bytes!("../../tests/data/opencv/left05.jpg"),
+            include_bytes!("../../../../tests/data/opencv/left05.jpg"),
         ),
         (
             "left06",
-            include_bytes!("../../tests/data/opencv/left06.jpg"),
+            include_bytes!("../../../../tests/data/opencv/left06.jpg"),
         ),
         (
             "left07",
-            include_bytes!("../../tests/data/opencv/left07.jpg"),
+            include_bytes!("../../../../tests/data/opencv/left07.jpg"),
         ),
         (
             "left08",
-            include_bytes!("../../tests/data/opencv/left08.jpg"),
+            include_bytes!("../../../../tests/data/opencv/left08.jpg"),
         ),
         (
             "left09",
-            include_bytes!("../../tests/data/opencv/left09.jpg"),
+            include_bytes!("../../../../tests/data/opencv/left09.jpg"),
         ),
         (
             "left11",
-            include_bytes!("../../tests/data/opencv/left11.jpg"),
+            include_bytes!("../../../../tests/data/opencv/left11.jpg"),
         ),
         (
             "left12",
-            include_bytes!("../../tests/data/opencv/left12.jpg"),
+            include_bytes!("../../../../tests/data/opencv/left12.jpg"),
         ),
         (
             "left13",
-            include_bytes!("../../tests/data/opencv/left13.jpg"),
+            include_bytes!("../../../../tests/data/opencv/left13.jpg"),
         ),
         (
             "left14",
-            include_bytes!("../../tests/data/opencv/left14.jpg"),
+            include_bytes!("../../../../tests/data/opencv/left14.jpg"),
         ),
         (
             "right01",
-            include_bytes!("../../tests/data/opencv/right01.jpg"),
+            include_bytes!("../../../../tests/data/opencv/right01.jpg"),
         ),
         (
             "right02",
-            include_bytes!("../../tests/data/opencv/right02.jpg"),
+            include_bytes!("../../../../tests/data/opencv/right02.jpg"),
         ),
         (
             "right03",
-            include_bytes!("../../tests/data/opencv/right03.jpg"),
+            include_bytes!("../../../../tests/data/opencv/right03.jpg"),
         ),
         (
             "right04",
-            include_bytes!("../../tests/data/opencv/right04.jpg"),
+            include_bytes!("../../../../tests/data/opencv/right04.jpg"),
         ),
         (
             "right05",
-            include_bytes!("../../tests/data/opencv/right05.jpg"),
+            include_bytes!("../../../../tests/data/opencv/right05.jpg"),
         ),
         (
             "right06",
-            include_bytes!("../../tests/data/opencv/right06.jpg"),
+            include_bytes!("../../../../tests/data/opencv/right06.jpg"),
         ),
         (
             "right07",
-            include_bytes!("../../tests/data/opencv/right07.jpg"),
+            include_bytes!("../../../../tests/data/opencv/right07.jpg"),
         ),
         (
             "right08",
-            include_bytes!("../../tests/data/opencv/right08.jpg"),
+            include_bytes!("../../../../tests/data/opencv/right08.jpg"),
         ),
         (
             "right09",
-            include_bytes!("../../tests/data/opencv/right09.jpg"),
+            include_bytes!("../../../../tests/data/opencv/right09.jpg"),
         ),
         (
             "right11",
-            include_bytes!("../../tests/data/opencv/right11.jpg"),
+            include_bytes!("../../../../tests/data/opencv/right11.jpg"),
         ),
         (
             "right12",
-            include_bytes!("../../tests/data/opencv/right12.jpg"),
+            include_bytes!("../../../../tests/data/opencv/right12.jpg"),
         ),
         (
             "right13",
-            include_bytes!("../../tests/data/opencv/right13.jpg"),
+            include_bytes!("../../../../tests/data/opencv/right13.jpg"),
         ),
         (
             "right14",
-            include_bytes!("../../tests/data/opencv/right14.jpg"),
+            include_bytes!("../../../../tests/data/opencv/right14.jpg"),
         ),
     ];
 

@@ -7,12 +7,12 @@
 //!    reaches), against an illumination gain estimated every frame, so lighting drift makes no
 //!    foreground. Cells under a locomotive's last box are not learnt: a locomotive that stands
 //!    still stays foreground.
-//! 2. **Blobs** ([`crate::vision::blobs`]): opening then closing of the coarse mask, 8-connected
+//! 2. **Blobs** ([`crate::vision::detect::blobs`]): opening then closing of the coarse mask, 8-connected
 //!    components, area and shape limits from the bodies' sizes on the plate. Every frame the
 //!    whole corridor is searched: a lost locomotive or a new object is found on the next frame.
 //! 3. **Refine**: full-resolution soft membership in each blob's box (sub-pixel edges from the
 //!    contrast of the edge pixels), its weighted centroid.
-//! 4. **Locate** ([`crate::vision::position`]): the centroid's ray at mid-body height gives a
+//! 4. **Locate** ([`crate::vision::detect::position`]): the centroid's ray at mid-body height gives a
 //!    rough place; the plan gives the track's heading there; [`associate`] takes wagons (known
 //!    obstacles) out and gives each locomotive the candidate nearest its prediction; the body's
 //!    silhouette model then turns the centroid into the body's centre (the seed's centroids drifted
@@ -32,12 +32,12 @@ use crate::geom::YardPoint;
 use crate::measure::{Cov2, LocoId, Measurement, MeasurementKind, SensorId};
 use crate::plan::TrackGraph;
 use crate::time::{Duration, Timestamp};
-use crate::vision::background::{
+use crate::vision::camera::{CameraModel, Pose};
+use crate::vision::detect::background::{
     BackgroundError, FastBackground, FastBackgroundOptions, PixelRect, SoftMembership,
 };
-use crate::vision::blobs::{Blob, BlobError, BlobLimits, Mask, Roi, weighted_shape};
-use crate::vision::camera::{CameraModel, Pose};
-use crate::vision::position::{
+use crate::vision::detect::blobs::{Blob, BlobError, BlobLimits, Mask, Roi, weighted_shape};
+use crate::vision::detect::position::{
     Assignment, BodyBox, Candidate, FixNoise, PositionError, Prediction, associate, corridor_cells,
     locate_body, yard_at_height,
 };
@@ -384,7 +384,7 @@ impl CameraPipeline {
     }
 
     /// The coarse foreground of the last frame (for observers and the GUI).
-    pub fn coarse_mask(&self) -> &crate::vision::background::CoarseMask {
+    pub fn coarse_mask(&self) -> &crate::vision::detect::background::CoarseMask {
         self.background.mask()
     }
 
@@ -665,7 +665,8 @@ fn regional_blobs(
             tile_row[x / tile] = 1;
         }
     }
-    let groups = crate::vision::blobs::components(&Mask::from_data(tile_cols, tile_rows, tiles)?);
+    let groups =
+        crate::vision::detect::blobs::components(&Mask::from_data(tile_cols, tile_rows, tiles)?);
     let pad = 2 * radius + 1;
     let mut blobs: Vec<Blob> = Vec::new();
     for group in groups {
@@ -681,7 +682,7 @@ fn regional_blobs(
         })?
         .open(radius)
         .close(radius);
-        for mut blob in crate::vision::blobs::components(&crop) {
+        for mut blob in crate::vision::detect::blobs::components(&crop) {
             blob.bbox.x_min += x0;
             blob.bbox.x_max += x0;
             blob.bbox.y_min += y0;

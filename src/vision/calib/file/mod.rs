@@ -2884,7 +2884,8 @@ image_height: 1080
 ";
 
     /// OpenCV's own FileStorage file of its sample left camera (tests/data/opencv/).
-    const LEFT_INTRINSICS_YML: &str = include_str!("../../tests/data/opencv/left_intrinsics.yml");
+    const LEFT_INTRINSICS_YML: &str =
+        include_str!("../../../../tests/data/opencv/left_intrinsics.yml");
 
     fn rz_30_deg() -> Rotation3<f64> {
         Rotation3::from_matrix_unchecked(Matrix3::new(

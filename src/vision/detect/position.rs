@@ -46,9 +46,9 @@
 use crate::geom::{Vec2, YardPoint};
 use crate::measure::{Cov2, LocoId};
 use crate::plan::TrackGraph;
-use crate::vision::blobs::{BlobError, Mask};
-use crate::vision::calibration_file::PlatePose;
+use crate::vision::calib::file::PlatePose;
 use crate::vision::camera::{CameraModel, Pose};
+use crate::vision::detect::blobs::{BlobError, Mask};
 
 /// Half the central-difference step of the pixel → yard Jacobian, px. Half a pixel keeps the
 /// truncation error of the lens's curvature far below the noise while staying clear of the
@@ -792,8 +792,8 @@ fn set<T>(slice: &mut [T], index: usize, value: T) {
 mod tests {
     use super::*;
     use crate::plan::builtin_layout;
-    use crate::vision::blobs::{Roi, weighted_shape};
     use crate::vision::camera::{Distortion, Intrinsics};
+    use crate::vision::detect::blobs::{Roi, weighted_shape};
 
     /// An ideal pinhole looking straight down from `position`: image x along yard +x, image y
     /// along yard −y.

@@ -10,7 +10,7 @@
 //!   columns `0..x` and rows `0..y`.
 //! - **Grey levels** are the 8-bit values `0..=255` of the input image, unscaled.
 //! - **Scale** `s = 1.2 · filter_size / 9` px, the σ of the Gaussian that a filter approximates,
-//!   as MATLAB's `SURFPoints.Scale`; [`Keypoint::scale_px`](super::features::Keypoint::scale_px)
+//!   as MATLAB's `SURFPoints.Scale`; [`Keypoint::scale_px`](super::Keypoint::scale_px)
 //!   holds it. On a Gaussian blob of σ_b it reads about 0.7·σ_b: the per-box normalisation below
 //!   favours small filters.
 //! - **Orientation** from image `+x` towards `+y` (clockwise as shown), in `(−π, π]`.
@@ -1074,8 +1074,8 @@ mod tests {
     }
 
     /// The graffiti pair (tests/data/opencv/), compiled in: pure modules read no files.
-    const GRAF1_PNG: &[u8] = include_bytes!("../../tests/data/opencv/graf1.png");
-    const GRAF3_PNG: &[u8] = include_bytes!("../../tests/data/opencv/graf3.png");
+    const GRAF1_PNG: &[u8] = include_bytes!("../../../tests/data/opencv/graf1.png");
+    const GRAF3_PNG: &[u8] = include_bytes!("../../../tests/data/opencv/graf3.png");
 
     fn graf(name: &str) -> GrayImage {
         let bytes = match name {

@@ -1,6 +1,6 @@
 //! The fast background model of the static lab: foreground on a reduced grid in a small fraction
 //! of a 4K JPEG decode, and full-resolution soft membership inside regions of interest for the
-//! sub-pixel centroids of the blob stage. `vision::foreground` (MATLAB's Gaussian mixture) is its
+//! sub-pixel centroids of the blob stage. `vision::detect::foreground` (MATLAB's Gaussian mixture) is its
 //! reference: on rendered runs both flag the same cells.
 //!
 //! # Coarse pass ([`FastBackground::apply`])
@@ -1530,7 +1530,7 @@ mod tests {
     /// The fast model flags the cells the reference mixture flags at the cells' sample pixels.
     #[test]
     fn agrees_with_the_reference_mixture_on_a_moving_rectangle() {
-        use crate::vision::foreground::{ForegroundDetector, ForegroundDetectorOptions};
+        use crate::vision::detect::foreground::{ForegroundDetector, ForegroundDetectorOptions};
         let mut rng = ChaCha8Rng::seed_from_u64(10);
         let options = FastBackgroundOptions::default();
         let mut fast = FastBackground::new(WIDTH, HEIGHT, options, None).unwrap();

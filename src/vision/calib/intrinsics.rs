@@ -69,9 +69,9 @@ use nalgebra::{
     UnitQuaternion, Vector3,
 };
 
+use crate::vision::calib::chessboard::BoardSize;
 use crate::vision::camera::{CameraModel, Distortion, Intrinsics, Pose, UndistortError};
-use crate::vision::chessboard::BoardSize;
-use crate::vision::lm::{self, LeastSquares, LmError, LmOptions, Termination};
+use crate::vision::geometry::lm::{self, LeastSquares, LmError, LmOptions, Termination};
 
 /// Fewest views [`calibrate_intrinsics`] accepts. Each view gives Zhang's system two equations in
 /// the five unknowns of `B` (up to scale, one fewer with zero skew); three views over-determine it.
@@ -3292,9 +3292,9 @@ mod tests {
     /// OpenCV's corners of its sample views (tests/data/opencv/), compiled in: pure modules read
     /// no files, not even in tests.
     const LEFT_CORNERS_JSON: &str =
-        include_str!("../../tests/data/opencv/left-corners-opencv.json");
+        include_str!("../../../tests/data/opencv/left-corners-opencv.json");
     const RIGHT_CORNERS_JSON: &str =
-        include_str!("../../tests/data/opencv/right-corners-opencv.json");
+        include_str!("../../../tests/data/opencv/right-corners-opencv.json");
 
     fn load_opencv_views(file: &str) -> Vec<BoardView> {
         let text = match file {

@@ -14,6 +14,8 @@
 //! All code here is pure: no IO, no clock, no threads; nothing panics on any input, and the same
 //! inputs give the same output bit for bit.
 
+pub mod surf;
+
 use serde::{Deserialize, Serialize};
 
 /// Default of [`MatchOptions::ratio`]: MATLAB's `matchFeatures` `MaxRatio` (on squared
