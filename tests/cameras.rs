@@ -21,9 +21,9 @@ use yardmaster::sim::render::{
 };
 use yardmaster::sim::{BUILTIN_WORLDS, World};
 use yardmaster::vision::calib::chessboard::{BoardSize, DetectOptions, find_chessboard_corners};
-use yardmaster::vision::calib::intrinsics::{
-    Board, BoardView, CalibrationOptions, DistortionModel, ImageSize, calibrate_intrinsics,
-};
+use yardmaster::vision::calib::intrinsics::calibrate_intrinsics;
+use yardmaster::vision::calib::{Board, BoardView, CalibrationOptions, ImageSize};
+use yardmaster::vision::camera::DistortionModel;
 use yardmaster::vision::camera::{CameraModel, Distortion, Intrinsics, Pose};
 use yardmaster::vision::features::surf::Surf;
 use yardmaster::vision::features::{FeatureExtractor, MatchOptions, match_features};

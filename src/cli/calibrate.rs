@@ -18,11 +18,11 @@ use yardmaster::vision::calib::chessboard::{BoardSize, DetectOptions, find_chess
 use yardmaster::vision::calib::file::{
     self as calibration_file, CalibrationQuality, CameraCalibration, StereoCalibration,
 };
-use yardmaster::vision::calib::intrinsics::{
-    Board, BoardView, CalibrationOptions, DistortionModel, ImageSize, StereoView,
-    calibrate_intrinsics_without_outliers, calibrate_stereo, plate_pose_from_board,
-    plate_pose_from_points,
-};
+use yardmaster::vision::calib::intrinsics::calibrate_intrinsics_without_outliers;
+use yardmaster::vision::calib::pnp::{plate_pose_from_board, plate_pose_from_points};
+use yardmaster::vision::calib::stereo::calibrate_stereo;
+use yardmaster::vision::calib::{Board, BoardView, CalibrationOptions, ImageSize, StereoView};
+use yardmaster::vision::camera::DistortionModel;
 
 /// Where `calibrate sim` writes by default.
 const SIM_CALIBRATION_DIR: &str = "calibration/sim";

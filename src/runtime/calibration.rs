@@ -37,10 +37,13 @@ use crate::vision::calib::file::{
     self as calibration_file, CalibrationFileError, CalibrationQuality, CameraCalibration,
     Panorama, StitchCalibration,
 };
-use crate::vision::calib::intrinsics::{
-    Board, BoardView, CalibrationError, CalibrationOptions, DistortionModel, ImageSize, StereoView,
-    calibrate_intrinsics_without_outliers, calibrate_stereo, plate_pose_from_points,
+use crate::vision::calib::intrinsics::calibrate_intrinsics_without_outliers;
+use crate::vision::calib::pnp::plate_pose_from_points;
+use crate::vision::calib::stereo::calibrate_stereo;
+use crate::vision::calib::{
+    Board, BoardView, CalibrationError, CalibrationOptions, ImageSize, StereoView,
 };
+use crate::vision::camera::DistortionModel;
 use crate::vision::camera::{CameraModel, Intrinsics, Pose, remap_gray8};
 use crate::vision::features::surf::{Surf, SurfOptions};
 use crate::vision::features::{FeatureExtractor, MatchOptions, match_features};

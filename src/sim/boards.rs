@@ -18,7 +18,7 @@ use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use crate::sim::render::{CameraRenderer, ChessboardTarget};
-use crate::vision::calib::intrinsics::Board;
+use crate::vision::calib::Board;
 
 /// Board positions per camera for the intrinsic calibration (docs/lab.md).
 pub const INTRINSIC_VIEWS: u32 = 25;

@@ -28,7 +28,7 @@ use rand_chacha::ChaCha8Rng;
 use crate::geom::YardPoint;
 use crate::plan::TrackGraph;
 use crate::sim::world::TrueCamera;
-use crate::vision::calib::intrinsics::Board;
+use crate::vision::calib::Board;
 use crate::vision::camera::{CameraModel, Pose};
 
 /// Pixels between the nodes of the per-camera ray grid.

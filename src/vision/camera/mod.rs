@@ -15,6 +15,8 @@
 //! All code here is pure: no IO, no clock, no threads. Every iterative solve is bounded and reports
 //! its residual when it does not converge; nothing panics on any input.
 
+pub(crate) mod lens_jacobian;
+
 use std::f64::consts::{FRAC_PI_2, PI};
 
 use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
@@ -220,6 +222,17 @@ impl Distortion {
         }
     }
 
+    /// The model of this distortion, without its coefficients.
+    #[must_use]
+    pub fn model(&self) -> DistortionModel {
+        match self {
+            Self::None => DistortionModel::None,
+            Self::BrownConrady { .. } => DistortionModel::BrownConrady,
+            Self::Rational { .. } => DistortionModel::Rational,
+            Self::KannalaBrandt { .. } => DistortionModel::KannalaBrandt,
+        }
+    }
+
     fn pinhole_coefficients(&self) -> Option<PinholeCoefficients> {
         match *self {
             Self::None => Some(PinholeCoefficients {
@@ -291,6 +304,134 @@ impl Distortion {
 
     fn is_fisheye(&self) -> bool {
         matches!(self, Self::KannalaBrandt { .. })
+    }
+}
+
+/// A lens model without its coefficients: what the calibration estimates
+/// ([`crate::vision::calib::intrinsics::calibrate_intrinsics`]) and what the calibration files name
+/// (the names of [`Distortion`]'s serde tag).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DistortionModel {
+    /// An ideal pinhole: no coefficients.
+    None,
+    /// `k1, k2, p1, p2, k3`: OpenCV's `calibrateCamera` with `flags = 0`.
+    BrownConrady,
+    /// `k1, k2, p1, p2, k3, k4, k5, k6`: OpenCV's `CALIB_RATIONAL_MODEL`.
+    Rational,
+    /// `k1, k2, k3, k4` of `cv::fisheye`.
+    KannalaBrandt,
+}
+
+/// Every coefficient name a distortion may hold, in OpenCV's order.
+pub const DISTORTION_COEFFICIENT_NAMES: [&str; 8] =
+    ["k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6"];
+
+impl DistortionModel {
+    /// Every model.
+    pub const ALL: [Self; 4] = [
+        Self::None,
+        Self::BrownConrady,
+        Self::Rational,
+        Self::KannalaBrandt,
+    ];
+
+    /// Number of coefficients the model has.
+    #[must_use]
+    pub fn coefficient_count(self) -> usize {
+        self.coefficient_names().len()
+    }
+
+    /// The model's name in the files.
+    #[must_use]
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::None => "none",
+            Self::BrownConrady => "brown_conrady",
+            Self::Rational => "rational",
+            Self::KannalaBrandt => "kannala_brandt",
+        }
+    }
+
+    /// The model of a name in the files.
+    #[must_use]
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|m| m.name() == name)
+    }
+
+    /// The model's coefficients in OpenCV's order.
+    #[must_use]
+    pub fn coefficient_names(self) -> &'static [&'static str] {
+        match self {
+            Self::None => &[],
+            Self::BrownConrady => &DISTORTION_COEFFICIENT_NAMES[..5],
+            Self::Rational => &DISTORTION_COEFFICIENT_NAMES,
+            Self::KannalaBrandt => &["k1", "k2", "k3", "k4"],
+        }
+    }
+
+    /// The model of a distortion and its coefficients in OpenCV's order.
+    #[must_use]
+    pub fn of(distortion: &Distortion) -> (Self, Vec<f64>) {
+        (distortion.model(), distortion.coefficients())
+    }
+
+    /// The distortion with `coefficients` in OpenCV's order, missing ones zero and extra ones
+    /// ignored.
+    #[must_use]
+    pub fn distortion(self, coefficients: &[f64]) -> Distortion {
+        let at = |index: usize| coefficients.get(index).copied().unwrap_or(0.0);
+        match self {
+            Self::None => Distortion::None,
+            Self::BrownConrady => Distortion::BrownConrady {
+                k1: at(0),
+                k2: at(1),
+                p1: at(2),
+                p2: at(3),
+                k3: at(4),
+            },
+            Self::Rational => Distortion::Rational {
+                k1: at(0),
+                k2: at(1),
+                p1: at(2),
+                p2: at(3),
+                k3: at(4),
+                k4: at(5),
+                k5: at(6),
+                k6: at(7),
+            },
+            Self::KannalaBrandt => Distortion::KannalaBrandt {
+                k1: at(0),
+                k2: at(1),
+                k3: at(2),
+                k4: at(3),
+            },
+        }
+    }
+
+    /// The distortion with exactly the model's coefficients `c` in OpenCV's order; `None` for a
+    /// wrong count.
+    #[must_use]
+    pub fn build(self, c: &[f64]) -> Option<Distortion> {
+        Some(match (self, c) {
+            (Self::None, []) => Distortion::None,
+            (Self::BrownConrady, &[k1, k2, p1, p2, k3]) => {
+                Distortion::BrownConrady { k1, k2, p1, p2, k3 }
+            }
+            (Self::Rational, &[k1, k2, p1, p2, k3, k4, k5, k6]) => Distortion::Rational {
+                k1,
+                k2,
+                p1,
+                p2,
+                k3,
+                k4,
+                k5,
+                k6,
+            },
+            (Self::KannalaBrandt, &[k1, k2, k3, k4]) => {
+                Distortion::KannalaBrandt { k1, k2, k3, k4 }
+            }
+            _ => return None,
+        })
     }
 }
 

@@ -6,4 +6,5 @@ pub mod essential;
 pub mod homography;
 pub mod lm;
 pub mod ransac;
+pub mod rotation;
 pub mod two_view;

@@ -36,12 +36,15 @@
 use std::fmt::{self, Write as _};
 use std::ops::Range;
 
-use nalgebra::{Isometry3, IsometryMatrix3, Matrix3, Rotation3, UnitQuaternion};
+use nalgebra::{IsometryMatrix3, Matrix3, Rotation3};
 use serde::Deserialize;
 use toml::Spanned;
 
 use crate::source::{BadValue, Duplicate, FileError, FirstLines, SourceText};
-use crate::vision::camera::{CameraModel, Distortion, Intrinsics, Pose};
+use crate::vision::camera::{
+    CameraModel, DISTORTION_COEFFICIENT_NAMES, Distortion, DistortionModel, Intrinsics, Pose,
+};
+use crate::vision::geometry::rotation::{isometry_of_matrix, nearest_rotation};
 
 /// Largest deviation of `RᵀR` from the identity (largest element), and of `det R` from 1,
 /// accepted in a stored rotation.
@@ -51,10 +54,6 @@ pub const ROTATION_TOLERANCE: f64 = 1e-6;
 /// rotation computed in double precision is orthonormal to a few 1e-16; a looser one is replaced
 /// by the nearest rotation, which then lies within this bound, so re-reading it keeps it.
 pub const ROTATION_KEPT_EXACTLY_TOLERANCE: f64 = 1e-12;
-
-/// Newton iterations `R ← (R + R⁻ᵀ)/2` towards the nearest rotation. The error squares each
-/// time: from [`ROTATION_TOLERANCE`] three reach rounding.
-const ORTHONORMALISE_MAX_ITERATIONS: u32 = 8;
 
 /// From a pixel's centre to its edge: an image of `n` pixels spans −0.5 … n − 0.5 px.
 const HALF_PIXEL_PX: f64 = 0.5;
@@ -273,7 +272,7 @@ impl PlatePose {
     #[must_use]
     pub fn pose(&self) -> Pose {
         Pose {
-            yard_from_camera: isometry_of(&self.yard_from_camera),
+            yard_from_camera: isometry_of_matrix(&self.yard_from_camera),
         }
     }
 }
@@ -390,86 +389,6 @@ impl OpenCvLens {
 }
 
 // ---------------------------------------------------------------------------------------------
-// Distortion models by name.
-
-/// The distortion models, by their names in the files (those of [`Distortion`]'s serde tag).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-enum DistortionModel {
-    None,
-    BrownConrady,
-    Rational,
-    KannalaBrandt,
-}
-
-/// Every coefficient name a `[distortion]` table may hold.
-const ALL_COEFFICIENTS: [&str; 8] = ["k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6"];
-
-impl DistortionModel {
-    const ALL: [Self; 4] = [
-        Self::None,
-        Self::BrownConrady,
-        Self::Rational,
-        Self::KannalaBrandt,
-    ];
-
-    fn name(self) -> &'static str {
-        match self {
-            Self::None => "none",
-            Self::BrownConrady => "brown_conrady",
-            Self::Rational => "rational",
-            Self::KannalaBrandt => "kannala_brandt",
-        }
-    }
-
-    fn from_name(name: &str) -> Option<Self> {
-        Self::ALL.into_iter().find(|m| m.name() == name)
-    }
-
-    fn of(distortion: &Distortion) -> Self {
-        match distortion {
-            Distortion::None => Self::None,
-            Distortion::BrownConrady { .. } => Self::BrownConrady,
-            Distortion::Rational { .. } => Self::Rational,
-            Distortion::KannalaBrandt { .. } => Self::KannalaBrandt,
-        }
-    }
-
-    /// The model's coefficients in OpenCV's order.
-    fn coefficient_names(self) -> &'static [&'static str] {
-        match self {
-            Self::None => &[],
-            Self::BrownConrady => &ALL_COEFFICIENTS[..5],
-            Self::Rational => &ALL_COEFFICIENTS,
-            Self::KannalaBrandt => &["k1", "k2", "k3", "k4"],
-        }
-    }
-
-    /// The distortion with coefficients `c` in OpenCV's order; `None` for a wrong count.
-    fn build(self, c: &[f64]) -> Option<Distortion> {
-        Some(match (self, c) {
-            (Self::None, []) => Distortion::None,
-            (Self::BrownConrady, &[k1, k2, p1, p2, k3]) => {
-                Distortion::BrownConrady { k1, k2, p1, p2, k3 }
-            }
-            (Self::Rational, &[k1, k2, p1, p2, k3, k4, k5, k6]) => Distortion::Rational {
-                k1,
-                k2,
-                p1,
-                p2,
-                k3,
-                k4,
-                k5,
-                k6,
-            },
-            (Self::KannalaBrandt, &[k1, k2, k3, k4]) => {
-                Distortion::KannalaBrandt { k1, k2, k3, k4 }
-            }
-            _ => return None,
-        })
-    }
-}
-
-// ---------------------------------------------------------------------------------------------
 // Checks shared by the TOML and YAML readers.
 
 /// A field of the intrinsics, to place an error of [`check_intrinsics`].
@@ -538,32 +457,9 @@ fn proper_rotation(m: Matrix3<f64>) -> Result<Rotation3<f64>, CalibrationProblem
     if within(ROTATION_KEPT_EXACTLY_TOLERANCE) {
         return Ok(Rotation3::from_matrix_unchecked(m));
     }
-    Ok(Rotation3::from_matrix_unchecked(nearest_rotation(m)))
-}
-
-/// The orthonormal factor of the polar decomposition of `m` (the nearest rotation, `m` having a
-/// positive determinant), by Newton's iteration `R ← (R + R⁻ᵀ)/2`.
-fn nearest_rotation(m: Matrix3<f64>) -> Matrix3<f64> {
-    let mut r = m;
-    for _ in 0..ORTHONORMALISE_MAX_ITERATIONS {
-        let Some(inverse) = r.try_inverse() else {
-            break;
-        };
-        let next = (r + inverse.transpose()) * 0.5;
-        let step = (next - r).amax();
-        r = next;
-        if step <= f64::EPSILON {
-            break;
-        }
-    }
-    r
-}
-
-fn isometry_of(m: &IsometryMatrix3<f64>) -> Isometry3<f64> {
-    Isometry3::from_parts(
-        m.translation,
-        UnitQuaternion::from_rotation_matrix(&m.rotation),
-    )
+    Ok(Rotation3::from_matrix_unchecked(
+        nearest_rotation(&m).unwrap_or(m),
+    ))
 }
 
 /// `|det h| / |h|³`, Frobenius norm: how far from singular `h` is, whatever its scale.
@@ -868,7 +764,7 @@ impl DistortionTable {
             )
         })?;
         let names = model.coefficient_names();
-        for name in ALL_COEFFICIENTS {
+        for name in DISTORTION_COEFFICIENT_NAMES {
             if let Some(value) = self.coefficient(name)
                 && !names.contains(&name)
             {
@@ -1136,7 +1032,7 @@ impl CameraCalibration {
         out.float("cy_px", intrinsics.cy_px);
 
         out.table("distortion");
-        let model = DistortionModel::of(&self.camera.distortion);
+        let model = self.camera.distortion.model();
         out.string("model", model.name());
         for (name, value) in model
             .coefficient_names()
@@ -2610,7 +2506,7 @@ pub fn opencv_yaml_to_string(
     let _ = writeln!(
         out,
         "distortion_model: {}",
-        DistortionModel::of(&camera.distortion).name()
+        camera.distortion.model().name()
     );
     out
 }
