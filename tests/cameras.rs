@@ -825,7 +825,8 @@ fn export_opencv_writes_yaml_that_reads_back_to_the_same_camera() {
     let text = String::from_utf8(output.stdout).unwrap();
     assert!(text.starts_with("%YAML"), "{text}");
     let imported =
-        yardmaster::vision::calib::file::opencv_yaml_from_str("exported.yml", &text).unwrap();
+        yardmaster::vision::calib::file::opencv_yaml::opencv_yaml_from_str("exported.yml", &text)
+            .unwrap();
     let calibration = CameraSetCalibration::builtin_sim().unwrap();
     let west = calibration
         .cameras

@@ -244,7 +244,7 @@ fn import_opencv(args: ImportArgs) -> Result<(), Failure> {
     } else {
         calibration_file::OpenCvLens::Pinhole
     };
-    let imported = calibration_file::opencv_yaml_from_str_with_lens(
+    let imported = calibration_file::opencv_yaml::opencv_yaml_from_str_with_lens(
         &args.yaml.display().to_string(),
         &text,
         lens,
@@ -288,7 +288,10 @@ fn import_opencv(args: ImportArgs) -> Result<(), Failure> {
 
 fn export_opencv(args: ExportArgs) -> Result<(), Failure> {
     let file = read_camera_file(&args.calibration)?;
-    let text = calibration_file::opencv_yaml_to_string(&file.camera, Some(file.quality.rms_px));
+    let text = calibration_file::opencv_yaml::opencv_yaml_to_string(
+        &file.camera,
+        Some(file.quality.rms_px),
+    );
     match &args.out {
         Some(path) => write_file(path, &text),
         None => {
