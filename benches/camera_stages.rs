@@ -14,7 +14,7 @@ use criterion::{Criterion, criterion_group, criterion_main};
 use yardmaster::plan::builtin_layout;
 use yardmaster::runtime::ClosedLoop;
 use yardmaster::runtime::camera::sim_cameras;
-use yardmaster::sim::frames::{LOCO_BOTTOM_MM, LOCO_WIDTH_MM, LocoBody, encode_mjpeg};
+use yardmaster::sim::frames::{LOCO_BOTTOM_MM, LOCO_WIDTH_MM, LocoBody};
 use yardmaster::sim::{BUILTIN_SCENARIOS, BUILTIN_WORLDS, Scenario, World};
 use yardmaster::time::{Duration, Timestamp};
 use yardmaster::vision::detect::background::{
@@ -23,6 +23,7 @@ use yardmaster::vision::detect::background::{
 use yardmaster::vision::detect::blobs::{Mask, components};
 use yardmaster::vision::detect::pipeline::NoStageClock;
 use yardmaster::vision::detect::position::{BodyBox, locate_body};
+use yardmaster::vision::jpeg::encode::encode_mjpeg;
 use yardmaster::vision::jpeg::{DecodeScale, GrayDecoder};
 
 fn stages(c: &mut Criterion) {

@@ -130,9 +130,9 @@ pub fn mjpeg_headers(data: &[u8]) -> bool {
 
     use crate::vision::jpeg::{self, DecodeScale};
 
-    let header = jpeg::read_header(data);
-    let has_tables = jpeg::has_huffman_tables(data);
-    let completed = jpeg::with_default_huffman_tables(data);
+    let header = jpeg::segments::read_header(data);
+    let has_tables = jpeg::huffman::has_huffman_tables(data);
+    let completed = jpeg::huffman::with_default_huffman_tables(data);
     let (header, has_tables, completed) = match (header, has_tables, completed) {
         (Ok(header), Ok(has_tables), Ok(completed)) => (header, has_tables, completed),
         (Err(header), Err(tables), Err(completed)) => {
@@ -144,9 +144,12 @@ pub fn mjpeg_headers(data: &[u8]) -> bool {
     };
     let borrowed = matches!(completed, Cow::Borrowed(_));
     assert_eq!(borrowed, has_tables || header.arithmetic);
-    assert_eq!(jpeg::read_header(&completed).as_ref(), Ok(&header));
     assert_eq!(
-        jpeg::has_huffman_tables(&completed),
+        jpeg::segments::read_header(&completed).as_ref(),
+        Ok(&header)
+    );
+    assert_eq!(
+        jpeg::huffman::has_huffman_tables(&completed),
         Ok(has_tables || !header.arithmetic)
     );
 

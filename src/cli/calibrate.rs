@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, anyhow};
 use clap::{Args, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
-use nalgebra::{Isometry3, IsometryMatrix3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::IsometryMatrix3;
 use serde_json::json;
 
 use crate::cli::{Failure, InputContext, load_plan};
@@ -14,6 +14,9 @@ use yardmaster::runtime::calibration::{
     SIM_BOARD, SimCalibrationOptions, SimCalibrationStep, calibrate_simulated_lab,
 };
 use yardmaster::sim::{BUILTIN_WORLDS, World};
+use yardmaster::vision::calib::board_orientation::{
+    board_corners_in_yard, plate_rms_mm, yard_from_lying_board,
+};
 use yardmaster::vision::calib::chessboard::{BoardSize, DetectOptions, find_chessboard_corners};
 use yardmaster::vision::calib::file::{
     self as calibration_file, CalibrationQuality, CameraCalibration, StereoCalibration,
@@ -23,6 +26,7 @@ use yardmaster::vision::calib::pnp::{plate_pose_from_board, plate_pose_from_poin
 use yardmaster::vision::calib::stereo::calibrate_stereo;
 use yardmaster::vision::calib::{Board, BoardView, CalibrationOptions, ImageSize, StereoView};
 use yardmaster::vision::camera::DistortionModel;
+use yardmaster::vision::geometry::rotation::isometry_matrix;
 
 /// Where `calibrate sim` writes by default.
 const SIM_CALIBRATION_DIR: &str = "calibration/sim";
@@ -480,10 +484,7 @@ fn stereo(args: StereoArgs) -> Result<(), Failure> {
         &CalibrationOptions::default(),
     )
     .input()?;
-    let right_from_left = IsometryMatrix3::from_parts(
-        calibration.right_from_left.translation,
-        calibration.right_from_left.rotation.to_rotation_matrix(),
-    );
+    let right_from_left = isometry_matrix(&calibration.right_from_left);
     let file = StereoCalibration {
         left_camera_id: left.camera_id.clone(),
         right_camera_id: right.camera_id.clone(),
@@ -585,20 +586,8 @@ fn plate(args: PlateArgs) -> Result<(), Failure> {
                     board.size.rows
                 )));
             };
-            // Lying printed side up: rows along the heading, board +z into the plate.
-            let rotation =
-                UnitQuaternion::from_axis_angle(&Vector3::z_axis(), heading_deg.to_radians())
-                    * UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI);
-            let yard_from_board =
-                Isometry3::from_parts(Translation3::new(x_mm, y_mm, 0.0), rotation);
-            let yard: Vec<[f64; 3]> = board
-                .object_points_mm()
-                .iter()
-                .map(|&[x, y, z]| {
-                    let p = yard_from_board * nalgebra::Point3::new(x, y, z);
-                    [p.x, p.y, p.z]
-                })
-                .collect();
+            let yard_from_board = yard_from_lying_board(x_mm, y_mm, heading_deg);
+            let yard = board_corners_in_yard(&board, &yard_from_board);
             let pose =
                 plate_pose_from_board(&file.camera, &board, &view.corners_px, yard_from_board)
                     .input()?;
@@ -610,23 +599,8 @@ fn plate(args: PlateArgs) -> Result<(), Failure> {
             )));
         }
     };
-    let errors_mm: Vec<f64> = yard_points
-        .iter()
-        .zip(&pixels)
-        .filter_map(|(yard, &pixel)| {
-            let [x, y, _] = pose.pose.ray_to_plane(&file.camera, pixel, yard[2])?;
-            Some((x - yard[0]).hypot(y - yard[1]))
-        })
-        .collect();
-    let rms_mm = if errors_mm.is_empty() {
-        0.0
-    } else {
-        (errors_mm.iter().map(|e| e * e).sum::<f64>() / errors_mm.len() as f64).sqrt()
-    };
-    let yard_from_camera = IsometryMatrix3::from_parts(
-        pose.pose.yard_from_camera.translation,
-        pose.pose.yard_from_camera.rotation.to_rotation_matrix(),
-    );
+    let rms_mm = plate_rms_mm(&pose.pose, &file.camera, &yard_points, &pixels);
+    let yard_from_camera = isometry_matrix(&pose.pose.yard_from_camera);
     file.plate_pose = Some(calibration_file::PlatePose {
         yard_from_camera,
         fit_rms_px: Some(pose.rms_px),

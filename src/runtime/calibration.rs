@@ -21,7 +21,6 @@
 
 use std::path::Path;
 
-use nalgebra::{Isometry3, IsometryMatrix3};
 use serde::Serialize;
 
 use crate::plan::TrackGraph;
@@ -44,11 +43,13 @@ use crate::vision::calib::{
     Board, BoardView, CalibrationError, CalibrationOptions, ImageSize, StereoView,
 };
 use crate::vision::camera::DistortionModel;
-use crate::vision::camera::{CameraModel, Intrinsics, Pose, remap_gray8};
+use crate::vision::camera::remap::remap_gray8;
+use crate::vision::camera::{CameraModel, Intrinsics, Pose};
 use crate::vision::features::surf::{Surf, SurfOptions};
 use crate::vision::features::{FeatureExtractor, MatchOptions, match_features};
 use crate::vision::geometry::homography::{apply_homography, estimate_homography};
 use crate::vision::geometry::ransac::RansacOptions;
+use crate::vision::geometry::rotation::isometry_matrix;
 use crate::vision::geometry::two_view::{Correspondence, GeometryError};
 use crate::vision::stitch::PanoramaGrid;
 
@@ -386,10 +387,6 @@ impl SimCamera {
         self.renderer
             .render_over(&self.background, &Scene { plate, boards }, &options)
     }
-}
-
-fn isometry_matrix(isometry: &Isometry3<f64>) -> IsometryMatrix3<f64> {
-    IsometryMatrix3::from_parts(isometry.translation, isometry.rotation.to_rotation_matrix())
 }
 
 /// Calibrates the simulated lab (see the module documentation). `progress` hears each step.

@@ -654,7 +654,7 @@ fn read_frame(
 ) -> (FrameOutcome, Option<GrayImage>) {
     let mut outcome = FrameOutcome::default();
     let frame = if mjpeg {
-        let Ok(bytes) = crate::sim::frames::encode_mjpeg(&frame, MJPEG_QUALITY) else {
+        let Ok(bytes) = crate::vision::jpeg::encode::encode_mjpeg(&frame, MJPEG_QUALITY) else {
             outcome.corrupt = true;
             return (outcome, None);
         };

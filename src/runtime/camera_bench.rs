@@ -18,10 +18,11 @@ use image::GrayImage;
 use crate::plan::TrackGraph;
 use crate::runtime::ClosedLoop;
 use crate::runtime::camera::{CameraSetupError, SimCamera, sim_cameras};
-use crate::sim::frames::{LocoBody as RenderedLoco, encode_mjpeg};
+use crate::sim::frames::LocoBody as RenderedLoco;
 use crate::sim::{ResolvedScenario, TruthSample, World};
 use crate::time::{Clock, Duration, MonotonicClock, Timestamp};
 use crate::vision::detect::pipeline::{CameraPipeline, Stage, StageClock};
+use crate::vision::jpeg::encode::encode_mjpeg;
 use crate::vision::jpeg::{DecodeScale, JpegError, decode_gray};
 
 /// The webcam's rate the frames are rendered at.

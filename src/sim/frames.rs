@@ -44,7 +44,7 @@
 //! ([`DEFAULT_SUPERSAMPLING`]² samples), so edges are anti-aliased as a sensor integrates them.
 //! Blocks stay narrower than the features they could hide (see `BlockSizes`).
 
-use image::{GenericImageView, GrayImage, PixelWithColorType, RgbImage};
+use image::{GrayImage, RgbImage};
 use nalgebra::{Matrix3, Point3, Vector3};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -298,7 +298,7 @@ impl Default for FrameOptions {
     }
 }
 
-/// Why a frame renderer cannot be built, or a frame not encoded.
+/// Why a frame renderer cannot be built.
 #[derive(Debug, thiserror::Error)]
 pub enum FrameError {
     #[error("image scale {scale} is not a positive finite number")]
@@ -313,8 +313,6 @@ pub enum FrameError {
     },
     #[error(transparent)]
     Lens(#[from] LensError),
-    #[error("JPEG encoding failed: {0}")]
-    Jpeg(#[source] image::ImageError),
 }
 
 /// A world camera at `scale` times its resolution, keeping OpenCV's pixel-centre convention (the
@@ -1597,30 +1595,13 @@ fn noise_table(seed: u64, sigma_gray: f64, width: usize) -> Vec<f32> {
     table
 }
 
-/// A frame as a webcam's MJPEG stream carries it: baseline JPEG at `quality` (1–100), by image's
-/// encoder (YCbCr for colour, no chroma subsampling: 4:4:4).
-///
-/// # Errors
-///
-/// [`FrameError::Jpeg`] when the encoder refuses the image (a side beyond 65535 px).
-pub fn encode_mjpeg<I>(image: &I, quality: u8) -> Result<Vec<u8>, FrameError>
-where
-    I: GenericImageView,
-    I::Pixel: PixelWithColorType,
-{
-    let mut bytes = Vec::new();
-    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut bytes, quality.clamp(1, 100))
-        .encode_image(image)
-        .map_err(FrameError::Jpeg)?;
-    Ok(bytes)
-}
-
 #[cfg(test)]
 #[allow(clippy::unwrap_used, reason = "tests")]
 mod tests {
     use std::sync::OnceLock;
 
     use super::*;
+    use crate::vision::jpeg::encode::encode_mjpeg;
 
     /// The west ceiling camera of the builtin world and the test field's plate.
     fn fixture() -> &'static (TrueCamera, PlateTexture) {

@@ -23,6 +23,7 @@
 //!
 //! All code here is pure: no IO, no clock, no threads; every solve is bounded; nothing panics.
 
+pub mod board_orientation;
 pub mod chessboard;
 pub mod file;
 pub mod intrinsics;

@@ -41,8 +41,8 @@ k3 = -0.0031
 rms_px = 0.231
 images_used = 8
 per_image_rms_px = [
-0.2, 0.25, 0.19, 0.3, 0.22, 0.21,
-0.24, 0.18,
+    0.2, 0.25, 0.19, 0.3, 0.22, 0.21,
+    0.24, 0.18,
 ]
 board_inner_corners = [9, 6]
 square_mm = 25.0
@@ -51,9 +51,9 @@ source = "yardmaster calibrate sim, seed 1"
 [yard_from_camera]
 translation_mm = [1000.0, 2000.0, 2500.0]
 rotation = [
-[0.8660254037844387, 0.49999999999999994, 0.0],
-[0.49999999999999994, -0.8660254037844387, 0.0],
-[0.0, 0.0, -1.0],
+    [0.8660254037844387, 0.49999999999999994, 0.0],
+    [0.49999999999999994, -0.8660254037844387, 0.0],
+    [0.0, 0.0, -1.0],
 ]
 fit_rms_px = 0.4
 "#;
@@ -74,9 +74,9 @@ pairs_used = 13
 [right_from_left]
 translation_mm = [-99.5, 0.25, 1.5]
 rotation = [
-[1.0, 0.0, 0.0],
-[0.0, 1.0, 0.0],
-[0.0, 0.0, 1.0],
+    [1.0, 0.0, 0.0],
+    [0.0, 1.0, 0.0],
+    [0.0, 0.0, 1.0],
 ]
 "#;
 
@@ -95,9 +95,9 @@ inliers = 412
 matches = 530
 rms_px = 0.8
 h = [
-[1.0, 0.0, -1800.0],
-[0.0, 1.0, 4.5],
-[0.0, 0.0, 1.0],
+    [1.0, 0.0, -1800.0],
+    [0.0, 1.0, 4.5],
+    [0.0, 0.0, 1.0],
 ]
 
 [panorama]
@@ -118,7 +118,7 @@ camera_matrix: !!opencv-matrix
    cols: 3
    dt: d
    data: [ 500., 0., 319.5, 0.,
-   500., 239.5, 0., 0., 1. ]
+       500., 239.5, 0., 0., 1. ]
 distortion_coefficients: !!opencv-matrix
    rows: 5
    cols: 1
@@ -140,30 +140,30 @@ camera_matrix: !!opencv-matrix
    cols: 3
    dt: d
    data: [ 1500.1234567890001, 0., 959.5, 0., 1499.9000000000001, 539.5,
-   0., 0., 1. ]
+       0., 0., 1. ]
 distortion_coefficients: !!opencv-matrix
    rows: 8
    cols: 1
    dt: d
    data: [ -0.10000000000000001, 0.01, 0.0001, -0.00020000000000000001,
-   0.001, 0.20000000000000001, -0.029999999999999999,
-   0.0040000000000000001 ]
+       0.001, 0.20000000000000001, -0.029999999999999999,
+       0.0040000000000000001 ]
 avg_reprojection_error: 0.25
 flags: 16384
 nested:
    a: 1
    b: two words
    seq:
-  - 1.5
-  - 2
+      - 1.5
+      - 2
 list:
    - 3
    - x
    -
-  k: 5
+      k: 5
 flowseq: [ 0., 1.1000000000000001, 2.2000000000000002,
-3.3000000000000003, 4.4000000000000004, 5.5, 6.6000000000000005,
-7.7000000000000011, 8.8000000000000007, 9.9000000000000004, 11. ]
+    3.3000000000000003, 4.4000000000000004, 5.5, 6.6000000000000005,
+    7.7000000000000011, 8.8000000000000007, 9.9000000000000004, 11. ]
 nd: !!opencv-matrix
    rows: 2
    cols: 2
@@ -189,7 +189,7 @@ K: !!opencv-matrix
    cols: 3
    dt: d
    data: [ 1500.1234567890001, 0., 959.5, 0., 1499.9000000000001, 539.5,
-   0., 0., 1. ]
+       0., 0., 1. ]
 D: !!opencv-matrix
    rows: 4
    cols: 1
@@ -539,19 +539,19 @@ const CAMERA_ERRORS: &[(&str, &str, &str)] = &[
         "cx_px = 1919.5",
         "cx_px = 3840.0",
         "c.toml:16: [intrinsics]: cx_px = 3840 px lies outside the image, which spans -0.5 to \
-         3839.5 px",
+             3839.5 px",
     ),
     (
         "cy_px = 1079.5",
         "cy_px = -1",
         "c.toml:17: [intrinsics]: cy_px = -1 px lies outside the image, which spans -0.5 to \
-         2159.5 px",
+             2159.5 px",
     ),
     (
         "model = \"brown_conrady\"",
         "model = \"plumb_bob\"",
         "c.toml:20: [distortion]: unknown distortion model \"plumb_bob\"; the models are none, \
-         brown_conrady, rational and kannala_brandt",
+             brown_conrady, rational and kannala_brandt",
     ),
     (
         "model = \"brown_conrady\"",
@@ -676,7 +676,7 @@ const STEREO_ERRORS: &[(&str, &str, &str)] = &[
         "[1.0, 0.0, 0.0]",
         "[1.0, 0.1, 0.0]",
         "s.toml:15: [right_from_left]: not a proper rotation: |RᵀR − I| = 1e-1, det = 1 \
-         (tolerance 1e-6)",
+             (tolerance 1e-6)",
     ),
     (
         "[0.0, 1.0, 0.0]",
@@ -872,13 +872,13 @@ camera_matrix: !!opencv-matrix
    cols: 3
    dt: d
    data: [ 500., 0., 3.1950000000000000e+02, 0., 5.0050000000000000e+02,
-   2.3925000000000000e+02, 0., 0., 1. ]
+       2.3925000000000000e+02, 0., 0., 1. ]
 distortion_coefficients: !!opencv-matrix
    rows: 4
    cols: 1
    dt: d
    data: [ 1.0000000000000001e-01, -1.0000000000000000e-02, 0.,
-   1.0000000000000001e-05 ]
+       1.0000000000000001e-05 ]
 distortion_model: kannala_brandt
 ";
     assert_eq!(opencv_yaml_to_string(&camera, None), expected);
@@ -1277,7 +1277,7 @@ const YAML_ERRORS: &[(&str, &str, &str)] = &[
         "[ 500., 0., 319.5,",
         "[ 500., 0.5, 319.5,",
         "f.yml:9: camera_matrix: element (0, 1) = 0.5, expected 0: a camera matrix is [[fx, 0, \
-         cx], [0, fy, cy], [0, 0, 1]] (no skew)",
+             cx], [0, fy, cy], [0, 0, 1]] (no skew)",
     ),
     (
         "0., 0., 1. ]",
@@ -1293,7 +1293,7 @@ const YAML_ERRORS: &[(&str, &str, &str)] = &[
         "319.5",
         "640.",
         "f.yml:9: camera_matrix: cx_px = 640 px lies outside the image, which spans -0.5 to \
-         639.5 px",
+             639.5 px",
     ),
     (
         "0.3\n",
@@ -1304,7 +1304,7 @@ const YAML_ERRORS: &[(&str, &str, &str)] = &[
         "0.3\n",
         "0.3\ndistortion_model: none\n",
         "f.yml:11: distortion_coefficients: coefficient 0 = -0.25: distortion_model none has \
-         every coefficient zero",
+             every coefficient zero",
     ),
     (
         "0.3\n",
@@ -1320,8 +1320,8 @@ const YAML_ERRORS: &[(&str, &str, &str)] = &[
         "rows: 5\n   cols: 1\n   dt: d\n   data: [ -0.25, 0.07, 0.001, -0.0005, 0. ]",
         "rows: 1\n   cols: 14\n   dt: d\n   data: [ 0., 0., 0., 0., 0., 0., 0., 0., 0., 0., 0., 0., 0., 0. ]",
         "f.yml:11: distortion_coefficients: 14 distortion coefficients; OpenCV's pinhole \
-         calibration takes 4 or 5 (brown_conrady) or 8 (rational); 12 and 14 (thin prism, \
-         tilted sensor) are not supported",
+             calibration takes 4 or 5 (brown_conrady) or 8 (rational); 12 and 14 (thin prism, \
+             tilted sensor) are not supported",
     ),
     (
         "image_width: 640\n",
@@ -1341,7 +1341,7 @@ const YAML_FISHEYE_ERRORS: &[(&str, &str, &str)] = &[
         "0.3\n",
         "0.3\ndistortion_model: brown_conrady\n",
         "f.yml:17: distortion_model: distortion_model brown_conrady contradicts the fisheye lens \
-         asked for",
+             asked for",
     ),
 ];
 
