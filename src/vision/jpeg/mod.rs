@@ -18,14 +18,14 @@
 //! Motion-JPEG webcams (the UVC MJPEG payload, like the AVI MJPEG format before it) commonly send
 //! frames without a DHT segment: they are coded with the typical tables of Annex K.3 (Tables K.3 to
 //! K.6, luminance and chrominance, DC and AC), which the decoder is expected to know.
-//! [`with_default_huffman_tables`] inserts exactly those four tables as one DHT segment right
+//! [`huffman::with_default_huffman_tables`] inserts exactly those four tables as one DHT segment right
 //! before the frame header, which makes the frame a standalone JPEG any decoder or viewer reads
 //! (tables may be defined anywhere before the scan that uses them, § B.2.4.2). The decoder here does
 //! the same before decoding, into a buffer it reuses.
 //!
 //! # Decoding
 //!
-//! TurboJPEG 3 (libjpeg-turbo, through the `turbojpeg` crate), chosen by measurement for issue #4:
+//! TurboJPEG 3 (libjpeg-turbo, through the `turbojpeg` crate), chosen by measurement:
 //! on a 3840×2160 4:2:2 webcam-like frame at quality 80, greyscale decoding on one thread took
 //! 20.7 ms against zune-jpeg's 30.3 ms (1.43×; 1.5× at quality 85 and at 4:2:0). Greyscale
 //! output from a YCbCr frame still entropy-decodes the chroma blocks (the Huffman stream must be

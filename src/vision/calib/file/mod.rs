@@ -1,5 +1,7 @@
 //! The calibration files of the ceiling cameras (pure): one TOML file per camera, the stereo pair,
-//! the stitch of the two views, and import and export of OpenCV's FileStorage YAML.
+//! the stitch of the two views, and import and export of OpenCV's FileStorage YAML. This module
+//! owns the files' types, the checks both readers share and the fuzz bodies; [`toml_text`] reads
+//! and writes the TOML, [`opencv_yaml`] the YAML.
 //!
 //! docs/calibration-format.md describes every file key by key.
 //!
