@@ -108,12 +108,12 @@ pub fn marvelmind_decode(data: &[u8]) -> bool {
 
 /// OpenCV FileStorage YAML: parse; what parses must write and read back equal.
 pub fn opencv_yaml_parse(data: &[u8]) -> bool {
-    crate::vision::calibration_file::fuzz_opencv_yaml(data)
+    crate::vision::calib::file::fuzz_opencv_yaml(data)
 }
 
 /// The calibration TOML files (camera, stereo, stitch): parse; what parses must round-trip.
 pub fn calibration_toml_parse(data: &[u8]) -> bool {
-    crate::vision::calibration_file::fuzz_calibration_toml(data)
+    crate::vision::calib::file::fuzz_calibration_toml(data)
 }
 
 /// Frames decoded in the fuzz body at the scale the input picks only up to this many pixels; larger
@@ -130,9 +130,9 @@ pub fn mjpeg_headers(data: &[u8]) -> bool {
 
     use crate::vision::jpeg::{self, DecodeScale};
 
-    let header = jpeg::read_header(data);
-    let has_tables = jpeg::has_huffman_tables(data);
-    let completed = jpeg::with_default_huffman_tables(data);
+    let header = jpeg::segments::read_header(data);
+    let has_tables = jpeg::huffman::has_huffman_tables(data);
+    let completed = jpeg::huffman::with_default_huffman_tables(data);
     let (header, has_tables, completed) = match (header, has_tables, completed) {
         (Ok(header), Ok(has_tables), Ok(completed)) => (header, has_tables, completed),
         (Err(header), Err(tables), Err(completed)) => {
@@ -144,9 +144,12 @@ pub fn mjpeg_headers(data: &[u8]) -> bool {
     };
     let borrowed = matches!(completed, Cow::Borrowed(_));
     assert_eq!(borrowed, has_tables || header.arithmetic);
-    assert_eq!(jpeg::read_header(&completed).as_ref(), Ok(&header));
     assert_eq!(
-        jpeg::has_huffman_tables(&completed),
+        jpeg::segments::read_header(&completed).as_ref(),
+        Ok(&header)
+    );
+    assert_eq!(
+        jpeg::huffman::has_huffman_tables(&completed),
         Ok(has_tables || !header.arithmetic)
     );
 

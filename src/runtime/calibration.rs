@@ -21,7 +21,6 @@
 
 use std::path::Path;
 
-use nalgebra::{Isometry3, IsometryMatrix3};
 use serde::Serialize;
 
 use crate::plan::TrackGraph;
@@ -32,22 +31,27 @@ use crate::sim::render::{
     AlbedoImage, CameraRenderer, ChessboardTarget, PlateTexture, RenderOptions, Scene,
 };
 use crate::sim::world::TrueCamera;
-use crate::vision::calibrate::{
-    Board, BoardView, CalibrationError, CalibrationOptions, DistortionModel, ImageSize, StereoView,
-    calibrate_intrinsics_without_outliers, calibrate_stereo, plate_pose_from_points,
+use crate::vision::calib::chessboard::{BoardSize, DetectOptions, find_chessboard_corners};
+use crate::vision::calib::file::{
+    self as calibration_file, CalibrationFileError, CalibrationQuality, CameraCalibration,
+    Panorama, StitchCalibration,
 };
-use crate::vision::calibration_file::{
-    self, CalibrationFileError, CalibrationQuality, CameraCalibration, Panorama, StitchCalibration,
+use crate::vision::calib::intrinsics::calibrate_intrinsics_without_outliers;
+use crate::vision::calib::pnp::plate_pose_from_points;
+use crate::vision::calib::stereo::calibrate_stereo;
+use crate::vision::calib::{
+    Board, BoardView, CalibrationError, CalibrationOptions, ImageSize, StereoView,
 };
-use crate::vision::camera::{CameraModel, Intrinsics, Pose, remap_gray8};
-use crate::vision::chessboard::{BoardSize, DetectOptions, find_chessboard_corners};
+use crate::vision::camera::DistortionModel;
+use crate::vision::camera::remap::remap_gray8;
+use crate::vision::camera::{CameraModel, Intrinsics, Pose};
+use crate::vision::features::surf::{Surf, SurfOptions};
 use crate::vision::features::{FeatureExtractor, MatchOptions, match_features};
-use crate::vision::geometry2view::{
-    Correspondence, GeometryError, apply_homography, estimate_homography,
-};
-use crate::vision::ransac::RansacOptions;
+use crate::vision::geometry::homography::{apply_homography, estimate_homography};
+use crate::vision::geometry::ransac::RansacOptions;
+use crate::vision::geometry::rotation::isometry_matrix;
+use crate::vision::geometry::two_view::{Correspondence, GeometryError};
 use crate::vision::stitch::PanoramaGrid;
-use crate::vision::surf::{Surf, SurfOptions};
 
 /// The board the simulated lab is calibrated with: 9 × 6 inner corners, 40 mm squares.
 pub const SIM_BOARD: Board = Board {
@@ -383,10 +387,6 @@ impl SimCamera {
         self.renderer
             .render_over(&self.background, &Scene { plate, boards }, &options)
     }
-}
-
-fn isometry_matrix(isometry: &Isometry3<f64>) -> IsometryMatrix3<f64> {
-    IsometryMatrix3::from_parts(isometry.translation, isometry.rotation.to_rotation_matrix())
 }
 
 /// Calibrates the simulated lab (see the module documentation). `progress` hears each step.

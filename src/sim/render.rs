@@ -29,7 +29,7 @@ use crate::geom::YardPoint;
 use crate::noise::normal_pair;
 use crate::plan::TrackGraph;
 use crate::sim::world::TrueCamera;
-use crate::vision::calibrate::Board;
+use crate::vision::calib::Board;
 use crate::vision::camera::{CameraModel, Pose};
 
 /// Pixels between the nodes of the per-camera ray grid.
@@ -766,7 +766,7 @@ impl CameraRenderer {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::vision::chessboard::BoardSize;
+    use crate::vision::calib::chessboard::BoardSize;
 
     fn small_camera() -> TrueCamera {
         TrueCamera {
