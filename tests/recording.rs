@@ -104,6 +104,24 @@ fn a_replay_gives_the_runs_fused_states_bit_for_bit() {
     assert_eq!(replayed.moves_completed, run.report.moves_completed);
 }
 
+/// The default scenario runs more than a second on the wall clock even optimised, so a chunk flush
+/// timed by the wall would fall at different messages in the two files.
+#[test]
+fn the_same_seed_records_the_same_bytes() {
+    let (a, b) = (temp_file("same-seed-a.mcap"), temp_file("same-seed-b.mcap"));
+    let run_a = recorded_run("default", None, 1, &a);
+    let run_b = recorded_run("default", None, 1, &b);
+    assert!(run_a.report.finished && run_b.report.finished);
+    let (bytes_a, bytes_b) = (std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap());
+    assert!(bytes_a.len() > 1_000_000, "{} bytes", bytes_a.len());
+    let first_difference = bytes_a.iter().zip(&bytes_b).position(|(x, y)| x != y);
+    assert_eq!(
+        (bytes_a.len(), first_difference),
+        (bytes_b.len(), None),
+        "the two recordings differ"
+    );
+}
+
 #[test]
 fn a_replay_derives_the_odometry_from_the_recorded_orders_and_statuses() {
     let path = temp_file("link.mcap");

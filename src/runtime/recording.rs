@@ -458,9 +458,11 @@ impl RunRecorder {
             .json(topic::TRUTH, "yardmaster.Truth", sample.t, &recorded)
     }
 
-    /// Ends the chunk and flushes the file once a second of `wall` time has passed.
-    pub fn flush_if_due(&mut self, wall: Timestamp) -> Result<(), RecordingError> {
-        self.recorder.flush_if_due(wall).map(|_| ())
+    /// Ends the chunk and flushes the file once a second has passed on the clock `now` comes from:
+    /// a simulated run's virtual clock (so its bytes depend on nothing measured on the wall), a
+    /// live run's wall clock.
+    pub fn flush_if_due(&mut self, now: Timestamp) -> Result<(), RecordingError> {
+        self.recorder.flush_if_due(now).map(|_| ())
     }
 
     /// Writes the summary and footer.

@@ -235,7 +235,9 @@ pub fn run_simulated(
             for event in &new_events {
                 r.event(next, event)?;
             }
-            r.flush_if_due(wall.now())?;
+            // By the run's own clock: a recording holds nothing measured on the wall clock, so the
+            // same seed and flags give the same bytes.
+            r.flush_if_due(next)?;
         }
         for state in outputs {
             newest.insert(state.loco, state.clone());
