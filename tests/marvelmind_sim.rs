@@ -57,7 +57,7 @@ fn the_default_run_reports_the_marvelmind_system() {
 #[test]
 fn without_marvelmind_only_fusion_reports_on_odometry_alone() {
     let run = common::run_builtin_with("tiny-switch", 1, false);
-    let systems: Vec<&str> = run.report.systems.keys().map(String::as_str).collect();
+    let systems: Vec<&str> = run.report.systems.keys().map(|s| s.name()).collect();
     assert_eq!(systems, ["fused"]);
     // Dead reckoning from the placement and the wheel speed keeps the fused state on the track.
     let fused = &run.report.systems["fused"];

@@ -21,20 +21,17 @@ use serde::Serialize;
 
 use crate::cli::{Failure, InputContext, load_plan};
 use yardmaster::config::DEFAULT_SCALE;
-use yardmaster::geom::{Vec2, YardPoint};
-use yardmaster::measure::{LocoId, Measurement, MeasurementKind};
+use yardmaster::plan::TrackGraph;
 use yardmaster::plan::scan::{
     FitOptions, ScanFit, ScanReference, fit_layout, parse_scan_csv, parse_scan_ply,
 };
-use yardmaster::plan::{Direction, TrackGraph, TrackPos};
-use yardmaster::runtime::fusion_run::{fused_fixes, output_ages};
 use yardmaster::runtime::recording::{
-    CameraSource, RecordedTruth, Replay, ReplayOptions, ReplayProgress, replay_file_observed,
+    CameraSource, Replay, ReplayOptions, ReplayProgress, replay_file_observed,
 };
-use yardmaster::sim::TruthSample;
-use yardmaster::stats::document::{PlotSample, ReportInput, SystemSamples, report_files};
-use yardmaster::stats::report::{RunReport, SystemReport, SystemSeries};
-use yardmaster::stats::series::{Fix, StandingRuns, TruthIndex, fix_series};
+use yardmaster::stats::PositioningSystem;
+use yardmaster::stats::document::{ReportInput, report_files};
+use yardmaster::stats::replay::{LateralReference, ReplayJudge, ReplayedSystems};
+use yardmaster::stats::report::{RunReport, SystemReport};
 use yardmaster::time::{Clock, MonotonicClock};
 
 #[derive(Debug, Args)]
@@ -59,34 +56,6 @@ pub struct ReplayArgs {
     no_frames: bool,
 }
 
-/// What a sample's lateral deviation is measured against.
-enum Reference {
-    Plan(TrackGraph),
-    /// The scan's polylines, in the scan's frame: a fix goes through the fit's transform first.
-    Scan {
-        plan: TrackGraph,
-        fit: Box<ScanFit>,
-        reference: ScanReference,
-    },
-}
-
-impl Reference {
-    fn plan(&self) -> &TrackGraph {
-        match self {
-            Reference::Plan(plan) | Reference::Scan { plan, .. } => plan,
-        }
-    }
-
-    fn lateral_mm(&self, xy: YardPoint) -> Option<f64> {
-        match self {
-            Reference::Plan(plan) => plan.project(xy).map(|p| p.lateral_mm),
-            Reference::Scan { fit, reference, .. } => reference
-                .lateral_mm(fit.scan_from_plan.apply(xy))
-                .map(|(_, lateral)| lateral),
-        }
-    }
-}
-
 /// What `replay --json` prints.
 #[derive(Debug, Serialize)]
 pub struct ReplayReport {
@@ -107,7 +76,7 @@ pub struct ReplayReport {
     pub wall_s: f64,
     /// Span over wall time.
     pub speed_x: f64,
-    pub systems: BTreeMap<String, SystemReport>,
+    pub systems: BTreeMap<PositioningSystem, SystemReport>,
 }
 
 pub fn run(args: ReplayArgs) -> Result<(), Failure> {
@@ -148,24 +117,28 @@ pub fn run(args: ReplayArgs) -> Result<(), Failure> {
             if !args.json {
                 print!("{}", fit_summary(path, &fit));
             }
-            Reference::Scan {
+            LateralReference::Scan {
                 plan,
                 fit: Box::new(fit),
                 reference,
             }
         }
-        None => Reference::Plan(plan),
+        None => LateralReference::Plan(plan),
     };
-    let truth = truth_samples(&replay);
-    let judged = Judged {
-        index: TruthIndex::new(&truth),
-        locos: locos_of(&truth),
-        reference: &reference,
-    };
-    let systems = system_fixes(&replay);
-    let report = report(&args.file, &replay, &judged, &systems, wall_s);
+    let truth = replay.truth_samples();
+    let judge = ReplayJudge::new(
+        ReplayedSystems {
+            fused: &replay.fused,
+            marvelmind_fixes: &replay.marvelmind_fixes,
+            camera_fixes: &replay.camera_fixes,
+            truth: &truth,
+            end: replay.end,
+        },
+        &reference,
+    );
+    let report = report(&args.file, &replay, &judge, wall_s);
     if let Some(dir) = &args.report {
-        write_report(dir, &replay, &judged, &systems, &report)?;
+        write_report(dir, &replay, &judge, &report)?;
         if !args.json {
             println!("wrote the report to {}", dir.display());
         }
@@ -252,29 +225,9 @@ fn fit_summary(path: &Path, fit: &ScanFit) -> String {
 fn write_report(
     dir: &Path,
     replay: &Replay,
-    judged: &Judged<'_>,
-    systems: &[(&'static str, Vec<Fix>)],
+    judge: &ReplayJudge<'_>,
     report: &ReplayReport,
 ) -> Result<(), Failure> {
-    let systems = systems
-        .iter()
-        .map(|(name, fixes)| SystemSamples {
-            name: (*name).to_owned(),
-            samples: fixes
-                .iter()
-                .filter_map(|f| {
-                    let at = judged.index.at(f.loco, f.t)?;
-                    Some(PlotSample {
-                        xy: f.xy,
-                        lateral_mm: judged.reference.lateral_mm(f.xy)?,
-                        along_track_mm: at.odometer_mm,
-                        error_mm: Some((f.xy - at.xy).dot(Vec2::from_angle(at.heading_rad))),
-                        moving: at.moving,
-                    })
-                })
-                .collect(),
-        })
-        .collect();
     let run = RunReport {
         seed: replay
             .settings
@@ -296,9 +249,9 @@ fn write_report(
         refusals: Vec::new(),
     };
     let files = report_files(&ReportInput {
-        graph: judged.reference.plan(),
+        graph: judge.reference().plan(),
         run: &run,
-        systems,
+        systems: judge.plot_samples(),
     })
     .context("cannot draw the report")
     .map_err(Failure::Other)?;
@@ -317,8 +270,7 @@ fn write_report(
 fn report(
     file: &Path,
     replay: &Replay,
-    judged: &Judged<'_>,
-    systems: &[(&'static str, Vec<Fix>)],
+    judge: &ReplayJudge<'_>,
     wall_s: f64,
 ) -> ReplayReport {
     let span_s = replay.end.as_secs_f64();
@@ -342,162 +294,8 @@ fn report(
         span_s,
         wall_s,
         speed_x: if wall_s > 0.0 { span_s / wall_s } else { 0.0 },
-        systems: figures(replay, judged, systems),
+        systems: judge.figures(),
     }
-}
-
-fn truth_samples(replay: &Replay) -> Vec<TruthSample> {
-    replay
-        .truth
-        .iter()
-        .filter_map(|t| truth_sample(&replay.graph, t))
-        .collect()
-}
-
-/// What the samples are judged against: the recorded truth and the lateral reference.
-struct Judged<'a> {
-    index: TruthIndex,
-    /// The locomotives of the truth, sorted.
-    locos: Vec<LocoId>,
-    reference: &'a Reference,
-}
-
-fn locos_of(truth: &[TruthSample]) -> Vec<LocoId> {
-    let mut locos: Vec<LocoId> = truth.iter().map(|t| t.loco).collect();
-    locos.sort();
-    locos.dedup();
-    locos
-}
-
-/// Each system's fixes in time order: Marvelmind's as the replay decoded them and the cameras' as
-/// recorded (each only if there are any), the replay's fused states.
-fn system_fixes(replay: &Replay) -> Vec<(&'static str, Vec<Fix>)> {
-    let fixes_of = |measurements: &[Measurement]| {
-        let mut fixes: Vec<Fix> = measurements
-            .iter()
-            .filter_map(|m| match m.kind {
-                MeasurementKind::Fix2d { xy, .. } => Some(Fix {
-                    loco: m.loco,
-                    t: m.t_capture,
-                    xy,
-                    t_output: None,
-                }),
-                MeasurementKind::Odometry { .. } => None,
-            })
-            .collect();
-        fixes.sort_by_key(|f| (f.t, f.loco));
-        fixes
-    };
-    let mut systems = Vec::new();
-    for (name, measurements) in [
-        ("marvelmind", &replay.marvelmind_fixes),
-        ("camera", &replay.camera_fixes),
-    ] {
-        if !measurements.is_empty() {
-            systems.push((name, fixes_of(measurements)));
-        }
-    }
-    systems.push(("fused", fused_fixes(&replay.fused)));
-    systems
-}
-
-/// Every system's figures over the recording, against the reference and the recorded truth; the
-/// fused system's latency is its outputs' age.
-fn figures(
-    replay: &Replay,
-    judged: &Judged<'_>,
-    systems: &[(&'static str, Vec<Fix>)],
-) -> BTreeMap<String, SystemReport> {
-    systems
-        .iter()
-        .map(|(name, fixes)| {
-            let mut series = if judged.locos.is_empty() {
-                series_without_truth(judged.reference, &replay.fused, fixes)
-            } else {
-                let mut series =
-                    fix_series(judged.reference.plan(), &judged.index, &judged.locos, fixes);
-                relateral(&mut series, judged.reference, &judged.index, fixes);
-                series
-            };
-            if *name == "fused" {
-                series.latency_pairs = output_ages(&replay.fused);
-            }
-            let report = SystemReport::from_series(&series, 0, replay.end.t_ns);
-            ((*name).to_owned(), report)
-        })
-        .collect()
-}
-
-/// A system's series without a recorded truth (a live run's recording): whether a locomotive moved
-/// at a fix is the fused speed's word at the fix's time (the newest state by then), so the lateral
-/// deviation of the moving fixes against the reference and the spread of the standing ones are
-/// measured; the along-track error, which needs the truth, is not.
-fn series_without_truth(
-    reference: &Reference,
-    fused: &[yardmaster::fusion::FusedState],
-    fixes: &[Fix],
-) -> SystemSeries {
-    let mut by_loco: BTreeMap<LocoId, Vec<&yardmaster::fusion::FusedState>> = BTreeMap::new();
-    for state in fused {
-        by_loco.entry(state.loco).or_default().push(state);
-    }
-    let moving_at = |fix: &Fix| -> Option<bool> {
-        let states = by_loco.get(&fix.loco)?;
-        let after = states.partition_point(|s| s.t <= fix.t);
-        let state = states.get(after.checked_sub(1)?)?;
-        Some(state.speed_mm_per_s.abs() > firmware_bridge::ato::STANDSTILL_MM_PER_S)
-    };
-    let mut series = SystemSeries::default();
-    let mut streams: BTreeMap<LocoId, Vec<i64>> = BTreeMap::new();
-    let mut standing = StandingRuns::default();
-    for fix in fixes {
-        streams.entry(fix.loco).or_default().push(fix.t.t_ns);
-        match moving_at(fix) {
-            Some(true) => {
-                series.lateral_mm.extend(reference.lateral_mm(fix.xy));
-                standing.moving(fix.loco);
-            }
-            Some(false) => standing.standing(fix),
-            // Before fusion placed the locomotive: nothing to say whether it moved.
-            None => {}
-        }
-    }
-    series.stationary_windows = standing.windows();
-    series.stream_t_ns = streams.into_values().collect();
-    series
-}
-
-/// With the scan as the reference, the lateral deviations of the moving fixes against its
-/// polylines instead of the plan's centrelines.
-fn relateral(series: &mut SystemSeries, reference: &Reference, index: &TruthIndex, fixes: &[Fix]) {
-    if let Reference::Scan { .. } = reference {
-        series.lateral_mm = fixes
-            .iter()
-            .filter(|f| index.at(f.loco, f.t).is_some_and(|at| at.moving))
-            .filter_map(|f| reference.lateral_mm(f.xy))
-            .collect();
-    }
-}
-
-/// A recorded truth sample on the recording's plan (the direction of travel and acceleration are
-/// not recorded; the figures do not use them).
-fn truth_sample(graph: &TrackGraph, t: &RecordedTruth) -> Option<TruthSample> {
-    Some(TruthSample {
-        t: t.t,
-        loco: t.loco,
-        pos: TrackPos {
-            edge: graph.edge_named(&t.edge)?,
-            s_mm: t.s_mm,
-        },
-        travel: Direction::Increasing,
-        speed_mm_per_s: t.speed_mm_per_s,
-        accel_mm_per_s2: 0.0,
-        xy: t.xy,
-        heading_rad: t.heading_rad,
-        front_heading_rad: t.heading_rad,
-        moving: t.moving,
-        odometer_mm: t.odometer_mm,
-    })
 }
 
 fn summary(report: &ReplayReport) -> String {

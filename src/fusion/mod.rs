@@ -20,6 +20,8 @@
 //! to the output time.
 
 pub mod kalman;
+pub mod odometry;
+pub mod run;
 pub mod track;
 
 #[cfg(test)]

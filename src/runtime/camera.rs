@@ -31,6 +31,7 @@ use crate::sim::frames::{
 };
 use crate::sim::render::PlateTexture;
 use crate::sim::{ResolvedScenario, TruthSample, World};
+use crate::stats::PositioningSystem;
 use crate::stats::report::SystemReport;
 use crate::stats::series::{Fix, Journey, TruthIndex, fix_series, journey_runs};
 use crate::time::{Clock, Duration, MonotonicClock, Timestamp};
@@ -359,7 +360,7 @@ impl CameraRun {
         truth: &[TruthSample],
         journeys: &[Journey],
         end: Timestamp,
-    ) -> Vec<(String, SystemReport)> {
+    ) -> Vec<(PositioningSystem, SystemReport)> {
         let locos: Vec<LocoId> = self.specs.iter().map(|s| s.id).collect();
         let index = TruthIndex::new(truth);
         let report = |fixes: &[Fix]| {
@@ -379,11 +380,16 @@ impl CameraRun {
             report
         };
         match self.mode {
-            CameraMode::PerCamera => vec![("camera".to_owned(), report(&self.fixes))],
-            CameraMode::Stitched => vec![("camera".to_owned(), report(&self.stitched_fixes))],
+            CameraMode::PerCamera => vec![(PositioningSystem::Camera, report(&self.fixes))],
+            CameraMode::Stitched => {
+                vec![(PositioningSystem::Camera, report(&self.stitched_fixes))]
+            }
             CameraMode::Both => vec![
-                ("camera".to_owned(), report(&self.fixes)),
-                ("camera_stitched".to_owned(), report(&self.stitched_fixes)),
+                (PositioningSystem::Camera, report(&self.fixes)),
+                (
+                    PositioningSystem::CameraStitched,
+                    report(&self.stitched_fixes),
+                ),
             ],
         }
     }

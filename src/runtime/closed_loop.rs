@@ -20,8 +20,8 @@ use firmware_bridge::protocol::{
 use firmware_bridge::secure::Entropy;
 
 use super::loco_link::{SessionError, SessionLink};
-use super::odometry::StatusOdometry;
 use crate::fusion::FusedState;
+use crate::fusion::odometry::StatusOdometry;
 use crate::geom::YardPoint;
 use crate::hardware::{CutSwitch, CuttableLink, LinkTransport, MemoryLink};
 use crate::io::tcp_transport::TcpTransport;

@@ -40,10 +40,10 @@ use serde::{Deserialize, Serialize};
 
 use super::closed_loop::{LINK_PERIOD, PositionFix, position_update};
 use super::live_sensors::{LiveSensorError, LiveSensors, MarvelmindEvent, SensorStep};
-use super::odometry::StatusOdometry;
 use super::recording::{FusionClock, RunRecorder, topic};
 use crate::config::LabConfig;
 use crate::fusion::FusionConfig;
+use crate::fusion::odometry::StatusOdometry;
 use crate::io::link::{LinkClient, LinkConfig, LinkEvent};
 use crate::io::recording::RecordingError;
 use crate::measure::LocoId;

@@ -30,7 +30,7 @@ use std::sync::Arc;
 
 use serde::Serialize;
 
-use super::fusion_run::{FusionRun, SwitchSet};
+use crate::fusion::run::{FusionRun, SwitchSet};
 use super::marvelmind::FUSED_STREAM_REACQUIRE_AFTER;
 use crate::config::{LabConfig, MarvelmindConfig, MarvelmindFamily, MarvelmindStream};
 use crate::fusion::{FusedState, FusionConfig};

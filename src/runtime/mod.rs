@@ -9,12 +9,10 @@ pub mod calibration;
 pub mod camera;
 pub mod camera_bench;
 pub mod closed_loop;
-pub mod fusion_run;
 pub mod live;
 pub mod live_sensors;
 pub mod loco_link;
 mod marvelmind;
-pub mod odometry;
 pub mod recording;
 mod simulated;
 

@@ -41,11 +41,11 @@ use super::camera::{
     CameraMode, CameraOptions, CameraSetupError, CapturedFrame, FrameReplay, training_time,
 };
 use super::closed_loop::LinkMessage;
-use super::fusion_run::{FusionRun, SwitchSet};
 use super::live_sensors::MarvelmindFeed;
 use super::marvelmind::{MarvelmindSetupError, sim_pipeline};
-use super::odometry::StatusOdometry;
 use crate::config::LabConfig;
+use crate::fusion::odometry::StatusOdometry;
+use crate::fusion::run::{FusionRun, SwitchSet};
 use crate::fusion::{FusedState, FusionConfig};
 use crate::geom::YardPoint;
 use crate::hardware::ByteChunk;
@@ -587,6 +587,33 @@ impl Replay {
                 t: self.end,
             });
         }
+    }
+
+    /// The recorded ground truth on the recording's plan (the direction of travel and the
+    /// acceleration are not recorded; the figures do not use them); a sample on an edge the plan
+    /// lacks is left out.
+    pub fn truth_samples(&self) -> Vec<TruthSample> {
+        self.truth
+            .iter()
+            .filter_map(|t| {
+                Some(TruthSample {
+                    t: t.t,
+                    loco: t.loco,
+                    pos: TrackPos {
+                        edge: self.graph.edge_named(&t.edge)?,
+                        s_mm: t.s_mm,
+                    },
+                    travel: Direction::Increasing,
+                    speed_mm_per_s: t.speed_mm_per_s,
+                    accel_mm_per_s2: 0.0,
+                    xy: t.xy,
+                    heading_rad: t.heading_rad,
+                    front_heading_rad: t.heading_rad,
+                    moving: t.moving,
+                    odometer_mm: t.odometer_mm,
+                })
+            })
+            .collect()
     }
 
     /// Every message is read.

@@ -7,14 +7,15 @@ use super::camera::{CameraOptions, CameraRun, CameraSetupError};
 use super::closed_loop::{
     BridgeRefusal, ClosedLoop, ClosedLoopError, LinkCut, OrderRefusal, SimLinks,
 };
-use super::fusion_run::{FusedFigures, FusionRun};
 use super::marvelmind::{MarvelmindRun, MarvelmindSetupError};
 use super::{Observer, RuntimeSnapshot, SNAPSHOT_PERIOD};
+use crate::fusion::run::FusionRun;
 use crate::fusion::{FusedState, FusionConfig, FusionCounts};
 use crate::measure::{LocoId, SensorSystem};
 use crate::plan::TrackGraph;
 use crate::sim::{ResolvedScenario, TruthSample, World, YardEvent};
-use crate::stats::metrics;
+use crate::stats::fused::{FusedFigures, fused_report};
+use crate::stats::{PositioningSystem, metrics};
 use crate::stats::report::{
     LocoReport, RefusalReport, RunReport, StopReport, full_scale_km_per_h, full_scale_m,
 };
@@ -301,14 +302,22 @@ pub fn run_simulated(
         let mut system = m.report(&graph, &truth, &journeys, sim.now());
         system.latency_ms =
             metrics::latency_ms(fusion.latency_pairs(SensorSystem::Marvelmind)).percentiles;
-        report.systems.insert("marvelmind".to_owned(), system);
+        report.systems.insert(PositioningSystem::Marvelmind, system);
     }
     if let Some(c) = &camera {
         for (name, system) in c.reports(&graph, &truth, &journeys, sim.now()) {
             report.systems.insert(name, system);
         }
     }
-    let (mut fused, fused_figures) = fusion.report(&graph, &truth, &locos, &journeys, sim.now());
+    let (mut fused, fused_figures) = fused_report(
+        fusion.outputs(),
+        fusion.counts(),
+        &graph,
+        &truth,
+        &locos,
+        &journeys,
+        sim.now(),
+    );
     fused.correct_edge = fused_figures.correct_edge;
     fused.correct_after_switches = fused_figures.correct_after_switches;
     fused.rejected = Some(fused_rejections(&fused_figures.counts));
@@ -321,7 +330,7 @@ pub fn run_simulated(
             .map(|(name, t)| (name.clone(), t.nis_sum / t.accepted as f64))
             .collect(),
     );
-    report.systems.insert("fused".to_owned(), fused);
+    report.systems.insert(PositioningSystem::Fused, fused);
     Ok(SimRun {
         report,
         truth,

@@ -31,6 +31,7 @@ use super::metrics::percentile;
 use super::plot::{
     FONT_FAMILY, MARGIN_MM, PlotError, draw_error, register_bundled_font, render_plan_png,
 };
+use super::PositioningSystem;
 use super::report::{RunReport, SystemReport, full_scale_m};
 use crate::geom::YardPoint;
 use crate::plan::TrackGraph;
@@ -155,7 +156,7 @@ pub struct ReportInput<'a> {
 /// One positioning system's samples over the run.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct SystemSamples {
-    /// `marvelmind`, `camera`, `fused`, … (the key of [`RunReport::systems`]); names the files.
+    /// A [`PositioningSystem`]'s name (the key of [`RunReport::systems`]); names the files.
     pub name: String,
     pub samples: Vec<PlotSample>,
 }
@@ -356,11 +357,11 @@ fn system_colour(index: usize) -> RGBColor {
     SYSTEM_COLOURS[index % SYSTEM_COLOURS.len()]
 }
 
-/// How a system is named in the tables.
+/// How the system of a [`SystemSamples`] is named in the plots.
 fn display_name(system: &str) -> &str {
-    match system {
-        "marvelmind" => "Marvelmind",
-        other => other,
+    match PositioningSystem::named(system) {
+        Some(known) => known.display_name(),
+        None => system,
     }
 }
 
@@ -387,12 +388,10 @@ fn report_json(run: &RunReport) -> Result<Vec<u8>, DocumentError> {
 // ---------------------------------------------------------------------------------------------
 
 /// Systems in report order: the seed's comparison first, then any others by name.
-fn systems_in_report_order(run: &RunReport) -> Vec<(&str, &SystemReport)> {
-    const ORDER: [&str; 4] = ["marvelmind", "camera", "camera_stitched", "fused"];
-    let rank = |name: &str| ORDER.iter().position(|o| *o == name).unwrap_or(ORDER.len());
-    let mut systems: Vec<(&str, &SystemReport)> =
-        run.systems.iter().map(|(n, r)| (n.as_str(), r)).collect();
-    systems.sort_by_key(|(name, _)| rank(name));
+fn systems_in_report_order(run: &RunReport) -> Vec<(PositioningSystem, &SystemReport)> {
+    let mut systems: Vec<(PositioningSystem, &SystemReport)> =
+        run.systems.iter().map(|(n, r)| (*n, r)).collect();
+    systems.sort_by_key(|(system, _)| system.report_rank());
     systems
 }
 
@@ -483,7 +482,7 @@ fn push_comparison_table(md: &mut String, run: &RunReport) {
     }
 }
 
-fn system_row(name: &str, system: &SystemReport, scale: f64) -> String {
+fn system_row(name: PositioningSystem, system: &SystemReport, scale: f64) -> String {
     let stationary = system
         .stationary_mm
         .map(|s| format!("max {:.1}, RMS {:.1} mm", s.max, s.rms));
@@ -495,7 +494,7 @@ fn system_row(name: &str, system: &SystemReport, scale: f64) -> String {
         .map(|l| format!("{:.1} / {:.1} / {:.1} ms", l.p50, l.p95, l.max));
     format!(
         "| {} (this run) | {} | {} | {} | {} | {} | {} |\n",
-        display_name(name),
+        name.display_name(),
         system.samples,
         or_missing(stationary),
         or_missing(lateral_max),
@@ -556,7 +555,7 @@ fn push_detail_table(md: &mut String, run: &RunReport) {
         });
         md.push_str(&format!(
             "| {} | {} | {} | {} | {} | {} | {} |\n",
-            display_name(name),
+            name.display_name(),
             or_missing(lateral),
             or_missing(along_track),
             or_missing(gap),
@@ -1217,9 +1216,9 @@ mod tests {
                 max_speed_full_scale_km_per_h: 28.8,
             }],
             systems: BTreeMap::from([
-                ("marvelmind".to_string(), marvelmind),
-                ("camera".to_string(), camera),
-                ("fused".to_string(), fused),
+                (PositioningSystem::Marvelmind, marvelmind),
+                (PositioningSystem::Camera, camera),
+                (PositioningSystem::Fused, fused),
             ]),
             stops: vec![StopReport {
                 loco: 1,

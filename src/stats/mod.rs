@@ -1,7 +1,12 @@
 //! Comparison statistics (docs/lab.md § Metrics), run reports and plots (pure).
 
 pub mod document;
+pub mod fused;
 pub mod metrics;
 pub mod plot;
+pub mod replay;
 pub mod report;
 pub mod series;
+mod system;
+
+pub use system::PositioningSystem;

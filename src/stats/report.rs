@@ -4,6 +4,7 @@ use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
 
+use super::PositioningSystem;
 use super::metrics::{self, Percentiles, RunSample};
 
 /// Everything a headless run reports.
@@ -24,8 +25,8 @@ pub struct RunReport {
     pub truth_samples: usize,
     /// Sorted by id.
     pub locos: Vec<LocoReport>,
-    /// Per positioning system (`marvelmind`, `camera`, `fused`); empty until a sensor is running.
-    pub systems: BTreeMap<String, SystemReport>,
+    /// Per positioning system; empty until a sensor is running.
+    pub systems: BTreeMap<PositioningSystem, SystemReport>,
     /// In the order they happened.
     pub stops: Vec<StopReport>,
     /// Orders and messages refused, in the order they happened.

@@ -1,0 +1,226 @@
+//! A replay's figures: each positioning system's fixes from a replayed recording set against the
+//! recorded ground truth (when there is one) and a lateral reference — the plan, or the room's scan
+//! with the plan fitted to it — for `replay --json` and the replay's report files.
+
+use std::collections::BTreeMap;
+
+use super::PositioningSystem;
+use super::document::{PlotSample, SystemSamples};
+use super::fused::{fused_fixes, output_ages};
+use super::report::{SystemReport, SystemSeries};
+use super::series::{Fix, StandingRuns, TruthIndex, fix_series};
+use crate::fusion::FusedState;
+use crate::geom::{Vec2, YardPoint};
+use crate::measure::{LocoId, Measurement, MeasurementKind};
+use crate::plan::TrackGraph;
+use crate::plan::scan::{ScanFit, ScanReference};
+use crate::sim::TruthSample;
+use crate::time::Timestamp;
+
+/// What a sample's lateral deviation is measured against.
+pub enum LateralReference {
+    Plan(TrackGraph),
+    /// The scan's polylines, in the scan's frame: a fix goes through the fit's transform first.
+    Scan {
+        plan: TrackGraph,
+        fit: Box<ScanFit>,
+        reference: ScanReference,
+    },
+}
+
+impl LateralReference {
+    /// The plan the fixes are projected on.
+    pub fn plan(&self) -> &TrackGraph {
+        match self {
+            Self::Plan(plan) | Self::Scan { plan, .. } => plan,
+        }
+    }
+
+    /// The lateral deviation of `xy` from the reference.
+    pub fn lateral_mm(&self, xy: YardPoint) -> Option<f64> {
+        match self {
+            Self::Plan(plan) => plan.project(xy).map(|p| p.lateral_mm),
+            Self::Scan { fit, reference, .. } => reference
+                .lateral_mm(fit.scan_from_plan.apply(xy))
+                .map(|(_, lateral)| lateral),
+        }
+    }
+}
+
+/// What a replay gave, as the figures read it.
+#[derive(Clone, Copy, Debug)]
+pub struct ReplayedSystems<'a> {
+    /// The replay's fused states, in tick order.
+    pub fused: &'a [FusedState],
+    pub marvelmind_fixes: &'a [Measurement],
+    pub camera_fixes: &'a [Measurement],
+    /// The recorded ground truth (none for a live run's recording).
+    pub truth: &'a [TruthSample],
+    /// The recording's span on the run clock.
+    pub end: Timestamp,
+}
+
+/// The systems' fixes of a replay set against a reference and the recorded truth.
+pub struct ReplayJudge<'a> {
+    replayed: ReplayedSystems<'a>,
+    reference: &'a LateralReference,
+    index: TruthIndex,
+    /// The locomotives of the truth, sorted.
+    locos: Vec<LocoId>,
+    /// Each system's fixes in time order: Marvelmind's and the cameras' (each only if there are
+    /// any), the fused states'.
+    systems: Vec<(PositioningSystem, Vec<Fix>)>,
+}
+
+impl<'a> ReplayJudge<'a> {
+    pub fn new(replayed: ReplayedSystems<'a>, reference: &'a LateralReference) -> Self {
+        let mut locos: Vec<LocoId> = replayed.truth.iter().map(|t| t.loco).collect();
+        locos.sort();
+        locos.dedup();
+        Self {
+            index: TruthIndex::new(replayed.truth),
+            locos,
+            systems: system_fixes(&replayed),
+            replayed,
+            reference,
+        }
+    }
+
+    /// Every system's figures over the recording; the fused system's latency is its outputs' age.
+    pub fn figures(&self) -> BTreeMap<PositioningSystem, SystemReport> {
+        self.systems
+            .iter()
+            .map(|(system, fixes)| {
+                let mut series = if self.locos.is_empty() {
+                    series_without_truth(self.reference, self.replayed.fused, fixes)
+                } else {
+                    let mut series =
+                        fix_series(self.reference.plan(), &self.index, &self.locos, fixes);
+                    relateral(&mut series, self.reference, &self.index, fixes);
+                    series
+                };
+                if *system == PositioningSystem::Fused {
+                    series.latency_pairs = output_ages(self.replayed.fused);
+                }
+                let report = SystemReport::from_series(&series, 0, self.replayed.end.t_ns);
+                (*system, report)
+            })
+            .collect()
+    }
+
+    /// Every system's samples for the report's plots: the fixes the truth covers and the
+    /// reference measures.
+    pub fn plot_samples(&self) -> Vec<SystemSamples> {
+        self.systems
+            .iter()
+            .map(|(system, fixes)| SystemSamples {
+                name: system.name().to_owned(),
+                samples: fixes
+                    .iter()
+                    .filter_map(|f| {
+                        let at = self.index.at(f.loco, f.t)?;
+                        Some(PlotSample {
+                            xy: f.xy,
+                            lateral_mm: self.reference.lateral_mm(f.xy)?,
+                            along_track_mm: at.odometer_mm,
+                            error_mm: Some((f.xy - at.xy).dot(Vec2::from_angle(at.heading_rad))),
+                            moving: at.moving,
+                        })
+                    })
+                    .collect(),
+            })
+            .collect()
+    }
+
+    pub fn reference(&self) -> &LateralReference {
+        self.reference
+    }
+}
+
+/// Each system's fixes in time order: Marvelmind's as the replay decoded them and the cameras' as
+/// recorded (each only if there are any), the replay's fused states.
+fn system_fixes(replayed: &ReplayedSystems<'_>) -> Vec<(PositioningSystem, Vec<Fix>)> {
+    let fixes_of = |measurements: &[Measurement]| {
+        let mut fixes: Vec<Fix> = measurements
+            .iter()
+            .filter_map(|m| match m.kind {
+                MeasurementKind::Fix2d { xy, .. } => Some(Fix {
+                    loco: m.loco,
+                    t: m.t_capture,
+                    xy,
+                    t_output: None,
+                }),
+                MeasurementKind::Odometry { .. } => None,
+            })
+            .collect();
+        fixes.sort_by_key(|f| (f.t, f.loco));
+        fixes
+    };
+    let mut systems = Vec::new();
+    for (system, measurements) in [
+        (PositioningSystem::Marvelmind, replayed.marvelmind_fixes),
+        (PositioningSystem::Camera, replayed.camera_fixes),
+    ] {
+        if !measurements.is_empty() {
+            systems.push((system, fixes_of(measurements)));
+        }
+    }
+    systems.push((PositioningSystem::Fused, fused_fixes(replayed.fused)));
+    systems
+}
+
+/// A system's series without a recorded truth (a live run's recording): whether a locomotive moved
+/// at a fix is the fused speed's word at the fix's time (the newest state by then), so the lateral
+/// deviation of the moving fixes against the reference and the spread of the standing ones are
+/// measured; the along-track error, which needs the truth, is not.
+fn series_without_truth(
+    reference: &LateralReference,
+    fused: &[FusedState],
+    fixes: &[Fix],
+) -> SystemSeries {
+    let mut by_loco: BTreeMap<LocoId, Vec<&FusedState>> = BTreeMap::new();
+    for state in fused {
+        by_loco.entry(state.loco).or_default().push(state);
+    }
+    let moving_at = |fix: &Fix| -> Option<bool> {
+        let states = by_loco.get(&fix.loco)?;
+        let after = states.partition_point(|s| s.t <= fix.t);
+        let state = states.get(after.checked_sub(1)?)?;
+        Some(state.speed_mm_per_s.abs() > firmware_bridge::ato::STANDSTILL_MM_PER_S)
+    };
+    let mut series = SystemSeries::default();
+    let mut streams: BTreeMap<LocoId, Vec<i64>> = BTreeMap::new();
+    let mut standing = StandingRuns::default();
+    for fix in fixes {
+        streams.entry(fix.loco).or_default().push(fix.t.t_ns);
+        match moving_at(fix) {
+            Some(true) => {
+                series.lateral_mm.extend(reference.lateral_mm(fix.xy));
+                standing.moving(fix.loco);
+            }
+            Some(false) => standing.standing(fix),
+            // Before fusion placed the locomotive: nothing to say whether it moved.
+            None => {}
+        }
+    }
+    series.stationary_windows = standing.windows();
+    series.stream_t_ns = streams.into_values().collect();
+    series
+}
+
+/// With the scan as the reference, the lateral deviations of the moving fixes against its
+/// polylines instead of the plan's centrelines.
+fn relateral(
+    series: &mut SystemSeries,
+    reference: &LateralReference,
+    index: &TruthIndex,
+    fixes: &[Fix],
+) {
+    if let LateralReference::Scan { .. } = reference {
+        series.lateral_mm = fixes
+            .iter()
+            .filter(|f| index.at(f.loco, f.t).is_some_and(|at| at.moving))
+            .filter_map(|f| reference.lateral_mm(f.xy))
+            .collect();
+    }
+}
