@@ -15,7 +15,8 @@ use common::{stdout_json, yardmaster};
 
 use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use yardmaster::plan::builtin_layout;
-use yardmaster::runtime::calibration::{CHECK_MARKER_HEIGHT_MM, CameraSetCalibration};
+use yardmaster::runtime::calibration::CameraSetCalibration;
+use yardmaster::sim::lab_calibration::CHECK_MARKER_HEIGHT_MM;
 use yardmaster::sim::render::{
     CameraRenderer, ChessboardTarget, PlateTexture, RenderOptions, Scene,
 };

@@ -10,7 +10,7 @@ use nalgebra::{Isometry3, IsometryMatrix3, Translation3, UnitQuaternion, Vector3
 use serde_json::json;
 
 use crate::cli::{Failure, InputContext, load_plan};
-use yardmaster::runtime::calibration::{
+use yardmaster::sim::lab_calibration::{
     SIM_BOARD, SimCalibrationOptions, SimCalibrationStep, calibrate_simulated_lab,
 };
 use yardmaster::sim::{BUILTIN_WORLDS, World};
@@ -729,7 +729,7 @@ fn sim(args: SimArgs) -> Result<(), Failure> {
                 c.cy_error_px,
                 c.plate_error_mm.rms,
                 c.plate_error_mm.max,
-                yardmaster::runtime::calibration::CHECK_MARKER_HEIGHT_MM,
+                yardmaster::sim::lab_calibration::CHECK_MARKER_HEIGHT_MM,
                 c.marker_error_mm.rms,
                 c.marker_error_mm.max,
             );

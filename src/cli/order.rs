@@ -18,10 +18,10 @@ use serde::Serialize;
 use crate::cli::run::load_scenario;
 use crate::cli::{Failure, InputContext, folder_of, load_plan, read_input, route_edges};
 use yardmaster::config::LabConfig;
+use yardmaster::io::control_port::{OrderCommand, OrderReply, send_order};
 use yardmaster::measure::LocoId;
 use yardmaster::orders::{OrderRequest, Origin, ParkedWagon, PlanConfig, PlannedMove, plan_order};
 use yardmaster::plan::TrackGraph;
-use yardmaster::runtime::live::{OrderCommand, OrderReply, send_order};
 use yardmaster::time::Duration;
 
 /// How long to wait for the live controller's answer.

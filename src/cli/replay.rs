@@ -267,12 +267,7 @@ fn write_report(
     Ok(())
 }
 
-fn report(
-    file: &Path,
-    replay: &Replay,
-    judge: &ReplayJudge<'_>,
-    wall_s: f64,
-) -> ReplayReport {
+fn report(file: &Path, replay: &Replay, judge: &ReplayJudge<'_>, wall_s: f64) -> ReplayReport {
     let span_s = replay.end.as_secs_f64();
     let first_mismatch_t_s = replay.first_mismatch.and_then(|i| {
         replay.fused.get(i).map(|s| s.t.as_secs_f64()).or_else(|| {

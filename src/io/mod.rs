@@ -2,6 +2,7 @@
 //! with the clock the runtime hands them, never with their own.
 
 pub mod camera;
+pub mod control_port;
 pub mod frames_dir;
 pub mod link;
 pub mod recording;

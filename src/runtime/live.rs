@@ -29,14 +29,12 @@
 //! the locomotives' safety does not depend on it.
 
 use std::collections::{BTreeMap, BTreeSet};
-use std::io::{ErrorKind, Read, Write};
-use std::net::{TcpListener, TcpStream};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use firmware_bridge::protocol::{FromLoco, Heading, LocoStatus, ToLoco};
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 
 use super::closed_loop::{LINK_PERIOD, PositionFix, position_update};
 use super::live_sensors::{LiveSensorError, LiveSensors, MarvelmindEvent, SensorStep};
@@ -44,15 +42,14 @@ use super::recording::{FusionClock, RunRecorder, topic};
 use crate::config::LabConfig;
 use crate::fusion::FusionConfig;
 use crate::fusion::odometry::StatusOdometry;
+use crate::io::control_port::{ControlPort, ControlRequest};
+pub use crate::io::control_port::{OrderCommand, OrderReply};
 use crate::io::link::{LinkClient, LinkConfig, LinkEvent};
 use crate::io::recording::RecordingError;
 use crate::measure::LocoId;
 use crate::orders::{Dispatcher, OrderRequest, Origin, PlanConfig, PlannedMove, plan_order};
 use crate::plan::{Direction, TrackGraph, TrackPos};
 use crate::time::{Clock, Duration, MonotonicClock, Timestamp};
-
-/// A request line longer than this is refused (and the connection closed).
-const MAX_REQUEST_LEN: usize = 4096;
 
 /// A fused state whose newest measurement is older than this is not sent to the bridge: without
 /// fresh fixes or statuses (an outage, a link down) it is a prediction that the bridge's own dead
@@ -62,27 +59,6 @@ const MAX_SENT_STATE_AGE: Duration = Duration::from_ms(500);
 
 /// The folder beside lab.toml that a live run records into when not told where.
 pub const RECORDINGS_DIR: &str = "recordings";
-
-/// A shunting request, as `yardmaster order --lab` sends it.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct OrderCommand {
-    pub loco: u16,
-    pub from: String,
-    pub to: String,
-    #[serde(default)]
-    pub couple: bool,
-    pub speed_mm_per_s: f64,
-}
-
-/// The controller's answer to an [`OrderCommand`].
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum OrderReply {
-    /// Planned and locked: the dispatcher sends it as order `order`.
-    Accepted { order: u32, moves: usize },
-    /// Not taken, and why.
-    Refused { reason: String },
-}
 
 /// Why the live controller could not start.
 #[derive(Debug, thiserror::Error)]
@@ -150,21 +126,13 @@ pub enum LiveEvent {
     },
 }
 
-/// A control-port connection and the bytes of its unfinished line.
-struct ControlConnection {
-    stream: TcpStream,
-    partial: Vec<u8>,
-    closed: bool,
-}
-
 /// The live controller.
 pub struct LiveController {
     graph: Arc<TrackGraph>,
     lab: LabConfig,
     clock: Arc<MonotonicClock>,
     links: Vec<LinkClient>,
-    listener: TcpListener,
-    connections: Vec<ControlConnection>,
+    control: ControlPort,
     dispatcher: Dispatcher,
     statuses: BTreeMap<LocoId, LocoStatus>,
     sensors: LiveSensors,
@@ -207,12 +175,10 @@ impl LiveController {
         if links.is_empty() {
             return Err(LiveError::NoLinks);
         }
-        let control = |source| LiveError::Control {
+        let control = ControlPort::bind(lab.control).map_err(|source| LiveError::Control {
             address: lab.control,
             source,
-        };
-        let listener = TcpListener::bind(lab.control).map_err(control)?;
-        listener.set_nonblocking(true).map_err(control)?;
+        })?;
         let shared: Arc<dyn Clock> = clock.clone();
         let sensors = LiveSensors::start(lab, Arc::clone(&graph), fusion, shared)?;
         Ok(Self {
@@ -221,8 +187,7 @@ impl LiveController {
             lab: lab.clone(),
             clock,
             links,
-            listener,
-            connections: Vec::new(),
+            control,
             statuses: BTreeMap::new(),
             sensors,
             placed: BTreeSet::new(),
@@ -289,9 +254,13 @@ impl LiveController {
         let now = self.clock.now();
         let mut events = Vec::new();
         self.read_links(&mut events);
-        for (connection, command) in self.read_requests() {
+        for ControlRequest {
+            connection,
+            command,
+        } in self.control.read_requests()
+        {
             let reply = self.take(&command);
-            respond(&mut self.connections[connection], &reply);
+            self.control.respond(connection, &reply);
             if matches!(reply, OrderReply::Accepted { .. }) {
                 self.place_on_first_order(LocoId(command.loco), now, &mut events);
             }
@@ -301,7 +270,7 @@ impl LiveController {
                 reply,
             });
         }
-        self.connections.retain(|c| !c.closed);
+        self.control.drop_closed();
         let statuses: Vec<(LocoId, LocoStatus)> =
             self.statuses.iter().map(|(l, s)| (*l, s.clone())).collect();
         let mut messages = self.dispatcher.step(now, &statuses);
@@ -472,58 +441,6 @@ impl LiveController {
             Err(e) => refused(e.to_string()),
         }
     }
-
-    /// Accepts control connections and reads their complete request lines: (connection, request).
-    fn read_requests(&mut self) -> Vec<(usize, OrderCommand)> {
-        while let Ok((stream, _)) = self.listener.accept() {
-            if stream.set_nonblocking(true).is_ok() {
-                self.connections.push(ControlConnection {
-                    stream,
-                    partial: Vec::new(),
-                    closed: false,
-                });
-            }
-        }
-        let mut requests = Vec::new();
-        for (i, connection) in self.connections.iter_mut().enumerate() {
-            let mut chunk = [0u8; 1024];
-            loop {
-                match connection.stream.read(&mut chunk) {
-                    Ok(0) => {
-                        connection.closed = true;
-                        break;
-                    }
-                    Ok(n) => connection
-                        .partial
-                        .extend_from_slice(chunk.get(..n).unwrap_or_default()),
-                    Err(e) if e.kind() == ErrorKind::Interrupted => {}
-                    Err(_) => break,
-                }
-            }
-            while let Some(end) = connection.partial.iter().position(|&b| b == b'\n') {
-                let line: Vec<u8> = connection.partial.drain(..=end).collect();
-                match serde_json::from_slice::<OrderCommand>(&line) {
-                    Ok(command) => requests.push((i, command)),
-                    Err(e) => respond(
-                        connection,
-                        &OrderReply::Refused {
-                            reason: format!("not an order request: {e}"),
-                        },
-                    ),
-                }
-            }
-            if connection.partial.len() > MAX_REQUEST_LEN {
-                respond(
-                    connection,
-                    &OrderReply::Refused {
-                        reason: format!("a request line longer than {MAX_REQUEST_LEN} bytes"),
-                    },
-                );
-                connection.closed = true;
-            }
-        }
-        requests
-    }
 }
 
 /// Where a move starts and which way the locomotive's front faces there.
@@ -578,44 +495,6 @@ pub fn next_live_recording(lab_folder: &Path) -> std::io::Result<PathBuf> {
         taken.insert(entry?.file_name().to_string_lossy().into_owned());
     }
     Ok(folder.join(live_recording_name(first_free_recording(&taken))))
-}
-
-/// Writes `reply` as one JSON line to `connection` (which is closed if it cannot take it).
-fn respond(connection: &mut ControlConnection, reply: &OrderReply) {
-    let Ok(mut line) = serde_json::to_vec(reply) else {
-        return;
-    };
-    line.push(b'\n');
-    // The reply is small: a socket that cannot take it at once is a client that went away.
-    if connection.stream.set_nonblocking(false).is_err()
-        || connection.stream.write_all(&line).is_err()
-        || connection.stream.set_nonblocking(true).is_err()
-    {
-        connection.closed = true;
-    }
-}
-
-/// Sends `command` to the live controller listening on `address` and returns its answer.
-pub fn send_order(
-    address: std::net::SocketAddr,
-    command: &OrderCommand,
-    timeout: std::time::Duration,
-) -> std::io::Result<OrderReply> {
-    let mut stream = TcpStream::connect_timeout(&address, timeout)?;
-    stream.set_read_timeout(Some(timeout))?;
-    let mut line = serde_json::to_vec(command).map_err(std::io::Error::other)?;
-    line.push(b'\n');
-    stream.write_all(&line)?;
-    let mut reply = Vec::new();
-    let mut byte = [0u8; 1];
-    while reply.len() <= MAX_REQUEST_LEN {
-        match stream.read(&mut byte)? {
-            0 => break,
-            _ if byte[0] == b'\n' => break,
-            _ => reply.push(byte[0]),
-        }
-    }
-    serde_json::from_slice(&reply).map_err(std::io::Error::other)
 }
 
 #[cfg(test)]

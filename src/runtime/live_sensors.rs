@@ -30,9 +30,9 @@ use std::sync::Arc;
 
 use serde::Serialize;
 
-use crate::fusion::run::{FusionRun, SwitchSet};
 use super::marvelmind::FUSED_STREAM_REACQUIRE_AFTER;
 use crate::config::{LabConfig, MarvelmindConfig, MarvelmindFamily, MarvelmindStream};
+use crate::fusion::run::{FusionRun, SwitchSet};
 use crate::fusion::{FusedState, FusionConfig};
 use crate::hardware::ByteChunk;
 use crate::io::serial::{SerialConfig, SerialEvent, SerialReader};

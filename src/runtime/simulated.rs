@@ -15,11 +15,11 @@ use crate::measure::{LocoId, SensorSystem};
 use crate::plan::TrackGraph;
 use crate::sim::{ResolvedScenario, TruthSample, World, YardEvent};
 use crate::stats::fused::{FusedFigures, fused_report};
-use crate::stats::{PositioningSystem, metrics};
 use crate::stats::report::{
     LocoReport, RefusalReport, RunReport, StopReport, full_scale_km_per_h, full_scale_m,
 };
 use crate::stats::series::Journey;
+use crate::stats::{PositioningSystem, metrics};
 use crate::time::{Clock, Duration, MonotonicClock, Timestamp, VirtualClock};
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicBool, Ordering};

@@ -5,6 +5,7 @@
 pub mod arduino;
 pub mod boards;
 pub mod frames;
+pub mod lab_calibration;
 pub mod marvelmind;
 pub mod plant;
 pub mod render;

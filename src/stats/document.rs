@@ -27,11 +27,11 @@ use plotters::prelude::*;
 
 use serde::Serialize;
 
+use super::PositioningSystem;
 use super::metrics::percentile;
 use super::plot::{
     FONT_FAMILY, MARGIN_MM, PlotError, draw_error, register_bundled_font, render_plan_png,
 };
-use super::PositioningSystem;
 use super::report::{RunReport, SystemReport, full_scale_m};
 use crate::geom::YardPoint;
 use crate::plan::TrackGraph;
