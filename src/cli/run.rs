@@ -17,7 +17,8 @@ use yardmaster::vision::calibration_file;
 use crate::cli::{Failure, InputContext, folder_of, load_plan, read_input};
 use yardmaster::config::{DEFAULT_SCALE, LabConfig, MarvelmindFamily};
 use yardmaster::fusion::FusionConfig;
-use yardmaster::plan::{BUILTIN_LAYOUTS, TrackGraph, parse_layout};
+use yardmaster::io::scenario_files::ScenarioSource;
+use yardmaster::plan::{BUILTIN_LAYOUTS, TrackGraph};
 use yardmaster::runtime::live::{
     LiveController, LiveEvent, OrderReply, RECORDINGS_DIR, next_live_recording,
 };
@@ -25,14 +26,12 @@ use yardmaster::runtime::live_sensors::MarvelmindEvent;
 use yardmaster::runtime::recording::{RecordOptions, RunRecorder, RunSources, attachment};
 use yardmaster::runtime::{Observer, RuntimeSnapshot, SimRunOptions, run_simulated};
 use yardmaster::sim::marvelmind::Family;
-use yardmaster::sim::{BUILTIN_SCENARIOS, BUILTIN_WORLDS, Scenario, World, YardEvent};
+use yardmaster::sim::{Scenario, World, YardEvent};
 use yardmaster::stats::report::RunReport;
 use yardmaster::time::Duration;
 
 /// The seed of a run when none is given.
 const DEFAULT_SEED: u64 = 1;
-/// The built-in scenario of a run when none is given.
-const DEFAULT_SCENARIO: &str = "default";
 
 #[derive(Debug, Args)]
 pub struct RunArgs {
@@ -155,10 +154,15 @@ pub fn run(args: RunArgs) -> Result<(), Failure> {
     if let Some(lab) = &args.lab {
         return run_lab(lab, args.duration_s, args.record.as_deref());
     }
-    let (scenario, scenario_file, scenario_toml) = load_scenario_text(args.scenario.as_deref())?;
-    let (graph, layout_toml) = scenario_plan(&scenario, scenario_file.as_deref())?;
+    let source = ScenarioSource::load(args.scenario.as_deref()).input()?;
+    let (graph, layout_toml) = source.plan().input()?;
     let graph = Arc::new(graph);
-    let (mut world, world_toml) = scenario_world(&scenario, scenario_file.as_deref())?;
+    let (mut world, world_toml) = source.world().input()?;
+    let ScenarioSource {
+        scenario,
+        toml: scenario_toml,
+        ..
+    } = source;
     if let Some(family) = args.marvelmind_family {
         world.marvelmind.emulator.family = match family {
             FamilyArg::Realtime => Family::Realtime,
@@ -492,89 +496,8 @@ fn describe_marvelmind(event: &MarvelmindEvent) -> String {
 
 /// The scenario, and the file it came from (none for a built-in).
 pub(super) fn load_scenario(arg: Option<&Path>) -> Result<(Scenario, Option<PathBuf>), Failure> {
-    load_scenario_text(arg).map(|(scenario, file, _)| (scenario, file))
-}
-
-/// The scenario, its file (none for a built-in one) and its text.
-fn load_scenario_text(arg: Option<&Path>) -> Result<(Scenario, Option<PathBuf>, String), Failure> {
-    let arg = arg.unwrap_or(Path::new(DEFAULT_SCENARIO));
-    if !arg.exists()
-        && let Some(name) = arg.to_str()
-        && let Some((name, text)) = BUILTIN_SCENARIOS.iter().find(|(n, _)| *n == name)
-    {
-        let file = format!("layout/scenarios/{name}.toml");
-        let scenario = Scenario::parse(&file, text).input()?;
-        return Ok((scenario, None, (*text).to_owned()));
-    }
-    let text = read_input(arg)?;
-    let scenario = Scenario::parse(&arg.display().to_string(), &text).input()?;
-    Ok((scenario, Some(arg.to_path_buf()), text))
-}
-
-/// A scenario's plan and its text: a path relative to the scenario file, the plan beside the scenario
-/// folder, or a built-in plan.
-fn scenario_plan(
-    scenario: &Scenario,
-    scenario_file: Option<&Path>,
-) -> Result<(TrackGraph, String), Failure> {
-    if let Some(file) = scenario_file {
-        let folder = folder_of(file);
-        let candidates = [
-            folder.join(&scenario.layout),
-            folder.join("..").join(format!("{}.toml", scenario.layout)),
-        ];
-        if let Some(path) = candidates.iter().find(|p| p.is_file()) {
-            let text = read_input(path)?;
-            let graph = parse_layout(&path.display().to_string(), &text).input()?;
-            return Ok((graph, text));
-        }
-    }
-    let (name, text) = BUILTIN_LAYOUTS
-        .iter()
-        .find(|(n, _)| *n == scenario.layout)
-        .ok_or_else(|| {
-            Failure::Input(anyhow!(
-                "{}: unknown layout \"{}\" (neither a file nor a built-in plan)",
-                scenario.file,
-                scenario.layout
-            ))
-        })?;
-    let graph = parse_layout(&format!("layout/{name}.toml"), text).input()?;
-    Ok((graph, (*text).to_owned()))
-}
-
-/// A scenario's simulated world and its text, found like its plan (in a `worlds/` folder beside the
-/// scenarios).
-fn scenario_world(
-    scenario: &Scenario,
-    scenario_file: Option<&Path>,
-) -> Result<(World, String), Failure> {
-    if let Some(file) = scenario_file {
-        let folder = folder_of(file);
-        let candidates = [
-            folder.join(&scenario.world),
-            folder
-                .join("../worlds")
-                .join(format!("{}.toml", scenario.world)),
-        ];
-        if let Some(path) = candidates.iter().find(|p| p.is_file()) {
-            let text = read_input(path)?;
-            let world = World::parse(&path.display().to_string(), &text).input()?;
-            return Ok((world, text));
-        }
-    }
-    let (name, text) = BUILTIN_WORLDS
-        .iter()
-        .find(|(n, _)| *n == scenario.world)
-        .ok_or_else(|| {
-            Failure::Input(anyhow!(
-                "{}: unknown world \"{}\"",
-                scenario.file,
-                scenario.world
-            ))
-        })?;
-    let world = World::parse(&format!("layout/worlds/{name}.toml"), text).input()?;
-    Ok((world, (*text).to_owned()))
+    let source = ScenarioSource::load(arg).input()?;
+    Ok((source.scenario, source.file))
 }
 
 /// The terminal progress bar (hidden when stderr is not a terminal).

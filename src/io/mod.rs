@@ -6,5 +6,6 @@ pub mod control_port;
 pub mod frames_dir;
 pub mod link;
 pub mod recording;
+pub mod scenario_files;
 pub mod serial;
 pub mod tcp_transport;

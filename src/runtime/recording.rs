@@ -55,7 +55,7 @@ use crate::io::recording::{
 use crate::measure::{LocoId, Measurement};
 use crate::plan::{Direction, PlanError, TrackGraph, TrackPos, parse_layout};
 use crate::sim::marvelmind::Family;
-use crate::sim::{Scenario, ScenarioError, TruthSample, World, WorldError};
+use crate::sim::{Scenario, ScenarioError, TruthSample, World, WorldError, YardEvent};
 use crate::time::{Duration, Timestamp};
 use crate::ultrasonic::registration::Registration;
 
@@ -278,6 +278,41 @@ pub struct RecordedTruth {
     pub odometer_mm: f64,
 }
 
+/// One step of a simulated run as it is fused and recorded: the inputs the step read, what fusion
+/// made of them, and what the yard did. [`RunRecorder::step`] writes it in one fixed order — the
+/// inputs in the order fusion took them ([`Self::measurements`]), then the outputs — which is the
+/// order a replay reads the file in, so the replay feeds its fusion as the run fed its own.
+#[derive(Clone, Debug, Default)]
+pub struct RunStep {
+    /// The Marvelmind system's bytes as they arrived, and the fixes decoded from them.
+    pub marvelmind_bytes: Vec<ByteChunk>,
+    pub marvelmind_fixes: Vec<Measurement>,
+    /// The cameras' frames as delivered (only those kept for the recording), and their fixes.
+    pub frames: Vec<CapturedFrame>,
+    pub camera_fixes: Vec<Measurement>,
+    /// Every message on the locomotives' links (recorded without the heartbeats), and the
+    /// odometry derived from them.
+    pub link: Vec<LinkMessage>,
+    pub odometry: Vec<Measurement>,
+    /// The switch positions fusion was told, and the fused states of the step's ticks.
+    pub switches: Vec<SwitchSet>,
+    pub fused: Vec<FusedState>,
+    /// The ground truth and the yard's events of the step.
+    pub truth: Vec<TruthSample>,
+    pub events: Vec<YardEvent>,
+}
+
+impl RunStep {
+    /// The step's measurements in the order fusion takes them: Marvelmind's, the cameras', the
+    /// odometry.
+    pub fn measurements(&self) -> impl Iterator<Item = &Measurement> {
+        self.marvelmind_fixes
+            .iter()
+            .chain(&self.camera_fixes)
+            .chain(&self.odometry)
+    }
+}
+
 /// A simulated run's recorder.
 pub struct RunRecorder {
     recorder: Recorder<std::io::BufWriter<std::fs::File>>,
@@ -350,6 +385,42 @@ impl RunRecorder {
             };
             self.recorder
                 .json(topic::PLACEMENT, "yardmaster.Placement", t, &placement)?;
+        }
+        Ok(())
+    }
+
+    /// Records one step of a simulated run (see [`RunStep`]), its events logged at `t`, the step's
+    /// end.
+    pub fn step(&mut self, t: Timestamp, step: &RunStep) -> Result<(), RecordingError> {
+        for chunk in &step.marvelmind_bytes {
+            self.marvelmind_bytes(chunk)?;
+        }
+        for fix in &step.marvelmind_fixes {
+            self.measurement(topic::MARVELMIND_FIX, fix)?;
+        }
+        for frame in &step.frames {
+            self.frame(frame)?;
+        }
+        for fix in &step.camera_fixes {
+            self.measurement(topic::CAMERA_FIX, fix)?;
+        }
+        for message in &step.link {
+            self.link(message)?;
+        }
+        for odometry in &step.odometry {
+            self.measurement(topic::ODOMETRY, odometry)?;
+        }
+        for set in &step.switches {
+            self.switch(set)?;
+        }
+        for state in &step.fused {
+            self.fused(state)?;
+        }
+        for sample in &step.truth {
+            self.truth(sample)?;
+        }
+        for event in &step.events {
+            self.event(t, event)?;
         }
         Ok(())
     }

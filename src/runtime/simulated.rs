@@ -24,7 +24,7 @@ use crate::time::{Clock, Duration, MonotonicClock, Timestamp, VirtualClock};
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use super::recording::{RecordOptions, RunRecorder, topic};
+use super::recording::{RecordOptions, RunRecorder, RunStep};
 use crate::io::recording::RecordingError;
 
 /// A run that has not finished after this long is stopped (unless a duration is given).
@@ -177,72 +177,39 @@ pub fn run_simulated(
         }
         let first_new = truth.len();
         let new_events = sim.advance_to(next, &mut truth);
-        // The inputs go to fusion (and the recording) in one order, which a replay repeats.
+        let mut step = RunStep::default();
         if let Some(m) = marvelmind.as_mut() {
-            let fixes = m.step(&truth[first_new..], next);
-            if let Some(r) = recorder.as_mut() {
-                for chunk in m.take_chunks() {
-                    r.marvelmind_bytes(&chunk)?;
-                }
-                for fix in &fixes {
-                    r.measurement(topic::MARVELMIND_FIX, fix)?;
-                }
-            }
-            for fix in fixes {
-                fusion.measurement(fix);
-            }
+            step.marvelmind_fixes = m.step(&truth[first_new..], next);
+            step.marvelmind_bytes = m.take_chunks();
         }
         if let Some(c) = camera.as_mut() {
-            let fixes = c.step(&truth[first_new..], next, &wall);
-            if let Some(r) = recorder.as_mut() {
-                for frame in c.take_frames() {
-                    r.frame(&frame)?;
-                }
-                for fix in &fixes {
-                    r.measurement(topic::CAMERA_FIX, fix)?;
-                }
-            }
-            for fix in fixes {
-                fusion.measurement(fix);
-            }
+            step.camera_fixes = c.step(&truth[first_new..], next, &wall);
+            step.frames = c.take_frames();
         }
-        if let Some(r) = recorder.as_mut() {
-            for message in sim.controller_mut().take_link_log() {
-                r.link(&message)?;
-            }
+        step.link = sim.controller_mut().take_link_log();
+        step.odometry = sim.controller_mut().take_odometry();
+        // The inputs go to fusion in the order the recording holds them, which a replay repeats.
+        for m in step.measurements() {
+            fusion.measurement(*m);
         }
-        for odometry in sim.controller_mut().take_odometry() {
-            if let Some(r) = recorder.as_mut() {
-                r.measurement(topic::ODOMETRY, &odometry)?;
-            }
-            fusion.measurement(odometry);
-        }
-        let switches = fusion.observe_switches(next, sim.controller().dispatcher().interlocking());
-        // The newest state of each locomotive goes to its bridge at the next exchange.
-        let mut newest: BTreeMap<LocoId, FusedState> = BTreeMap::new();
+        step.switches = fusion.observe_switches(next, sim.controller().dispatcher().interlocking());
         // The tick at `next` waits for the next step: an exchange at exactly `next` is reported
         // there, and a tick runs only once everything known by its time is in.
-        let outputs = fusion.advance_to(next - Duration::from_ns(1));
+        step.fused = fusion.advance_to(next - Duration::from_ns(1)).to_vec();
+        // The newest state of each locomotive goes to its bridge at the next exchange.
+        let mut newest: BTreeMap<LocoId, FusedState> = BTreeMap::new();
+        for state in &step.fused {
+            newest.insert(state.loco, state.clone());
+        }
+        step.events = new_events;
         if let Some(r) = recorder.as_mut() {
-            for set in &switches {
-                r.switch(set)?;
-            }
-            for state in outputs {
-                r.fused(state)?;
-            }
-            for sample in &truth[first_new..] {
-                r.truth(sample)?;
-            }
-            for event in &new_events {
-                r.event(next, event)?;
-            }
+            step.truth = truth[first_new..].to_vec();
+            r.step(next, &step)?;
             // By the run's own clock: a recording holds nothing measured on the wall clock, so the
             // same seed and flags give the same bytes.
             r.flush_if_due(next)?;
         }
-        for state in outputs {
-            newest.insert(state.loco, state.clone());
-        }
+        let new_events = step.events;
         for state in newest.values() {
             sim.observe_fused(state);
         }

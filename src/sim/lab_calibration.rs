@@ -764,7 +764,6 @@ fn stitch_calibration(
 
 #[cfg(test)]
 mod tests {
-
     #[test]
     fn scaling_a_camera_keeps_pixel_centres() {
         let camera = crate::sim::World::parse("test-field.toml", crate::sim::BUILTIN_WORLDS[0].1)
