@@ -1,7 +1,7 @@
 //! [`FusionRun`], fusion stepped by a run's clock: measurements and the interlocking's switch
-//! positions in, a [`FusedState`] per
-//! locomotive every [`FUSION_PERIOD`] out — the same code for a simulated run, a live run and a
-//! replay, so a replay of a recording gives back the recorded fused states bit for bit.
+//! positions in, a [`FusedState`] per locomotive every [`FUSION_PERIOD`] out — the same code for a
+//! simulated run, a live run and a replay, so a replay of a recording gives back the recorded fused
+//! states bit for bit.
 //!
 //! Every input carries the instant it becomes known (a measurement its arrival, a switch position
 //! the instant the runtime saw it set); at each output tick the inputs known by then are fused in
