@@ -2,8 +2,10 @@
 //! with the clock the runtime hands them, never with their own.
 
 pub mod camera;
+pub mod control_port;
 pub mod frames_dir;
 pub mod link;
 pub mod recording;
+pub mod scenario_files;
 pub mod serial;
 pub mod tcp_transport;
