@@ -16,6 +16,8 @@ const PURE: &[&str] = &[
     "src/config.rs",
     "src/source.rs",
     "src/hardware.rs",
+    "src/noise.rs",
+    "src/fit.rs",
     "src/plan",
     "src/vision",
     "src/ultrasonic",
@@ -110,10 +112,10 @@ const ORDER: &[&[&str]] = &[
     &["sim"],
     // Orders, locking and dispatch (their tests read scenarios).
     &["orders"],
-    // Metrics and reports against the simulated truth.
-    &["stats"],
-    // Fusion (the interlocking's switch states; its run against the truth's figures).
+    // Fusion (the interlocking's switch states for its priors).
     &["fusion"],
+    // Metrics and reports: every system's fixes, the fused states, against the truth.
+    &["stats"],
     // Bodies of the fuzz targets, one per decoder of any layer.
     &["fuzzing", "inspect"],
 ];
