@@ -64,6 +64,7 @@ const ROOT_IMAGINARY_RELATIVE_MAX: f64 = 1e-6;
 /// correspondence does not vote in the cheirality test.
 const PARALLAX_SINE_SQUARED_MIN: f64 = 1e-12;
 
+/// The relative pose of camera B with respect to camera A from an essential matrix.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RelativePose {
     /// `X_b = R·X_a + t`, with `‖t‖ = 1` (the scale of the baseline is not observable).

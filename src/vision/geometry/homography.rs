@@ -25,8 +25,9 @@ use nalgebra::{DMatrix, DVector, Matrix3};
 use crate::vision::geometry::lm::{self, LeastSquares, LmOptions};
 use crate::vision::geometry::ransac::{self, RansacModel, RansacOptions, RansacResult};
 use crate::vision::geometry::two_view::{
-    Correspondence, FINAL_REFINEMENT_ROUNDS, GeometryError, MATRIX3_ENTRIES, View, inliers_below,
-    is_finite3, right_singular, row_major, subset, svd3, validate,
+    COLLINEAR_SPREAD_RATIO_MIN, Correspondence, DLT_NULL_SPACE_RATIO_MIN, FINAL_REFINEMENT_ROUNDS,
+    GeometryError, HOMOGRAPHY_CONDITION_MIN, MATRIX3_ENTRIES, View, inliers_below, is_finite3,
+    right_singular, row_major, subset, svd3, validate,
 };
 
 /// Correspondences in a minimal homography sample.
@@ -43,20 +44,9 @@ const NORMALISED_MEAN_DISTANCE: f64 = std::f64::consts::SQRT_2;
 /// image count as coincident.
 const COINCIDENT_RELATIVE_MAX: f64 = 1e-12;
 
-/// `√(λ_min/λ_max)` of the normalised points' scatter matrix below which the points of one image
-/// count as collinear.
-pub(super) const COLLINEAR_SPREAD_RATIO_MIN: f64 = 1e-9;
-
 /// Twice a triangle's area over its longest side squared, below which three points of a minimal
 /// homography sample count as collinear and the sample is skipped.
 const SAMPLE_COLLINEAR_RATIO_MIN: f64 = 1e-3;
-
-/// Second-smallest over largest singular value of the DLT design matrix below which the
-/// homography is not unique.
-pub(super) const DLT_NULL_SPACE_RATIO_MIN: f64 = 1e-10;
-
-/// Smallest over largest singular value of the normalised homography below which it is singular.
-pub(super) const HOMOGRAPHY_CONDITION_MIN: f64 = 1e-8;
 
 /// `|h33|` relative to `‖H‖_F` above which a homography is scaled to `h33 = 1`.
 const H33_RELATIVE_MIN: f64 = 1e-10;

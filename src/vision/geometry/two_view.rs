@@ -8,11 +8,19 @@
 use nalgebra::{DMatrix, Matrix3};
 use serde::{Deserialize, Serialize};
 
-use crate::vision::geometry::homography::{
-    COLLINEAR_SPREAD_RATIO_MIN, DLT_NULL_SPACE_RATIO_MIN, HOMOGRAPHY_CONDITION_MIN,
-};
 use crate::vision::geometry::lm::LmError;
 use crate::vision::geometry::ransac::RansacError;
+
+/// `√(λ_min/λ_max)` of the normalised points' scatter matrix below which the points of one image
+/// count as collinear.
+pub(super) const COLLINEAR_SPREAD_RATIO_MIN: f64 = 1e-9;
+
+/// Second-smallest over largest singular value of the DLT design matrix below which the
+/// homography is not unique.
+pub(super) const DLT_NULL_SPACE_RATIO_MIN: f64 = 1e-10;
+
+/// Smallest over largest singular value of the normalised homography below which it is singular.
+pub(super) const HOMOGRAPHY_CONDITION_MIN: f64 = 1e-8;
 
 /// Upper bound on the implicit-shift iterations of one SVD.
 pub(super) const SVD_MAX_ITERATIONS: usize = 1000;
@@ -105,8 +113,6 @@ pub enum GeometryError {
     #[error("refinement failed: {0}")]
     Refinement(#[from] LmError),
 }
-
-/// The relative pose of camera B with respect to camera A from an essential matrix.
 
 pub(super) fn validate(
     correspondences: &[Correspondence],
