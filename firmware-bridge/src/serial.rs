@@ -85,17 +85,32 @@ pub fn keep_port(settings: &PortSettings, stop: &AtomicBool, owner: &mut dyn Por
             .open();
         let reason = match opened {
             Ok(mut port) => {
-                backoff = settings.backoff_initial;
-                let reason = match owner.opened(port.as_mut(), &resolved_name(&settings.path)) {
-                    Verdict::Go => read_until_failure(port.as_mut(), stop, owner),
-                    Verdict::Reopen(reason) => Some(reason),
-                    Verdict::Stop => None,
-                };
+                let (reason, refused) =
+                    match owner.opened(port.as_mut(), &resolved_name(&settings.path)) {
+                        Verdict::Go => {
+                            backoff = settings.backoff_initial;
+                            (read_until_failure(port.as_mut(), stop, owner), false)
+                        }
+                        Verdict::Reopen(reason) => (Some(reason), true),
+                        Verdict::Stop => (None, false),
+                    };
                 owner.closed();
-                match reason {
-                    Some(reason) if !stopping() => reason,
-                    _ => return,
+                drop(port);
+                let Some(reason) = reason.filter(|_| !stopping()) else {
+                    return;
+                };
+                if refused {
+                    // The owner could not use the port it was given: back off as for a failed
+                    // open instead of reopening at once.
+                    in_outage = true;
+                    if owner.outage(reason) == Verdict::Stop {
+                        return;
+                    }
+                    sleep_unless_stopped(backoff, stop);
+                    backoff = (backoff * 2).min(settings.backoff_max);
+                    continue;
                 }
+                reason
             }
             Err(e) => {
                 let first = !in_outage;
