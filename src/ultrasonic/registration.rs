@@ -23,8 +23,6 @@ use serde::{Deserialize, Serialize};
 use crate::fit::{FitError, Side, umeyama};
 use crate::geom::YardPoint;
 
-pub use crate::fit::{MIN_PAIRS, MIN_SPREAD_MM};
-
 /// Largest deviation of `RᵀR` from the identity, and of `det R` from 1, accepted in a stored
 /// registration. The fit's own output is orthonormal to about 1e-15.
 pub const ROTATION_TOLERANCE: f64 = 1e-6;
@@ -414,6 +412,7 @@ fn fields(line: usize, text: &str) -> Result<Vec<&str>, PairsCsvError> {
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
+    use crate::fit::MIN_SPREAD_MM;
     use nalgebra::Rotation3;
     use proptest::prelude::*;
 
