@@ -64,6 +64,7 @@
 //! over slices of equal length without branches so that the compiler vectorises them; the
 //! stripe rounds to `u16` by a bit trick (`round_to_u16`), since a float `as` cast is scalar.
 
+use super::blobs::FlagGrid;
 use image::GrayImage;
 
 /// Default grid step: 4 at 4K gives a 960×540 grid.
@@ -264,9 +265,7 @@ impl GainPlane {
 #[derive(Debug, Clone, PartialEq)]
 pub struct CoarseMask {
     step_px: u32,
-    cols: u32,
-    rows: u32,
-    foreground: Vec<bool>,
+    cells: FlagGrid,
     gain: GainPlane,
     trained: bool,
 }
@@ -279,31 +278,27 @@ impl CoarseMask {
 
     /// Cells per row.
     pub fn cols(&self) -> u32 {
-        self.cols
+        self.cells.width()
     }
 
     /// Rows of cells.
     pub fn rows(&self) -> u32 {
-        self.rows
+        self.cells.height()
     }
 
     /// Whether cell `(cx, cy)` is foreground; `false` outside the grid.
     pub fn is_foreground(&self, cx: u32, cy: u32) -> bool {
-        if cx >= self.cols || cy >= self.rows {
-            return false;
-        }
-        let index = cy as usize * self.cols as usize + cx as usize;
-        self.foreground.get(index).copied().unwrap_or(false)
+        self.cells.get(cx, cy)
     }
 
     /// Foreground per cell, row-major.
     pub fn as_slice(&self) -> &[bool] {
-        &self.foreground
+        self.cells.as_slice()
     }
 
     /// Number of foreground cells.
     pub fn count(&self) -> usize {
-        self.foreground.iter().filter(|&&f| f).count()
+        self.cells.count()
     }
 
     /// The gain field of the frame (unity during training).
@@ -318,7 +313,7 @@ impl CoarseMask {
 
     /// The pixels cell `(cx, cy)` stands for (empty outside the grid).
     pub fn cell_rect(&self, cx: u32, cy: u32) -> PixelRect {
-        if cx >= self.cols || cy >= self.rows {
+        if cx >= self.cols() || cy >= self.rows() {
             return PixelRect::default();
         }
         PixelRect {
@@ -519,9 +514,10 @@ impl FastBackground {
             frozen: vec![false; cells],
             mask: CoarseMask {
                 step_px: options.step_px,
-                cols: width_px.div_ceil(options.step_px),
-                rows: height_px.div_ceil(options.step_px),
-                foreground: vec![false; cells],
+                cells: FlagGrid::new(
+                    width_px.div_ceil(options.step_px),
+                    height_px.div_ceil(options.step_px),
+                ),
                 gain: GainPlane::UNITY,
                 trained: false,
             },
@@ -540,7 +536,7 @@ impl FastBackground {
 
     /// The grid's `(cols, rows)`: a cell mask has `cols·rows` entries.
     pub fn grid_size(&self) -> (u32, u32) {
-        (self.mask.cols, self.mask.rows)
+        (self.mask.cols(), self.mask.rows())
     }
 
     /// The options the model was built with.
@@ -759,7 +755,7 @@ impl FastBackground {
                     let cell = cy * cols + cx;
                     let mean = self.mean_gray[cell];
                     let usable = self.modelled[cell]
-                        && !self.mask.foreground[cell]
+                        && !self.mask.cells.as_slice()[cell]
                         && !self.frozen[cell]
                         && mean >= MIN_GAIN_MEAN_GRAY;
                     if usable {
@@ -816,7 +812,7 @@ impl FastBackground {
             let variances = &mut self.variance_gray2[cells.clone()];
             let modelled = &self.modelled[cells.clone()];
             let frozen = &self.frozen[cells.clone()];
-            let foreground = &mut self.mask.foreground[cells];
+            let foreground = &mut self.mask.cells.as_mut_slice()[cells];
             let samples = &self.row_samples[..cols];
             let gain_x = &gain_x[..cols];
             // Equal lengths let the compiler drop the bounds checks and vectorise.
@@ -874,7 +870,7 @@ impl FastBackground {
         let cy = (y / step).min(rows - 1);
         let mut near_rows = vec![false; cols];
         for r in cy.saturating_sub(1)..(cy + 2).min(rows) {
-            let foreground = &self.mask.foreground[r * cols..(r + 1) * cols];
+            let foreground = &self.mask.cells.as_slice()[r * cols..(r + 1) * cols];
             near_rows
                 .iter_mut()
                 .zip(foreground)

@@ -82,6 +82,67 @@ pub enum BlobError {
     },
 }
 
+/// A row-major grid of flags: the foreground of a background model's mask, per pixel or per
+/// cell. (The morphology and the components work on [`Mask`], whose byte cells they count.)
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct FlagGrid {
+    width: u32,
+    height: u32,
+    cells: Vec<bool>,
+}
+
+impl FlagGrid {
+    /// A grid of `width × height` flags, all clear.
+    pub fn new(width: u32, height: u32) -> Self {
+        Self {
+            width,
+            height,
+            cells: vec![false; width as usize * height as usize],
+        }
+    }
+
+    /// A grid of `width × height` from its row-major `cells`; `None` when their count differs.
+    pub fn from_cells(width: u32, height: u32, cells: Vec<bool>) -> Option<Self> {
+        (cells.len() == width as usize * height as usize).then_some(Self {
+            width,
+            height,
+            cells,
+        })
+    }
+
+    pub fn width(&self) -> u32 {
+        self.width
+    }
+
+    pub fn height(&self) -> u32 {
+        self.height
+    }
+
+    /// Whether `(x, y)` is set; `false` outside the grid.
+    pub fn get(&self, x: u32, y: u32) -> bool {
+        if x >= self.width || y >= self.height {
+            return false;
+        }
+        let index = y as usize * self.width as usize + x as usize;
+        self.cells.get(index).copied().unwrap_or(false)
+    }
+
+    /// The flags, row-major.
+    pub fn as_slice(&self) -> &[bool] {
+        &self.cells
+    }
+
+    /// The flags, row-major, to be written.
+    pub fn as_mut_slice(&mut self) -> &mut [bool] {
+        &mut self.cells
+    }
+
+    /// Number of set flags.
+    pub fn count(&self) -> usize {
+        self.cells.iter().filter(|&&f| f).count()
+    }
+}
+
 /// A binary image, row-major, one byte per cell holding 0 or 1.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Mask {

@@ -49,6 +49,7 @@
 //! pixel-major (`pixel·K + k`), every pixel's components kept sorted. This is the correctness
 //! oracle for the fast model, meant for small frames; it costs a few ten nanoseconds per pixel.
 
+use super::blobs::FlagGrid;
 use image::GrayImage;
 
 /// MATLAB's default `NumGaussians`.
@@ -134,50 +135,45 @@ pub enum ForegroundError {
 /// A binary per-pixel mask, row-major, `true` for foreground.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct ForegroundMask {
-    width_px: u32,
-    height_px: u32,
-    foreground: Vec<bool>,
+    pixels: FlagGrid,
 }
 
 impl ForegroundMask {
     /// Mask width.
     pub fn width_px(&self) -> u32 {
-        self.width_px
+        self.pixels.width()
     }
 
     /// Mask height.
     pub fn height_px(&self) -> u32 {
-        self.height_px
+        self.pixels.height()
     }
 
     /// Whether pixel `(x, y)` is foreground; `false` outside the mask.
     pub fn is_foreground(&self, x_px: u32, y_px: u32) -> bool {
-        if x_px >= self.width_px || y_px >= self.height_px {
-            return false;
-        }
-        let index = y_px as usize * self.width_px as usize + x_px as usize;
-        self.foreground.get(index).copied().unwrap_or(false)
+        self.pixels.get(x_px, y_px)
     }
 
     /// The mask, row-major.
     pub fn as_slice(&self) -> &[bool] {
-        &self.foreground
+        self.pixels.as_slice()
     }
 
     /// Number of foreground pixels.
     pub fn count(&self) -> usize {
-        self.foreground.iter().filter(|&&f| f).count()
+        self.pixels.count()
     }
 
     /// The mask as an image: 255 foreground, 0 background.
     pub fn to_gray_image(&self) -> GrayImage {
+        let (width_px, height_px) = (self.width_px(), self.height_px());
         let pixels = self
-            .foreground
+            .as_slice()
             .iter()
             .map(|&f| if f { u8::MAX } else { 0 })
             .collect();
-        GrayImage::from_raw(self.width_px, self.height_px, pixels)
-            .unwrap_or_else(|| GrayImage::new(self.width_px, self.height_px))
+        GrayImage::from_raw(width_px, height_px, pixels)
+            .unwrap_or_else(|| GrayImage::new(width_px, height_px))
     }
 }
 
@@ -410,11 +406,9 @@ impl ForegroundDetector {
                 .update(f32::from(x), &params)
             })
             .collect();
-        Ok(ForegroundMask {
-            width_px: self.width_px,
-            height_px: self.height_px,
-            foreground,
-        })
+        let pixels = FlagGrid::from_cells(self.width_px, self.height_px, foreground)
+            .unwrap_or_else(|| FlagGrid::new(self.width_px, self.height_px));
+        Ok(ForegroundMask { pixels })
     }
 
     /// Pixel `(x, y)`'s non-empty components in `w/σ` order; `None` outside the image.
