@@ -42,8 +42,8 @@ use nalgebra::{
 use crate::vision::geometry::lm::{self, LeastSquares, LmOptions};
 use crate::vision::geometry::ransac::{self, RansacModel, RansacOptions, RansacResult};
 use crate::vision::geometry::two_view::{
-    Correspondence, FINAL_REFINEMENT_ROUNDS, GeometryError, MATRIX3_ENTRIES, inliers_below,
-    is_finite3, right_singular, subset, svd3, validate,
+    Correspondence, GeometryError, MATRIX3_ENTRIES, is_finite3, refine_on_inliers, right_singular,
+    svd3, validate,
 };
 
 /// Correspondences in a minimal essential-matrix sample.
@@ -541,36 +541,19 @@ pub fn estimate_essential(
     validate(correspondences, ESSENTIAL_SAMPLE_SIZE)?;
     let found = ransac::ransac::<EssentialCandidate>(correspondences, options)?;
     let needed = ESSENTIAL_SAMPLE_SIZE.max(options.min_inliers);
-    let mut e = found.model.essential;
-    let mut inliers = found.inliers;
-    for _ in 0..FINAL_REFINEMENT_ROUNDS {
-        let fit_set = subset(correspondences, &inliers);
-        let Ok((refined, _)) = refine_essential(&e, &fit_set) else {
-            break;
-        };
-        let refined_inliers = inliers_below(correspondences, options.threshold, |c| {
-            sampson_distance(&refined, c)
-        });
-        if refined_inliers.len() < needed {
-            break;
-        }
-        let unchanged = refined_inliers == inliers;
-        e = refined;
-        inliers = refined_inliers;
-        if unchanged {
-            break;
-        }
-    }
-    let residuals = inliers
-        .iter()
-        .map(|&i| sampson_distance(&e, &correspondences[i]))
-        .collect();
-    Ok(RansacResult {
-        model: e,
-        inliers,
-        residuals,
-        iterations: found.iterations,
-    })
+    let found = found.map(|candidate| candidate.essential);
+    Ok(refine_on_inliers(
+        correspondences,
+        options.threshold,
+        needed,
+        found,
+        |e, fit_set| {
+            refine_essential(e, fit_set)
+                .ok()
+                .map(|(refined, _)| refined)
+        },
+        sampson_distance,
+    ))
 }
 
 /// Whether the correspondence triangulates in front of both cameras under `X_b = R·X_a + t`:
@@ -640,6 +623,7 @@ pub fn decompose_essential(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::vision::geometry::two_view::subset;
 
     use rand::{RngExt, SeedableRng};
     use rand_chacha::ChaCha8Rng;

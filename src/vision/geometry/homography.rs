@@ -25,9 +25,9 @@ use nalgebra::{DMatrix, DVector, Matrix3};
 use crate::vision::geometry::lm::{self, LeastSquares, LmOptions};
 use crate::vision::geometry::ransac::{self, RansacModel, RansacOptions, RansacResult};
 use crate::vision::geometry::two_view::{
-    COLLINEAR_SPREAD_RATIO_MIN, Correspondence, DLT_NULL_SPACE_RATIO_MIN, FINAL_REFINEMENT_ROUNDS,
-    GeometryError, HOMOGRAPHY_CONDITION_MIN, MATRIX3_ENTRIES, View, inliers_below, is_finite3,
-    right_singular, row_major, subset, svd3, validate,
+    COLLINEAR_SPREAD_RATIO_MIN, Correspondence, DLT_NULL_SPACE_RATIO_MIN, GeometryError,
+    HOMOGRAPHY_CONDITION_MIN, MATRIX3_ENTRIES, View, is_finite3, refine_on_inliers, right_singular,
+    row_major, svd3, validate,
 };
 
 /// Correspondences in a minimal homography sample.
@@ -476,44 +476,27 @@ pub fn estimate_homography(
     validate(correspondences, HOMOGRAPHY_SAMPLE_SIZE)?;
     let found = ransac::ransac::<HomographyCandidate>(correspondences, options)?;
     let needed = HOMOGRAPHY_SAMPLE_SIZE.max(options.min_inliers);
-    let mut h = found.model.b_from_a;
-    let mut inliers = found.inliers;
-    for _ in 0..FINAL_REFINEMENT_ROUNDS {
-        let fit_set = subset(correspondences, &inliers);
-        let initial = homography_dlt(&fit_set).unwrap_or(h);
-        let Ok((refined, _)) =
-            refine_homography(&initial, &fit_set).or_else(|_| refine_homography(&h, &fit_set))
-        else {
-            break;
-        };
-        let refined_inliers = inliers_below(correspondences, options.threshold, |c| {
-            transfer_error_px(&refined, c)
-        });
-        if refined_inliers.len() < needed {
-            break;
-        }
-        let unchanged = refined_inliers == inliers;
-        h = refined;
-        inliers = refined_inliers;
-        if unchanged {
-            break;
-        }
-    }
-    let residuals = inliers
-        .iter()
-        .map(|&i| transfer_error_px(&h, &correspondences[i]))
-        .collect();
-    Ok(RansacResult {
-        model: h,
-        inliers,
-        residuals,
-        iterations: found.iterations,
-    })
+    let found = found.map(|candidate| candidate.b_from_a);
+    Ok(refine_on_inliers(
+        correspondences,
+        options.threshold,
+        needed,
+        found,
+        |h, fit_set| {
+            let initial = homography_dlt(fit_set).unwrap_or(*h);
+            refine_homography(&initial, fit_set)
+                .or_else(|_| refine_homography(h, fit_set))
+                .ok()
+                .map(|(refined, _)| refined)
+        },
+        transfer_error_px,
+    ))
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::vision::geometry::two_view::subset;
     use proptest::prelude::*;
     use rand::{RngExt, SeedableRng};
     use rand_chacha::ChaCha8Rng;

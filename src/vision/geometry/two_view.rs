@@ -9,7 +9,7 @@ use nalgebra::{DMatrix, Matrix3};
 use serde::{Deserialize, Serialize};
 
 use crate::vision::geometry::lm::LmError;
-use crate::vision::geometry::ransac::RansacError;
+use crate::vision::geometry::ransac::{RansacError, RansacResult};
 
 /// `√(λ_min/λ_max)` of the normalised points' scatter matrix below which the points of one image
 /// count as collinear.
@@ -233,6 +233,47 @@ pub(super) fn inliers_below(
         .filter(|(_, c)| residual(c) < threshold)
         .map(|(i, _)| i)
         .collect()
+}
+
+/// RANSAC's model refitted on its inliers: up to [`FINAL_REFINEMENT_ROUNDS`] rounds of `refit` on
+/// the current inliers and a new inlier set under `residual`, stopping when the set no longer
+/// changes, when a refit fails, or when it would leave fewer than `needed` inliers.
+pub(super) fn refine_on_inliers<M: Copy>(
+    correspondences: &[Correspondence],
+    threshold: f64,
+    needed: usize,
+    found: RansacResult<M>,
+    refit: impl Fn(&M, &[Correspondence]) -> Option<M>,
+    residual: impl Fn(&M, &Correspondence) -> f64,
+) -> RansacResult<M> {
+    let mut model = found.model;
+    let mut inliers = found.inliers;
+    for _ in 0..FINAL_REFINEMENT_ROUNDS {
+        let fit_set = subset(correspondences, &inliers);
+        let Some(refined) = refit(&model, &fit_set) else {
+            break;
+        };
+        let refined_inliers = inliers_below(correspondences, threshold, |c| residual(&refined, c));
+        if refined_inliers.len() < needed {
+            break;
+        }
+        let unchanged = refined_inliers == inliers;
+        model = refined;
+        inliers = refined_inliers;
+        if unchanged {
+            break;
+        }
+    }
+    let residuals = inliers
+        .iter()
+        .map(|&i| residual(&model, &correspondences[i]))
+        .collect();
+    RansacResult {
+        model,
+        inliers,
+        residuals,
+        iterations: found.iterations,
+    }
 }
 
 pub(super) fn subset(correspondences: &[Correspondence], indices: &[usize]) -> Vec<Correspondence> {
