@@ -10,8 +10,8 @@
 mod common;
 
 use yardmaster::plan::builtin_layout;
-use yardmaster::runtime::SIM_REGISTRATION;
 use yardmaster::sim::marvelmind::sim_survey;
+use yardmaster::sim::marvelmind_lab::SIM_REGISTRATION;
 use yardmaster::sim::{BUILTIN_WORLDS, World};
 use yardmaster::ultrasonic::registration::{Registration, RegistrationKind};
 

@@ -8,6 +8,9 @@
 //! - [`dispatcher`] runs the orders of every locomotive: it sends them to the bridges, grants and
 //!   extends movement authority as the routes lock, releases behind the trains and records the
 //!   stops.
+//! - [`session`] is the controller's end of one locomotive's link session (the Noise handshake,
+//!   the `Hello`, then the dispatcher's messages out and the statuses in) over any datagram
+//!   transport.
 //!
 //! The model is ETCS-style automatic train operation: the trackside gives the journey and a
 //! movement authority, the train supervises itself and never passes its end of authority.
@@ -16,6 +19,7 @@ pub mod dispatcher;
 pub mod footprint;
 pub mod interlocking;
 pub mod plan;
+pub mod session;
 
 pub use dispatcher::{DispatchError, Dispatcher, StopRecord};
 pub use footprint::{FOULING_POINT_MM, LockItem, LockUnit, Part, Span, TrainReach};

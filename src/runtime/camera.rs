@@ -33,7 +33,8 @@ use crate::sim::render::PlateTexture;
 use crate::sim::{ResolvedScenario, TruthSample, World};
 use crate::stats::PositioningSystem;
 use crate::stats::report::SystemReport;
-use crate::stats::series::{Fix, Journey, TruthIndex, fix_series, journey_runs};
+use crate::stats::sensor::{Judged, camera_report};
+use crate::stats::series::Fix;
 use crate::time::{Clock, Duration, MonotonicClock, Timestamp};
 use crate::vision::calib::file::CameraCalibration;
 use crate::vision::camera::{CameraModel, Distortion, Intrinsics, Pose};
@@ -162,6 +163,8 @@ pub(super) struct CameraRun {
     next_frame: Timestamp,
     frame_index: u64,
     specs: Vec<crate::sim::scenario::LocoSpec>,
+    /// The locomotives of `specs`, in their order.
+    locos: Vec<LocoId>,
     wagons: Vec<WagonBody>,
     fixes: Vec<Fix>,
     stitched_fixes: Vec<Fix>,
@@ -223,6 +226,7 @@ impl CameraRun {
             next_frame: Timestamp::ZERO,
             frame_index: 0,
             specs: scenario.locos.iter().map(|l| l.spec.clone()).collect(),
+            locos: scenario.locos.iter().map(|l| l.spec.id).collect(),
             wagons,
             fixes: Vec::new(),
             stitched_fixes: Vec::new(),
@@ -354,31 +358,9 @@ impl CameraRun {
     }
 
     /// `systems.camera` (and `camera_stitched` in the `both` mode) over the run.
-    pub(super) fn reports(
-        &self,
-        graph: &TrackGraph,
-        truth: &[TruthSample],
-        journeys: &[Journey],
-        end: Timestamp,
-    ) -> Vec<(PositioningSystem, SystemReport)> {
-        let locos: Vec<LocoId> = self.specs.iter().map(|s| s.id).collect();
-        let index = TruthIndex::new(truth);
-        let report = |fixes: &[Fix]| {
-            let mut sorted = fixes.to_vec();
-            sorted.sort_by_key(|f| (f.t, f.loco));
-            let mut series = fix_series(graph, &index, &locos, &sorted);
-            series.runs = journey_runs(graph, &index, journeys, &sorted);
-            let mut report = SystemReport::from_series(&series, 0, end.t_ns);
-            report.dropped_frames = Some(0);
-            if self.mjpeg {
-                report.rejected = Some(
-                    [("corrupt_frame".to_owned(), self.corrupt_frames)]
-                        .into_iter()
-                        .collect(),
-                );
-            }
-            report
-        };
+    pub(super) fn reports(&self, judged: &Judged<'_>) -> Vec<(PositioningSystem, SystemReport)> {
+        let corrupt_frames = self.mjpeg.then_some(self.corrupt_frames);
+        let report = |fixes: &[Fix]| camera_report(judged, fixes, corrupt_frames);
         match self.mode {
             CameraMode::PerCamera => vec![(PositioningSystem::Camera, report(&self.fixes))],
             CameraMode::Stitched => {
@@ -392,6 +374,11 @@ impl CameraRun {
                 ),
             ],
         }
+    }
+
+    /// The locomotives the cameras look for.
+    pub(super) fn locos(&self) -> &[LocoId] {
+        &self.locos
     }
 
     /// Every camera's measurements, in frame order (per-camera mode).

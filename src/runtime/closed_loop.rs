@@ -19,13 +19,13 @@ use firmware_bridge::protocol::{
 };
 use firmware_bridge::secure::Entropy;
 
-use super::loco_link::{SessionError, SessionLink};
 use crate::fusion::FusedState;
 use crate::fusion::odometry::StatusOdometry;
 use crate::geom::YardPoint;
 use crate::hardware::{CutSwitch, CuttableLink, LinkTransport, MemoryLink};
 use crate::io::tcp_transport::TcpTransport;
 use crate::measure::{Cov2, LocoId, Measurement, MeasurementKind};
+use crate::orders::session::{SessionError, SessionLink};
 use crate::orders::{
     DispatchError, Dispatcher, MoveRequest, ParkedWagon, PlanConfig, PlannedMove, PlannedOrder,
     plan_move, pulling_reach, standing_units,

@@ -30,7 +30,6 @@ use std::sync::Arc;
 
 use serde::Serialize;
 
-use super::marvelmind::FUSED_STREAM_REACQUIRE_AFTER;
 use crate::config::{LabConfig, MarvelmindConfig, MarvelmindFamily, MarvelmindStream};
 use crate::fusion::run::{FusionRun, SwitchSet};
 use crate::fusion::{FusedState, FusionConfig};
@@ -42,7 +41,9 @@ use crate::plan::{Direction, TrackGraph, TrackPos};
 use crate::time::{Clock, Duration, NS_PER_MS, Timestamp};
 use crate::ultrasonic::codec::Decoder;
 use crate::ultrasonic::packet::{Packet, Timestamp as SensorTime};
-use crate::ultrasonic::pipeline::{LocoHedges, MarvelmindPipeline, SensorClock, Stream};
+use crate::ultrasonic::pipeline::{
+    FUSED_STREAM_REACQUIRE_AFTER, LocoHedges, MarvelmindPipeline, SensorClock, Stream,
+};
 use crate::ultrasonic::prefilter::{
     BodyOffset, HedgePair, HedgePairError, PreFilterConfig, PreFilterConfigError,
 };

@@ -11,13 +11,10 @@ pub mod camera_bench;
 pub mod closed_loop;
 pub mod live;
 pub mod live_sensors;
-pub mod loco_link;
-mod marvelmind;
 pub mod recording;
 mod simulated;
 
 pub use closed_loop::{ClosedLoop, ClosedLoopError, LinkCut, SimLinks};
-pub use marvelmind::{MarvelmindSetupError, SIM_REGISTRATION, sim_pipeline};
 pub use simulated::{RunError, SimRun, SimRunOptions, run_simulated};
 
 use crate::sim::{TruthSample, YardEvent};

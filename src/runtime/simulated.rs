@@ -1,31 +1,29 @@
 //! The simulated run: the simulated yard stepped by the virtual clock, faster than real time unless
 //! asked to keep pace with the wall clock.
 
+use std::collections::BTreeMap;
 use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use super::camera::{CameraOptions, CameraRun, CameraSetupError};
 use super::closed_loop::{
     BridgeRefusal, ClosedLoop, ClosedLoopError, LinkCut, OrderRefusal, SimLinks,
 };
-use super::marvelmind::{MarvelmindRun, MarvelmindSetupError};
+use super::recording::{RecordOptions, RunRecorder, RunStep};
 use super::{Observer, RuntimeSnapshot, SNAPSHOT_PERIOD};
 use crate::fusion::run::FusionRun;
-use crate::fusion::{FusedState, FusionConfig, FusionCounts};
+use crate::fusion::{FusedState, FusionConfig};
+use crate::io::recording::RecordingError;
 use crate::measure::{LocoId, SensorSystem};
 use crate::plan::TrackGraph;
+use crate::sim::marvelmind_lab::{MarvelmindSetupError, SimMarvelmind};
 use crate::sim::{ResolvedScenario, TruthSample, World, YardEvent};
 use crate::stats::fused::{FusedFigures, fused_report};
-use crate::stats::report::{
-    LocoReport, RefusalReport, RunReport, StopReport, full_scale_km_per_h, full_scale_m,
-};
-use crate::stats::series::Journey;
+use crate::stats::report::{RefusalReport, RunReport, SimulatedRun};
+use crate::stats::sensor::{Judged, marvelmind_report};
+use crate::stats::series::journeys;
 use crate::stats::{PositioningSystem, metrics};
 use crate::time::{Clock, Duration, MonotonicClock, Timestamp, VirtualClock};
-use std::collections::BTreeMap;
-use std::sync::atomic::{AtomicBool, Ordering};
-
-use super::recording::{RecordOptions, RunRecorder, RunStep};
-use crate::io::recording::RecordingError;
 
 /// A run that has not finished after this long is stopped (unless a duration is given).
 pub const MAX_SIM_DURATION_S: f64 = 3600.0;
@@ -120,7 +118,7 @@ pub fn run_simulated(
     let mut truth = Vec::new();
     let mut events = Vec::new();
     let mut marvelmind = if options.marvelmind {
-        Some(MarvelmindRun::new(
+        Some(SimMarvelmind::new(
             &graph,
             scenario,
             world,
@@ -233,14 +231,20 @@ pub fn run_simulated(
     if let Some(r) = recorder {
         r.finish()?;
     }
-    let mut report = report(
+    let final_truth = sim.truth_now();
+    let mut report = RunReport::of_simulated_run(&SimulatedRun {
+        seed: options.seed,
+        scenario_name: &options.scenario_name,
         scenario,
-        options,
-        &sim,
-        &truth,
-        &events,
-        wall.now().as_secs_f64(),
-    );
+        layout: graph.name(),
+        scale: options.scale,
+        truth: &truth,
+        final_truth: &final_truth,
+        events: &events,
+        end: sim.now(),
+        finished: sim.is_finished(),
+        wall_s: wall.now().as_secs_f64(),
+    });
     report.refusals = sim
         .controller()
         .order_refusals()
@@ -266,17 +270,31 @@ pub fn run_simulated(
     let journeys = journeys(&events);
     let locos: Vec<LocoId> = scenario.locos.iter().map(|l| l.spec.id).collect();
     if let Some(m) = &marvelmind {
-        let mut system = m.report(&graph, &truth, &journeys, sim.now());
+        let judged = Judged {
+            graph: &graph,
+            truth: &truth,
+            locos: m.locos(),
+            journeys: &journeys,
+            end: sim.now(),
+        };
+        let mut system = marvelmind_report(&judged, m.fixes(), m.rejections());
         system.latency_ms =
             metrics::latency_ms(fusion.latency_pairs(SensorSystem::Marvelmind)).percentiles;
         report.systems.insert(PositioningSystem::Marvelmind, system);
     }
     if let Some(c) = &camera {
-        for (name, system) in c.reports(&graph, &truth, &journeys, sim.now()) {
+        let judged = Judged {
+            graph: &graph,
+            truth: &truth,
+            locos: c.locos(),
+            journeys: &journeys,
+            end: sim.now(),
+        };
+        for (name, system) in c.reports(&judged) {
             report.systems.insert(name, system);
         }
     }
-    let (mut fused, fused_figures) = fused_report(
+    let (fused, fused_figures) = fused_report(
         fusion.outputs(),
         fusion.counts(),
         &graph,
@@ -284,18 +302,6 @@ pub fn run_simulated(
         &locos,
         &journeys,
         sim.now(),
-    );
-    fused.correct_edge = fused_figures.correct_edge;
-    fused.correct_after_switches = fused_figures.correct_after_switches;
-    fused.rejected = Some(fused_rejections(&fused_figures.counts));
-    fused.nis_mean = Some(
-        fused_figures
-            .counts
-            .by_sensor
-            .iter()
-            .filter(|(_, t)| t.accepted > 0)
-            .map(|(name, t)| (name.clone(), t.nis_sum / t.accepted as f64))
-            .collect(),
     );
     report.systems.insert(PositioningSystem::Fused, fused);
     Ok(SimRun {
@@ -344,128 +350,10 @@ fn run_settings(
     settings
 }
 
-/// The run's journeys from its events: each move from its start to its stop, keyed by where it
-/// came from and where it went.
-fn journeys(events: &[YardEvent]) -> Vec<Journey> {
-    let mut started: BTreeMap<LocoId, (Timestamp, String)> = BTreeMap::new();
-    let mut last_target: BTreeMap<LocoId, String> = BTreeMap::new();
-    let mut journeys = Vec::new();
-    for event in events {
-        match event {
-            YardEvent::MoveStarted {
-                t, loco, target, ..
-            } => {
-                started.insert(*loco, (*t, target.clone()));
-            }
-            YardEvent::Stopped(stop) => {
-                if let Some((start, target)) = started.remove(&stop.loco) {
-                    let from = last_target
-                        .insert(stop.loco, target.clone())
-                        .unwrap_or_else(|| "start".to_owned());
-                    journeys.push(Journey {
-                        loco: stop.loco,
-                        key: format!("{from} → {target}"),
-                        start,
-                        end: stop.t,
-                    });
-                }
-            }
-            _ => {}
-        }
-    }
-    journeys
-}
-
-/// The measurements fusion refused or gated, by reason.
-fn fused_rejections(counts: &FusionCounts) -> BTreeMap<String, u64> {
-    let r = counts.rejected;
-    let mut out: BTreeMap<String, u64> = [
-        ("invalid", r.invalid),
-        ("absurd_time", r.absurd_time),
-        ("too_late", r.too_late),
-        ("unknown_loco", r.unknown_loco),
-        ("reinitialised", counts.reinitialised),
-    ]
-    .into_iter()
-    .map(|(k, v)| (k.to_owned(), v))
-    .collect();
-    for (name, tally) in &counts.by_sensor {
-        out.insert(format!("gated_{name}"), tally.gated);
-    }
-    out
-}
-
 /// Sleeps until the wall clock reaches `t`.
 fn pace(wall: &MonotonicClock, t: Timestamp) {
     let ahead = t - wall.now();
     if ahead.ns > 0 {
         std::thread::sleep(std::time::Duration::from_nanos(ahead.ns.unsigned_abs()));
-    }
-}
-
-fn report(
-    scenario: &ResolvedScenario,
-    options: &SimRunOptions,
-    sim: &ClosedLoop,
-    truth: &[TruthSample],
-    events: &[YardEvent],
-    wall_s: f64,
-) -> RunReport {
-    let final_truth = sim.truth_now();
-    let stops: Vec<_> = events
-        .iter()
-        .filter_map(|e| match e {
-            YardEvent::Stopped(stop) => Some(stop),
-            _ => None,
-        })
-        .collect();
-    let locos = scenario
-        .locos
-        .iter()
-        .map(|l| {
-            let distance_mm = final_truth
-                .iter()
-                .find(|t| t.loco == l.spec.id)
-                .map_or(0.0, |t| t.odometer_mm);
-            let max_speed = truth
-                .iter()
-                .filter(|t| t.loco == l.spec.id)
-                .map(|t| t.speed_mm_per_s)
-                .fold(0.0, f64::max);
-            LocoReport {
-                id: l.spec.id.0,
-                name: l.spec.name.clone(),
-                distance_mm,
-                distance_full_scale_m: full_scale_m(distance_mm, options.scale),
-                moves_planned: l.moves.len(),
-                moves_completed: stops.iter().filter(|s| s.loco == l.spec.id).count(),
-                max_speed_mm_per_s: max_speed,
-                max_speed_full_scale_km_per_h: full_scale_km_per_h(max_speed, options.scale),
-            }
-        })
-        .collect();
-    RunReport {
-        seed: options.seed,
-        scenario: options.scenario_name.clone(),
-        layout: sim.yard().graph().name().to_owned(),
-        scale: options.scale,
-        sim_duration_s: sim.now().as_secs_f64(),
-        wall_s,
-        finished: sim.is_finished(),
-        moves_planned: scenario.locos.iter().map(|l| l.moves.len()).sum(),
-        moves_completed: stops.len(),
-        truth_samples: truth.len(),
-        locos,
-        systems: Default::default(),
-        stops: stops
-            .iter()
-            .map(|s| StopReport {
-                loco: s.loco.0,
-                target: s.target.clone(),
-                error_mm: s.error_mm,
-                eoa_margin_mm: s.eoa_margin_mm,
-            })
-            .collect(),
-        refusals: Vec::new(),
     }
 }

@@ -7,6 +7,7 @@ pub mod boards;
 pub mod frames;
 pub mod lab_calibration;
 pub mod marvelmind;
+pub mod marvelmind_lab;
 pub mod plant;
 pub mod render;
 pub mod scenario;

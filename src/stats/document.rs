@@ -149,15 +149,15 @@ pub struct ReportInput<'a> {
     /// The reference track plan the samples were set against.
     pub graph: &'a TrackGraph,
     pub run: &'a RunReport,
-    /// The samples to plot, one entry per system; names must be file-name safe and distinct.
+    /// The samples to plot, one entry per system, each system once.
     pub systems: Vec<SystemSamples>,
 }
 
 /// One positioning system's samples over the run.
-#[derive(Clone, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct SystemSamples {
-    /// A [`PositioningSystem`]'s name (the key of [`RunReport::systems`]); names the files.
-    pub name: String,
+    /// The system (the key of [`RunReport::systems`]); its name names the files.
+    pub system: PositioningSystem,
     pub samples: Vec<PlotSample>,
 }
 
@@ -197,10 +197,8 @@ pub enum DocumentError {
         expected_px: (u32, u32),
         actual_px: (u32, u32),
     },
-    #[error("the system name {name:?} cannot name a file: use only a–z, 0–9, '_' and '-'")]
-    SystemName { name: String },
-    #[error("the system {name:?} is given twice")]
-    DuplicateSystem { name: String },
+    #[error("the system {system} is given twice")]
+    DuplicateSystem { system: PositioningSystem },
     #[error("the run report could not be written as JSON: {0}")]
     Json(#[from] serde_json::Error),
 }
@@ -310,11 +308,11 @@ pub fn report_files(input: &ReportInput) -> Result<Vec<ReportFile>, DocumentErro
             continue;
         }
         files.push(ReportFile {
-            name: plan_file_name(&system.name),
+            name: plan_file_name(system.system.name()),
             bytes: plan_png(input.graph, input.run, system)?,
         });
         files.push(ReportFile {
-            name: lateral_file_name(&system.name),
+            name: lateral_file_name(system.system.name()),
             bytes: lateral_png(system)?,
         });
     }
@@ -337,17 +335,11 @@ fn lateral_file_name(system: &str) -> String {
 
 fn check_system_names(systems: &[SystemSamples]) -> Result<(), DocumentError> {
     let mut seen = BTreeSet::new();
-    for system in systems {
-        let name = &system.name;
-        let is_safe = !name.is_empty()
-            && name
-                .chars()
-                .all(|c| c.is_ascii_lowercase() || c.is_ascii_digit() || c == '_' || c == '-');
-        if !is_safe {
-            return Err(DocumentError::SystemName { name: name.clone() });
-        }
-        if !seen.insert(name.as_str()) {
-            return Err(DocumentError::DuplicateSystem { name: name.clone() });
+    for samples in systems {
+        if !seen.insert(samples.system) {
+            return Err(DocumentError::DuplicateSystem {
+                system: samples.system,
+            });
         }
     }
     Ok(())
@@ -355,14 +347,6 @@ fn check_system_names(systems: &[SystemSamples]) -> Result<(), DocumentError> {
 
 fn system_colour(index: usize) -> RGBColor {
     SYSTEM_COLOURS[index % SYSTEM_COLOURS.len()]
-}
-
-/// How the system of a [`SystemSamples`] is named in the plots.
-fn display_name(system: &str) -> &str {
-    match PositioningSystem::named(system) {
-        Some(known) => known.display_name(),
-        None => system,
-    }
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -585,9 +569,9 @@ fn push_plots(md: &mut String, systems: &[SystemSamples]) {
          (the seed's Marvelmind maximum; beyond it the top colour), as the seed's Figs. 7 and 8.\n\n"
     ));
     for system in systems {
-        md.push_str(&format!("### {}\n\n", display_name(&system.name)));
+        md.push_str(&format!("### {}\n\n", system.system.display_name()));
         if system.samples.is_empty() {
-            md.push_str(&format!("{}: no samples, so no plots.\n\n", system.name));
+            md.push_str(&format!("{}: no samples, so no plots.\n\n", system.system));
             continue;
         }
         let moving = system.samples.iter().filter(|s| s.moving).count();
@@ -597,9 +581,9 @@ fn push_plots(md: &mut String, systems: &[SystemSamples]) {
         ));
         md.push_str(&format!(
             "![{0} on the plan]({1})\n\n![{0} lateral deviation]({2})\n\n",
-            system.name,
-            plan_file_name(&system.name),
-            lateral_file_name(&system.name)
+            system.system.name(),
+            plan_file_name(system.system.name()),
+            lateral_file_name(system.system.name())
         ));
     }
     md.push_str(&format!(
@@ -761,7 +745,7 @@ fn plan_png(
         root.draw(&Text::new(
             format!(
                 "{}: {} moving samples coloured by |lateral deviation| ({}, seed {})",
-                display_name(&system.name),
+                system.system.display_name(),
                 moving.len(),
                 run.scenario,
                 run.seed
@@ -899,7 +883,7 @@ fn lateral_png(system: &SystemSamples) -> Result<Vec<u8>, PlotError> {
             .caption(
                 format!(
                     "{}: lateral deviation of {} moving samples",
-                    display_name(&system.name),
+                    system.system.display_name(),
                     moving.len()
                 ),
                 text_style(TITLE_FONT_PX, &BLACK),
@@ -979,8 +963,8 @@ struct HistogramPanel<'a> {
     /// What the panel says when no system has a value.
     empty_note: &'a str,
     half_range_mm: f64,
-    /// (system name, colour, values).
-    series: Vec<(&'a str, RGBColor, Vec<f64>)>,
+    /// (system, colour, values).
+    series: Vec<(PositioningSystem, RGBColor, Vec<f64>)>,
 }
 
 fn histograms_png(systems: &[SystemSamples]) -> Result<Vec<u8>, PlotError> {
@@ -990,7 +974,7 @@ fn histograms_png(systems: &[SystemSamples]) -> Result<Vec<u8>, PlotError> {
             .enumerate()
             .map(|(index, system)| (system, system_colour(index)))
     };
-    let errors: Vec<(&str, RGBColor, Vec<f64>)> = coloured()
+    let errors: Vec<(PositioningSystem, RGBColor, Vec<f64>)> = coloured()
         .map(|(system, colour)| {
             let values = system
                 .samples
@@ -998,17 +982,17 @@ fn histograms_png(systems: &[SystemSamples]) -> Result<Vec<u8>, PlotError> {
                 .filter_map(|s| s.error_mm)
                 .filter(|e| e.is_finite())
                 .collect();
-            (system.name.as_str(), colour, values)
+            (system.system, colour, values)
         })
         .filter(|(_, _, values): &(_, _, Vec<f64>)| !values.is_empty())
         .collect();
-    let laterals: Vec<(&str, RGBColor, Vec<f64>)> = coloured()
+    let laterals: Vec<(PositioningSystem, RGBColor, Vec<f64>)> = coloured()
         .map(|(system, colour)| {
             let values = moving_samples_by_deviation(&system.samples)
                 .iter()
                 .map(|s| s.lateral_mm)
                 .collect();
-            (system.name.as_str(), colour, values)
+            (system.system, colour, values)
         })
         .filter(|(_, _, values): &(_, _, Vec<f64>)| !values.is_empty())
         .collect();
@@ -1107,7 +1091,7 @@ fn draw_histogram_panel(
                 Rectangle::new([(x0, 0.0), (x0 + bar_width, *share)], colour.filled())
             }))
             .map_err(draw_error)?
-            .label(display_name(name).to_string())
+            .label(name.display_name().to_string())
             .legend(move |(x, y)| {
                 Rectangle::new(
                     [
@@ -1271,15 +1255,15 @@ mod tests {
         let cycle = |i: usize| [0.0, 15.0, -30.0, BEYOND_SCALE_MM][i % 4];
         vec![
             SystemSamples {
-                name: "marvelmind".into(),
+                system: PositioningSystem::Marvelmind,
                 samples: samples_along_the_plan(graph, cycle),
             },
             SystemSamples {
-                name: "camera".into(),
+                system: PositioningSystem::Camera,
                 samples: samples_along_the_plan(graph, |i| cycle(i) / 4.0),
             },
             SystemSamples {
-                name: "fused".into(),
+                system: PositioningSystem::Fused,
                 samples: samples_along_the_plan(graph, |i| cycle(i) / 2.0),
             },
         ]
@@ -1339,7 +1323,7 @@ mod tests {
         let run = hand_made_run();
         let samples = samples_along_the_plan(&graph, |i| [0.0, BEYOND_SCALE_MM][i % 2]);
         let system = SystemSamples {
-            name: "marvelmind".into(),
+            system: PositioningSystem::Marvelmind,
             samples: samples.clone(),
         };
         let png = plan_png(&graph, &run, &system).unwrap();
@@ -1530,7 +1514,7 @@ mod tests {
         let graph = graph();
         let run = hand_made_run();
         let systems = vec![SystemSamples {
-            name: "marvelmind".into(),
+            system: PositioningSystem::Marvelmind,
             samples: Vec::new(),
         }];
         let files = report_files(&ReportInput {
@@ -1545,32 +1529,26 @@ mod tests {
     }
 
     #[test]
-    fn unsafe_or_repeated_system_names_are_refused() {
+    fn a_system_given_twice_is_refused() {
         let graph = graph();
         let run = hand_made_run();
-        let named = |name: &str| SystemSamples {
-            name: name.into(),
+        let samples = |system| SystemSamples {
+            system,
             samples: Vec::new(),
         };
-        for bad in ["../etc", "Camera", "", "a b"] {
-            let input = ReportInput {
-                graph: &graph,
-                run: &run,
-                systems: vec![named(bad)],
-            };
-            assert!(matches!(
-                report_files(&input),
-                Err(DocumentError::SystemName { name }) if name == bad
-            ));
-        }
         let input = ReportInput {
             graph: &graph,
             run: &run,
-            systems: vec![named("camera"), named("camera")],
+            systems: vec![
+                samples(PositioningSystem::Camera),
+                samples(PositioningSystem::Camera),
+            ],
         };
         assert!(matches!(
             report_files(&input),
-            Err(DocumentError::DuplicateSystem { name }) if name == "camera"
+            Err(DocumentError::DuplicateSystem {
+                system: PositioningSystem::Camera
+            })
         ));
     }
 

@@ -17,8 +17,9 @@ use crate::time::Timestamp;
 /// Near a node the edges on either side name the same place; a fused edge there is not wrong.
 const NODE_TOLERANCE_MM: f64 = 15.0;
 
-/// `systems.fused`: the outputs as fixes (their age as the latency), plus the share of outputs
-/// on the true edge.
+/// `systems.fused`: the outputs as fixes (their age as the latency), the share of outputs on the
+/// true edge and on the leg taken after each facing switch, the measurements refused or gated by
+/// reason, and each sensor's mean NIS.
 pub fn fused_report(
     outputs: &[FusedState],
     counts: FusionCounts,
@@ -33,8 +34,40 @@ pub fn fused_report(
     let mut series = fix_series(graph, &index, locos, &fixes);
     series.latency_pairs = output_ages(outputs);
     series.runs = journey_runs(graph, &index, journeys, &fixes);
-    let report = SystemReport::from_series(&series, 0, end.t_ns);
-    (report, figures(outputs, counts, graph, truth))
+    let mut report = SystemReport::from_series(&series, 0, end.t_ns);
+    let figures = figures(outputs, counts, graph, truth);
+    report.correct_edge = figures.correct_edge;
+    report.correct_after_switches = figures.correct_after_switches;
+    report.rejected = Some(rejections(&figures.counts));
+    report.nis_mean = Some(
+        figures
+            .counts
+            .by_sensor
+            .iter()
+            .filter(|(_, t)| t.accepted > 0)
+            .map(|(name, t)| (name.clone(), t.nis_sum / t.accepted as f64))
+            .collect(),
+    );
+    (report, figures)
+}
+
+/// The measurements fusion refused or gated, by reason.
+fn rejections(counts: &FusionCounts) -> BTreeMap<String, u64> {
+    let r = counts.rejected;
+    let mut out: BTreeMap<String, u64> = [
+        ("invalid", r.invalid),
+        ("absurd_time", r.absurd_time),
+        ("too_late", r.too_late),
+        ("unknown_loco", r.unknown_loco),
+        ("reinitialised", counts.reinitialised),
+    ]
+    .into_iter()
+    .map(|(k, v)| (k.to_owned(), v))
+    .collect();
+    for (name, tally) in &counts.by_sensor {
+        out.insert(format!("gated_{name}"), tally.gated);
+    }
+    out
 }
 
 fn figures(

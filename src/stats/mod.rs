@@ -6,6 +6,7 @@ pub mod metrics;
 pub mod plot;
 pub mod replay;
 pub mod report;
+pub mod sensor;
 pub mod series;
 mod system;
 

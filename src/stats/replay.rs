@@ -8,10 +8,10 @@ use super::PositioningSystem;
 use super::document::{PlotSample, SystemSamples};
 use super::fused::{fused_fixes, output_ages};
 use super::report::{SystemReport, SystemSeries};
-use super::series::{Fix, StandingRuns, TruthIndex, fix_series};
+use super::series::{Fix, StandingRuns, TruthIndex, fix_series, fixes_of};
 use crate::fusion::FusedState;
 use crate::geom::{Vec2, YardPoint};
-use crate::measure::{LocoId, Measurement, MeasurementKind};
+use crate::measure::{LocoId, Measurement};
 use crate::plan::TrackGraph;
 use crate::plan::scan::{ScanFit, ScanReference};
 use crate::sim::TruthSample;
@@ -114,7 +114,7 @@ impl<'a> ReplayJudge<'a> {
         self.systems
             .iter()
             .map(|(system, fixes)| SystemSamples {
-                name: system.name().to_owned(),
+                system: *system,
                 samples: fixes
                     .iter()
                     .filter_map(|f| {
@@ -141,18 +141,7 @@ impl<'a> ReplayJudge<'a> {
 /// recorded (each only if there are any), the replay's fused states.
 fn system_fixes(replayed: &ReplayedSystems<'_>) -> Vec<(PositioningSystem, Vec<Fix>)> {
     let fixes_of = |measurements: &[Measurement]| {
-        let mut fixes: Vec<Fix> = measurements
-            .iter()
-            .filter_map(|m| match m.kind {
-                MeasurementKind::Fix2d { xy, .. } => Some(Fix {
-                    loco: m.loco,
-                    t: m.t_capture,
-                    xy,
-                    t_output: None,
-                }),
-                MeasurementKind::Odometry { .. } => None,
-            })
-            .collect();
+        let mut fixes = fixes_of(measurements);
         fixes.sort_by_key(|f| (f.t, f.loco));
         fixes
     };

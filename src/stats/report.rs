@@ -6,6 +6,8 @@ use serde::{Deserialize, Serialize};
 
 use super::PositioningSystem;
 use super::metrics::{self, Percentiles, RunSample};
+use crate::sim::{ResolvedScenario, StopRecord, TruthSample, YardEvent};
+use crate::time::Timestamp;
 
 /// Everything a headless run reports.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -164,6 +166,95 @@ impl SystemReport {
             correct_edge: None,
             correct_after_switches: None,
             nis_mean: None,
+        }
+    }
+}
+
+/// What a simulated run's report is made of.
+#[derive(Clone, Copy, Debug)]
+pub struct SimulatedRun<'a> {
+    pub seed: u64,
+    /// The name the report gives the scenario.
+    pub scenario_name: &'a str,
+    pub scenario: &'a ResolvedScenario,
+    pub layout: &'a str,
+    /// Full-scale factor.
+    pub scale: f64,
+    /// The ground truth, per control period per locomotive, in time order.
+    pub truth: &'a [TruthSample],
+    /// Each locomotive's truth when the run stopped.
+    pub final_truth: &'a [TruthSample],
+    pub events: &'a [YardEvent],
+    /// Where the run stopped on its clock.
+    pub end: Timestamp,
+    /// Whether every move ran to its end.
+    pub finished: bool,
+    pub wall_s: f64,
+}
+
+impl RunReport {
+    /// The report of a simulated run: its locomotives, moves and stops; no systems and no refusals
+    /// yet (the run adds those it ran).
+    pub fn of_simulated_run(run: &SimulatedRun<'_>) -> Self {
+        let stops: Vec<&StopRecord> = run
+            .events
+            .iter()
+            .filter_map(|e| match e {
+                YardEvent::Stopped(stop) => Some(stop),
+                _ => None,
+            })
+            .collect();
+        let locos = run
+            .scenario
+            .locos
+            .iter()
+            .map(|l| {
+                let distance_mm = run
+                    .final_truth
+                    .iter()
+                    .find(|t| t.loco == l.spec.id)
+                    .map_or(0.0, |t| t.odometer_mm);
+                let max_speed = run
+                    .truth
+                    .iter()
+                    .filter(|t| t.loco == l.spec.id)
+                    .map(|t| t.speed_mm_per_s)
+                    .fold(0.0, f64::max);
+                LocoReport {
+                    id: l.spec.id.0,
+                    name: l.spec.name.clone(),
+                    distance_mm,
+                    distance_full_scale_m: full_scale_m(distance_mm, run.scale),
+                    moves_planned: l.moves.len(),
+                    moves_completed: stops.iter().filter(|s| s.loco == l.spec.id).count(),
+                    max_speed_mm_per_s: max_speed,
+                    max_speed_full_scale_km_per_h: full_scale_km_per_h(max_speed, run.scale),
+                }
+            })
+            .collect();
+        Self {
+            seed: run.seed,
+            scenario: run.scenario_name.to_owned(),
+            layout: run.layout.to_owned(),
+            scale: run.scale,
+            sim_duration_s: run.end.as_secs_f64(),
+            wall_s: run.wall_s,
+            finished: run.finished,
+            moves_planned: run.scenario.locos.iter().map(|l| l.moves.len()).sum(),
+            moves_completed: stops.len(),
+            truth_samples: run.truth.len(),
+            locos,
+            systems: BTreeMap::new(),
+            stops: stops
+                .iter()
+                .map(|s| StopReport {
+                    loco: s.loco.0,
+                    target: s.target.clone(),
+                    error_mm: s.error_mm,
+                    eoa_margin_mm: s.eoa_margin_mm,
+                })
+                .collect(),
+            refusals: Vec::new(),
         }
     }
 }

@@ -6,9 +6,9 @@ use std::collections::BTreeMap;
 use super::metrics::{MIN_STATIONARY_SAMPLES, RunSample};
 use super::report::SystemSeries;
 use crate::geom::{Vec2, YardPoint};
-use crate::measure::LocoId;
+use crate::measure::{LocoId, Measurement, MeasurementKind};
 use crate::plan::TrackGraph;
-use crate::sim::TruthSample;
+use crate::sim::{TruthSample, YardEvent};
 use crate::time::Timestamp;
 
 /// One fix of one locomotive, as a system reports it.
@@ -155,6 +155,22 @@ impl StandingRuns {
     }
 }
 
+/// The position fixes among `measurements` (odometry left out), in their order.
+pub fn fixes_of(measurements: &[Measurement]) -> Vec<Fix> {
+    measurements
+        .iter()
+        .filter_map(|m| match m.kind {
+            MeasurementKind::Fix2d { xy, .. } => Some(Fix {
+                loco: m.loco,
+                t: m.t_capture,
+                xy,
+                t_output: None,
+            }),
+            MeasurementKind::Odometry { .. } => None,
+        })
+        .collect()
+}
+
 /// One journey of a locomotive: a move from one stopping point to the next.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Journey {
@@ -164,6 +180,38 @@ pub struct Journey {
     pub key: String,
     pub start: Timestamp,
     pub end: Timestamp,
+}
+
+/// The run's journeys from its events: each move from its start to its stop, keyed by where it
+/// came from and where it went.
+pub fn journeys(events: &[YardEvent]) -> Vec<Journey> {
+    let mut started: BTreeMap<LocoId, (Timestamp, String)> = BTreeMap::new();
+    let mut last_target: BTreeMap<LocoId, String> = BTreeMap::new();
+    let mut journeys = Vec::new();
+    for event in events {
+        match event {
+            YardEvent::MoveStarted {
+                t, loco, target, ..
+            } => {
+                started.insert(*loco, (*t, target.clone()));
+            }
+            YardEvent::Stopped(stop) => {
+                if let Some((start, target)) = started.remove(&stop.loco) {
+                    let from = last_target
+                        .insert(stop.loco, target.clone())
+                        .unwrap_or_else(|| "start".to_owned());
+                    journeys.push(Journey {
+                        loco: stop.loco,
+                        key: format!("{from} → {target}"),
+                        start,
+                        end: stop.t,
+                    });
+                }
+            }
+            _ => {}
+        }
+    }
+    journeys
 }
 
 /// The fixes of the most repeated route's journeys (docs/lab.md § Consistency), one run per

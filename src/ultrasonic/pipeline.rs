@@ -36,6 +36,10 @@ struct StreamPosition {
     is_pair_centre: bool,
 }
 
+/// Consecutive jump rejections of the 100 Hz IMU-fused stream (one second) before the pre-filter
+/// reacquires.
+pub const FUSED_STREAM_REACQUIRE_AFTER: u32 = 100;
+
 /// Which position stream the pipeline follows.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]

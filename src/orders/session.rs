@@ -1,4 +1,5 @@
-//! The controller's end of one locomotive link over a datagram transport, stepped by the runtime.
+//! The controller's end of one locomotive's link session over a datagram transport, stepped by its
+//! caller.
 //!
 //! The simulation runs it over the in-memory link to the simulated bridge, stepped by the virtual
 //! clock, so a simulated run stays reproducible; it is the same Noise session and framing as the

@@ -1,24 +1,22 @@
-//! The Marvelmind system in a simulated run: the emulator's bytes through the same pipeline as the
-//! live serial stream, with the registration the lab's calibration holds.
+//! The Marvelmind system of the simulated lab: the emulator's bytes through the same pipeline as
+//! the live serial stream, with the registration the lab's calibration holds, and the fixes it gave
+//! (`stats::marvelmind` judges them).
 
+use super::marvelmind::{Emulator, Family, SIM_UNIX_EPOCH_MS, default_hedges};
+use super::scenario::LocoSpec;
+use super::{ResolvedScenario, TruthSample, World};
 use crate::hardware::ByteChunk;
 use crate::measure::{LocoId, Measurement};
 use crate::plan::TrackGraph;
-use crate::sim::marvelmind::{Emulator, Family, SIM_UNIX_EPOCH_MS, default_hedges};
-use crate::sim::scenario::LocoSpec;
-use crate::sim::{ResolvedScenario, TruthSample, World};
-use crate::stats::report::SystemReport;
-use crate::stats::series::{Fix, Journey, TruthIndex, fix_series, journey_runs};
 use crate::time::Timestamp;
-use crate::ultrasonic::pipeline::{LocoHedges, MarvelmindPipeline, SensorClock, Stream};
-use crate::ultrasonic::prefilter::{BodyOffset, HedgePair, PreFilterConfig};
+use crate::ultrasonic::pipeline::{
+    FUSED_STREAM_REACQUIRE_AFTER, LocoHedges, MarvelmindPipeline, SensorClock, Stream,
+};
+use crate::ultrasonic::prefilter::{BodyOffset, HedgePair, PreFilterConfig, Rejections};
 use crate::ultrasonic::registration::Registration;
 
 /// The registration of the simulated lab (`yardmaster marvelmind register --sim` makes it).
 pub const SIM_REGISTRATION: &str = include_str!("../../calibration/sim/marvelmind.toml");
-
-/// Consecutive jump rejections of the 100 Hz stream (one second) before the pre-filter reacquires.
-pub(super) const FUSED_STREAM_REACQUIRE_AFTER: u32 = 100;
 
 /// Why the Marvelmind system could not be set up.
 #[derive(Debug, thiserror::Error)]
@@ -34,12 +32,15 @@ pub enum MarvelmindSetupError {
     PreFilter(#[from] crate::ultrasonic::prefilter::PreFilterConfigError),
 }
 
-pub(super) struct MarvelmindRun {
+/// The simulated lab's Marvelmind system in a run: the emulator stepped by the truth, its bytes read
+/// by the pipeline as they arrive.
+pub struct SimMarvelmind {
     emulator: Emulator,
     pipeline: MarvelmindPipeline,
     locos: Vec<LocoId>,
     previous: Vec<TruthSample>,
-    fixes: Vec<Fix>,
+    /// Every fix the pipeline gave, in the order it gave them.
+    fixes: Vec<Measurement>,
     /// The bytes read since the last [`MarvelmindRun::take_chunks`], as they arrived.
     chunks: Vec<ByteChunk>,
 }
@@ -94,8 +95,8 @@ pub fn sim_pipeline(
     )?)
 }
 
-impl MarvelmindRun {
-    pub(super) fn new(
+impl SimMarvelmind {
+    pub fn new(
         graph: &TrackGraph,
         scenario: &ResolvedScenario,
         world: &World,
@@ -124,7 +125,7 @@ impl MarvelmindRun {
 
     /// Emulates the period the new truth samples cover and reads what has arrived by `now`;
     /// returns the locomotives' new fixes.
-    pub(super) fn step(&mut self, new_truth: &[TruthSample], now: Timestamp) -> Vec<Measurement> {
+    pub fn step(&mut self, new_truth: &[TruthSample], now: Timestamp) -> Vec<Measurement> {
         let mut measurements = Vec::new();
         let per_step = self.previous.len().max(1);
         for group in new_truth.chunks(per_step) {
@@ -135,12 +136,7 @@ impl MarvelmindRun {
         for chunk in self.emulator.drain_arrived(now) {
             for output in self.pipeline.push(&chunk) {
                 measurements.push(output.measurement);
-                self.fixes.push(Fix {
-                    loco: output.loco,
-                    t: output.measurement.t_capture,
-                    xy: output.fix.xy,
-                    t_output: None,
-                });
+                self.fixes.push(output.measurement);
             }
             self.chunks.push(chunk);
         }
@@ -148,33 +144,22 @@ impl MarvelmindRun {
     }
 
     /// The bytes read since the last call, as they arrived.
-    pub(super) fn take_chunks(&mut self) -> Vec<ByteChunk> {
+    pub fn take_chunks(&mut self) -> Vec<ByteChunk> {
         std::mem::take(&mut self.chunks)
     }
 
-    pub(super) fn report(
-        &self,
-        graph: &TrackGraph,
-        truth: &[TruthSample],
-        journeys: &[Journey],
-        end: Timestamp,
-    ) -> SystemReport {
-        let index = TruthIndex::new(truth);
-        let mut series = fix_series(graph, &index, &self.locos, &self.fixes);
-        series.runs = journey_runs(graph, &index, journeys, &self.fixes);
-        let mut report = SystemReport::from_series(&series, 0, end.t_ns);
-        let r = self.pipeline.counts().rejections;
-        report.rejected = Some(
-            [
-                ("no_fix", r.no_fix),
-                ("outside_plate", r.outside_plate),
-                ("jump", r.jump),
-                ("out_of_order", r.out_of_order),
-            ]
-            .into_iter()
-            .map(|(k, v)| (k.to_owned(), v))
-            .collect(),
-        );
-        report
+    /// The locomotives the system follows.
+    pub fn locos(&self) -> &[LocoId] {
+        &self.locos
+    }
+
+    /// Every fix the pipeline gave, in the order it gave them.
+    pub fn fixes(&self) -> &[Measurement] {
+        &self.fixes
+    }
+
+    /// The fixes the pre-filter refused, by reason.
+    pub fn rejections(&self) -> Rejections {
+        self.pipeline.counts().rejections
     }
 }
