@@ -16,10 +16,11 @@ use std::time::Duration as StdDuration;
 use anyhow::{Context, anyhow};
 use clap::Args;
 
-use crate::cli::{Failure, InputContext, folder_of, read_input};
+use crate::cli::{Failure, InputContext};
 use firmware_bridge::config::read_key_file;
 use firmware_bridge::tool::emergency_stop;
-use yardmaster::config::{LabConfig, LocoConfig, LocoLink};
+use yardmaster::config::{LocoConfig, LocoLink};
+use yardmaster::io::lab_files::read_lab;
 
 /// How long one locomotive's bridge has to acknowledge, connection and handshake included.
 pub const ESTOP_TIMEOUT: StdDuration = StdDuration::from_secs(2);
@@ -47,13 +48,7 @@ struct Outcome {
 }
 
 pub fn run(args: EstopArgs) -> Result<(), Failure> {
-    let text = read_input(&args.lab)?;
-    let lab = LabConfig::parse(
-        &args.lab.display().to_string(),
-        &text,
-        &folder_of(&args.lab),
-    )
-    .input()?;
+    let (lab, _) = read_lab(&args.lab).input()?;
     let targets: Vec<LocoConfig> = match args.loco {
         None => lab.locos,
         Some(id) => {

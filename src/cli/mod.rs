@@ -16,7 +16,8 @@ use std::path::{Path, PathBuf};
 use anyhow::Context;
 use clap::{Parser, Subcommand};
 
-use yardmaster::plan::{TrackGraph, builtin_layout, parse_layout};
+use yardmaster::io::scenario_files::plan_source;
+use yardmaster::plan::TrackGraph;
 
 /// Exit status for bad input.
 const EXIT_INPUT: u8 = 2;
@@ -129,14 +130,7 @@ fn read_input(path: &Path) -> Result<String, Failure> {
 
 /// Loads a track plan from a file, or a built-in plan by name when no such file exists.
 fn load_plan(path_or_name: &Path) -> Result<TrackGraph, Failure> {
-    if !path_or_name.exists()
-        && let Some(name) = path_or_name.to_str()
-        && let Some(builtin) = builtin_layout(name)
-    {
-        return builtin.input();
-    }
-    let text = read_input(path_or_name)?;
-    parse_layout(&path_or_name.display().to_string(), &text).input()
+    plan_source(path_or_name).map(|(graph, _)| graph).input()
 }
 
 /// A route's edges in driving order, each name with `+` for increasing s and `-` for decreasing.

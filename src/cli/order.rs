@@ -16,9 +16,9 @@ use clap::Args;
 use serde::Serialize;
 
 use crate::cli::run::load_scenario;
-use crate::cli::{Failure, InputContext, folder_of, load_plan, read_input, route_edges};
-use yardmaster::config::LabConfig;
+use crate::cli::{Failure, InputContext, load_plan, route_edges};
 use yardmaster::io::control_port::{OrderCommand, OrderReply, send_order};
+use yardmaster::io::lab_files::read_lab;
 use yardmaster::measure::LocoId;
 use yardmaster::orders::{OrderRequest, Origin, ParkedWagon, PlanConfig, PlannedMove, plan_order};
 use yardmaster::plan::TrackGraph;
@@ -93,10 +93,7 @@ pub fn run(args: OrderArgs) -> Result<(), Failure> {
         return Err(anyhow!("--speed {} is not a positive speed", args.speed)).input();
     }
     let lab = match &args.lab {
-        Some(path) => {
-            let text = read_input(path)?;
-            Some(LabConfig::parse(&path.display().to_string(), &text, &folder_of(path)).input()?)
-        }
+        Some(path) => Some(read_lab(path).input()?.0),
         None => None,
     };
     let graph = match (&args.plan, &lab) {

@@ -11,27 +11,22 @@
 //! polylines then measure the lateral deviation. `--report DIR` writes report.md, report.json and
 //! the plots. A damaged recording replays up to the damage, and the replay says where it stopped.
 
-use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, anyhow};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
-use serde::Serialize;
 
 use crate::cli::{Failure, InputContext, load_plan};
-use yardmaster::config::DEFAULT_SCALE;
 use yardmaster::plan::TrackGraph;
 use yardmaster::plan::scan::{
-    FitOptions, ScanFit, ScanReference, fit_layout, parse_scan_csv, parse_scan_ply,
+    FitOptions, ScanFit, ScanFormat, ScanReference, fit_layout, parse_scan,
 };
 use yardmaster::runtime::recording::{
-    CameraSource, Replay, ReplayOptions, ReplayProgress, replay_file_observed,
+    CameraSource, Replay, ReplayOptions, ReplayProgress, ReplayReport, replay_file_observed,
 };
-use yardmaster::stats::PositioningSystem;
 use yardmaster::stats::document::{ReportInput, report_files};
 use yardmaster::stats::replay::{LateralReference, ReplayJudge, ReplayedSystems};
-use yardmaster::stats::report::{RunReport, SystemReport};
 use yardmaster::time::{Clock, MonotonicClock};
 
 #[derive(Debug, Args)]
@@ -54,29 +49,6 @@ pub struct ReplayArgs {
     /// detection again (much faster; the default when the run did not record every frame).
     #[arg(long)]
     no_frames: bool,
-}
-
-/// What `replay --json` prints.
-#[derive(Debug, Serialize)]
-pub struct ReplayReport {
-    pub file: String,
-    pub messages: usize,
-    /// Where a damaged recording stopped, and why; null for a whole file.
-    pub damage: Option<String>,
-    pub fused_recorded: usize,
-    pub fused_replayed: usize,
-    /// Whether every recorded fused state came out of the replay bit for bit.
-    pub reproduced: bool,
-    pub mismatched: usize,
-    pub first_mismatch_t_s: Option<f64>,
-    /// Where the camera fixes came from: the frames through the detection, or as recorded.
-    pub camera: CameraSource,
-    /// The recording's span on the run clock, s.
-    pub span_s: f64,
-    pub wall_s: f64,
-    /// Span over wall time.
-    pub speed_x: f64,
-    pub systems: BTreeMap<PositioningSystem, SystemReport>,
 }
 
 pub fn run(args: ReplayArgs) -> Result<(), Failure> {
@@ -136,7 +108,7 @@ pub fn run(args: ReplayArgs) -> Result<(), Failure> {
         },
         &reference,
     );
-    let report = report(&args.file, &replay, &judge, wall_s);
+    let report = replay.report(&args.file, &judge, wall_s);
     if let Some(dir) = &args.report {
         write_report(dir, &replay, &judge, &report)?;
         if !args.json {
@@ -163,24 +135,9 @@ fn fit_scan(plan: &TrackGraph, path: &Path) -> Result<(ScanFit, ScanReference), 
     let bytes = std::fs::read(path)
         .with_context(|| format!("cannot read {}", path.display()))
         .input()?;
-    let is_ply = path
-        .extension()
-        .is_some_and(|e| e.eq_ignore_ascii_case("ply"));
-    let scan = if is_ply {
-        parse_scan_ply(&bytes)
-    } else {
-        let text = std::str::from_utf8(&bytes)
-            .map_err(|_| {
-                anyhow!(
-                    "{}: not text; a scan is CSV (x,y,z in mm) or PLY (.ply)",
-                    path.display()
-                )
-            })
-            .input()?;
-        parse_scan_csv(text)
-    }
-    .with_context(|| format!("{}", path.display()))
-    .input()?;
+    let scan = parse_scan(&bytes, ScanFormat::of_path(path))
+        .with_context(|| format!("{}", path.display()))
+        .input()?;
     let fit = fit_layout(plan, &scan, FitOptions::default())
         .with_context(|| format!("{}: the plan does not fit the scan", path.display()))
         .input()?;
@@ -228,26 +185,7 @@ fn write_report(
     judge: &ReplayJudge<'_>,
     report: &ReplayReport,
 ) -> Result<(), Failure> {
-    let run = RunReport {
-        seed: replay
-            .settings
-            .get("seed")
-            .and_then(|s| s.parse().ok())
-            .unwrap_or(0),
-        scenario: replay.settings.get("scenario").cloned().unwrap_or_default(),
-        layout: replay.graph.name().to_owned(),
-        scale: DEFAULT_SCALE,
-        sim_duration_s: report.span_s,
-        wall_s: report.wall_s,
-        finished: replay.damage.is_none(),
-        moves_planned: replay.moves_planned,
-        moves_completed: replay.moves_completed,
-        truth_samples: replay.truth.len(),
-        locos: Vec::new(),
-        systems: report.systems.clone(),
-        stops: Vec::new(),
-        refusals: Vec::new(),
-    };
+    let run = replay.run_report(report);
     let files = report_files(&ReportInput {
         graph: judge.reference().plan(),
         run: &run,
@@ -265,32 +203,6 @@ fn write_report(
             .map_err(Failure::Other)?;
     }
     Ok(())
-}
-
-fn report(file: &Path, replay: &Replay, judge: &ReplayJudge<'_>, wall_s: f64) -> ReplayReport {
-    let span_s = replay.end.as_secs_f64();
-    let first_mismatch_t_s = replay.first_mismatch.and_then(|i| {
-        replay.fused.get(i).map(|s| s.t.as_secs_f64()).or_else(|| {
-            replay.recorded_fused.get(i)?["t"]
-                .as_i64()
-                .map(|ns| ns as f64 * 1e-9)
-        })
-    });
-    ReplayReport {
-        file: file.display().to_string(),
-        messages: replay.messages,
-        damage: replay.damage.as_ref().map(ToString::to_string),
-        fused_recorded: replay.recorded_fused.len(),
-        fused_replayed: replay.fused.len(),
-        reproduced: replay.mismatched == 0,
-        mismatched: replay.mismatched,
-        first_mismatch_t_s,
-        camera: replay.camera.clone(),
-        span_s,
-        wall_s,
-        speed_x: if wall_s > 0.0 { span_s / wall_s } else { 0.0 },
-        systems: judge.figures(),
-    }
 }
 
 fn summary(report: &ReplayReport) -> String {

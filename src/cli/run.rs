@@ -1,7 +1,6 @@
 //! `yardmaster run [--scenario FILE] [--seed N] [--duration-s S] [--realtime] [--json] [--record FILE.mcap]`
 //! and `yardmaster run --lab lab.toml [--duration-s S] [--record FILE.mcap]`
 
-use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -14,16 +13,15 @@ use yardmaster::runtime::calibration::CameraSetCalibration;
 use yardmaster::runtime::camera::{CameraMode, CameraOptions, DEFAULT_CAMERA_RATE_HZ};
 use yardmaster::vision::calib::file as calibration_file;
 
-use crate::cli::{Failure, InputContext, folder_of, load_plan, read_input};
-use yardmaster::config::{DEFAULT_SCALE, LabConfig, MarvelmindFamily};
+use crate::cli::{Failure, InputContext};
+use yardmaster::config::DEFAULT_SCALE;
 use yardmaster::fusion::FusionConfig;
+use yardmaster::io::lab_files::LabSource;
 use yardmaster::io::scenario_files::ScenarioSource;
-use yardmaster::plan::{BUILTIN_LAYOUTS, TrackGraph};
-use yardmaster::runtime::live::{
-    LiveController, LiveEvent, OrderReply, RECORDINGS_DIR, next_live_recording,
-};
+use yardmaster::plan::TrackGraph;
+use yardmaster::runtime::live::{LiveController, LiveEvent, OrderReply};
 use yardmaster::runtime::live_sensors::MarvelmindEvent;
-use yardmaster::runtime::recording::{RecordOptions, RunRecorder, RunSources, attachment};
+use yardmaster::runtime::recording::{RecordOptions, RunRecorder, RunSources};
 use yardmaster::runtime::{Observer, RuntimeSnapshot, SimRunOptions, run_simulated};
 use yardmaster::sim::marvelmind::Family;
 use yardmaster::sim::{Scenario, World, YardEvent};
@@ -270,9 +268,9 @@ fn stop_on_signal() -> anyhow::Result<Arc<AtomicBool>> {
 /// until SIGINT/SIGTERM; recorded to `record` or to recordings/live-NNN.mcap beside lab.toml. The
 /// set-up's camera calibration is checked and reported (the live cameras are not wired yet).
 fn run_lab(path: &Path, duration_s: Option<f64>, record: Option<&Path>) -> Result<(), Failure> {
-    let text = read_input(path)?;
-    let lab = LabConfig::parse(&path.display().to_string(), &text, &folder_of(path)).input()?;
-    let graph = Arc::new(load_plan(&lab.layout)?);
+    let source = LabSource::load(path).input()?;
+    let lab = &source.lab;
+    let graph = Arc::new(source.graph.clone());
     let cameras = if lab
         .calibration
         .join(calibration_file::STITCH_FILE_NAME)
@@ -295,7 +293,7 @@ fn run_lab(path: &Path, duration_s: Option<f64>, record: Option<&Path>) -> Resul
     };
     let stop = stop_on_signal().map_err(Failure::Other)?;
     let fusion = FusionConfig::default();
-    let mut controller = LiveController::start(&lab, Arc::clone(&graph), fusion).input()?;
+    let mut controller = LiveController::start(lab, Arc::clone(&graph), fusion).input()?;
     let sensors = match &lab.marvelmind {
         Some(m) => format!("Marvelmind on {}", m.port.display()),
         None => "no Marvelmind system (the bridges run on their dead reckoning)".to_owned(),
@@ -309,21 +307,20 @@ fn run_lab(path: &Path, duration_s: Option<f64>, record: Option<&Path>) -> Resul
         lab.control,
         path.display()
     );
-    let recording = match live_recorder(path, &text, &lab, &graph, record, &fusion).and_then(
-        |(file, recorder)| {
+    let recording =
+        match live_recorder(&source, &graph, record, &fusion).and_then(|(file, recorder)| {
             controller.record(recorder)?;
             Ok(file)
-        },
-    ) {
-        Ok(file) => {
-            eprintln!("recording to {}", file.display());
-            Some(file)
-        }
-        Err(e) => {
-            eprintln!("cannot record the run ({e:#}); it goes on without a recording");
-            None
-        }
-    };
+        }) {
+            Ok(file) => {
+                eprintln!("recording to {}", file.display());
+                Some(file)
+            }
+            Err(e) => {
+                eprintln!("cannot record the run ({e:#}); it goes on without a recording");
+                None
+            }
+        };
     let finished = controller.run(until, &stop, &mut |event| {
         eprintln!("{}", describe_live(event));
     });
@@ -335,95 +332,21 @@ fn run_lab(path: &Path, duration_s: Option<f64>, record: Option<&Path>) -> Resul
     Ok(())
 }
 
-/// The live run's recorder: at `record`, or the next recordings/live-NNN.mcap beside lab.toml
-/// (`lab_path`, whose text is `lab_toml`), with the plan, lab.toml, the Marvelmind registration and
-/// the calibration folder's files attached.
+/// The live run's recorder: at `record`, or the next recordings/live-NNN.mcap beside lab.toml,
+/// with the plan, lab.toml, the Marvelmind registration and the calibration folder's files attached.
 fn live_recorder(
-    lab_path: &Path,
-    lab_toml: &str,
-    lab: &LabConfig,
+    source: &LabSource,
     graph: &Arc<TrackGraph>,
     record: Option<&Path>,
     fusion: &FusionConfig,
 ) -> anyhow::Result<(PathBuf, RunRecorder)> {
     let file = match record {
         Some(file) => file.to_path_buf(),
-        None => next_live_recording(&folder_of(lab_path)).with_context(|| {
-            format!(
-                "cannot make {}",
-                folder_of(lab_path).join(RECORDINGS_DIR).display()
-            )
-        })?,
+        None => source.next_recording()?,
     };
-    let mut attachments = vec![
-        (attachment::LAYOUT.to_owned(), layout_text(&lab.layout)?),
-        (RunRecorder::LAB_ATTACHMENT.to_owned(), lab_toml.to_owned()),
-    ];
-    if let Some(m) = &lab.marvelmind {
-        let text = std::fs::read_to_string(&m.registration)
-            .with_context(|| format!("cannot read {}", m.registration.display()))?;
-        attachments.push((attachment::MARVELMIND_REGISTRATION.to_owned(), text));
-    }
-    for (name, text) in calibration_files(&lab.calibration)? {
-        let name = format!("{}{name}", attachment::CALIBRATION);
-        if !attachments.iter().any(|(n, _)| *n == name) {
-            attachments.push((name, text));
-        }
-    }
-    let locos: Vec<String> = lab.locos.iter().map(|l| l.id.0.to_string()).collect();
-    let mut settings: BTreeMap<String, String> = [
-        ("lab", lab.name.clone()),
-        ("locos", locos.join(",")),
-        ("marvelmind", lab.marvelmind.is_some().to_string()),
-    ]
-    .into_iter()
-    .map(|(k, v)| (k.to_owned(), v))
-    .collect();
-    if let Some(m) = &lab.marvelmind {
-        let family = match m.family {
-            MarvelmindFamily::Realtime => Family::Realtime,
-            MarvelmindFamily::Old => Family::Old,
-        };
-        settings.insert("marvelmind_family".to_owned(), family.name().to_owned());
-        settings.insert("marvelmind_port".to_owned(), m.port.display().to_string());
-    }
-    let recorder =
-        RunRecorder::create_live(&file, Arc::clone(graph), &attachments, settings, fusion)?;
+    let texts = source.recording_texts()?;
+    let recorder = RunRecorder::create_live(&file, Arc::clone(graph), &source.lab, &texts, fusion)?;
     Ok((file, recorder))
-}
-
-/// The plan's text: its file's, or the built-in plan's of that name (as `load_plan` finds it).
-fn layout_text(path_or_name: &Path) -> anyhow::Result<String> {
-    if !path_or_name.exists()
-        && let Some(name) = path_or_name.to_str()
-        && let Some((_, text)) = BUILTIN_LAYOUTS.iter().find(|(n, _)| *n == name)
-    {
-        return Ok((*text).to_owned());
-    }
-    std::fs::read_to_string(path_or_name)
-        .with_context(|| format!("cannot read {}", path_or_name.display()))
-}
-
-/// Every `*.toml` in the calibration folder, by file name, sorted; none if there is no folder yet.
-fn calibration_files(folder: &Path) -> anyhow::Result<Vec<(String, String)>> {
-    let Ok(entries) = std::fs::read_dir(folder) else {
-        return Ok(Vec::new());
-    };
-    let mut files = Vec::new();
-    for entry in entries {
-        let path = entry?.path();
-        if path.is_file() && path.extension().is_some_and(|e| e == "toml") {
-            let name = path
-                .file_name()
-                .map(|n| n.to_string_lossy().into_owned())
-                .unwrap_or_default();
-            let text = std::fs::read_to_string(&path)
-                .with_context(|| format!("cannot read {}", path.display()))?;
-            files.push((name, text));
-        }
-    }
-    files.sort();
-    Ok(files)
 }
 
 fn describe_live(event: &LiveEvent) -> String {

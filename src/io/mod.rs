@@ -4,6 +4,7 @@
 pub mod camera;
 pub mod control_port;
 pub mod frames_dir;
+pub mod lab_files;
 pub mod link;
 pub mod recording;
 pub mod scenario_files;

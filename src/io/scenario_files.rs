@@ -126,7 +126,22 @@ impl ScenarioSource {
     }
 }
 
-fn read(path: &Path) -> Result<String, ScenarioFilesError> {
+/// The plan at `path_or_name` and its text, or the built-in plan of that name when there is no
+/// such file.
+pub fn plan_source(path_or_name: &Path) -> Result<(TrackGraph, String), ScenarioFilesError> {
+    if !path_or_name.exists()
+        && let Some(name) = path_or_name.to_str()
+        && let Some((name, text)) = BUILTIN_LAYOUTS.iter().find(|(n, _)| *n == name)
+    {
+        let graph = parse_layout(&format!("layout/{name}.toml"), text)?;
+        return Ok((graph, (*text).to_owned()));
+    }
+    let text = read(path_or_name)?;
+    let graph = parse_layout(&path_or_name.display().to_string(), &text)?;
+    Ok((graph, text))
+}
+
+pub(super) fn read(path: &Path) -> Result<String, ScenarioFilesError> {
     std::fs::read_to_string(path).map_err(|source| ScenarioFilesError::Read {
         path: path.to_owned(),
         source,

@@ -29,16 +29,17 @@
 //! the locomotives' safety does not depend on it.
 
 use std::collections::{BTreeMap, BTreeSet};
-use std::path::{Path, PathBuf};
+
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use firmware_bridge::protocol::{FromLoco, Heading, LocoStatus, ToLoco};
 use serde::Serialize;
 
+use super::closed_loop::LinkMessage;
 use super::closed_loop::{LINK_PERIOD, PositionFix, position_update};
 use super::live_sensors::{LiveSensorError, LiveSensors, MarvelmindEvent, SensorStep};
-use super::recording::{FusionClock, RunRecorder, topic};
+use super::recording::{FusionClock, RunRecorder, RunStep, topic};
 use crate::config::LabConfig;
 use crate::fusion::FusionConfig;
 use crate::fusion::odometry::StatusOdometry;
@@ -56,9 +57,6 @@ use crate::time::{Clock, Duration, MonotonicClock, Timestamp};
 /// reckoning knows better. Half a second is 50 periods of the IMU-fused stream, 8 of the
 /// ultrasonic fixes, 10 statuses.
 const MAX_SENT_STATE_AGE: Duration = Duration::from_ms(500);
-
-/// The folder beside lab.toml that a live run records into when not told where.
-pub const RECORDINGS_DIR: &str = "recordings";
 
 /// Why the live controller could not start.
 #[derive(Debug, thiserror::Error)]
@@ -287,7 +285,7 @@ impl LiveController {
                 let _ = link.send(message.clone());
             }
         }
-        self.record_exchange(now, &sensed, &messages, &mut events);
+        self.record_exchange(now, sensed, &messages, &mut events);
         events
     }
 
@@ -377,34 +375,34 @@ impl LiveController {
     fn record_exchange(
         &mut self,
         now: Timestamp,
-        sensed: &SensorStep,
+        sensed: SensorStep,
         messages: &[(LocoId, ToLoco)],
         events: &mut Vec<LiveEvent>,
     ) {
-        let logged = events.clone();
-        record(&mut self.recorder, now, events, |r| {
-            for chunk in &sensed.chunks {
-                r.marvelmind_bytes(chunk)?;
-            }
-            for fix in &sensed.fixes {
-                r.measurement(topic::MARVELMIND_FIX, fix)?;
-            }
-            for set in &sensed.switches {
-                r.switch(set)?;
-            }
-            let advanced = FusionClock::AdvancedTo {
+        if self.recorder.is_none() {
+            return;
+        }
+        let step = RunStep {
+            marvelmind_bytes: sensed.chunks,
+            marvelmind_fixes: sensed.fixes,
+            link: messages
+                .iter()
+                .map(|(loco, message)| LinkMessage::Sent {
+                    t: now,
+                    loco: *loco,
+                    message: message.clone(),
+                })
+                .collect(),
+            switches: sensed.switches,
+            fusion_clock: Some(FusionClock::AdvancedTo {
                 t: LiveSensors::advanced_to(now),
-            };
-            r.fusion_clock(now, &advanced)?;
-            for state in &sensed.fused {
-                r.fused(state)?;
-            }
-            for (loco, message) in messages {
-                r.to_loco(now, *loco, message)?;
-            }
-            for event in &logged {
-                r.event(now, event)?;
-            }
+            }),
+            fused: sensed.fused,
+            events: events.clone(),
+            ..RunStep::default()
+        };
+        record(&mut self.recorder, now, events, |r| {
+            r.step(now, &step)?;
             r.flush_if_due(now)
         });
     }
@@ -470,81 +468,5 @@ fn record(
             t,
             reason: e.to_string(),
         });
-    }
-}
-
-/// The file name of the `number`-th live recording: `live-001.mcap` and up.
-pub fn live_recording_name(number: u32) -> String {
-    format!("live-{number:03}.mcap")
-}
-
-/// The first recording number from 1 up whose name `taken` does not hold.
-pub fn first_free_recording(taken: &BTreeSet<String>) -> u32 {
-    (1..=u32::MAX)
-        .find(|&n| !taken.contains(&live_recording_name(n)))
-        .unwrap_or(u32::MAX)
-}
-
-/// Where a live run of the lab set-up in `lab_folder` records when not told:
-/// `recordings/live-NNN.mcap` beside lab.toml, NNN the first free number (the folder is made).
-pub fn next_live_recording(lab_folder: &Path) -> std::io::Result<PathBuf> {
-    let folder = lab_folder.join(RECORDINGS_DIR);
-    std::fs::create_dir_all(&folder)?;
-    let mut taken = BTreeSet::new();
-    for entry in std::fs::read_dir(&folder)? {
-        taken.insert(entry?.file_name().to_string_lossy().into_owned());
-    }
-    Ok(folder.join(live_recording_name(first_free_recording(&taken))))
-}
-
-#[cfg(test)]
-#[allow(
-    clippy::unwrap_used,
-    reason = "a test fails loudly on the first surprise"
-)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn live_recordings_are_numbered_from_001() {
-        assert_eq!(live_recording_name(1), "live-001.mcap");
-        assert_eq!(live_recording_name(42), "live-042.mcap");
-        assert_eq!(live_recording_name(1234), "live-1234.mcap");
-    }
-
-    #[test]
-    fn the_first_free_number_fills_a_gap_and_ignores_other_files() {
-        let taken = |names: &[&str]| names.iter().map(|n| (*n).to_owned()).collect();
-        assert_eq!(first_free_recording(&taken(&[])), 1);
-        assert_eq!(
-            first_free_recording(&taken(&["live-001.mcap", "live-002.mcap"])),
-            3
-        );
-        assert_eq!(
-            first_free_recording(&taken(&["live-001.mcap", "live-003.mcap"])),
-            2
-        );
-        assert_eq!(
-            first_free_recording(&taken(&["live-1.mcap", "notes.txt", "live-001.mcap.tmp"])),
-            1
-        );
-    }
-
-    #[test]
-    fn the_next_recording_is_made_in_the_recordings_folder_beside_the_lab_file() {
-        let lab =
-            std::env::temp_dir().join(format!("yardmaster-live-names-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&lab);
-        std::fs::create_dir_all(&lab).unwrap();
-        let first = next_live_recording(&lab).unwrap();
-        assert_eq!(first, lab.join("recordings/live-001.mcap"));
-        assert!(lab.join(RECORDINGS_DIR).is_dir());
-        std::fs::write(&first, b"").unwrap();
-        std::fs::write(lab.join("recordings/live-002.mcap"), b"").unwrap();
-        assert_eq!(
-            next_live_recording(&lab).unwrap(),
-            lab.join("recordings/live-003.mcap")
-        );
-        std::fs::remove_dir_all(&lab).unwrap();
     }
 }

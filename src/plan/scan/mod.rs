@@ -92,6 +92,8 @@ impl RigidTransform2 {
 pub enum ScanError {
     #[error("the scan holds no points")]
     Empty,
+    #[error("not text; a scan is CSV (x,y,z in mm) or PLY (.ply)")]
+    CsvNotText,
     #[error("line {line}: {found} columns, expected 3 (x,y,z in mm)")]
     CsvColumns { line: usize, found: usize },
     #[error("line {line}: header \"{found}\", expected x,y,z (optionally with units, e.g. x_mm)")]

@@ -17,6 +17,40 @@ const CSV_DECIMALS: usize = 3;
 /// The axis names of the CSV columns and PLY properties, in order.
 const AXES: [&str; 3] = ["x", "y", "z"];
 
+/// A scan file's format.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ScanFormat {
+    /// `x,y,z` text in mm ([`parse_scan_csv`]).
+    Csv,
+    /// A PLY point cloud ([`parse_scan_ply`]).
+    Ply,
+}
+
+impl ScanFormat {
+    /// The format of the file at `path` by its name: `.ply` (any case) is PLY, anything else CSV.
+    pub fn of_path(path: &std::path::Path) -> Self {
+        if path
+            .extension()
+            .is_some_and(|e| e.eq_ignore_ascii_case("ply"))
+        {
+            Self::Ply
+        } else {
+            Self::Csv
+        }
+    }
+}
+
+/// Reads a scan file's `bytes` in `format`; a CSV must be UTF-8 text.
+pub fn parse_scan(bytes: &[u8], format: ScanFormat) -> Result<Scan, ScanError> {
+    match format {
+        ScanFormat::Ply => parse_scan_ply(bytes),
+        ScanFormat::Csv => {
+            let text = std::str::from_utf8(bytes).map_err(|_| ScanError::CsvNotText)?;
+            parse_scan_csv(text)
+        }
+    }
+}
+
 /// Reads a scan CSV: one `x,y,z` point per line in mm, an optional header line (`x,y,z` or with
 /// units, e.g. `x_mm,y_mm,z_mm`) before the first point, `#` starting a comment, blank lines ignored.
 pub fn parse_scan_csv(text: &str) -> Result<Scan, ScanError> {

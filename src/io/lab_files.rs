@@ -1,0 +1,216 @@
+//! A live run's files, resolved: lab.toml, the plan it names (a file, or a built-in plan), the
+//! Marvelmind registration and the calibration folder's files — their texts for the recording —
+//! and where the run records when not told.
+
+use std::collections::BTreeSet;
+use std::path::{Path, PathBuf};
+
+use super::scenario_files::{ScenarioFilesError, plan_source, read};
+use crate::config::{ConfigError, LabConfig};
+use crate::plan::TrackGraph;
+
+/// The folder beside lab.toml that a live run records into when not told where.
+pub const RECORDINGS_DIR: &str = "recordings";
+
+/// Why a live run's files could not be resolved.
+#[derive(Debug, thiserror::Error)]
+pub enum LabFilesError {
+    #[error(transparent)]
+    Files(#[from] ScenarioFilesError),
+    #[error(transparent)]
+    Lab(#[from] ConfigError),
+    #[error("cannot read the calibration folder {}", .folder.display())]
+    CalibrationFolder {
+        folder: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("cannot make {}", .folder.display())]
+    RecordingsFolder {
+        folder: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+}
+
+/// A lab set-up as read: lab.toml's path and text, the set-up, and its plan with the plan's text.
+#[derive(Clone, Debug)]
+pub struct LabSource {
+    pub path: PathBuf,
+    pub toml: String,
+    pub lab: LabConfig,
+    pub graph: TrackGraph,
+    pub layout_toml: String,
+}
+
+impl LabSource {
+    /// Reads lab.toml at `path` (its relative paths resolve beside it) and the plan it names.
+    pub fn load(path: &Path) -> Result<Self, LabFilesError> {
+        let (lab, toml) = read_lab(path)?;
+        let (graph, layout_toml) = plan_source(&lab.layout)?;
+        Ok(Self {
+            path: path.to_path_buf(),
+            toml,
+            lab,
+            graph,
+            layout_toml,
+        })
+    }
+
+    /// The folder lab.toml is in.
+    pub fn folder(&self) -> PathBuf {
+        folder_of(&self.path)
+    }
+
+    /// What a recording of the run attaches, as (name, text): the plan, lab.toml, the Marvelmind
+    /// registration (when the set-up has the system) and every `*.toml` of the calibration folder
+    /// by file name, sorted (none while there is no folder yet). The names are `layout`, `lab`,
+    /// `registration` and `calibration`, each followed by what it names (see
+    /// `runtime::recording::attachment`).
+    pub fn recording_texts(&self) -> Result<RecordingTexts, LabFilesError> {
+        let registration = match &self.lab.marvelmind {
+            Some(m) => Some(read(&m.registration)?),
+            None => None,
+        };
+        Ok(RecordingTexts {
+            layout: self.layout_toml.clone(),
+            lab: self.toml.clone(),
+            registration,
+            calibration: calibration_files(&self.lab.calibration)?,
+        })
+    }
+
+    /// Where the run records when not told (see [`next_live_recording`]).
+    pub fn next_recording(&self) -> Result<PathBuf, LabFilesError> {
+        next_live_recording(&self.folder())
+    }
+}
+
+/// The texts a live run's recording attaches.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct RecordingTexts {
+    pub layout: String,
+    pub lab: String,
+    pub registration: Option<String>,
+    /// Every `*.toml` of the calibration folder, by file name, sorted.
+    pub calibration: Vec<(String, String)>,
+}
+
+/// The lab set-up at `path` (its relative paths resolve beside it) and its text.
+pub fn read_lab(path: &Path) -> Result<(LabConfig, String), LabFilesError> {
+    let toml = read(path)?;
+    let lab = LabConfig::parse(&path.display().to_string(), &toml, &folder_of(path))?;
+    Ok((lab, toml))
+}
+
+/// The file name of the `number`-th live recording: `live-001.mcap` and up.
+pub fn live_recording_name(number: u32) -> String {
+    format!("live-{number:03}.mcap")
+}
+
+/// The first recording number from 1 up whose name `taken` does not hold.
+pub fn first_free_recording(taken: &BTreeSet<String>) -> u32 {
+    (1..=u32::MAX)
+        .find(|&n| !taken.contains(&live_recording_name(n)))
+        .unwrap_or(u32::MAX)
+}
+
+/// Where a live run of the lab set-up in `lab_folder` records when not told:
+/// `recordings/live-NNN.mcap` beside lab.toml, NNN the first free number (the folder is made).
+pub fn next_live_recording(lab_folder: &Path) -> Result<PathBuf, LabFilesError> {
+    let folder = lab_folder.join(RECORDINGS_DIR);
+    let next = || -> std::io::Result<PathBuf> {
+        std::fs::create_dir_all(&folder)?;
+        let mut taken = BTreeSet::new();
+        for entry in std::fs::read_dir(&folder)? {
+            taken.insert(entry?.file_name().to_string_lossy().into_owned());
+        }
+        Ok(folder.join(live_recording_name(first_free_recording(&taken))))
+    };
+    next().map_err(|source| LabFilesError::RecordingsFolder {
+        folder: folder.clone(),
+        source,
+    })
+}
+
+/// Every `*.toml` in `folder`, by file name, sorted; none if there is no folder yet.
+fn calibration_files(folder: &Path) -> Result<Vec<(String, String)>, LabFilesError> {
+    let Ok(entries) = std::fs::read_dir(folder) else {
+        return Ok(Vec::new());
+    };
+    let unreadable = |source| LabFilesError::CalibrationFolder {
+        folder: folder.to_path_buf(),
+        source,
+    };
+    let mut files = Vec::new();
+    for entry in entries {
+        let path = entry.map_err(unreadable)?.path();
+        if path.is_file() && path.extension().is_some_and(|e| e == "toml") {
+            let name = path
+                .file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default();
+            files.push((name, read(&path)?));
+        }
+    }
+    files.sort();
+    Ok(files)
+}
+
+/// The folder of the file at `path`, relative as `path` is (`.` for a bare root).
+fn folder_of(path: &Path) -> PathBuf {
+    path.parent()
+        .map_or_else(|| PathBuf::from("."), Path::to_path_buf)
+}
+
+#[cfg(test)]
+#[allow(
+    clippy::unwrap_used,
+    reason = "a test fails loudly on the first surprise"
+)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn live_recordings_are_numbered_from_001() {
+        assert_eq!(live_recording_name(1), "live-001.mcap");
+        assert_eq!(live_recording_name(42), "live-042.mcap");
+        assert_eq!(live_recording_name(1234), "live-1234.mcap");
+    }
+
+    #[test]
+    fn the_first_free_number_fills_a_gap_and_ignores_other_files() {
+        let taken = |names: &[&str]| names.iter().map(|n| (*n).to_owned()).collect();
+        assert_eq!(first_free_recording(&taken(&[])), 1);
+        assert_eq!(
+            first_free_recording(&taken(&["live-001.mcap", "live-002.mcap"])),
+            3
+        );
+        assert_eq!(
+            first_free_recording(&taken(&["live-001.mcap", "live-003.mcap"])),
+            2
+        );
+        assert_eq!(
+            first_free_recording(&taken(&["live-1.mcap", "notes.txt", "live-001.mcap.tmp"])),
+            1
+        );
+    }
+
+    #[test]
+    fn the_next_recording_is_made_in_the_recordings_folder_beside_the_lab_file() {
+        let lab =
+            std::env::temp_dir().join(format!("yardmaster-live-names-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&lab);
+        std::fs::create_dir_all(&lab).unwrap();
+        let first = next_live_recording(&lab).unwrap();
+        assert_eq!(first, lab.join("recordings/live-001.mcap"));
+        assert!(lab.join(RECORDINGS_DIR).is_dir());
+        std::fs::write(&first, b"").unwrap();
+        std::fs::write(lab.join("recordings/live-002.mcap"), b"").unwrap();
+        assert_eq!(
+            next_live_recording(&lab).unwrap(),
+            lab.join("recordings/live-003.mcap")
+        );
+        std::fs::remove_dir_all(&lab).unwrap();
+    }
+}
