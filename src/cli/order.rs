@@ -188,15 +188,7 @@ fn scenario_wagons(
         return Ok((Vec::new(), None));
     }
     let resolved = scenario.resolve(graph).input()?;
-    let wagons = resolved
-        .wagons
-        .iter()
-        .map(|w| ParkedWagon {
-            name: w.spec.id.clone(),
-            pos: w.pos,
-            length_mm: w.spec.length_mm,
-        })
-        .collect();
+    let wagons = resolved.wagons.iter().map(ParkedWagon::from).collect();
     let length = resolved
         .locos
         .iter()

@@ -32,6 +32,7 @@ use crate::measure::LocoId;
 use crate::plan::{
     Direction, EdgeEndKind, LegPosition, LocationError, Route, SwitchId, TrackGraph, TrackPos,
 };
+use crate::sim::ResolvedWagon;
 use crate::time::Duration;
 
 /// Speed limit over a switch's diverging leg, mm/s: the field's R600 legs are ridden at this
@@ -101,6 +102,17 @@ pub struct ParkedWagon {
     /// Its centre.
     pub pos: TrackPos,
     pub length_mm: f64,
+}
+
+impl From<&ResolvedWagon> for ParkedWagon {
+    /// A scenario's wagon where it stands.
+    fn from(wagon: &ResolvedWagon) -> Self {
+        Self {
+            name: wagon.spec.id.clone(),
+            pos: wagon.pos,
+            length_mm: wagon.spec.length_mm,
+        }
+    }
 }
 
 /// Where a request starts.

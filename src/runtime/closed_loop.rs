@@ -175,15 +175,7 @@ impl Controller {
                 fix_sent: false,
             });
         }
-        let wagons = scenario
-            .wagons
-            .iter()
-            .map(|w| ParkedWagon {
-                name: w.spec.id.clone(),
-                pos: w.pos,
-                length_mm: w.spec.length_mm,
-            })
-            .collect();
+        let wagons = scenario.wagons.iter().map(ParkedWagon::from).collect();
         Ok(Self {
             graph,
             dispatcher,
