@@ -150,26 +150,13 @@ pub trait Clock: Send + Sync {
     fn now(&self) -> Timestamp;
 }
 
-/// The host's monotonic clock, counted from the moment the clock was made.
-#[derive(Clone, Debug)]
-pub struct MonotonicClock {
-    origin: std::time::Instant,
-}
-
-impl MonotonicClock {
-    #[allow(clippy::disallowed_methods)] // the one place the live clock is read
-    pub fn start() -> Self {
-        Self {
-            origin: std::time::Instant::now(),
-        }
-    }
-}
+/// The host's monotonic clock, counted from the moment the clock was made: the bridge's clock
+/// (one reading of the live time for both crates), read as a [`Clock`].
+pub use firmware_bridge::clock::MonotonicClock;
 
 impl Clock for MonotonicClock {
-    #[allow(clippy::disallowed_methods)] // the one place the live clock is read
     fn now(&self) -> Timestamp {
-        let elapsed = std::time::Instant::now().duration_since(self.origin);
-        Timestamp::from_ns(i64::try_from(elapsed.as_nanos()).unwrap_or(i64::MAX))
+        Timestamp::from_ns(self.now_ns())
     }
 }
 

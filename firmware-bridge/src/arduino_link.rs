@@ -31,9 +31,10 @@ use serialport::SerialPort;
 use tokio::sync::mpsc;
 
 use crate::arduino::{MotorCommand, encode_line};
+use crate::clock::MonotonicClock;
 use crate::config::ArduinoConfig;
 use crate::serial::{PortOwner, PortSettings, Verdict, keep_port, sleep_unless_stopped};
-use crate::serve::{MonotonicClock, log};
+use crate::serve::log;
 
 /// How long the shutdown keeps trying to deliver the emergency brake.
 pub const SHUTDOWN_BRAKE_DEADLINE: StdDuration = StdDuration::from_secs(2);

@@ -29,6 +29,7 @@ pub mod protocol;
 pub mod secure;
 
 pub mod arduino_link;
+pub mod clock;
 pub mod config;
 pub mod serial;
 pub mod serve;

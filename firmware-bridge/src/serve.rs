@@ -28,6 +28,7 @@ use tokio::task::JoinHandle as TaskHandle;
 use tokio::time::MissedTickBehavior;
 
 use crate::arduino_link::{ArduinoEvent, ArduinoLink, ArduinoSink, SHUTDOWN_BRAKE_DEADLINE};
+use crate::clock::MonotonicClock;
 use crate::node::{BridgeNode, NodeCounters, SessionId};
 use crate::protocol::LocoStatus;
 
@@ -45,34 +46,6 @@ const READ_BUFFER: usize = 4096;
 const NET_QUEUE: usize = 256;
 /// Pause after a failed accept (out of file descriptors, say) before the next.
 const ACCEPT_BACKOFF: StdDuration = StdDuration::from_millis(100);
-
-/// The host's monotonic clock in nanoseconds since the bridge started: the node's `now_ns`.
-#[derive(Clone, Copy, Debug)]
-pub struct MonotonicClock {
-    origin: std::time::Instant,
-}
-
-impl MonotonicClock {
-    /// A clock whose zero is now.
-    #[allow(
-        clippy::disallowed_methods,
-        reason = "the bridge's one reading of the live clock; everything else takes now_ns"
-    )]
-    pub fn start() -> Self {
-        Self {
-            origin: std::time::Instant::now(),
-        }
-    }
-
-    /// Nanoseconds since [`MonotonicClock::start`].
-    #[allow(
-        clippy::disallowed_methods,
-        reason = "the bridge's one reading of the live clock; everything else takes now_ns"
-    )]
-    pub fn now_ns(&self) -> i64 {
-        i64::try_from(self.origin.elapsed().as_nanos()).unwrap_or(i64::MAX)
-    }
-}
 
 /// What the connection tasks report to the serve loop.
 enum NetEvent {

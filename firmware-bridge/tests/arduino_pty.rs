@@ -16,13 +16,14 @@ use tokio::net::TcpListener;
 use tokio::sync::oneshot;
 
 use firmware_bridge::arduino_link::ArduinoLink;
+use firmware_bridge::clock::MonotonicClock;
 use firmware_bridge::config::{ArduinoConfig, BridgeConfig};
 use firmware_bridge::node::BridgeNode;
 use firmware_bridge::protocol::{
     Heading, MoveKind, MovementAuthority, Order, PeerRole, RouteStep, SpeedSection, ToLoco,
 };
 use firmware_bridge::secure::{Entropy, Psk};
-use firmware_bridge::serve::{MonotonicClock, Server};
+use firmware_bridge::serve::Server;
 use firmware_bridge::tool::PeerSession;
 
 /// A guard against a hang, not a timing requirement.

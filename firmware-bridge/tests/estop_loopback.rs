@@ -13,11 +13,12 @@ use tokio::sync::{oneshot, watch};
 use tokio::task::JoinHandle;
 
 use firmware_bridge::arduino_link::{ArduinoEvent, ArduinoLink};
+use firmware_bridge::clock::MonotonicClock;
 use firmware_bridge::config::BridgeConfig;
 use firmware_bridge::node::{BridgeNode, NodeCounters};
 use firmware_bridge::protocol::{AtoState, LocoStatus, PeerRole, Refusal, StopCause, ToLoco};
 use firmware_bridge::secure::{Entropy, Psk};
-use firmware_bridge::serve::{MonotonicClock, Server};
+use firmware_bridge::serve::Server;
 use firmware_bridge::tool::{PeerSession, ToolError, emergency_stop};
 
 /// A guard against a hang, not a timing requirement.

@@ -19,11 +19,12 @@ use tokio::net::TcpListener;
 use tokio::sync::oneshot;
 
 use firmware_bridge::arduino_link::{ArduinoLink, SerialDelays};
+use firmware_bridge::clock::MonotonicClock;
 use firmware_bridge::config::{ArduinoConfig, BridgeConfig};
 use firmware_bridge::node::BridgeNode;
 use firmware_bridge::protocol::{AtoState, StopCause};
 use firmware_bridge::secure::{Entropy, Psk};
-use firmware_bridge::serve::{MonotonicClock, Server};
+use firmware_bridge::serve::Server;
 use firmware_bridge::tool::emergency_stop;
 
 /// The fake Arduino's reporting period: the bridge's reader gets a chunk this often.

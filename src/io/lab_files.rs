@@ -16,7 +16,7 @@ pub const RECORDINGS_DIR: &str = "recordings";
 #[derive(Debug, thiserror::Error)]
 pub enum LabFilesError {
     #[error(transparent)]
-    Files(#[from] ScenarioFilesError),
+    Files(Box<ScenarioFilesError>),
     #[error(transparent)]
     Lab(#[from] ConfigError),
     #[error("cannot read the calibration folder {}", .folder.display())]
@@ -31,6 +31,12 @@ pub enum LabFilesError {
         #[source]
         source: std::io::Error,
     },
+}
+
+impl From<ScenarioFilesError> for LabFilesError {
+    fn from(error: ScenarioFilesError) -> Self {
+        Self::Files(Box::new(error))
+    }
 }
 
 /// A lab set-up as read: lab.toml's path and text, the set-up, and its plan with the plan's text.

@@ -676,7 +676,7 @@ mod tests {
         (truth, events)
     }
 
-    fn stops(events: &[YardEvent]) -> Vec<&crate::sim::StopRecord> {
+    fn stops(events: &[YardEvent]) -> Vec<&crate::sim::TrueStop> {
         events
             .iter()
             .filter_map(|e| match e {

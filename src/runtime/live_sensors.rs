@@ -40,7 +40,7 @@ use crate::orders::SwitchState;
 use crate::plan::{Direction, TrackGraph, TrackPos};
 use crate::time::{Clock, Duration, NS_PER_MS, Timestamp};
 use crate::ultrasonic::codec::Decoder;
-use crate::ultrasonic::packet::{Packet, Timestamp as SensorTime};
+use crate::ultrasonic::packet::{Packet, SensorTime};
 use crate::ultrasonic::pipeline::{
     FUSED_STREAM_REACQUIRE_AFTER, LocoHedges, MarvelmindPipeline, SensorClock, Stream,
 };

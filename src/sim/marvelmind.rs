@@ -29,8 +29,8 @@ use crate::source::BadValue;
 use crate::time::{Duration, NS_PER_MS, Timestamp};
 use crate::ultrasonic::codec::encode;
 use crate::ultrasonic::packet::{
-    BeaconMm, FusedImu, Packet, PositionMm, PositionMmRealtime, Timestamp as SensorTimestamp,
-    fused_flag, orientation, position_flag,
+    BeaconMm, FusedImu, Packet, PositionMm, PositionMmRealtime, SensorTime, fused_flag,
+    orientation, position_flag,
 };
 
 /// Unix time of the simulated run's t = 0, ms (2026-01-01T00:00:00Z): what the modem's real-time
@@ -573,8 +573,8 @@ impl Emulator {
         ]
         .map(|c| c.round().clamp(f64::from(i16::MIN), f64::from(i16::MAX)) as i16);
         let timestamp = match self.config.family {
-            Family::Realtime => SensorTimestamp::UnixMs(unix_ms(t)),
-            Family::Old => SensorTimestamp::HedgeMs(hedge_ms(t)),
+            Family::Realtime => SensorTime::UnixMs(unix_ms(t)),
+            Family::Old => SensorTime::HedgeMs(hedge_ms(t)),
         };
         let packet = Packet::FusedImu(FusedImu {
             x_mm: x.round() as i32,

@@ -18,6 +18,6 @@ pub use scenario::{BUILTIN_SCENARIOS, ResolvedScenario, Scenario, ScenarioError,
 pub use scenario::{ResolvedLoco, ResolvedMove, ResolvedWagon};
 pub use world::{BUILTIN_WORLDS, World, WorldError};
 pub use yard::{
-    CONTROL_PERIOD, ExpectedMove, PLANT_SUBSTEPS, SimYard, StopRecord, TruthSample, YardEvent,
+    CONTROL_PERIOD, ExpectedMove, PLANT_SUBSTEPS, SimYard, TrueStop, TruthSample, YardEvent,
     sim_ato_config, sim_link_key,
 };

@@ -80,9 +80,10 @@ impl TruthSample {
     }
 }
 
-/// A locomotive came to a stand at the end of a move.
+/// A locomotive came to a stand at the end of a move, as the truth has it (the dispatcher keeps its
+/// own [`crate::orders::StopRecord`] from the bridge's word).
 #[derive(Clone, Debug, PartialEq, Serialize)]
-pub struct StopRecord {
+pub struct TrueStop {
     pub t: Timestamp,
     pub loco: LocoId,
     /// Index of the move among this locomotive's moves.
@@ -106,7 +107,7 @@ pub enum YardEvent {
         target: String,
         length_mm: f64,
     },
-    Stopped(StopRecord),
+    Stopped(TrueStop),
     /// No route from where the locomotive stands to its next target: it stays put.
     Stuck {
         t: Timestamp,
@@ -428,7 +429,7 @@ impl SimYard {
             && key == Some((running.expected.order, running.expected.move_index));
         if arrived_now && !running.arrived {
             running.arrived = true;
-            events.push(YardEvent::Stopped(StopRecord {
+            events.push(YardEvent::Stopped(TrueStop {
                 t,
                 loco: loco.spec.id,
                 move_index: running.expected.run_index,

@@ -6,7 +6,7 @@ use serde::{Deserialize, Serialize};
 
 use super::PositioningSystem;
 use super::metrics::{self, Percentiles, RunSample};
-use crate::sim::{ResolvedScenario, StopRecord, TruthSample, YardEvent};
+use crate::sim::{ResolvedScenario, TrueStop, TruthSample, YardEvent};
 use crate::time::Timestamp;
 
 /// Everything a headless run reports.
@@ -196,7 +196,7 @@ impl RunReport {
     /// The report of a simulated run: its locomotives, moves and stops; no systems and no refusals
     /// yet (the run adds those it ran).
     pub fn of_simulated_run(run: &SimulatedRun<'_>) -> Self {
-        let stops: Vec<&StopRecord> = run
+        let stops: Vec<&TrueStop> = run
             .events
             .iter()
             .filter_map(|e| match e {

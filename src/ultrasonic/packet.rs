@@ -129,7 +129,7 @@ pub struct RawImu {
     /// X, Y: 1100 LSB/G; Z: 980 LSB/G.
     pub compass: [i16; 3],
     pub address: u8,
-    pub timestamp: Timestamp,
+    pub timestamp: SensorTime,
     /// Bit 0 accel n/a, bit 1 gyro n/a, bit 2 compass n/a.
     pub flags: u8,
 }
@@ -145,7 +145,7 @@ pub struct FusedImu {
     pub velocity_mm_per_s: [i16; 3],
     pub accel_mm_per_s2: [i16; 3],
     pub address: u8,
-    pub timestamp: Timestamp,
+    pub timestamp: SensorTime,
     /// Bit 0 position, bit 1 quaternion, bit 2 velocity, bit 3 acceleration not available.
     pub flags: u8,
 }
@@ -165,13 +165,13 @@ pub struct DistanceItem {
 pub struct RawDistances {
     pub hedge: u8,
     pub items: [DistanceItem; 4],
-    pub timestamp: Timestamp,
+    pub timestamp: SensorTime,
     pub since_emission_ms: u16,
 }
 
-/// A timestamp of either family: hedge-local (old) or Unix ms (real-time).
+/// A packet's timestamp, of either family: hedge-local (old) or Unix ms (real-time).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
-pub enum Timestamp {
+pub enum SensorTime {
     /// u32 ms since the hedge woke up (the old family).
     HedgeMs(u32),
     /// i64 Unix ms synchronised by the modem (the real-time family).
@@ -268,16 +268,16 @@ impl Packet {
             Packet::BeaconsCm(_) => code::BEACONS_CM,
             Packet::BeaconsMm(_) => code::BEACONS_MM,
             Packet::RawImu(p) => match p.timestamp {
-                Timestamp::HedgeMs(_) => code::RAW_IMU,
-                Timestamp::UnixMs(_) => code::RAW_IMU_REALTIME,
+                SensorTime::HedgeMs(_) => code::RAW_IMU,
+                SensorTime::UnixMs(_) => code::RAW_IMU_REALTIME,
             },
             Packet::FusedImu(p) => match p.timestamp {
-                Timestamp::HedgeMs(_) => code::FUSED_IMU,
-                Timestamp::UnixMs(_) => code::FUSED_IMU_REALTIME,
+                SensorTime::HedgeMs(_) => code::FUSED_IMU,
+                SensorTime::UnixMs(_) => code::FUSED_IMU_REALTIME,
             },
             Packet::RawDistances(p) => match p.timestamp {
-                Timestamp::HedgeMs(_) => code::RAW_DISTANCES,
-                Timestamp::UnixMs(_) => code::RAW_DISTANCES_REALTIME,
+                SensorTime::HedgeMs(_) => code::RAW_DISTANCES,
+                SensorTime::UnixMs(_) => code::RAW_DISTANCES_REALTIME,
             },
             Packet::Telemetry(_) => code::TELEMETRY,
             Packet::Quality(_) => code::QUALITY,

@@ -30,7 +30,7 @@ pub const FIX_SIGMA_MM: f64 = 20.0;
 struct StreamPosition {
     address: u8,
     xyz_mm: [f64; 3],
-    sensor_time: super::packet::Timestamp,
+    sensor_time: super::packet::SensorTime,
     fix_available: bool,
     pair_heading_rad: Option<f64>,
     is_pair_centre: bool,
@@ -186,10 +186,10 @@ impl MarvelmindPipeline {
     fn place_on_run_clock(
         &mut self,
         address: u8,
-        time: super::packet::Timestamp,
+        time: super::packet::SensorTime,
         t_arrival: Timestamp,
     ) -> Option<Timestamp> {
-        use super::packet::Timestamp as Sensor;
+        use super::packet::SensorTime as Sensor;
         match (self.clock, time) {
             (SensorClock::UnixMs { run_start_unix_ms }, Sensor::UnixMs(ms)) => Some(
                 Timestamp::from_ns(ms.checked_sub(run_start_unix_ms)?.checked_mul(NS_PER_MS)?),
@@ -208,7 +208,7 @@ impl MarvelmindPipeline {
 
     /// The hedge position a packet of the followed stream carries, in the Marvelmind frame.
     fn stream_position(&self, packet: &Packet) -> Option<StreamPosition> {
-        use super::packet::Timestamp as Sensor;
+        use super::packet::SensorTime as Sensor;
         match (self.stream, packet) {
             (Stream::FusedImu, Packet::FusedImu(p)) => Some(StreamPosition {
                 address: p.address,

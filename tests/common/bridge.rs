@@ -13,12 +13,13 @@ use std::time::Duration;
 
 use firmware_bridge::arduino::{EncoderReading, FromArduino, encode_line};
 use firmware_bridge::arduino_link::{ArduinoEvent, ArduinoLink};
+use firmware_bridge::clock::MonotonicClock;
 use firmware_bridge::config::BridgeConfig;
 use firmware_bridge::link::LocoEndpoint;
 use firmware_bridge::node::{BridgeNode, NodeCounters};
 use firmware_bridge::protocol::{LocoStatus, ToLoco};
 use firmware_bridge::secure::{Entropy, Psk};
-use firmware_bridge::serve::{MonotonicClock, Server};
+use firmware_bridge::serve::Server;
 
 /// How long a test waits for something that should happen at once.
 pub const PATIENCE: Duration = Duration::from_secs(20);

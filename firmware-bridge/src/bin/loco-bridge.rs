@@ -13,10 +13,11 @@ use clap::{Parser, Subcommand};
 use tokio::net::TcpListener;
 
 use firmware_bridge::arduino_link::ArduinoLink;
+use firmware_bridge::clock::MonotonicClock;
 use firmware_bridge::config::{BridgeConfig, read_key_file, write_new_key_file};
 use firmware_bridge::node::BridgeNode;
 use firmware_bridge::secure::Entropy;
-use firmware_bridge::serve::{MonotonicClock, Server, log};
+use firmware_bridge::serve::{Server, log};
 
 #[derive(Debug, Parser)]
 #[command(

@@ -17,7 +17,7 @@ use super::{
 use crate::ultrasonic::packet::{
     BeaconCm, BeaconMm, DistanceItem, FRAME_DESTINATION, FRAME_TYPE_STREAMING,
     FRAME_TYPE_USER_DATA, FusedImu, Packet, PositionCm, PositionMm, PositionMmRealtime, Quality,
-    RawDistances, RawImu, Telemetry, Timestamp, code,
+    RawDistances, RawImu, SensorTime, Telemetry, code,
 };
 
 /// What N may be for a code.
@@ -246,7 +246,7 @@ fn parse_payload(code: u16, bytes: &[u8]) -> Option<Packet> {
             let p = payload::<LEN_HEDGE_MS>(bytes)?;
             Packet::RawImu(raw_imu_from(
                 &p,
-                Timestamp::HedgeMs(p.u32(TIMESTAMP)),
+                SensorTime::HedgeMs(p.u32(TIMESTAMP)),
                 p.u8(FLAGS_AFTER_HEDGE_MS),
             ))
         }
@@ -255,7 +255,7 @@ fn parse_payload(code: u16, bytes: &[u8]) -> Option<Packet> {
             let p = payload::<LEN_UNIX_MS>(bytes)?;
             Packet::RawImu(raw_imu_from(
                 &p,
-                Timestamp::UnixMs(p.i64(TIMESTAMP)),
+                SensorTime::UnixMs(p.i64(TIMESTAMP)),
                 p.u8(FLAGS_AFTER_UNIX_MS),
             ))
         }
@@ -264,7 +264,7 @@ fn parse_payload(code: u16, bytes: &[u8]) -> Option<Packet> {
             let p = payload::<LEN_HEDGE_MS>(bytes)?;
             Packet::FusedImu(fused_imu_from(
                 &p,
-                Timestamp::HedgeMs(p.u32(TIMESTAMP)),
+                SensorTime::HedgeMs(p.u32(TIMESTAMP)),
                 p.u8(FLAGS_AFTER_HEDGE_MS),
             ))
         }
@@ -273,7 +273,7 @@ fn parse_payload(code: u16, bytes: &[u8]) -> Option<Packet> {
             let p = payload::<LEN_UNIX_MS>(bytes)?;
             Packet::FusedImu(fused_imu_from(
                 &p,
-                Timestamp::UnixMs(p.i64(TIMESTAMP)),
+                SensorTime::UnixMs(p.i64(TIMESTAMP)),
                 p.u8(FLAGS_AFTER_UNIX_MS),
             ))
         }
@@ -282,7 +282,7 @@ fn parse_payload(code: u16, bytes: &[u8]) -> Option<Packet> {
             let p = payload::<LEN_HEDGE_MS>(bytes)?;
             Packet::RawDistances(raw_distances_from(
                 &p,
-                Timestamp::HedgeMs(p.u32(TIMESTAMP)),
+                SensorTime::HedgeMs(p.u32(TIMESTAMP)),
                 p.u16(SINCE_EMISSION_AFTER_HEDGE_MS),
             ))
         }
@@ -291,7 +291,7 @@ fn parse_payload(code: u16, bytes: &[u8]) -> Option<Packet> {
             let p = payload::<LEN_UNIX_MS>(bytes)?;
             Packet::RawDistances(raw_distances_from(
                 &p,
-                Timestamp::UnixMs(p.i64(TIMESTAMP)),
+                SensorTime::UnixMs(p.i64(TIMESTAMP)),
                 p.u16(SINCE_EMISSION_AFTER_UNIX_MS),
             ))
         }
@@ -324,7 +324,7 @@ fn records<const N: usize>(bytes: &[u8]) -> Option<impl Iterator<Item = Payload<
     (records.len() == count && rest.is_empty()).then(|| records.iter().map(Payload))
 }
 
-fn raw_imu_from<const N: usize>(p: &Payload<'_, N>, timestamp: Timestamp, flags: u8) -> RawImu {
+fn raw_imu_from<const N: usize>(p: &Payload<'_, N>, timestamp: SensorTime, flags: u8) -> RawImu {
     use raw_imu::*;
     RawImu {
         accel: p.i16s(ACCEL),
@@ -336,7 +336,11 @@ fn raw_imu_from<const N: usize>(p: &Payload<'_, N>, timestamp: Timestamp, flags:
     }
 }
 
-fn fused_imu_from<const N: usize>(p: &Payload<'_, N>, timestamp: Timestamp, flags: u8) -> FusedImu {
+fn fused_imu_from<const N: usize>(
+    p: &Payload<'_, N>,
+    timestamp: SensorTime,
+    flags: u8,
+) -> FusedImu {
     use fused_imu::*;
     FusedImu {
         x_mm: p.i32(X),
@@ -353,7 +357,7 @@ fn fused_imu_from<const N: usize>(p: &Payload<'_, N>, timestamp: Timestamp, flag
 
 fn raw_distances_from<const N: usize>(
     p: &Payload<'_, N>,
-    timestamp: Timestamp,
+    timestamp: SensorTime,
     since_emission_ms: u16,
 ) -> RawDistances {
     use raw_distances::*;
@@ -694,11 +698,11 @@ mod tests {
         };
         assert_eq!(
             decode_one(RAW_IMU_FRAME),
-            expected(Timestamp::HedgeMs(123_456), 0b100)
+            expected(SensorTime::HedgeMs(123_456), 0b100)
         );
         assert_eq!(
             decode_one(RAW_IMU_REALTIME_FRAME),
-            expected(Timestamp::UnixMs(1_700_000_000_500), 0b010)
+            expected(SensorTime::UnixMs(1_700_000_000_500), 0b010)
         );
     }
 
@@ -735,11 +739,11 @@ mod tests {
         };
         assert_eq!(
             decode_one(RAW_DISTANCES_FRAME),
-            expected(Timestamp::HedgeMs(654_321))
+            expected(SensorTime::HedgeMs(654_321))
         );
         assert_eq!(
             decode_one(RAW_DISTANCES_REALTIME_FRAME),
-            expected(Timestamp::UnixMs(1_700_000_000_999))
+            expected(SensorTime::UnixMs(1_700_000_000_999))
         );
     }
 
@@ -760,11 +764,11 @@ mod tests {
         };
         assert_eq!(
             decode_one(FUSED_IMU_FRAME),
-            expected([10000, 0, 0, 0], Timestamp::HedgeMs(777_777), 0b1000)
+            expected([10000, 0, 0, 0], SensorTime::HedgeMs(777_777), 0b1000)
         );
         assert_eq!(
             decode_one(FUSED_IMU_REALTIME_FRAME),
-            expected([7071, 0, 0, 7071], Timestamp::UnixMs(1_700_000_001_000), 0)
+            expected([7071, 0, 0, 7071], SensorTime::UnixMs(1_700_000_001_000), 0)
         );
     }
 

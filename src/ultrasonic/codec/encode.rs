@@ -8,7 +8,7 @@ use super::layout::{
     quality, raw_distances, raw_imu, telemetry,
 };
 use super::{FRAME_OVERHEAD, MAX_PAYLOAD_LEN};
-use crate::ultrasonic::packet::{FRAME_DESTINATION, FRAME_TYPE_STREAMING, Packet, Timestamp};
+use crate::ultrasonic::packet::{FRAME_DESTINATION, FRAME_TYPE_STREAMING, Packet, SensorTime};
 
 /// A packet that does not fit a frame: its payload would pass the 255 bytes N can announce.
 #[derive(Clone, Debug, PartialEq, Eq, Error)]
@@ -35,7 +35,7 @@ pub enum EncodeError {
 
 /// Writes `packet` as one whole frame at the end of `out`: header, payload at the offsets of the
 /// protocol table (reserved bytes 0), CRC. The code follows the variant and, for the IMU and
-/// distance packets, the family of its [`Timestamp`]. On error `out` is left as it was.
+/// distance packets, the family of its [`SensorTime`]. On error `out` is left as it was.
 pub fn encode(packet: &Packet, out: &mut Vec<u8>) -> Result<(), EncodeError> {
     let payload_len = checked_payload_len(packet)?;
     let frame_start = out.len();
@@ -112,10 +112,10 @@ fn count_byte(count: usize) -> u8 {
     u8::try_from(count).unwrap_or(u8::MAX)
 }
 
-fn by_family<T>(timestamp: Timestamp, hedge_ms: T, unix_ms: T) -> T {
+fn by_family<T>(timestamp: SensorTime, hedge_ms: T, unix_ms: T) -> T {
     match timestamp {
-        Timestamp::HedgeMs(_) => hedge_ms,
-        Timestamp::UnixMs(_) => unix_ms,
+        SensorTime::HedgeMs(_) => hedge_ms,
+        SensorTime::UnixMs(_) => unix_ms,
     }
 }
 
@@ -131,10 +131,10 @@ impl Fields<'_> {
             self.put(at + 2 * i, value.to_le_bytes());
         }
     }
-    fn put_timestamp(&mut self, at: usize, timestamp: Timestamp) {
+    fn put_timestamp(&mut self, at: usize, timestamp: SensorTime) {
         match timestamp {
-            Timestamp::HedgeMs(ms) => self.put(at, ms.to_le_bytes()),
-            Timestamp::UnixMs(ms) => self.put(at, ms.to_le_bytes()),
+            SensorTime::HedgeMs(ms) => self.put(at, ms.to_le_bytes()),
+            SensorTime::UnixMs(ms) => self.put(at, ms.to_le_bytes()),
         }
     }
 }

@@ -247,10 +247,10 @@ pub(super) fn packets(frames: &[Decoded]) -> Vec<Packet> {
 
 // Strategies for every packet.
 
-pub(super) fn timestamp() -> impl Strategy<Value = Timestamp> {
+pub(super) fn timestamp() -> impl Strategy<Value = SensorTime> {
     prop_oneof![
-        any::<u32>().prop_map(Timestamp::HedgeMs),
-        any::<i64>().prop_map(Timestamp::UnixMs),
+        any::<u32>().prop_map(SensorTime::HedgeMs),
+        any::<i64>().prop_map(SensorTime::UnixMs),
     ]
 }
 
