@@ -80,8 +80,8 @@ fn stages(c: &mut Criterion) {
         });
     });
     let mask = background.mask();
-    let (cols, rows) = (mask.cols() as usize, mask.rows() as usize);
-    let cells: Vec<u8> = mask.as_slice().iter().map(|&f| u8::from(f)).collect();
+    let (cols, rows) = (mask.cells().width(), mask.cells().height());
+    let cells = mask.cells().as_slice().to_vec();
     group.bench_function("blobs_open_close_components", |b| {
         b.iter(|| {
             let m = Mask::from_data(cols, rows, black_box(cells.clone()))

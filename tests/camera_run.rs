@@ -267,8 +267,7 @@ fn lighting_drift_makes_no_false_blob() {
 /// The blobs of a binary mask as the pipeline would take them: opened and closed, at least
 /// `min_area` cells; their centroids and areas `[x, y, area]`.
 fn blob_centroids(width: usize, height: usize, cells: &[bool], min_area: usize) -> Vec<[f64; 3]> {
-    let data = cells.iter().map(|&c| u8::from(c)).collect();
-    let mask = Mask::from_data(width, height, data)
+    let mask = Mask::from_data(width, height, cells.to_vec())
         .unwrap()
         .open(1)
         .close(1);

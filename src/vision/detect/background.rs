@@ -64,7 +64,7 @@
 //! over slices of equal length without branches so that the compiler vectorises them; the
 //! stripe rounds to `u16` by a bit trick (`round_to_u16`), since a float `as` cast is scalar.
 
-use super::blobs::FlagGrid;
+use super::blobs::Mask;
 use image::GrayImage;
 
 /// Default grid step: 4 at 4K gives a 960×540 grid.
@@ -261,11 +261,11 @@ impl GainPlane {
     }
 }
 
-/// The coarse pass's result: foreground per grid cell, row-major, and the gain it used.
+/// The coarse pass's result: foreground per grid cell, and the gain it used.
 #[derive(Debug, Clone, PartialEq)]
 pub struct CoarseMask {
     step_px: u32,
-    cells: FlagGrid,
+    cells: Mask,
     gain: GainPlane,
     trained: bool,
 }
@@ -276,29 +276,9 @@ impl CoarseMask {
         self.step_px
     }
 
-    /// Cells per row.
-    pub fn cols(&self) -> u32 {
-        self.cells.width()
-    }
-
-    /// Rows of cells.
-    pub fn rows(&self) -> u32 {
-        self.cells.height()
-    }
-
-    /// Whether cell `(cx, cy)` is foreground; `false` outside the grid.
-    pub fn is_foreground(&self, cx: u32, cy: u32) -> bool {
-        self.cells.get(cx, cy)
-    }
-
-    /// Foreground per cell, row-major.
-    pub fn as_slice(&self) -> &[bool] {
-        self.cells.as_slice()
-    }
-
-    /// Number of foreground cells.
-    pub fn count(&self) -> usize {
-        self.cells.count()
+    /// Foreground per grid cell (`cols × rows` cells, [`FastBackground::grid_size`]), row-major.
+    pub fn cells(&self) -> &Mask {
+        &self.cells
     }
 
     /// The gain field of the frame (unity during training).
@@ -313,7 +293,7 @@ impl CoarseMask {
 
     /// The pixels cell `(cx, cy)` stands for (empty outside the grid).
     pub fn cell_rect(&self, cx: u32, cy: u32) -> PixelRect {
-        if cx >= self.cols() || cy >= self.rows() {
+        if cx as usize >= self.cells.width() || cy as usize >= self.cells.height() {
             return PixelRect::default();
         }
         PixelRect {
@@ -514,10 +494,11 @@ impl FastBackground {
             frozen: vec![false; cells],
             mask: CoarseMask {
                 step_px: options.step_px,
-                cells: FlagGrid::new(
-                    width_px.div_ceil(options.step_px),
-                    height_px.div_ceil(options.step_px),
-                ),
+                cells: Mask::new(grid.cols, grid.rows).map_err(|_| BackgroundError::BadSize {
+                    width_px,
+                    height_px,
+                    max_side_px: MAX_SIDE_PX,
+                })?,
                 gain: GainPlane::UNITY,
                 trained: false,
             },
@@ -536,7 +517,10 @@ impl FastBackground {
 
     /// The grid's `(cols, rows)`: a cell mask has `cols·rows` entries.
     pub fn grid_size(&self) -> (u32, u32) {
-        (self.mask.cols(), self.mask.rows())
+        (
+            self.width_px.div_ceil(self.grid.step_px),
+            self.height_px.div_ceil(self.grid.step_px),
+        )
     }
 
     /// The options the model was built with.
@@ -1156,7 +1140,7 @@ mod tests {
         let mut model = FastBackground::new(WIDTH, HEIGHT, options, None).unwrap();
         for _ in 0..options.training_frames {
             let mask = model.apply(&render(rng, unity, &[]), &[]).unwrap();
-            assert!(!mask.is_trained() && mask.count() == 0);
+            assert!(!mask.is_trained() && mask.cells().count_set() == 0);
         }
         assert!(model.is_trained());
         model
@@ -1200,7 +1184,7 @@ mod tests {
         for _ in 0..300 {
             let mask = model.apply(&render(&mut rng, unity, &[]), &[]).unwrap();
             assert!(mask.is_trained());
-            assert_eq!(mask.count(), 0);
+            assert_eq!(mask.cells().count_set(), 0);
             let gain = mask.gain();
             for (x, y) in [(0.0, 0.0), (160.0, 0.0), (0.0, 120.0), (160.0, 120.0)] {
                 assert!((gain.at(x, y) - 1.0).abs() < 0.02, "{gain:?}");
@@ -1218,7 +1202,7 @@ mod tests {
             let frame = render(&mut rng, unity, &[(dark, 25), (bright, 235)]);
             let expected = expected_cells(&model, &[dark, bright]);
             let mask = model.apply(&frame, &[]).unwrap();
-            assert_eq!(mask.as_slice(), expected.as_slice(), "frame {t}");
+            assert_eq!(mask.cells().as_slice(), expected.as_slice(), "frame {t}");
         }
     }
 
@@ -1255,7 +1239,12 @@ mod tests {
             for t in 0..=200 {
                 let frame = render(&mut rng, gain_at(t), &[]);
                 let mask = model.apply(&frame, &[]).unwrap();
-                assert_eq!(mask.count(), 0, "{name}: frame {t}, gain {:?}", mask.gain());
+                assert_eq!(
+                    mask.cells().count_set(),
+                    0,
+                    "{name}: frame {t}, gain {:?}",
+                    mask.gain()
+                );
             }
         }
     }
@@ -1269,7 +1258,7 @@ mod tests {
         for t in 0..1000 {
             let frame = render(&mut rng, unity, &[(standing, 200)]);
             let mask = model.apply(&frame, &[]).unwrap();
-            assert_eq!(mask.as_slice(), expected.as_slice(), "frame {t}");
+            assert_eq!(mask.cells().as_slice(), expected.as_slice(), "frame {t}");
         }
         // Nor was the full-resolution background absorbed: the membership is the rectangle's.
         let frame = render(&mut rng, unity, &[(standing, 200)]);
@@ -1311,12 +1300,12 @@ mod tests {
         };
         for _ in 0..50 {
             let frame = render(&mut rng, brightened(1.12), &[]);
-            assert_eq!(model.apply(&frame, &keep).unwrap().count(), 0);
+            assert_eq!(model.apply(&frame, &keep).unwrap().cells().count_set(), 0);
         }
         let frame = render(&mut rng, brightened(1.4), &[]);
         let expected = expected_cells(&model, &[patch]);
         let mask = model.apply(&frame, &keep).unwrap();
-        assert_eq!(mask.as_slice(), expected.as_slice());
+        assert_eq!(mask.cells().as_slice(), expected.as_slice());
     }
 
     #[test]
@@ -1331,7 +1320,7 @@ mod tests {
             };
             let mut model = trained(options, &mut rng);
             let frame = render(&mut rng, gradient, &[]);
-            counts.push(model.apply(&frame, &[]).unwrap().count());
+            counts.push(model.apply(&frame, &[]).unwrap().cells().count_set());
         }
         assert_eq!(counts[0], 0, "the plane follows a ±20% gradient");
         assert!(
@@ -1377,8 +1366,8 @@ mod tests {
         let frame = render(&mut rng, unity, &[(left, 230), (right, 230)]);
         let expected = expected_cells(&model, &[left]);
         let mask = model.apply(&frame, &[]).unwrap();
-        assert_eq!(mask.as_slice(), expected.as_slice());
-        assert_eq!(mask.count(), 25);
+        assert_eq!(mask.cells().as_slice(), expected.as_slice());
+        assert_eq!(mask.cells().count_set(), 25);
     }
 
     /// Renders an axis-aligned rectangle with sub-pixel edges by its exact area coverage; pixel
@@ -1406,7 +1395,7 @@ mod tests {
                 Luma([(value + noise).round().clamp(0.0, 255.0) as u8])
             });
             let mask = model.apply(&frame, &[]).unwrap();
-            assert!(mask.count() > 0);
+            assert!(mask.cells().count_set() > 0);
             let roi = rect(
                 x0 as u32 - 6,
                 y0 as u32 - 6,
@@ -1540,22 +1529,19 @@ mod tests {
         for t in 0..40 {
             let moving = rect(10 + 3 * t, 40 + t / 3, 24, 12);
             let frame = render(&mut rng, unity, &[(moving, 215)]);
-            let cells = fast.apply(&frame, &[]).unwrap().clone();
+            let cells = fast.apply(&frame, &[]).unwrap().cells().clone();
             let pixels = reference.apply(&frame).unwrap();
             let (cols, rows) = fast.grid_size();
             for (cx, cy) in (0..rows).flat_map(|cy| (0..cols).map(move |cx| (cx, cy))) {
-                let (x, y) = (
-                    fast.grid.sample_x_px[cx as usize],
-                    fast.grid.sample_y_px[cy as usize],
-                );
-                let (x, y) = (u32::try_from(x).unwrap(), u32::try_from(y).unwrap());
+                let (cx, cy) = (cx as usize, cy as usize);
+                let (x, y) = (fast.grid.sample_x_px[cx], fast.grid.sample_y_px[cy]);
                 assert_eq!(
-                    cells.is_foreground(cx, cy),
-                    pixels.is_foreground(x, y),
+                    cells.get(cx, cy),
+                    pixels.get(x, y),
                     "cell ({cx}, {cy}) at {t}"
                 );
             }
-            assert!(cells.count() > 0);
+            assert!(cells.count_set() > 0);
         }
     }
 }

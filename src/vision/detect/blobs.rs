@@ -37,6 +37,8 @@
 
 use std::f64::consts::FRAC_PI_2;
 
+use image::GrayImage;
+
 /// Variance that a unit square of uniform density adds along each axis: `∫₋½^½ t² dt`.
 const UNIT_CELL_VARIANCE: f64 = 1.0 / 12.0;
 
@@ -82,73 +84,14 @@ pub enum BlobError {
     },
 }
 
-/// A row-major grid of flags: the foreground of a background model's mask, per pixel or per
-/// cell. (The morphology and the components work on [`Mask`], whose byte cells they count.)
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct FlagGrid {
-    width: u32,
-    height: u32,
-    cells: Vec<bool>,
-}
-
-impl FlagGrid {
-    /// A grid of `width × height` flags, all clear.
-    pub fn new(width: u32, height: u32) -> Self {
-        Self {
-            width,
-            height,
-            cells: vec![false; width as usize * height as usize],
-        }
-    }
-
-    /// A grid of `width × height` from its row-major `cells`; `None` when their count differs.
-    pub fn from_cells(width: u32, height: u32, cells: Vec<bool>) -> Option<Self> {
-        (cells.len() == width as usize * height as usize).then_some(Self {
-            width,
-            height,
-            cells,
-        })
-    }
-
-    pub fn width(&self) -> u32 {
-        self.width
-    }
-
-    pub fn height(&self) -> u32 {
-        self.height
-    }
-
-    /// Whether `(x, y)` is set; `false` outside the grid.
-    pub fn get(&self, x: u32, y: u32) -> bool {
-        if x >= self.width || y >= self.height {
-            return false;
-        }
-        let index = y as usize * self.width as usize + x as usize;
-        self.cells.get(index).copied().unwrap_or(false)
-    }
-
-    /// The flags, row-major.
-    pub fn as_slice(&self) -> &[bool] {
-        &self.cells
-    }
-
-    /// The flags, row-major, to be written.
-    pub fn as_mut_slice(&mut self) -> &mut [bool] {
-        &mut self.cells
-    }
-
-    /// Number of set flags.
-    pub fn count(&self) -> usize {
-        self.cells.iter().filter(|&&f| f).count()
-    }
-}
-
-/// A binary image, row-major, one byte per cell holding 0 or 1.
+/// A binary image, row-major, one flag per cell: the foreground of a background model (per
+/// pixel for [`crate::vision::detect::foreground`], per grid cell for
+/// [`crate::vision::detect::background`]), a track corridor, or a crop of any of them.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Mask {
     width: usize,
     height: usize,
-    data: Vec<u8>,
+    cells: Vec<bool>,
 }
 
 impl Mask {
@@ -162,33 +105,30 @@ impl Mask {
         Ok(Self {
             width,
             height,
-            data: vec![0; cells],
+            cells: vec![false; cells],
         })
     }
 
-    /// A mask from row-major cells; every non-zero value is stored as 1.
+    /// A mask from its row-major cells.
     ///
     /// # Errors
     ///
-    /// [`BlobError::MaskSizeMismatch`] when `data` does not hold `width·height` cells,
+    /// [`BlobError::MaskSizeMismatch`] when `cells` does not hold `width·height` values,
     /// [`BlobError::TooLarge`] when that product overflows.
-    pub fn from_data(width: usize, height: usize, mut data: Vec<u8>) -> Result<Self, BlobError> {
+    pub fn from_data(width: usize, height: usize, cells: Vec<bool>) -> Result<Self, BlobError> {
         let expected = cell_count(width, height)?;
-        if data.len() != expected {
+        if cells.len() != expected {
             return Err(BlobError::MaskSizeMismatch {
                 width,
                 height,
                 expected,
-                actual: data.len(),
+                actual: cells.len(),
             });
-        }
-        for cell in &mut data {
-            *cell = u8::from(*cell != 0);
         }
         Ok(Self {
             width,
             height,
-            data,
+            cells,
         })
     }
 
@@ -203,8 +143,8 @@ impl Mask {
         mut is_set: impl FnMut(usize, usize) -> bool,
     ) -> Result<Self, BlobError> {
         let mut mask = Self::new(width, height)?;
-        for (index, cell) in mask.data.iter_mut().enumerate() {
-            *cell = u8::from(is_set(index % width, index / width));
+        for (index, cell) in mask.cells.iter_mut().enumerate() {
+            *cell = is_set(index % width, index / width);
         }
         Ok(mask)
     }
@@ -221,26 +161,32 @@ impl Mask {
         self.height
     }
 
-    /// The cells, row-major, each 0 or 1.
+    /// The cells, row-major.
     #[must_use]
-    pub fn data(&self) -> &[u8] {
-        &self.data
+    pub fn as_slice(&self) -> &[bool] {
+        &self.cells
+    }
+
+    /// The cells, row-major, to be written.
+    pub fn as_mut_slice(&mut self) -> &mut [bool] {
+        &mut self.cells
     }
 
     /// Whether cell `(x, y)` is set; `false` outside the mask.
     #[must_use]
     pub fn get(&self, x: usize, y: usize) -> bool {
         self.index(x, y)
-            .and_then(|index| self.data.get(index))
-            .is_some_and(|&v| v != 0)
+            .and_then(|index| self.cells.get(index))
+            .copied()
+            .unwrap_or(false)
     }
 
     /// Sets or clears cell `(x, y)`; ignored outside the mask.
     pub fn set(&mut self, x: usize, y: usize, value: bool) {
         if let Some(index) = self.index(x, y)
-            && let Some(cell) = self.data.get_mut(index)
+            && let Some(cell) = self.cells.get_mut(index)
         {
-            *cell = u8::from(value);
+            *cell = value;
         }
     }
 
@@ -252,7 +198,23 @@ impl Mask {
     /// Number of set cells.
     #[must_use]
     pub fn count_set(&self) -> usize {
-        self.data.iter().filter(|&&v| v != 0).count()
+        self.cells.iter().filter(|&&set| set).count()
+    }
+
+    /// The mask as an image: 255 set, 0 clear; empty when a side exceeds `u32`.
+    #[must_use]
+    pub fn to_gray_image(&self) -> GrayImage {
+        let (Ok(width_px), Ok(height_px)) = (u32::try_from(self.width), u32::try_from(self.height))
+        else {
+            return GrayImage::new(0, 0);
+        };
+        let pixels = self
+            .cells
+            .iter()
+            .map(|&set| if set { u8::MAX } else { 0 })
+            .collect();
+        GrayImage::from_raw(width_px, height_px, pixels)
+            .unwrap_or_else(|| GrayImage::new(width_px, height_px))
     }
 
     /// Cell-wise AND with a mask of the same size (e.g. the foreground within the track corridor).
@@ -272,10 +234,10 @@ impl Mask {
         Ok(Mask {
             width: self.width,
             height: self.height,
-            data: self
-                .data
+            cells: self
+                .cells
                 .iter()
-                .zip(&other.data)
+                .zip(&other.cells)
                 .map(|(&a, &b)| a & b)
                 .collect(),
         })
@@ -309,7 +271,7 @@ impl Mask {
     }
 
     fn separable(&self, radius: usize, rule: WindowRule) -> Mask {
-        if radius == 0 || self.data.is_empty() {
+        if radius == 0 || self.cells.is_empty() {
             return self.clone();
         }
         let horizontal = self.horizontal_pass(radius, rule);
@@ -321,9 +283,9 @@ impl Mask {
     fn horizontal_pass(&self, radius: usize, rule: WindowRule) -> Mask {
         let width = self.width;
         let mut prefix = vec![0u32; width + 1];
-        let mut out = vec![0u8; self.data.len()];
+        let mut out = vec![false; self.cells.len()];
         for (row, out_row) in self
-            .data
+            .cells
             .chunks_exact(width)
             .zip(out.chunks_exact_mut(width))
         {
@@ -338,20 +300,20 @@ impl Mask {
             for (x, out_cell) in out_row.iter_mut().enumerate() {
                 let lo = x.saturating_sub(radius);
                 let hi = (x + radius + 1).min(width);
-                *out_cell = u8::from(rule.holds(count_in(lo, hi), hi - lo));
+                *out_cell = rule.holds(count_in(lo, hi), hi - lo);
             }
         }
         Mask {
             width,
             height: self.height,
-            data: out,
+            cells: out,
         }
     }
 
     /// Each column through a running count over rows `[y − r, y + r]`, kept for all columns at
     /// once so the pass reads rows in order.
     fn vertical_pass(&self, radius: usize, rule: WindowRule) -> Mask {
-        let rows: Vec<&[u8]> = self.data.chunks_exact(self.width).collect();
+        let rows: Vec<&[bool]> = self.cells.chunks_exact(self.width).collect();
         let last = self.height - 1;
         let mut counts = vec![0u32; self.width];
         for row in rows.iter().take(radius.min(last) + 1) {
@@ -359,11 +321,11 @@ impl Mask {
                 *count += u32::from(v);
             }
         }
-        let mut out = vec![0u8; self.data.len()];
+        let mut out = vec![false; self.cells.len()];
         for (y, out_row) in out.chunks_exact_mut(self.width).enumerate() {
             let window = (y + radius).min(last) + 1 - y.saturating_sub(radius);
             for (out_cell, &count) in out_row.iter_mut().zip(counts.iter()) {
-                *out_cell = u8::from(rule.holds(count, window));
+                *out_cell = rule.holds(count, window);
             }
             if let Some(entering) = rows.get(y + radius + 1) {
                 for (count, &v) in counts.iter_mut().zip(entering.iter()) {
@@ -381,7 +343,7 @@ impl Mask {
         Mask {
             width: self.width,
             height: self.height,
-            data: out,
+            cells: out,
         }
     }
 }
@@ -572,12 +534,12 @@ fn runs_of(mask: &Mask) -> Vec<Run> {
     if mask.width == 0 {
         return runs;
     }
-    for (y, row) in mask.data.chunks_exact(mask.width).enumerate() {
+    for (y, row) in mask.cells.chunks_exact(mask.width).enumerate() {
         let mut x = 0;
         while x < row.len() {
-            if row.get(x).is_some_and(|&v| v != 0) {
+            if row.get(x).is_some_and(|&set| set) {
                 let x_start = x;
-                while row.get(x).is_some_and(|&v| v != 0) {
+                while row.get(x).is_some_and(|&set| set) {
                     x += 1;
                 }
                 runs.push(Run {
@@ -1008,7 +970,7 @@ mod tests {
         let binary = Mask::from_data(
             roi.width_px,
             roi.height_px,
-            membership.iter().map(|&w| u8::from(w >= 0.5)).collect(),
+            membership.iter().map(|&w| w >= 0.5).collect(),
         )
         .unwrap();
         let blob = components(&binary)[0];
@@ -1032,7 +994,7 @@ mod tests {
     #[test]
     fn size_mismatches_are_errors() {
         assert_eq!(
-            Mask::from_data(4, 3, vec![0; 11]),
+            Mask::from_data(4, 3, vec![false; 11]),
             Err(BlobError::MaskSizeMismatch {
                 width: 4,
                 height: 3,

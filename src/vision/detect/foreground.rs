@@ -49,7 +49,7 @@
 //! pixel-major (`pixel·K + k`), every pixel's components kept sorted. This is the correctness
 //! oracle for the fast model, meant for small frames; it costs a few ten nanoseconds per pixel.
 
-use super::blobs::FlagGrid;
+use super::blobs::Mask;
 use image::GrayImage;
 
 /// MATLAB's default `NumGaussians`.
@@ -130,51 +130,6 @@ pub enum ForegroundError {
         actual_width_px: u32,
         actual_height_px: u32,
     },
-}
-
-/// A binary per-pixel mask, row-major, `true` for foreground.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct ForegroundMask {
-    pixels: FlagGrid,
-}
-
-impl ForegroundMask {
-    /// Mask width.
-    pub fn width_px(&self) -> u32 {
-        self.pixels.width()
-    }
-
-    /// Mask height.
-    pub fn height_px(&self) -> u32 {
-        self.pixels.height()
-    }
-
-    /// Whether pixel `(x, y)` is foreground; `false` outside the mask.
-    pub fn is_foreground(&self, x_px: u32, y_px: u32) -> bool {
-        self.pixels.get(x_px, y_px)
-    }
-
-    /// The mask, row-major.
-    pub fn as_slice(&self) -> &[bool] {
-        self.pixels.as_slice()
-    }
-
-    /// Number of foreground pixels.
-    pub fn count(&self) -> usize {
-        self.pixels.count()
-    }
-
-    /// The mask as an image: 255 foreground, 0 background.
-    pub fn to_gray_image(&self) -> GrayImage {
-        let (width_px, height_px) = (self.width_px(), self.height_px());
-        let pixels = self
-            .as_slice()
-            .iter()
-            .map(|&f| if f { u8::MAX } else { 0 })
-            .collect();
-        GrayImage::from_raw(width_px, height_px, pixels)
-            .unwrap_or_else(|| GrayImage::new(width_px, height_px))
-    }
 }
 
 /// One Gaussian of a pixel's mixture.
@@ -312,6 +267,8 @@ pub struct ForegroundDetector {
     weight: Vec<f32>,
     mean_gray: Vec<f32>,
     variance_gray2: Vec<f32>,
+    /// The last frame's foreground, per pixel.
+    mask: Mask,
 }
 
 impl ForegroundDetector {
@@ -330,6 +287,8 @@ impl ForegroundDetector {
         if width_px == 0 || height_px == 0 {
             return Err(bad_size);
         }
+        let mask =
+            Mask::new(width_px as usize, height_px as usize).map_err(|_| bad_size.clone())?;
         let len = usize::try_from(width_px)
             .ok()
             .zip(usize::try_from(height_px).ok())
@@ -344,6 +303,7 @@ impl ForegroundDetector {
             weight: vec![0.0; len],
             mean_gray: vec![0.0; len],
             variance_gray2: vec![options.initial_variance_gray2; len],
+            mask,
         })
     }
 
@@ -372,8 +332,9 @@ impl ForegroundDetector {
         }
     }
 
-    /// Updates the model with `frame` and returns its foreground mask.
-    pub fn apply(&mut self, frame: &GrayImage) -> Result<ForegroundMask, ForegroundError> {
+    /// Updates the model with `frame` and returns its foreground mask: one cell per pixel,
+    /// row-major, set for foreground.
+    pub fn apply(&mut self, frame: &GrayImage) -> Result<&Mask, ForegroundError> {
         if frame.width() != self.width_px || frame.height() != self.height_px {
             return Err(ForegroundError::FrameSize {
                 width_px: self.width_px,
@@ -391,24 +352,23 @@ impl ForegroundDetector {
             minimum_background_ratio: self.options.minimum_background_ratio,
         };
         let k = self.options.num_gaussians;
-        let foreground = frame
+        let pixels = frame
             .as_raw()
             .iter()
             .zip(self.weight.chunks_exact_mut(k))
             .zip(self.mean_gray.chunks_exact_mut(k))
-            .zip(self.variance_gray2.chunks_exact_mut(k))
-            .map(|(((&x, weight), mean_gray), variance_gray2)| {
-                PixelMixture {
-                    weight,
-                    mean_gray,
-                    variance_gray2,
-                }
-                .update(f32::from(x), &params)
-            })
-            .collect();
-        let pixels = FlagGrid::from_cells(self.width_px, self.height_px, foreground)
-            .unwrap_or_else(|| FlagGrid::new(self.width_px, self.height_px));
-        Ok(ForegroundMask { pixels })
+            .zip(self.variance_gray2.chunks_exact_mut(k));
+        for (foreground, (((&x, weight), mean_gray), variance_gray2)) in
+            self.mask.as_mut_slice().iter_mut().zip(pixels)
+        {
+            *foreground = PixelMixture {
+                weight,
+                mean_gray,
+                variance_gray2,
+            }
+            .update(f32::from(x), &params);
+        }
+        Ok(&self.mask)
     }
 
     /// Pixel `(x, y)`'s non-empty components in `w/σ` order; `None` outside the image.
@@ -496,7 +456,7 @@ mod tests {
             .iter()
             .map(|&v| {
                 let frame = GrayImage::from_pixel(1, 1, Luma([v]));
-                detector.apply(&frame).unwrap().is_foreground(0, 0)
+                detector.apply(&frame).unwrap().get(0, 0)
             })
             .collect()
     }
@@ -652,7 +612,7 @@ mod tests {
             let mask = detector.apply(&frame).unwrap();
             for (x, y, _) in frame.enumerate_pixels() {
                 assert_eq!(
-                    mask.is_foreground(x, y),
+                    mask.get(x as usize, y as usize),
                     inside(x, y),
                     "({x}, {y}) at step {step}"
                 );
@@ -719,7 +679,7 @@ mod tests {
         let mut detector =
             ForegroundDetector::new(2, 1, ForegroundDetectorOptions::default()).unwrap();
         let mask = detector.apply(&GrayImage::new(2, 1)).unwrap();
-        assert_eq!(mask.count(), 2);
+        assert_eq!(mask.count_set(), 2);
         assert_eq!(mask.to_gray_image().as_raw(), &vec![255, 255]);
     }
 }

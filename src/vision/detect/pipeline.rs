@@ -420,7 +420,7 @@ impl CameraPipeline {
         let mut detections = FrameDetections {
             t_capture,
             training: !coarse.is_trained(),
-            foreground_cells: coarse.count(),
+            foreground_cells: coarse.cells().count_set(),
             ..FrameDetections::default()
         };
         if detections.training {
@@ -428,17 +428,12 @@ impl CameraPipeline {
             return Ok(detections);
         }
         let step = coarse.step_px();
-        let (cols, rows) = (coarse.cols() as usize, coarse.rows() as usize);
+        let (cols, rows) = (coarse.cells().width(), coarse.cells().height());
         clock.lap(Stage::Foreground);
-        let blobs: Vec<Blob> = regional_blobs(
-            coarse.as_slice(),
-            cols,
-            rows,
-            self.config.morphology_radius_cells,
-        )?
-        .into_iter()
-        .filter(|b| self.limits.accepts(b))
-        .collect();
+        let blobs: Vec<Blob> = regional_blobs(coarse.cells(), self.config.morphology_radius_cells)?
+            .into_iter()
+            .filter(|b| self.limits.accepts(b))
+            .collect();
         clock.lap(Stage::Blobs);
 
         let mut refined = Vec::with_capacity(blobs.len());
@@ -647,22 +642,18 @@ const REGION_TILE_CELLS: usize = 8;
 /// for occupied tiles of [`REGION_TILE_CELLS`]; each 8-connected group of tiles (groups are a whole
 /// empty tile apart, more than the closing can bridge) is cropped with a margin, opened, closed and
 /// labelled on its own. A blob seen from two overlapping crops is kept once.
-fn regional_blobs(
-    cells: &[bool],
-    cols: usize,
-    rows: usize,
-    radius: usize,
-) -> Result<Vec<Blob>, PipelineError> {
+fn regional_blobs(mask: &Mask, radius: usize) -> Result<Vec<Blob>, PipelineError> {
+    let (cells, cols, rows) = (mask.as_slice(), mask.width(), mask.height());
     let tile = REGION_TILE_CELLS;
     let (tile_cols, tile_rows) = (cols.div_ceil(tile), rows.div_ceil(tile));
-    let mut tiles = vec![0_u8; tile_cols * tile_rows];
+    let mut tiles = vec![false; tile_cols * tile_rows];
     for (y, row) in cells.chunks_exact(cols.max(1)).enumerate().take(rows) {
         if !row.contains(&true) {
             continue;
         }
         let tile_row = &mut tiles[(y / tile) * tile_cols..(y / tile + 1) * tile_cols];
         for (x, _) in row.iter().enumerate().filter(|(_, set)| **set) {
-            tile_row[x / tile] = 1;
+            tile_row[x / tile] = true;
         }
     }
     let groups =

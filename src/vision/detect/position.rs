@@ -484,11 +484,7 @@ impl CorridorCells {
     ///
     /// Only if the grid's fields were changed by hand to disagree.
     pub fn to_mask(&self) -> Result<Mask, BlobError> {
-        Mask::from_data(
-            self.columns,
-            self.rows,
-            self.inside.iter().map(|&v| u8::from(v)).collect(),
-        )
+        Mask::from_data(self.columns, self.rows, self.inside.clone())
     }
 }
 
