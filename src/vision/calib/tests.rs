@@ -7,6 +7,7 @@ use rand_chacha::ChaCha8Rng;
 use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 
 use super::*;
+use crate::noise::standard_normal;
 use crate::vision::calib::intrinsics::*;
 use crate::vision::calib::pnp::*;
 use crate::vision::calib::refine::*;
@@ -102,12 +103,6 @@ fn image_size(camera: &CameraModel) -> ImageSize {
         width_px: camera.intrinsics.width_px,
         height_px: camera.intrinsics.height_px,
     }
-}
-
-fn gaussian(rng: &mut ChaCha8Rng) -> f64 {
-    let u1: f64 = 1.0 - rng.random::<f64>();
-    let u2: f64 = rng.random::<f64>();
-    (-2.0 * u1.ln()).sqrt() * (2.0 * PI * u2).cos()
 }
 
 fn rotation_xyz_deg(x_deg: f64, y_deg: f64, z_deg: f64) -> Matrix3<f64> {
@@ -213,8 +208,8 @@ fn lab_board_poses(camera: &CameraModel, board: &Board) -> Vec<Isometry3<f64>> {
 
 fn add_noise(points: &mut [[f64; 2]], noise_px: f64, rng: &mut ChaCha8Rng) {
     for point in points {
-        point[0] += noise_px * gaussian(rng);
-        point[1] += noise_px * gaussian(rng);
+        point[0] += noise_px * standard_normal(rng);
+        point[1] += noise_px * standard_normal(rng);
     }
 }
 

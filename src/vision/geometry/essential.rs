@@ -623,16 +623,11 @@ pub fn decompose_essential(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::noise::standard_normal;
     use crate::vision::geometry::two_view::subset;
 
     use rand::{RngExt, SeedableRng};
     use rand_chacha::ChaCha8Rng;
-
-    fn gaussian(rng: &mut ChaCha8Rng) -> f64 {
-        let u1 = 1.0 - rng.random::<f64>();
-        let u2 = rng.random::<f64>();
-        (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
-    }
 
     // ---- essential matrix ----
 
@@ -765,12 +760,12 @@ mod tests {
                 let b = project(&in_b);
                 correspondences.push(Correspondence {
                     a: [
-                        a[0] + noise * gaussian(&mut rng),
-                        a[1] + noise * gaussian(&mut rng),
+                        a[0] + noise * standard_normal(&mut rng),
+                        a[1] + noise * standard_normal(&mut rng),
                     ],
                     b: [
-                        b[0] + noise * gaussian(&mut rng),
-                        b[1] + noise * gaussian(&mut rng),
+                        b[0] + noise * standard_normal(&mut rng),
+                        b[1] + noise * standard_normal(&mut rng),
                     ],
                 });
             }

@@ -496,6 +496,7 @@ pub fn estimate_homography(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::noise::standard_normal;
     use crate::vision::geometry::two_view::subset;
     use proptest::prelude::*;
     use rand::{RngExt, SeedableRng};
@@ -518,12 +519,6 @@ mod tests {
 
     const GRAF_WIDTH_PX: f64 = 800.0;
     const GRAF_HEIGHT_PX: f64 = 640.0;
-
-    fn gaussian(rng: &mut ChaCha8Rng) -> f64 {
-        let u1 = 1.0 - rng.random::<f64>();
-        let u2 = rng.random::<f64>();
-        (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
-    }
 
     fn corners() -> [[f64; 2]; 4] {
         [
@@ -602,8 +597,8 @@ mod tests {
                 truth.push(i);
                 let noisy = |p: [f64; 2], rng: &mut ChaCha8Rng| {
                     [
-                        p[0] + NOISE_PX * gaussian(rng),
-                        p[1] + NOISE_PX * gaussian(rng),
+                        p[0] + NOISE_PX * standard_normal(rng),
+                        p[1] + NOISE_PX * standard_normal(rng),
                     ]
                 };
                 let a_noisy = noisy(a, &mut rng);
