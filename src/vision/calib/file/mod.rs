@@ -43,7 +43,7 @@ mod tests;
 
 use nalgebra::{IsometryMatrix3, Matrix3, Rotation3};
 
-use crate::source::{BadValue, Duplicate, FileError, FirstLines};
+use crate::source::{BadValue, Duplicate, FileError};
 use crate::vision::calib::file::opencv_yaml::{
     opencv_yaml_from_str, opencv_yaml_to_string, read_opencv_yaml,
 };

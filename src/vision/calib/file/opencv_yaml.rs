@@ -5,7 +5,13 @@
 
 use std::fmt::Write as _;
 
-use super::*;
+use super::{
+    CalibrationFileError, CalibrationProblem, IntrinsicsField, MAX_YAML_DEPTH,
+    NO_DISTORTION_COEFFICIENTS, OPENCV_DEPTHS, OPENCV_INTEGRAL_LIMIT, OPENCV_MATRIX_TAG,
+    OPENCV_YAML_HEADER, OpenCvCalibration, OpenCvLens, YAML_DATA_CONTINUATION,
+    YAML_DATA_LINE_WIDTH, check_intrinsics,
+};
+use crate::source::{BadValue, FileError, FirstLines};
 use crate::vision::camera::{CameraModel, Distortion, DistortionModel, Intrinsics};
 
 // ---------------------------------------------------------------------------------------------

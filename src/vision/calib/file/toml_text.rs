@@ -9,7 +9,13 @@ use nalgebra::{IsometryMatrix3, Matrix3};
 use serde::Deserialize;
 use toml::Spanned;
 
-use super::*;
+use super::{
+    CalibrationFileError, CalibrationProblem, CalibrationQuality, CameraCalibration,
+    DEFAULT_MM_PER_PX, HOMOGRAPHY_MIN_RELATIVE_DETERMINANT, IntrinsicsField, MAX_CAMERA_ID_LEN,
+    MIN_HOMOGRAPHY_INLIERS, Panorama, PlatePose, StereoCalibration, StitchCalibration,
+    TOML_FLOATS_PER_LINE, check_intrinsics, is_valid_camera_id, proper_rotation,
+    relative_determinant,
+};
 use crate::source::{BadValue, SourceText};
 use crate::vision::camera::{
     CameraModel, DISTORTION_COEFFICIENT_NAMES, Distortion, DistortionModel, Intrinsics,
