@@ -38,10 +38,18 @@ use std::cell::Cell;
 
 use nalgebra::{DMatrix, DVector, Isometry3, Matrix3};
 
-use super::*;
-use crate::vision::calib::radial::*;
-use crate::vision::calib::refine::*;
-use crate::vision::calib::zhang::*;
+use crate::vision::calib::radial::{Start, radial_initialisation, radial_pose};
+use crate::vision::calib::refine::{
+    BlockProblem, PoseSet, ReducedProblem, Refined, ViewsProblem, pose_isometry, pose_parameters,
+    refine,
+};
+use crate::vision::calib::zhang::{homography_dlt, pose_from_homography, zhang_intrinsics};
+use crate::vision::calib::{
+    Board, BoardView, CENTRAL_REACH_FRACTION, CENTRAL_STAGE_COEFFICIENTS, CalibrationError,
+    CalibrationOptions, Conditioning, FOCAL_UNCERTAINTY_MAX, INTRINSIC_PARAMETER_COUNT, ImageSize,
+    MIN_VIEWS, START_FOCAL_UNCERTAINTY_MAX, Stage, absurd_camera, check_plausible, check_view,
+    rms_of,
+};
 use crate::vision::camera::{CameraModel, Distortion, DistortionModel, Intrinsics};
 use crate::vision::geometry::lm::{LeastSquares, LmOptions, Termination};
 

@@ -7,12 +7,18 @@
 
 use nalgebra::{DMatrix, DVector, Isometry3, Matrix3, Matrix4, SMatrix, Vector3};
 
-use super::*;
-use crate::vision::calib::refine::*;
-use crate::vision::calib::zhang::*;
+use crate::vision::calib::refine::{
+    PoseProblem, ViewsProblem, camera_parameters, pose_array, pose_isometry, pose_parameters,
+};
+use crate::vision::calib::zhang::{homography_dlt, null_vector, pose_from_homography};
+use crate::vision::calib::{
+    Board, COLLINEAR_RATIO_MAX, COPLANAR_RATIO_MAX, CalibrationError, CalibrationOptions,
+    ImageSize, MIN_COPLANAR_POINTS, MIN_NON_PLANAR_POINTS, SVD_MAX_ITERATIONS, check_in_front,
+    rms_of,
+};
 use crate::vision::camera::{CameraModel, DistortionModel, Pose};
 use crate::vision::geometry::lm::{self, LmOptions};
-use crate::vision::geometry::rotation::*;
+use crate::vision::geometry::rotation::{isometry_from_parts, nearest_rotation};
 
 /// The result of [`solve_pnp`].
 #[derive(Debug, Clone, PartialEq)]

@@ -4,11 +4,14 @@
 
 use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
 
-use super::*;
-use crate::vision::calib::refine::*;
-use crate::vision::calib::zhang::*;
+use crate::vision::calib::refine::{RigidJacobian, pose_parameters};
+use crate::vision::calib::zhang::{homography_dlt, null_vector, pose_from_homography};
+use crate::vision::calib::{
+    BoardView, CENTRAL_STAGE_COEFFICIENTS, ImageSize, POSE_PARAMETER_COUNT, RAY_FIT_SAMPLES, Stage,
+    check_plausible,
+};
 use crate::vision::camera::{CameraModel, DistortionModel, Intrinsics};
-use crate::vision::geometry::rotation::*;
+use crate::vision::geometry::rotation::{isometry_from_parts, nearest_rotation};
 
 /// Powers of the ray polynomial `w(ρ) = Σ aₖ·ρᵏ` of [`radial_initialisation`].
 pub(super) const RAY_POLYNOMIAL_POWERS: [i32; 4] = [0, 2, 4, 6];

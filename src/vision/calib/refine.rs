@@ -8,8 +8,11 @@ use std::cell::Cell;
 
 use nalgebra::{DMatrix, DVector, Isometry3, Matrix3, Rotation3, Vector3};
 
-use super::*;
-use crate::vision::camera::lens_jacobian::*;
+use crate::vision::calib::{
+    CalibrationError, CalibrationOptions, INTRINSIC_PARAMETER_COUNT, ImageSize,
+    POSE_PARAMETER_COUNT, SMALL_ROTATION_RAD,
+};
+use crate::vision::camera::lens_jacobian::{LensJacobian, lens_jacobian};
 use crate::vision::camera::{CameraModel, DistortionModel, Intrinsics};
 use crate::vision::geometry::lm::{self, LeastSquares, LmOptions, Termination};
 

@@ -8,9 +8,15 @@
 
 use nalgebra::{DMatrix, Isometry3, Matrix3, Translation3, UnitQuaternion};
 
-use super::*;
-use crate::vision::calib::pnp::*;
-use crate::vision::calib::refine::*;
+use crate::vision::calib::pnp::solve_pnp_with;
+use crate::vision::calib::refine::{
+    BlockProblem, RigidJacobian, pixel_jacobian, pose_array, pose_isometry, pose_parameters,
+    refine, set_rows, times_2x3_3x3, times_2x3_3x6, write_reprojection_residuals,
+};
+use crate::vision::calib::{
+    Board, CalibrationError, CalibrationOptions, MIN_STEREO_PAIRS, POSE_PARAMETER_COUNT,
+    StereoView, check_view, rms_of, undistorted_pixel,
+};
 use crate::vision::camera::CameraModel;
 use crate::vision::geometry::lm::Termination;
 

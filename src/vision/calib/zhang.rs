@@ -5,10 +5,13 @@
 
 use nalgebra::{DMatrix, DVector, Isometry3, Matrix3};
 
-use super::*;
+use crate::vision::calib::{
+    CalibrationError, Conditioning, ImageSize, MIN_COPLANAR_POINTS, SVD_MAX_ITERATIONS,
+    ZHANG_CONDITION_MIN,
+};
 use crate::vision::camera::Intrinsics;
 use crate::vision::geometry::homography::homography_dlt as correspondence_homography;
-use crate::vision::geometry::rotation::*;
+use crate::vision::geometry::rotation::{isometry_from_parts, nearest_rotation};
 use crate::vision::geometry::two_view::Correspondence;
 
 /// SVD with an iteration bound; `None` for non-finite input or no convergence.

@@ -4,7 +4,7 @@
 use std::borrow::Cow;
 
 use super::segments::scan_header;
-use super::*;
+use crate::vision::jpeg::{JpegError, MARKER_PREFIX, marker};
 
 /// One Huffman table of a DHT segment (§ B.2.4.2): class and destination, the number of codes of
 /// each length 1 to 16 (BITS), and the symbols in order of increasing code length (HUFFVAL).

@@ -1,7 +1,9 @@
 //! The marker walk over a JPEG frame (ISO/IEC 10918-1 § B.1, B.2): sans-IO over a byte slice,
 //! every read bounds-checked, up to the first SOS; the frame header it reads ([`read_header`]).
 
-use super::*;
+use crate::vision::jpeg::{
+    Component, FrameHeaderProblem, JpegError, JpegHeader, MARKER_PREFIX, UnsupportedFeature, marker,
+};
 
 /// Bytes of a segment's length field, which its value counts.
 pub(super) const LENGTH_FIELD_BYTES: usize = 2;

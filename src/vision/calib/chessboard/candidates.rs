@@ -2,7 +2,11 @@
 //! sub-pixel peaks, and the check on a ring of samples that a maximum is an X-junction (four
 //! alternating sectors whose two lines cross).
 
-use super::*;
+use crate::vision::calib::chessboard::{
+    MIN_LINE_ANGLE_RAD, NMS_RADIUS_PX, Plane, RING_HYSTERESIS, RING_MAX_ASYMMETRY,
+    RING_MAX_OPPOSITION_ERROR_RAD, RING_RADIUS_PX, RING_SAMPLES, SADDLE_THRESHOLD_FRACTION,
+    SEARCH_SIGMA_PX, cross,
+};
 
 // ---------------------------------------------------------------------------------------------
 // Candidates: verified X-junctions

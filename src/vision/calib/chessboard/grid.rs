@@ -5,7 +5,13 @@
 use std::collections::BTreeMap;
 
 use super::candidates::Candidate;
-use super::*;
+use crate::vision::calib::BoardSize;
+use crate::vision::calib::chessboard::{
+    BUCKET_SIDE_PX, COLOUR_SAMPLE_FRACTION, MAX_AXIS_ANGLE_RAD, MAX_LINK_ANGLE_RAD,
+    MAX_SEEDS_PER_LEVEL, MIN_STEP_PX, NotFoundReason, OUTER_SQUARE_INSIDE_FRACTION,
+    PREDICTION_RADIUS_FRACTION, Plane, RING_RADIUS_PX, SEED_FIRST_RADIUS_PX, SEED_MAX_AXIS_RATIO,
+    SEED_MAX_BOARD_SPANS, SEED_MAX_SIDE_RATIO, add, cross, dot, norm, scale, sub, unit,
+};
 
 // ---------------------------------------------------------------------------------------------
 // Grid growth

@@ -2,7 +2,11 @@
 //! and OpenCV's `cornerSubPix` iteration on a plane.
 
 use super::grid::Grid;
-use super::*;
+use crate::vision::calib::chessboard::{
+    CASCADE_EPSILON_PX, CASCADE_ITERATIONS, CASCADE_MAX_HALF_WINDOW_PX, CASCADE_MIN_HALF_WINDOW_PX,
+    CASCADE_WINDOW_STEP_FRACTION, FINAL_WINDOW_STEP_FRACTION, Plane, RefineSummary,
+    SUBPIX_MAX_ITERATIONS, SubPixOptions, norm, sub,
+};
 
 // ---------------------------------------------------------------------------------------------
 // Refinement and labeling
