@@ -232,7 +232,7 @@ fn pure_layers_import_only_lower_layers() {
     }
     assert!(
         offences.is_empty(),
-        "a pure layer imports one of its own rank or above (the order is ORDER in tests/layers.rs):\n{}",
+        "a pure layer imports one of its own rank or above (the order is ORDER in tests/integration/layers.rs):\n{}",
         offences.join("\n")
     );
 }

@@ -18,7 +18,7 @@ use yardmaster::io::serial::{SerialEvent, SerialReader, marvelmind_port};
 use yardmaster::time::{Clock, MonotonicClock};
 use yardmaster::ultrasonic::codec::decode_all;
 
-const CAPTURE: &[u8] = include_bytes!("data/marvelmind/hedge-stream-2016.bin");
+const CAPTURE: &[u8] = include_bytes!("../data/marvelmind/hedge-stream-2016.bin");
 const PATIENCE: Duration = Duration::from_secs(10);
 
 /// A pty whose slave end is closed again, so only the reader opens it (by path); returns the master.

@@ -37,7 +37,7 @@ pub struct LoopbackBridge {
 impl LoopbackBridge {
     /// Locomotive `loco`'s bridge with key `psk`, configured as loco-bridge.example.toml says.
     pub fn start(loco: u16, psk: &Psk, seed: u64) -> Self {
-        let text = include_str!("../../firmware-bridge/loco-bridge.example.toml");
+        let text = include_str!("../../../firmware-bridge/loco-bridge.example.toml");
         let config = BridgeConfig::parse("loco-bridge.toml", text, Path::new(".")).unwrap();
         let node = BridgeNode::new(
             loco,

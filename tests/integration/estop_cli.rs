@@ -10,7 +10,7 @@
 use firmware_bridge::protocol::{AtoState, StopCause};
 use firmware_bridge::secure::Psk;
 
-mod common;
+use crate::common;
 use common::bridge::{LoopbackBridge, free_port, lab_dir, wait_until, write_key};
 use common::yardmaster;
 
@@ -25,7 +25,7 @@ fn estop_stops_the_running_bridge_and_reports_the_other() {
     let dir = lab_dir("estop");
     write_key(&dir.join("keys/loco-1.key"), &psk);
     write_key(&dir.join("keys/loco-2.key"), &psk);
-    let lab = include_str!("../lab.example.toml")
+    let lab = include_str!("../../lab.example.toml")
         .replacen("10.0.0.11:7401", &address.to_string(), 1)
         .replacen("10.0.0.12:7401", &silent.to_string(), 1);
     let lab_path = dir.join("lab.toml");

@@ -22,7 +22,7 @@ use yardmaster::runtime::recording::{Placement, ReplayOptions, replay_file, topi
 use yardmaster::ultrasonic::codec::decode_all;
 use yardmaster::ultrasonic::registration::Registration;
 
-mod common;
+use crate::common;
 use common::bridge::{LinkTap, LoopbackBridge, free_port, lab_dir, wait_until, write_key};
 use common::marvelmind::{StandingModem, Streaming, modem_pty};
 use common::yardmaster;
@@ -42,7 +42,7 @@ fn lab_toml(
     port: &str,
 ) -> String {
     let repo = Path::new(env!("CARGO_MANIFEST_DIR"));
-    include_str!("../lab.example.toml")
+    include_str!("../../lab.example.toml")
         .replacen("127.0.0.1:7400", &control.to_string(), 1)
         .replacen(
             "\"layout/test-field.toml\"",
@@ -244,7 +244,11 @@ fn json_on<'a>(
 fn run_lab_fuses_the_marvelmind_stream_sends_the_bridge_positions_and_records_the_run() {
     let repo = Path::new(env!("CARGO_MANIFEST_DIR"));
     let graph = Arc::new(
-        parse_layout("test-field.toml", include_str!("../layout/test-field.toml")).unwrap(),
+        parse_layout(
+            "test-field.toml",
+            include_str!("../../layout/test-field.toml"),
+        )
+        .unwrap(),
     );
     let origin = graph.locate(ORIGIN).unwrap().pos;
     // Loco 1 stands at the order's origin with its hedges 11 and 12 as lab.example.toml mounts
@@ -315,7 +319,7 @@ fn run_lab_fuses_the_marvelmind_stream_sends_the_bridge_positions_and_records_th
     // locomotive stands is the installation's, which the registration's RMS residual measures;
     // fusion, on the plan, does no worse.
     let registration =
-        Registration::from_toml_str(include_str!("../calibration/sim/marvelmind.toml")).unwrap();
+        Registration::from_toml_str(include_str!("../../calibration/sim/marvelmind.toml")).unwrap();
     let tolerance_mm = registration.rms_mm;
     assert!((9.0..10.0).contains(&tolerance_mm), "{tolerance_mm}");
     for update in positions() {

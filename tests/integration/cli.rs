@@ -9,7 +9,7 @@
 use std::path::Path;
 use std::process::Output;
 
-mod common;
+use crate::common;
 use common::{stdout_json, yardmaster};
 
 /// A bad-input failure: exit status 2, one line on stderr, the expected words in it, no panic.

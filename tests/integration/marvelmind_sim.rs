@@ -7,7 +7,7 @@
     reason = "a test fails loudly on the first surprise"
 )]
 
-mod common;
+use crate::common;
 
 use yardmaster::plan::builtin_layout;
 use yardmaster::runtime::SIM_REGISTRATION;

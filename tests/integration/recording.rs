@@ -6,7 +6,7 @@
     reason = "a test fails loudly on the first surprise"
 )]
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;

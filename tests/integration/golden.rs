@@ -1,13 +1,14 @@
-//! Golden run reports: a seeded run's report is pinned as an insta snapshot (tests/snapshots/), so
-//! any change to the plan, the scenarios or the simulated yard shows up as a reviewed diff.
-//! Update with `INSTA_UPDATE=always cargo test --test golden` (TESTING.md).
+//! Golden run reports: a seeded run's report is pinned as an insta snapshot
+//! (tests/integration/snapshots/), so any change to the plan, the scenarios or the simulated yard
+//! shows up as a reviewed diff. Update with `INSTA_UPDATE=always cargo test --test integration
+//! golden::` (TESTING.md).
 
 #![allow(
     clippy::unwrap_used,
     reason = "a test fails loudly on the first surprise"
 )]
 
-mod common;
+use crate::common;
 
 use yardmaster::plan::builtin_layout;
 use yardmaster::stats::report::RunReport;

@@ -1,7 +1,8 @@
 #![cfg(feature = "hardware-tests")]
 //! A real ceiling camera over V4L2 (opt-in: `cargo test --features hardware-tests --test
-//! camera_hardware`, with `YARDMASTER_CAMERA_DEVICE=/dev/v4l/by-id/…-video-index0`): the format is
-//! negotiated as MJPEG 3840×2160 at 30 Hz, and 30 frames arrive as JPEGs of that size in sequence.
+//! integration camera_hardware::`, with `YARDMASTER_CAMERA_DEVICE=/dev/v4l/by-id/…-video-index0`):
+//! the format is negotiated as MJPEG 3840×2160 at 30 Hz, and 30 frames arrive as JPEGs of that size
+//! in sequence.
 
 #![allow(
     clippy::unwrap_used,
