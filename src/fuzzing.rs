@@ -1,5 +1,5 @@
 //! The bodies of the fuzz targets (fuzz/), shared with the plain test that replays their corpora
-//! (tests/fuzz_corpus.rs), so CI exercises every committed input without a nightly toolchain.
+//! (tests/integration/fuzz_corpus.rs), so CI exercises every committed input without a nightly toolchain.
 //!
 //! Each takes arbitrary bytes and must return without panicking; what it returns is whether the input
 //! was accepted.
