@@ -29,15 +29,13 @@
 //! the locomotives' safety does not depend on it.
 
 use std::collections::{BTreeMap, BTreeSet};
-
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use firmware_bridge::protocol::{FromLoco, Heading, LocoStatus, ToLoco};
 use serde::Serialize;
 
-use super::closed_loop::LinkMessage;
-use super::closed_loop::{LINK_PERIOD, PositionFix, position_update};
+use super::closed_loop::{LINK_PERIOD, LinkMessage, PositionFix, position_update};
 use super::live_sensors::{LiveSensorError, LiveSensors, MarvelmindEvent, SensorStep};
 use super::recording::{FusionClock, RunRecorder, RunStep, topic};
 use crate::config::LabConfig;

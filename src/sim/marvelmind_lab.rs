@@ -1,6 +1,6 @@
 //! The Marvelmind system of the simulated lab: the emulator's bytes through the same pipeline as
 //! the live serial stream, with the registration the lab's calibration holds, and the fixes it gave
-//! (`stats::marvelmind` judges them).
+//! (`stats::sensor` judges them).
 
 use super::marvelmind::{Emulator, Family, SIM_UNIX_EPOCH_MS, default_hedges};
 use super::scenario::LocoSpec;
