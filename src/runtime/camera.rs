@@ -22,7 +22,7 @@ use std::sync::Arc;
 
 use image::GrayImage;
 
-use crate::measure::{LocoId, Measurement, SensorId, SensorSystem};
+use crate::measure::{Measurement, SensorId, SensorSystem};
 use crate::plan::TrackGraph;
 use crate::runtime::calibration::{CalibrationLoadError, CameraSetCalibration};
 use crate::sim::frames::{
@@ -163,8 +163,6 @@ pub(super) struct CameraRun {
     next_frame: Timestamp,
     frame_index: u64,
     specs: Vec<crate::sim::scenario::LocoSpec>,
-    /// The locomotives of `specs`, in their order.
-    locos: Vec<LocoId>,
     wagons: Vec<WagonBody>,
     fixes: Vec<Fix>,
     stitched_fixes: Vec<Fix>,
@@ -226,7 +224,6 @@ impl CameraRun {
             next_frame: Timestamp::ZERO,
             frame_index: 0,
             specs: scenario.locos.iter().map(|l| l.spec.clone()).collect(),
-            locos: scenario.locos.iter().map(|l| l.spec.id).collect(),
             wagons,
             fixes: Vec::new(),
             stitched_fixes: Vec::new(),
@@ -374,11 +371,6 @@ impl CameraRun {
                 ),
             ],
         }
-    }
-
-    /// The locomotives the cameras look for.
-    pub(super) fn locos(&self) -> &[LocoId] {
-        &self.locos
     }
 
     /// Every camera's measurements, in frame order (per-camera mode).

@@ -269,27 +269,14 @@ pub fn run_simulated(
         .collect();
     let journeys = journeys(&events);
     let locos: Vec<LocoId> = scenario.locos.iter().map(|l| l.spec.id).collect();
+    let judged = Judged::new(&graph, &truth, &locos, &journeys, sim.now());
     if let Some(m) = &marvelmind {
-        let judged = Judged {
-            graph: &graph,
-            truth: &truth,
-            locos: m.locos(),
-            journeys: &journeys,
-            end: sim.now(),
-        };
         let mut system = marvelmind_report(&judged, m.fixes(), m.rejections());
         system.latency_ms =
             metrics::latency_ms(fusion.latency_pairs(SensorSystem::Marvelmind)).percentiles;
         report.systems.insert(PositioningSystem::Marvelmind, system);
     }
     if let Some(c) = &camera {
-        let judged = Judged {
-            graph: &graph,
-            truth: &truth,
-            locos: c.locos(),
-            journeys: &journeys,
-            end: sim.now(),
-        };
         for (name, system) in c.reports(&judged) {
             report.systems.insert(name, system);
         }

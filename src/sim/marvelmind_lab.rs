@@ -6,7 +6,7 @@ use super::marvelmind::{Emulator, Family, SIM_UNIX_EPOCH_MS, default_hedges};
 use super::scenario::LocoSpec;
 use super::{ResolvedScenario, TruthSample, World};
 use crate::hardware::ByteChunk;
-use crate::measure::{LocoId, Measurement};
+use crate::measure::Measurement;
 use crate::plan::TrackGraph;
 use crate::time::Timestamp;
 use crate::ultrasonic::pipeline::{
@@ -37,7 +37,6 @@ pub enum MarvelmindSetupError {
 pub struct SimMarvelmind {
     emulator: Emulator,
     pipeline: MarvelmindPipeline,
-    locos: Vec<LocoId>,
     previous: Vec<TruthSample>,
     /// Every fix the pipeline gave, in the order it gave them.
     fixes: Vec<Measurement>,
@@ -116,7 +115,6 @@ impl SimMarvelmind {
         Ok(Self {
             emulator,
             pipeline,
-            locos: specs.iter().map(|s| s.id).collect(),
             previous: initial_truth,
             fixes: Vec::new(),
             chunks: Vec::new(),
@@ -146,11 +144,6 @@ impl SimMarvelmind {
     /// The bytes read since the last call, as they arrived.
     pub fn take_chunks(&mut self) -> Vec<ByteChunk> {
         std::mem::take(&mut self.chunks)
-    }
-
-    /// The locomotives the system follows.
-    pub fn locos(&self) -> &[LocoId] {
-        &self.locos
     }
 
     /// Every fix the pipeline gave, in the order it gave them.

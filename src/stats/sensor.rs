@@ -11,23 +11,36 @@ use crate::sim::TruthSample;
 use crate::time::Timestamp;
 use crate::ultrasonic::prefilter::Rejections;
 
-/// What a sensor's figures are judged against.
-#[derive(Clone, Copy, Debug)]
+/// What a sensor's figures are judged against: the plan, the truth (indexed once for every
+/// sensor judged), the locomotives followed, the repeated journeys and the run's end.
 pub struct Judged<'a> {
-    pub graph: &'a TrackGraph,
-    pub truth: &'a [TruthSample],
-    /// The locomotives the sensor follows.
-    pub locos: &'a [LocoId],
-    pub journeys: &'a [Journey],
-    /// The run's end on its clock.
-    pub end: Timestamp,
+    graph: &'a TrackGraph,
+    index: TruthIndex,
+    locos: &'a [LocoId],
+    journeys: &'a [Journey],
+    end: Timestamp,
 }
 
-impl Judged<'_> {
+impl<'a> Judged<'a> {
+    pub fn new(
+        graph: &'a TrackGraph,
+        truth: &[TruthSample],
+        locos: &'a [LocoId],
+        journeys: &'a [Journey],
+        end: Timestamp,
+    ) -> Self {
+        Self {
+            graph,
+            index: TruthIndex::new(truth),
+            locos,
+            journeys,
+            end,
+        }
+    }
+
     fn report(&self, fixes: &[Fix]) -> SystemReport {
-        let index = TruthIndex::new(self.truth);
-        let mut series = fix_series(self.graph, &index, self.locos, fixes);
-        series.runs = journey_runs(self.graph, &index, self.journeys, fixes);
+        let mut series = fix_series(self.graph, &self.index, self.locos, fixes);
+        series.runs = journey_runs(self.graph, &self.index, self.journeys, fixes);
         SystemReport::from_series(&series, 0, self.end.t_ns)
     }
 }
