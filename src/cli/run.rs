@@ -18,7 +18,6 @@ use yardmaster::config::DEFAULT_SCALE;
 use yardmaster::fusion::FusionConfig;
 use yardmaster::io::lab_files::LabSource;
 use yardmaster::io::scenario_files::ScenarioSource;
-use yardmaster::plan::TrackGraph;
 use yardmaster::runtime::live::{LiveController, LiveEvent, OrderReply};
 use yardmaster::runtime::live_sensors::MarvelmindEvent;
 use yardmaster::runtime::recording::{RecordOptions, RunRecorder, RunSources};
@@ -270,7 +269,7 @@ fn stop_on_signal() -> anyhow::Result<Arc<AtomicBool>> {
 fn run_lab(path: &Path, duration_s: Option<f64>, record: Option<&Path>) -> Result<(), Failure> {
     let source = LabSource::load(path).input()?;
     let lab = &source.lab;
-    let graph = Arc::new(source.graph.clone());
+    let graph = Arc::clone(&source.graph);
     let cameras = if lab
         .calibration
         .join(calibration_file::STITCH_FILE_NAME)
@@ -307,20 +306,19 @@ fn run_lab(path: &Path, duration_s: Option<f64>, record: Option<&Path>) -> Resul
         lab.control,
         path.display()
     );
-    let recording =
-        match live_recorder(&source, &graph, record, &fusion).and_then(|(file, recorder)| {
-            controller.record(recorder)?;
-            Ok(file)
-        }) {
-            Ok(file) => {
-                eprintln!("recording to {}", file.display());
-                Some(file)
-            }
-            Err(e) => {
-                eprintln!("cannot record the run ({e:#}); it goes on without a recording");
-                None
-            }
-        };
+    let recording = match live_recorder(&source, record, &fusion).and_then(|(file, recorder)| {
+        controller.record(recorder)?;
+        Ok(file)
+    }) {
+        Ok(file) => {
+            eprintln!("recording to {}", file.display());
+            Some(file)
+        }
+        Err(e) => {
+            eprintln!("cannot record the run ({e:#}); it goes on without a recording");
+            None
+        }
+    };
     let finished = controller.run(until, &stop, &mut |event| {
         eprintln!("{}", describe_live(event));
     });
@@ -336,7 +334,6 @@ fn run_lab(path: &Path, duration_s: Option<f64>, record: Option<&Path>) -> Resul
 /// with the plan, lab.toml, the Marvelmind registration and the calibration folder's files attached.
 fn live_recorder(
     source: &LabSource,
-    graph: &Arc<TrackGraph>,
     record: Option<&Path>,
     fusion: &FusionConfig,
 ) -> anyhow::Result<(PathBuf, RunRecorder)> {
@@ -345,7 +342,13 @@ fn live_recorder(
         None => source.next_recording()?,
     };
     let texts = source.recording_texts()?;
-    let recorder = RunRecorder::create_live(&file, Arc::clone(graph), &source.lab, &texts, fusion)?;
+    let recorder = RunRecorder::create_live(
+        &file,
+        Arc::clone(&source.graph),
+        &source.lab,
+        &texts,
+        fusion,
+    )?;
     Ok((file, recorder))
 }
 

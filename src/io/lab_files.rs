@@ -4,6 +4,7 @@
 
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 use super::scenario_files::{ScenarioFilesError, plan_source, read};
 use crate::config::{ConfigError, LabConfig};
@@ -45,7 +46,7 @@ pub struct LabSource {
     pub path: PathBuf,
     pub toml: String,
     pub lab: LabConfig,
-    pub graph: TrackGraph,
+    pub graph: Arc<TrackGraph>,
     pub layout_toml: String,
 }
 
@@ -58,7 +59,7 @@ impl LabSource {
             path: path.to_path_buf(),
             toml,
             lab,
-            graph,
+            graph: Arc::new(graph),
             layout_toml,
         })
     }
@@ -68,11 +69,9 @@ impl LabSource {
         folder_of(&self.path)
     }
 
-    /// What a recording of the run attaches, as (name, text): the plan, lab.toml, the Marvelmind
-    /// registration (when the set-up has the system) and every `*.toml` of the calibration folder
-    /// by file name, sorted (none while there is no folder yet). The names are `layout`, `lab`,
-    /// `registration` and `calibration`, each followed by what it names (see
-    /// `runtime::recording::attachment`).
+    /// The texts a recording of the run attaches: the plan, lab.toml, the Marvelmind registration
+    /// (when the set-up has the system) and every `*.toml` of the calibration folder by file name,
+    /// sorted (none while there is no folder yet).
     pub fn recording_texts(&self) -> Result<RecordingTexts, LabFilesError> {
         let registration = match &self.lab.marvelmind {
             Some(m) => Some(read(&m.registration)?),
