@@ -13,7 +13,6 @@ mod stitch;
 
 use std::path::{Path, PathBuf};
 
-use anyhow::Context;
 use clap::{Parser, Subcommand};
 
 use yardmaster::io::scenario_files::plan_source;
@@ -123,9 +122,7 @@ pub fn run(cli: Cli) -> Result<(), Failure> {
 
 /// Reads a file the user named, with the path in the error.
 fn read_input(path: &Path) -> Result<String, Failure> {
-    std::fs::read_to_string(path)
-        .with_context(|| format!("cannot read {}", path.display()))
-        .input()
+    yardmaster::io::scenario_files::read(path).input()
 }
 
 /// Loads a track plan from a file, or a built-in plan by name when no such file exists.

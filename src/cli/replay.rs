@@ -18,6 +18,7 @@ use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::cli::{Failure, InputContext, load_plan};
+use yardmaster::io::scenario_files::read_bytes;
 use yardmaster::plan::TrackGraph;
 use yardmaster::plan::scan::{
     FitOptions, ScanFit, ScanFormat, ScanReference, fit_layout, parse_scan,
@@ -28,6 +29,9 @@ use yardmaster::runtime::recording::{
 use yardmaster::stats::document::{ReportInput, report_files};
 use yardmaster::stats::replay::{LateralReference, ReplayJudge, ReplayedSystems};
 use yardmaster::time::{Clock, MonotonicClock};
+
+/// The largest scan file `--scan` reads: 256 MiB (a CSV of several million points).
+const MAX_SCAN_FILE_BYTES: u64 = 256 << 20;
 
 #[derive(Debug, Args)]
 pub struct ReplayArgs {
@@ -132,9 +136,7 @@ pub fn run(args: ReplayArgs) -> Result<(), Failure> {
 /// The scan at `path` and the plan fitted to it; a track without scan points near it is an error
 /// naming the track.
 fn fit_scan(plan: &TrackGraph, path: &Path) -> Result<(ScanFit, ScanReference), Failure> {
-    let bytes = std::fs::read(path)
-        .with_context(|| format!("cannot read {}", path.display()))
-        .input()?;
+    let bytes = read_bytes(path, MAX_SCAN_FILE_BYTES).input()?;
     let scan = parse_scan(&bytes, ScanFormat::of_path(path))
         .with_context(|| format!("{}", path.display()))
         .input()?;

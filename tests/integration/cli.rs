@@ -360,3 +360,15 @@ fn the_lab_example_needs_its_locomotives_key_files_for_a_live_run() {
         "loco-1.key",
     );
 }
+
+#[test]
+fn an_endless_or_special_file_is_refused_before_it_is_read() {
+    for args in [
+        &["run", "--scenario", "/dev/zero"][..],
+        &["run", "--lab", "/dev/zero"],
+        &["plan", "check", "/dev/zero"],
+        &["estop", "--lab", "/dev/zero"],
+    ] {
+        assert_input_error(&yardmaster(args), "/dev/zero: not a regular file");
+    }
+}
