@@ -1,5 +1,8 @@
-//! The sub-commands, one file each. Bad input (a missing or malformed file, an unknown name, a point
-//! outside the room) is a [`Failure::Input`], reported in one line with exit status 2.
+//! The sub-commands, one file each. The exit status says whose fault a failure is: 0 done; 1 the
+//! world failed (a device, a port, a write); 2 bad input (usage, a missing, unreadable, damaged or
+//! invalid file, an unknown name, a point outside the room), reported in one line; 3 the command ran
+//! but did not achieve what it was asked (a run whose moves were refused or got stuck, a replay that
+//! stopped at damage or whose fused states differ from the recording's).
 
 mod bench;
 mod calibrate;
@@ -15,6 +18,7 @@ use std::path::{Path, PathBuf};
 
 use clap::{Parser, Subcommand};
 
+use yardmaster::io::files::FileError;
 use yardmaster::io::scenario_files::plan_source;
 use yardmaster::plan::TrackGraph;
 
@@ -22,6 +26,8 @@ use yardmaster::plan::TrackGraph;
 const EXIT_INPUT: u8 = 2;
 /// Exit status for a failure that is not the input's fault.
 const EXIT_FAILURE: u8 = 1;
+/// Exit status for a command that ran to its end without achieving what it was asked.
+const EXIT_UNFINISHED: u8 = 3;
 
 #[derive(Debug, Parser)]
 #[command(
@@ -78,12 +84,15 @@ pub enum Failure {
     Input(anyhow::Error),
     /// Something else went wrong: exit status 1.
     Other(anyhow::Error),
+    /// The command ran but did not achieve what it was asked: exit status 3.
+    #[allow(dead_code, reason = "the honest runs and replays construct it")]
+    Unfinished(anyhow::Error),
 }
 
 impl Failure {
     pub fn error(&self) -> &anyhow::Error {
         match self {
-            Failure::Input(e) | Failure::Other(e) => e,
+            Failure::Input(e) | Failure::Other(e) | Failure::Unfinished(e) => e,
         }
     }
 
@@ -91,6 +100,7 @@ impl Failure {
         match self {
             Failure::Input(_) => EXIT_INPUT,
             Failure::Other(_) => EXIT_FAILURE,
+            Failure::Unfinished(_) => EXIT_UNFINISHED,
         }
     }
 }
@@ -117,6 +127,18 @@ pub fn run(cli: Cli) -> Result<(), Failure> {
         Command::Bench { command } => bench::run(command),
         Command::Order(args) => order::run(args),
         Command::Estop(args) => estop::run(args),
+    }
+}
+
+impl From<FileError> for Failure {
+    /// A file that cannot be read, or would be overwritten, is the input's fault; a write that
+    /// fails is the world's.
+    fn from(error: FileError) -> Self {
+        if error.is_input() {
+            Failure::Input(error.into())
+        } else {
+            Failure::Other(error.into())
+        }
     }
 }
 

@@ -18,7 +18,7 @@ use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::cli::{Failure, InputContext, load_plan};
-use yardmaster::io::scenario_files::read_bytes;
+use yardmaster::io::files::{MAX_SCAN_FILE_BYTES, read_bytes};
 use yardmaster::plan::TrackGraph;
 use yardmaster::plan::scan::{
     FitOptions, ScanFit, ScanFormat, ScanReference, fit_layout, parse_scan,
@@ -29,9 +29,6 @@ use yardmaster::runtime::recording::{
 use yardmaster::stats::document::{ReportInput, report_files};
 use yardmaster::stats::replay::{LateralReference, ReplayJudge, ReplayedSystems};
 use yardmaster::time::{Clock, MonotonicClock};
-
-/// The largest scan file `--scan` reads: 256 MiB (a CSV of several million points).
-const MAX_SCAN_FILE_BYTES: u64 = 256 << 20;
 
 #[derive(Debug, Args)]
 pub struct ReplayArgs {

@@ -3,6 +3,7 @@
 
 pub mod camera;
 pub mod control_port;
+pub mod files;
 pub mod frames_dir;
 pub mod lab_files;
 pub mod link;

@@ -4,6 +4,7 @@
 
 use std::path::{Path, PathBuf};
 
+use super::files::{self, FileError};
 use crate::plan::{BUILTIN_LAYOUTS, PlanError, TrackGraph, parse_layout};
 use crate::sim::{BUILTIN_SCENARIOS, BUILTIN_WORLDS, Scenario, ScenarioError, World, WorldError};
 
@@ -13,12 +14,8 @@ pub const DEFAULT_SCENARIO: &str = "default";
 /// Why a run's files could not be resolved.
 #[derive(Debug, thiserror::Error)]
 pub enum ScenarioFilesError {
-    #[error("cannot read {}", .path.display())]
-    Read {
-        path: PathBuf,
-        #[source]
-        source: std::io::Error,
-    },
+    #[error(transparent)]
+    File(#[from] FileError),
     #[error(transparent)]
     Scenario(#[from] ScenarioError),
     #[error(transparent)]
@@ -141,86 +138,8 @@ pub fn plan_source(path_or_name: &Path) -> Result<(TrackGraph, String), Scenario
     Ok((graph, text))
 }
 
-/// The largest text file a run reads (a scenario, a plan, a world, lab.toml, a registration or a
-/// calibration file): 16 MiB, far beyond any real one.
-pub const MAX_TEXT_FILE_BYTES: u64 = 16 << 20;
-
-/// The text of the file at `path`: a regular file of at most [`MAX_TEXT_FILE_BYTES`] in UTF-8.
-/// A device, a folder or a pipe (`/dev/zero`, say) is refused before it is read, and a file that
-/// grows past the limit while it is read is refused at the limit.
+/// The text of the file at `path`, read within [`files::MAX_TEXT_FILE_BYTES`] (see
+/// [`files::read_text`]).
 pub fn read(path: &Path) -> Result<String, ScenarioFilesError> {
-    let bytes = read_bytes(path, MAX_TEXT_FILE_BYTES)?;
-    String::from_utf8(bytes).map_err(|_| ScenarioFilesError::Read {
-        path: path.to_owned(),
-        source: std::io::Error::new(std::io::ErrorKind::InvalidData, "not UTF-8 text"),
-    })
-}
-
-/// The bytes of the regular file at `path`, at most `limit` of them (see [`read`]).
-pub fn read_bytes(path: &Path, limit: u64) -> Result<Vec<u8>, ScenarioFilesError> {
-    use std::io::{Error, ErrorKind, Read as _};
-    let refused = |source| ScenarioFilesError::Read {
-        path: path.to_owned(),
-        source,
-    };
-    let metadata = std::fs::metadata(path).map_err(refused)?;
-    if !metadata.is_file() {
-        return Err(refused(Error::new(
-            ErrorKind::InvalidInput,
-            "not a regular file (a folder, a device or a pipe)",
-        )));
-    }
-    let too_large = || {
-        refused(Error::new(
-            ErrorKind::InvalidData,
-            format!("larger than the {} MiB such a file may have", limit >> 20),
-        ))
-    };
-    if metadata.len() > limit {
-        return Err(too_large());
-    }
-    let mut bytes = Vec::new();
-    std::fs::File::open(path)
-        .and_then(|file| file.take(limit + 1).read_to_end(&mut bytes))
-        .map_err(refused)?;
-    if bytes.len() as u64 > limit {
-        return Err(too_large());
-    }
-    Ok(bytes)
-}
-
-#[cfg(test)]
-#[allow(
-    clippy::unwrap_used,
-    reason = "a test fails loudly on the first surprise"
-)]
-mod tests {
-    use super::*;
-
-    fn refusal(path: &Path) -> String {
-        format!("{:#}", anyhow::Error::from(read(path).unwrap_err()))
-    }
-
-    #[test]
-    fn a_device_a_folder_an_oversized_or_binary_file_is_refused_before_it_is_read() {
-        assert!(refusal(Path::new("/dev/zero")).contains("not a regular file"));
-        assert!(refusal(Path::new(".")).contains("not a regular file"));
-        let dir = std::env::temp_dir().join(format!("yardmaster-read-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let large = dir.join("large.toml");
-        // Sparse: the size is what counts, nothing is written.
-        std::fs::File::create(&large)
-            .unwrap()
-            .set_len(MAX_TEXT_FILE_BYTES + 1)
-            .unwrap();
-        assert!(refusal(&large).contains("larger than the 16 MiB"));
-        let binary = dir.join("binary.toml");
-        std::fs::write(&binary, [0xff, 0xfe, 0x00, 0x80]).unwrap();
-        assert!(refusal(&binary).contains("not UTF-8 text"));
-        let empty = dir.join("empty.toml");
-        std::fs::write(&empty, b"").unwrap();
-        assert_eq!(read(&empty).unwrap(), "");
-        assert!(refusal(&dir.join("missing.toml")).contains("cannot read"));
-        std::fs::remove_dir_all(&dir).unwrap();
-    }
+    Ok(files::read_text(path)?)
 }
