@@ -17,6 +17,56 @@ use toml::Spanned;
 use crate::measure::LocoId;
 use crate::source::{BadValue, Duplicate, FileError, FirstLines, SourceText};
 
+/// The plausible ranges of the lab's physical quantities at model scale, shared by lab.toml, the
+/// scenarios and the simulated worlds (docs/layout-format.md § Plausible values lists them): a
+/// value outside its range is a typo or a wrong unit, refused with the range in the message.
+pub mod plausible {
+    use crate::source::Plausible;
+
+    /// A locomotive or a wagon, buffer to buffer: a G-gauge vehicle is 150–800 mm.
+    pub const VEHICLE_LENGTH_MM: Plausible = Plausible::new(50.0, 2000.0, "mm");
+    /// A speed on the test field: G-gauge top speeds are about 1 m/s (115 km/h at 1:32).
+    pub const SPEED_MM_PER_S: Plausible = Plausible::new(0.0, 2000.0, "mm/s");
+    /// An acceleration or a service deceleration: 5 m/s² is half a g, far beyond adhesion.
+    pub const ACCELERATION_MM_PER_S2: Plausible = Plausible::new(0.0, 5000.0, "mm/s²");
+    /// A marker's or hedge's height above the rail head.
+    pub const HEIGHT_ABOVE_RAIL_MM: Plausible = Plausible::new(0.0, 1000.0, "mm");
+    /// A hedge's offset from its locomotive's reference point, along or across.
+    pub const ON_BOARD_OFFSET_MM: Plausible = Plausible::new(-1000.0, 1000.0, "mm");
+    /// A model-to-full-scale factor: from 1:1 to Z gauge's 1:220 and beyond.
+    pub const SCALE: Plausible = Plausible::new(1.0, 1000.0, "");
+    /// A dwell at a stop.
+    pub const DWELL_S: Plausible = Plausible::new(0.0, 3600.0, "s");
+    /// A run's duration: up to a day.
+    pub const RUN_DURATION_S: Plausible = Plausible::new(0.0, 86_400.0, "s");
+    /// A place in the yard's plane (x or y): the room is 6.2 m × 3.6 m, a lab hall 40 m.
+    pub const YARD_COORDINATE_MM: Plausible = Plausible::new(-20_000.0, 20_000.0, "mm");
+    /// A height in the room above the plate (beacons, cameras).
+    pub const HEIGHT_IN_ROOM_MM: Plausible = Plausible::new(0.0, 10_000.0, "mm");
+    /// An angle of a pose.
+    pub const ANGLE_DEG: Plausible = Plausible::new(-360.0, 360.0, "°");
+    /// An image's width or height: 16384 px is four times a 4K frame's width.
+    pub const IMAGE_SIDE_PX: Plausible = Plausible::new(1.0, 16_384.0, "px");
+    /// A focal length: a 4K webcam's is about 2500 px, a telephoto's 20000.
+    pub const FOCAL_LENGTH_PX: Plausible = Plausible::new(0.0, 100_000.0, "px");
+    /// A radial distortion coefficient (k1, k2, k3): fisheye lenses reach a few units.
+    pub const RADIAL_DISTORTION: Plausible = Plausible::new(-100.0, 100.0, "");
+    /// A tangential distortion coefficient (p1, p2): a decentred lens is at 1e-3.
+    pub const TANGENTIAL_DISTORTION: Plausible = Plausible::new(-1.0, 1.0, "");
+    /// A sensor's rate.
+    pub const SENSOR_RATE_HZ: Plausible = Plausible::new(0.0, 1000.0, "Hz");
+    /// A sensor's noise or error, one sigma or an extra range: a metre is a broken sensor.
+    pub const SENSOR_ERROR_MM: Plausible = Plausible::new(0.0, 1000.0, "mm");
+    /// A distance within the room (a zone, a jump).
+    pub const ROOM_DISTANCE_MM: Plausible = Plausible::new(0.0, 20_000.0, "mm");
+    /// A latency: ten seconds is a dead link.
+    pub const LATENCY_MS: Plausible = Plausible::new(0.0, 10_000.0, "ms");
+    /// A period between a sensor's occasional reports.
+    pub const REPORT_PERIOD_S: Plausible = Plausible::new(0.0, 3600.0, "s");
+    /// An error of the air's temperature as the speed of sound is computed from it.
+    pub const TEMPERATURE_ERROR_C: Plausible = Plausible::new(-50.0, 50.0, "°C");
+}
+
 /// Model-to-full-scale factor used when nothing says otherwise (1:32, standard gauge on 45 mm).
 pub const DEFAULT_SCALE: f64 = 32.0;
 
@@ -211,17 +261,8 @@ impl LabConfig {
                 ConfigProblem::Empty { field: "name" },
             ));
         }
-        if !(lab.scale.is_finite() && lab.scale >= 1.0) {
-            return Err(error(
-                lab_span,
-                element,
-                ConfigProblem::BadValue(BadValue {
-                    field: "scale",
-                    value: lab.scale,
-                    expected: "must be a finite factor of at least 1 (32 for 1:32)",
-                }),
-            ));
-        }
+        BadValue::within("scale", lab.scale, plausible::SCALE)
+            .map_err(|p| error(lab_span.clone(), element.clone(), p.into()))?;
         for (field, value) in [("layout", &lab.layout), ("calibration", &lab.calibration)] {
             if value.trim().is_empty() {
                 return Err(error(
@@ -247,18 +288,29 @@ impl LabConfig {
             if l.name.trim().is_empty() {
                 return Err(fail(ConfigProblem::Empty { field: "name" }));
             }
-            BadValue::positive("length_mm", l.length_mm).map_err(|p| fail(p.into()))?;
-            BadValue::positive("max_speed_mm_per_s", l.max_speed_mm_per_s)
-                .map_err(|p| fail(p.into()))?;
-            if !(l.marker_height_mm.is_finite() && l.marker_height_mm >= 0.0) {
-                return Err(fail(ConfigProblem::BadValue(BadValue {
-                    field: "marker_height_mm",
-                    value: l.marker_height_mm,
-                    expected: "must be zero or more (mm above the rail head)",
-                })));
+            let checks = [
+                BadValue::within("length_mm", l.length_mm, plausible::VEHICLE_LENGTH_MM),
+                BadValue::positive_within(
+                    "max_speed_mm_per_s",
+                    l.max_speed_mm_per_s,
+                    plausible::SPEED_MM_PER_S,
+                ),
+                BadValue::within(
+                    "marker_height_mm",
+                    l.marker_height_mm,
+                    plausible::HEIGHT_ABOVE_RAIL_MM,
+                ),
+            ];
+            for check in checks {
+                check.map_err(|p| fail(p.into()))?;
             }
             if let Some(decel) = l.service_decel_mm_per_s2 {
-                BadValue::positive("service_decel_mm_per_s2", decel).map_err(|p| fail(p.into()))?;
+                BadValue::positive_within(
+                    "service_decel_mm_per_s2",
+                    decel,
+                    plausible::ACCELERATION_MM_PER_S2,
+                )
+                .map_err(|p| fail(p.into()))?;
             }
             let link = loco_link(l.address, l.key_file, base_dir).map_err(fail)?;
             locos.push(LocoConfig {
@@ -303,8 +355,10 @@ impl LabConfig {
                             loco: h.loco,
                         }));
                     }
-                    BadValue::finite("along_mm", h.along_mm).map_err(|p| fail(p.into()))?;
-                    BadValue::finite("across_mm", h.across_mm).map_err(|p| fail(p.into()))?;
+                    for (field, value) in [("along_mm", h.along_mm), ("across_mm", h.across_mm)] {
+                        BadValue::within(field, value, plausible::ON_BOARD_OFFSET_MM)
+                            .map_err(|p| fail(p.into()))?;
+                    }
                     hedges.push(h);
                 }
                 for loco in &locos {
@@ -428,7 +482,7 @@ mod tests {
         let e = parse(&bad).unwrap_err();
         assert!(
             e.to_string()
-                .contains("marker_height_mm = -5: must be zero or more"),
+                .contains("marker_height_mm = -5: must be within 0 to 1000 mm"),
             "{e}"
         );
 
@@ -530,9 +584,42 @@ mod tests {
         );
         let e = parse(&decel).unwrap_err().to_string();
         assert!(
-            e.contains("service_decel_mm_per_s2 = 0: must be positive"),
+            e.contains("service_decel_mm_per_s2 = 0: must be more than 0 and at most 5000 mm/s²"),
             "{e}"
         );
+    }
+
+    #[test]
+    fn values_beyond_a_lab_are_refused_with_their_range() {
+        let cases = [
+            (
+                "length_mm = 420.0",
+                "length_mm = 1e6",
+                "length_mm = 1000000: must be within 50 to 2000 mm",
+            ),
+            (
+                "max_speed_mm_per_s = 350.0",
+                "max_speed_mm_per_s = 1e308",
+                "max_speed_mm_per_s = 1e308: must be more than 0 and at most 2000 mm/s",
+            ),
+            (
+                "scale = 32.0",
+                "scale = 1e308",
+                "[lab]: scale = 1e308: must be within 1 to 1000 ",
+            ),
+            (
+                "along_mm = 130.0",
+                "along_mm = -5e4",
+                "hedge 11: along_mm = -50000: must be within -1000 to 1000 mm",
+            ),
+        ];
+        for (good, bad, message) in cases {
+            assert!(EXAMPLE.contains(good), "{good}");
+            let e = parse(&EXAMPLE.replacen(good, bad, 1))
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(message), "{e}");
+        }
     }
 
     #[test]

@@ -81,11 +81,45 @@ impl<'a> SourceText<'a> {
 
 /// A number out of its range.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
-#[error("{field} = {value}: {expected}")]
+#[error("{field} = {}: {expected}", Compact(*.value))]
 pub struct BadValue {
     pub field: &'static str,
     pub value: f64,
-    pub expected: &'static str,
+    pub expected: String,
+}
+
+/// The plausible range of a physical quantity in the lab: a value outside it is a typo or a wrong
+/// unit (a locomotive is not a kilometre long). Each file format's documentation lists its ranges.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Plausible {
+    pub min: f64,
+    pub max: f64,
+    /// The unit, as the message shows it ("mm", "mm/s", "s").
+    pub unit: &'static str,
+}
+
+impl Plausible {
+    pub const fn new(min: f64, max: f64, unit: &'static str) -> Self {
+        Self { min, max, unit }
+    }
+
+    pub fn contains(&self, value: f64) -> bool {
+        value.is_finite() && value >= self.min && value <= self.max
+    }
+}
+
+/// A number as a user would write it: 1e308 stays 1e308, not 309 digits.
+struct Compact(f64);
+
+impl fmt::Display for Compact {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let v = self.0;
+        if v != 0.0 && v.is_finite() && !(1e-4..1e9).contains(&v.abs()) {
+            write!(f, "{v:e}")
+        } else {
+            write!(f, "{v}")
+        }
+    }
 }
 
 impl BadValue {
@@ -93,7 +127,7 @@ impl BadValue {
         ok: bool,
         field: &'static str,
         value: f64,
-        expected: &'static str,
+        expected: impl Into<String>,
     ) -> Result<f64, BadValue> {
         if ok {
             Ok(value)
@@ -101,9 +135,31 @@ impl BadValue {
             Err(BadValue {
                 field,
                 value,
-                expected,
+                expected: expected.into(),
             })
         }
+    }
+
+    /// `value` within `range` (which also makes it finite): "must be within 50 to 2000 mm".
+    pub fn within(field: &'static str, value: f64, range: Plausible) -> Result<f64, BadValue> {
+        let expected = format!(
+            "must be within {} to {} {}",
+            range.min, range.max, range.unit
+        );
+        Self::unless(range.contains(value), field, value, expected)
+    }
+
+    /// `value` above zero and at most `range.max` (a range whose `min` is an open zero).
+    pub fn positive_within(
+        field: &'static str,
+        value: f64,
+        range: Plausible,
+    ) -> Result<f64, BadValue> {
+        let expected = format!(
+            "must be more than 0 and at most {} {}",
+            range.max, range.unit
+        );
+        Self::unless(range.contains(value) && value > 0.0, field, value, expected)
     }
 
     pub fn finite(field: &'static str, value: f64) -> Result<f64, BadValue> {

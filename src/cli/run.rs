@@ -14,17 +14,19 @@ use yardmaster::runtime::camera::{CameraMode, CameraOptions, DEFAULT_CAMERA_RATE
 use yardmaster::vision::calib::file as calibration_file;
 
 use crate::cli::{Failure, InputContext};
-use yardmaster::config::DEFAULT_SCALE;
+use yardmaster::config::{DEFAULT_SCALE, plausible};
 use yardmaster::fusion::FusionConfig;
 use yardmaster::io::lab_files::LabSource;
 use yardmaster::io::scenario_files::ScenarioSource;
+use yardmaster::orders::{PlanConfig, check_scenario};
 use yardmaster::runtime::live::{LiveController, LiveEvent, OrderReply};
 use yardmaster::runtime::live_sensors::MarvelmindEvent;
 use yardmaster::runtime::recording::{RecordOptions, RunRecorder, RunSources};
 use yardmaster::runtime::{Observer, RuntimeSnapshot, SimRunOptions, run_simulated};
 use yardmaster::sim::marvelmind::Family;
 use yardmaster::sim::{Scenario, World, YardEvent};
-use yardmaster::stats::report::RunReport;
+use yardmaster::source::BadValue;
+use yardmaster::stats::report::{RunEnd, RunReport};
 use yardmaster::time::Duration;
 
 /// The seed of a run when none is given.
@@ -83,9 +85,9 @@ pub struct RunArgs {
     #[arg(long, value_name = "FILE.mcap")]
     record: Option<PathBuf>,
     /// With --record and --camera-mjpeg, record the cameras' frames (the JPEG as delivered) every
-    /// N-th frame time; 0 records none.
-    #[arg(long, value_name = "N", default_value_t = 1)]
-    record_frames_every: u32,
+    /// N-th frame time; 0 records none [default: 1].
+    #[arg(long, value_name = "N", requires_all = ["record", "camera_mjpeg"])]
+    record_frames_every: Option<u32>,
 }
 
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]
@@ -132,12 +134,8 @@ enum FamilyArg {
 }
 
 pub fn run(args: RunArgs) -> Result<(), Failure> {
-    if let Some(d) = args.duration_s
-        && !(d.is_finite() && d > 0.0)
-    {
-        return Err(Failure::Input(anyhow!(
-            "--duration-s {d}: must be a positive number of seconds"
-        )));
+    if let Some(d) = args.duration_s {
+        BadValue::positive_within("--duration-s", d, plausible::RUN_DURATION_S).input()?;
     }
     if !(args.camera_rate_hz.is_finite()
         && args.camera_rate_hz > 0.0
@@ -167,6 +165,7 @@ pub fn run(args: RunArgs) -> Result<(), Failure> {
         };
     }
     let resolved = scenario.resolve(&graph).input()?;
+    check_scenario(&graph, &resolved, &PlanConfig::default()).input()?;
     let options = SimRunOptions {
         seed: args.seed,
         duration_s: args.duration_s,
@@ -196,14 +195,12 @@ pub fn run(args: RunArgs) -> Result<(), Failure> {
                 scenario_toml,
                 world_toml,
             },
-            frames_every: args.record_frames_every,
+            frames_every: args.record_frames_every.unwrap_or(1),
         }),
         stop: None,
     };
     let mut options = options;
-    if options.record.is_some() {
-        options.stop = Some(stop_on_signal().map_err(Failure::Other)?);
-    }
+    options.stop = Some(stop_on_signal().map_err(Failure::Other)?);
     let mut progress = Progress::new(resolved.locos.iter().map(|l| l.moves.len()).sum());
     let outcome = run_simulated(
         Arc::clone(&graph),
@@ -225,7 +222,19 @@ pub fn run(args: RunArgs) -> Result<(), Failure> {
     } else {
         print!("{}", summary_table(&outcome.report, &world));
     }
-    Ok(())
+    match outcome.report.ended_by {
+        Some(end) if !end.as_asked() => Err(Failure::Unfinished(anyhow!(
+            "the run did not finish: {} ({} of {} moves ran{})",
+            end.describe(),
+            outcome.report.moves_completed,
+            outcome.report.moves_planned,
+            match outcome.report.refusals.len() {
+                0 => String::new(),
+                n => format!(", {n} refusals in the report"),
+            }
+        ))),
+        _ => Ok(()),
+    }
 }
 
 /// A flag set when the process gets SIGINT (Ctrl-C) or SIGTERM, watched by a thread of its own.
@@ -455,9 +464,15 @@ impl Observer for Progress {
     }
 
     fn event(&mut self, event: &YardEvent) {
-        if let YardEvent::Stuck { loco, target, .. } = event {
+        if let YardEvent::Stuck {
+            loco,
+            target,
+            reason,
+            ..
+        } = event
+        {
             self.bar.println(format!(
-                "loco {}: no route to {target}; it stays where it is",
+                "loco {}: the move to {target} cannot be planned ({reason}); it stays where it is",
                 loco.0
             ));
         }
@@ -485,12 +500,26 @@ fn summary_table(report: &RunReport, world: &World) -> String {
         speedup,
         report.moves_completed,
         report.moves_planned,
-        if report.finished {
-            "finished"
-        } else {
-            "stopped before the end"
-        }
+        report.ended_by.map_or(
+            if report.finished {
+                "finished"
+            } else {
+                "stopped before the end"
+            },
+            RunEnd::describe
+        )
     );
+    if !report.refusals.is_empty() {
+        let _ = writeln!(out);
+        let _ = writeln!(out, "{:<9} {:<5} {:<11} reason", "t", "loco", "refused by");
+        for r in &report.refusals {
+            let _ = writeln!(
+                out,
+                "{:>7.1} s {:<5} {:<11} {}",
+                r.t_s, r.loco, r.by, r.reason
+            );
+        }
+    }
     let _ = writeln!(out);
     let _ = writeln!(
         out,

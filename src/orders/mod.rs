@@ -26,8 +26,8 @@ pub use footprint::{FOULING_POINT_MM, LockItem, LockUnit, Part, Span, TrainReach
 pub use interlocking::{Conflict, Interlocking, SwitchState};
 pub use plan::{
     MoveRequest, OrderRequest, Origin, ParkedWagon, PlanConfig, PlanError, PlannedMove,
-    PlannedObstacle, PlannedOrder, PlannedSwitch, plan_move, plan_order, pulling_reach,
-    standing_units,
+    PlannedObstacle, PlannedOrder, PlannedSwitch, UnplannableMove, check_scenario, plan_move,
+    plan_order, pulling_reach, scenario_request, standing_after, standing_units,
 };
 
 #[cfg(test)]

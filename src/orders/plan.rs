@@ -32,7 +32,8 @@ use crate::measure::LocoId;
 use crate::plan::{
     Direction, EdgeEndKind, LegPosition, LocationError, Route, SwitchId, TrackGraph, TrackPos,
 };
-use crate::sim::ResolvedWagon;
+use crate::sim::{ResolvedMove, ResolvedScenario, ResolvedWagon};
+use crate::source::FileError;
 use crate::time::Duration;
 
 /// Speed limit over a switch's diverging leg, mm/s: the field's R600 legs are ridden at this
@@ -394,6 +395,73 @@ pub fn plan_move(
         wagons,
         config,
     )
+}
+
+/// A scenario move as the controller requests it: a drive from `from`, where the locomotive of
+/// `loco_length_mm` stands with its front towards `facing`, to the move's target.
+pub fn scenario_request(
+    loco_length_mm: f64,
+    from: TrackPos,
+    facing: Direction,
+    next: &ResolvedMove,
+) -> MoveRequest {
+    MoveRequest {
+        from,
+        to: next.target,
+        target: next.spec.to.clone(),
+        facing: Some(facing),
+        kind: MoveKind::Drive,
+        reach: pulling_reach(loco_length_mm, 0.0),
+        speed_mm_per_s: next.spec.speed_mm_per_s,
+        dwell: Duration::from_secs_f64(next.spec.dwell_s),
+    }
+}
+
+/// Where a locomotive stands once its centre is `along_mm` along `planned`'s route, and which way
+/// its front faces there.
+pub fn standing_after(
+    graph: &TrackGraph,
+    planned: &PlannedMove,
+    along_mm: f64,
+) -> (TrackPos, Direction) {
+    let at = planned.route.pos_at(graph, along_mm);
+    let facing = match planned.heading {
+        Heading::FrontFirst => at.direction,
+        Heading::RearFirst => at.direction.reversed(),
+    };
+    (at.pos, facing)
+}
+
+/// A scenario move the planner cannot plan, named by the scenario's file, line and element.
+pub type UnplannableMove = FileError<PlanError>;
+
+/// Plans every move of `scenario` as the controller will, each from where the one before stops
+/// (every locomotive starts facing increasing s), around the parked wagons: the first move that
+/// cannot be planned — a route fouled by a wagon, a train too long for any stub — is named, so a
+/// scenario that could never run is refused before it starts. Whether the interlocking grants the
+/// moves depends on where the other locomotives are at the time; that is the run's to find.
+pub fn check_scenario(
+    graph: &TrackGraph,
+    scenario: &ResolvedScenario,
+    config: &PlanConfig,
+) -> Result<(), Box<UnplannableMove>> {
+    let wagons: Vec<ParkedWagon> = scenario.wagons.iter().map(ParkedWagon::from).collect();
+    for loco in &scenario.locos {
+        let (mut standing, mut facing) = (loco.start, Direction::Increasing);
+        for next in &loco.moves {
+            let request = scenario_request(loco.spec.length_mm, standing, facing, next);
+            let planned = plan_move(graph, &request, &wagons, config).map_err(|problem| {
+                Box::new(FileError {
+                    file: scenario.file.clone(),
+                    line: next.spec.line,
+                    element: next.spec.element(),
+                    problem,
+                })
+            })?;
+            (standing, facing) = standing_after(graph, &planned, planned.stop_mm);
+        }
+    }
+    Ok(())
 }
 
 /// Plans an order: one move when a route without reversing exists and is clear of wagons,

@@ -571,7 +571,7 @@ fn curvature(radius_mm: f64, field: &'static str) -> Result<f64, PlanProblem> {
         return Err(BadValue {
             field,
             value: radius_mm,
-            expected: "must be a non-zero radius, or inf for straight",
+            expected: "must be a non-zero radius, or inf for straight".into(),
         }
         .into());
     }
@@ -592,7 +592,7 @@ fn segment(def: &SegmentDef) -> Result<Segment, PlanProblem> {
                 return Err(BadValue {
                     field: "angle_deg",
                     value: angle_deg,
-                    expected: "must be non-zero and at most 360 in size",
+                    expected: "must be non-zero and at most 360 in size".into(),
                 }
                 .into());
             }

@@ -14,9 +14,7 @@ use std::collections::VecDeque;
 use std::sync::Arc;
 
 use firmware_bridge::ato::STANDSTILL_MM_PER_S;
-use firmware_bridge::protocol::{
-    AtoState, FromLoco, Heading, LocoStatus, PositionUpdate, Refusal, ToLoco,
-};
+use firmware_bridge::protocol::{AtoState, FromLoco, LocoStatus, PositionUpdate, Refusal, ToLoco};
 use firmware_bridge::secure::Entropy;
 
 use crate::fusion::FusedState;
@@ -27,8 +25,8 @@ use crate::io::tcp_transport::TcpTransport;
 use crate::measure::{Cov2, LocoId, Measurement, MeasurementKind};
 use crate::orders::session::{SessionError, SessionLink};
 use crate::orders::{
-    DispatchError, Dispatcher, MoveRequest, ParkedWagon, PlanConfig, PlannedMove, PlannedOrder,
-    plan_move, pulling_reach, standing_units,
+    DispatchError, Dispatcher, ParkedWagon, PlanConfig, PlannedMove, PlannedOrder, plan_move,
+    pulling_reach, scenario_request, standing_after, standing_units,
 };
 use crate::plan::{Direction, TrackGraph, TrackPos};
 use crate::sim::{
@@ -323,6 +321,31 @@ impl Controller {
             .all(|l| l.pending.is_empty() && self.dispatcher.is_idle(l.id))
     }
 
+    /// Every locomotive with moves left or an order under way, and what it waits for: its next
+    /// order, refused (the reason is among the refusals), or its bridge's state.
+    pub fn waiting(&self) -> Vec<(LocoId, String)> {
+        self.locos
+            .iter()
+            .filter(|l| !l.pending.is_empty() || !self.dispatcher.is_idle(l.id))
+            .map(|l| {
+                let reason = match (&l.refused, &l.status) {
+                    (Some(_), _) => "its next order stays refused".to_owned(),
+                    (None, Some(status)) => match status.state {
+                        AtoState::WaitingForAuthority => format!(
+                            "it waits for movement authority at {:.0} mm along order {}",
+                            status.along_mm,
+                            status.order.unwrap_or_default()
+                        ),
+                        AtoState::Stopping(cause) => format!("its bridge stopped it: {cause}"),
+                        state => format!("its bridge stands {state:?} with moves left"),
+                    },
+                    (None, None) => "its bridge has not reported".to_owned(),
+                };
+                (l.id, reason)
+            })
+            .collect()
+    }
+
     /// The latest status of every locomotive that has reported, sorted by id.
     pub fn statuses(&self) -> Vec<LocoStatus> {
         self.locos.iter().filter_map(|l| l.status.clone()).collect()
@@ -355,26 +378,12 @@ impl Controller {
             }) else {
                 return;
             };
-            let at = last.route.pos_at(&self.graph, status.along_mm);
-            loco.standing = at.pos;
-            loco.facing = match last.heading {
-                Heading::FrontFirst => at.direction,
-                Heading::RearFirst => at.direction.reversed(),
-            };
+            (loco.standing, loco.facing) = standing_after(&self.graph, last, status.along_mm);
         }
         let Some(next) = loco.pending.front() else {
             return;
         };
-        let request = MoveRequest {
-            from: loco.standing,
-            to: next.target,
-            target: next.spec.to.clone(),
-            facing: Some(loco.facing),
-            kind: firmware_bridge::protocol::MoveKind::Drive,
-            reach: pulling_reach(loco.length_mm, 0.0),
-            speed_mm_per_s: next.spec.speed_mm_per_s,
-            dwell: Duration::from_secs_f64(next.spec.dwell_s),
-        };
+        let request = scenario_request(loco.length_mm, loco.standing, loco.facing, next);
         let planned = match plan_move(&self.graph, &request, &self.wagons, &self.plan_config) {
             Ok(planned) => planned,
             Err(e) => {
@@ -382,7 +391,8 @@ impl Controller {
                     t: now,
                     loco: loco.id,
                     move_index: loco.ordered,
-                    target: format!("{} ({e})", next.spec.to),
+                    target: next.spec.to.clone(),
+                    reason: e.to_string(),
                 });
                 loco.pending.clear();
                 return;
@@ -490,7 +500,17 @@ pub struct ClosedLoop {
     cut: CutSwitch,
     link_cut: Option<LinkCut>,
     next_exchange: Timestamp,
+    /// The last instant a locomotive moved or an order was accepted.
+    last_progress: Timestamp,
+    /// How long nothing may happen, moves left, before the run counts as stuck for good.
+    stall_after: Duration,
 }
+
+/// How long a run may stand still with moves left before it counts as stuck for good, beyond the
+/// scenario's longest dwell: the dispatcher retries a refused order every exchange and the
+/// bridges ask for authority as they wait, so a minute without either moving anything is a yard
+/// that will not move again.
+pub const STALL_AFTER: Duration = Duration::from_ms(60_000);
 
 /// What carries each locomotive's link in a simulated run.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -577,12 +597,20 @@ impl ClosedLoop {
             take(&mut controller_ends, loco)
         })?;
         let yard = SimYard::new(graph, scenario, seed, |loco| take(&mut loco_ends, loco));
+        let longest_dwell_s = scenario
+            .locos
+            .iter()
+            .flat_map(|l| &l.moves)
+            .map(|m| m.spec.dwell_s)
+            .fold(0.0, f64::max);
         Ok(Self {
             controller,
             yard,
             cut,
             link_cut,
             next_exchange: Timestamp::ZERO,
+            last_progress: Timestamp::ZERO,
+            stall_after: STALL_AFTER + Duration::from_secs_f64(longest_dwell_s),
         })
     }
 
@@ -596,6 +624,9 @@ impl ClosedLoop {
                     self.cut.cut();
                 }
                 let exchange = self.controller.exchange(self.yard.now());
+                if !exchange.expected.is_empty() {
+                    self.last_progress = self.yard.now();
+                }
                 for (loco, expected) in exchange.expected {
                     self.yard.expect_move(loco, expected);
                 }
@@ -603,8 +634,20 @@ impl ClosedLoop {
                 self.next_exchange = self.next_exchange + LINK_PERIOD;
             }
             events.extend(self.yard.advance_to(self.next_exchange.min(t), truth));
+            if !self.yard.all_standing() {
+                self.last_progress = self.yard.now();
+            }
         }
         events
+    }
+
+    /// When the yard has stood still for [`STALL_AFTER`] (plus the longest dwell) with moves
+    /// left: what each locomotive with work left waits for. `None` while the run can go on.
+    pub fn stalled(&self) -> Option<Vec<(LocoId, String)>> {
+        if self.is_finished() || self.now() - self.last_progress < self.stall_after {
+            return None;
+        }
+        Some(self.controller.waiting())
     }
 
     /// Whether every move has been ordered and run, and every locomotive stands.

@@ -19,7 +19,7 @@ use crate::plan::TrackGraph;
 use crate::sim::marvelmind_lab::{MarvelmindSetupError, SimMarvelmind};
 use crate::sim::{ResolvedScenario, TruthSample, World, YardEvent};
 use crate::stats::fused::{FusedFigures, fused_report};
-use crate::stats::report::{RefusalReport, RunReport, SimulatedRun};
+use crate::stats::report::{RefusalReport, RunEnd, RunReport, SimulatedRun};
 use crate::stats::sensor::{Judged, marvelmind_report};
 use crate::stats::series::journeys;
 use crate::stats::{PositioningSystem, metrics};
@@ -168,7 +168,8 @@ pub fn run_simulated(
             .is_some_and(|stop| stop.load(Ordering::Relaxed))
     };
     let mut moves_completed = 0;
-    while clock.now() < end && !sim.is_finished() && !stopped() {
+    let mut stalled = None;
+    while clock.now() < end && !sim.is_finished() && !stopped() && stalled.is_none() {
         let next = (clock.now() + SNAPSHOT_PERIOD).min(end);
         if options.realtime {
             pace(&wall, next);
@@ -227,7 +228,20 @@ pub fn run_simulated(
             truth: sim.truth_now(),
             bridges: sim.controller().statuses(),
         });
+        stalled = sim.stalled();
     }
+    let stuck = events.iter().any(|e| matches!(e, YardEvent::Stuck { .. }));
+    let ended_by = if stalled.is_some() || (sim.is_finished() && stuck) {
+        RunEnd::Stuck
+    } else if sim.is_finished() {
+        RunEnd::Finished
+    } else if stopped() {
+        RunEnd::Signal
+    } else if options.duration_s.or(scenario.duration_s).is_some() {
+        RunEnd::Duration
+    } else {
+        RunEnd::TimeLimit
+    };
     if let Some(r) = recorder {
         r.finish()?;
     }
@@ -242,10 +256,10 @@ pub fn run_simulated(
         final_truth: &final_truth,
         events: &events,
         end: sim.now(),
-        finished: sim.is_finished(),
+        ended_by,
         wall_s: wall.now().as_secs_f64(),
     });
-    report.refusals = sim
+    let order_refusals = sim
         .controller()
         .order_refusals()
         .iter()
@@ -265,8 +279,18 @@ pub fn run_simulated(
                     by: "bridge".to_owned(),
                     reason: r.reason.to_string(),
                 }),
-        )
-        .collect();
+        );
+    let waited = stalled
+        .into_iter()
+        .flatten()
+        .map(|(loco, reason)| RefusalReport {
+            t_s: sim.now().as_secs_f64(),
+            loco: loco.0,
+            by: "controller".to_owned(),
+            reason: format!("the yard stood still with moves left: {reason}"),
+        });
+    report.refusals.extend(order_refusals.chain(waited));
+    report.refusals.sort_by(|a, b| a.t_s.total_cmp(&b.t_s));
     let journeys = journeys(&events);
     let locos: Vec<LocoId> = scenario.locos.iter().map(|l| l.spec.id).collect();
     let judged = Judged::new(&graph, &truth, &locos, &journeys, sim.now());

@@ -21,6 +21,7 @@ use serde::Deserialize;
 use super::scenario::LocoSpec;
 use super::world::{MarvelmindFrame, TrueBeacon};
 use super::yard::TruthSample;
+use crate::config::plausible;
 use crate::geom::{Outline, Vec2, YardPoint, YardPoint3, wrap_angle};
 use crate::hardware::ByteChunk;
 use crate::measure::LocoId;
@@ -156,23 +157,59 @@ impl EmulatorConfig {
     }
 
     pub(crate) fn check(&self) -> Result<(), BadValue> {
-        BadValue::positive("ultrasonic_rate_hz", self.ultrasonic_rate_hz)?;
-        BadValue::positive("imu_rate_hz", self.imu_rate_hz)?;
-        BadValue::positive("beacons_period_s", self.beacons_period_s)?;
-        for (field, value) in [
-            ("range_noise_mm", self.range_noise_mm),
-            ("multipath_wall_zone_mm", self.multipath_wall_zone_mm),
-            ("latency_ms", self.latency_ms),
-            ("latency_jitter_ms", self.latency_jitter_ms),
-            ("imu_latency_ms", self.imu_latency_ms),
-            ("imu_noise_mm", self.imu_noise_mm),
-            ("map_noise_mm", self.map_noise_mm),
-            ("multipath_extra_mm", self.multipath_extra_mm[0]),
-            ("jump_mm", self.jump_mm[0]),
+        BadValue::positive_within(
+            "ultrasonic_rate_hz",
+            self.ultrasonic_rate_hz,
+            plausible::SENSOR_RATE_HZ,
+        )?;
+        BadValue::positive_within("imu_rate_hz", self.imu_rate_hz, plausible::SENSOR_RATE_HZ)?;
+        BadValue::positive_within(
+            "beacons_period_s",
+            self.beacons_period_s,
+            plausible::REPORT_PERIOD_S,
+        )?;
+        for (field, value, range) in [
+            (
+                "range_noise_mm",
+                self.range_noise_mm,
+                plausible::SENSOR_ERROR_MM,
+            ),
+            (
+                "multipath_wall_zone_mm",
+                self.multipath_wall_zone_mm,
+                plausible::ROOM_DISTANCE_MM,
+            ),
+            ("latency_ms", self.latency_ms, plausible::LATENCY_MS),
+            (
+                "latency_jitter_ms",
+                self.latency_jitter_ms,
+                plausible::LATENCY_MS,
+            ),
+            ("imu_latency_ms", self.imu_latency_ms, plausible::LATENCY_MS),
+            (
+                "imu_noise_mm",
+                self.imu_noise_mm,
+                plausible::SENSOR_ERROR_MM,
+            ),
+            (
+                "map_noise_mm",
+                self.map_noise_mm,
+                plausible::SENSOR_ERROR_MM,
+            ),
+            (
+                "multipath_extra_mm",
+                self.multipath_extra_mm[0],
+                plausible::ROOM_DISTANCE_MM,
+            ),
+            ("jump_mm", self.jump_mm[0], plausible::ROOM_DISTANCE_MM),
+            (
+                "air_temperature_error_c",
+                self.air_temperature_error_c,
+                plausible::TEMPERATURE_ERROR_C,
+            ),
         ] {
-            BadValue::non_negative(field, value)?;
+            BadValue::within(field, value, range)?;
         }
-        BadValue::finite("air_temperature_error_c", self.air_temperature_error_c)?;
         for (field, p) in [
             ("multipath_probability", self.multipath_probability),
             ("dropout_probability", self.dropout_probability),
@@ -182,7 +219,7 @@ impl EmulatorConfig {
                 return Err(BadValue {
                     field,
                     value: p,
-                    expected: "must be a probability from 0 to 1",
+                    expected: "must be a probability from 0 to 1".into(),
                 });
             }
         }
@@ -190,11 +227,13 @@ impl EmulatorConfig {
             ("multipath_extra_mm", self.multipath_extra_mm),
             ("jump_mm", self.jump_mm),
         ] {
-            if !(hi.is_finite() && hi >= lo) {
+            if !(hi >= lo && plausible::ROOM_DISTANCE_MM.contains(hi)) {
                 return Err(BadValue {
                     field,
                     value: hi,
-                    expected: "the range's upper end must be finite and at least its lower end",
+                    expected:
+                        "the range's upper end must be at least its lower end and at most 20000 mm"
+                            .into(),
                 });
             }
         }

@@ -7,6 +7,7 @@
 use serde::Deserialize;
 use toml::Spanned;
 
+use crate::config::plausible;
 use crate::measure::LocoId;
 use crate::plan::{Route, TrackGraph, TrackPos};
 use crate::source::{BadValue, Duplicate, FileError, FirstLines, SourceText};
@@ -76,6 +77,8 @@ pub struct WagonSpec {
 
 #[derive(Clone, Debug, PartialEq)]
 pub struct MoveSpec {
+    /// The move's place among the scenario's moves, from 1.
+    pub number: usize,
     pub loco: LocoId,
     pub to: String,
     pub speed_mm_per_s: f64,
@@ -166,7 +169,7 @@ impl Scenario {
         let source = SourceText::new(file, text);
         let raw: ScenarioFile = source.parse_toml(|message| ScenarioProblem::Syntax { message })?;
         if let Some(d) = raw.scenario.duration_s {
-            BadValue::positive("duration_s", d)
+            BadValue::positive_within("duration_s", d, plausible::RUN_DURATION_S)
                 .map_err(|p| source.error(&(0..0), "[scenario]", p.into()))?;
         }
         let mut loco_lines = FirstLines::new("locomotive");
@@ -180,11 +183,27 @@ impl Scenario {
                 .register(&l.id.to_string(), line)
                 .map_err(|d| source.error(&span, element.clone(), d.into()))?;
             let checks = [
-                BadValue::positive("length_mm", l.length_mm),
-                BadValue::positive("max_speed_mm_per_s", l.max_speed_mm_per_s),
-                BadValue::positive("max_accel_mm_per_s2", l.max_accel_mm_per_s2),
-                BadValue::positive("service_decel_mm_per_s2", l.service_decel_mm_per_s2),
-                BadValue::non_negative("marker_height_mm", l.marker_height_mm),
+                BadValue::within("length_mm", l.length_mm, plausible::VEHICLE_LENGTH_MM),
+                BadValue::positive_within(
+                    "max_speed_mm_per_s",
+                    l.max_speed_mm_per_s,
+                    plausible::SPEED_MM_PER_S,
+                ),
+                BadValue::positive_within(
+                    "max_accel_mm_per_s2",
+                    l.max_accel_mm_per_s2,
+                    plausible::ACCELERATION_MM_PER_S2,
+                ),
+                BadValue::positive_within(
+                    "service_decel_mm_per_s2",
+                    l.service_decel_mm_per_s2,
+                    plausible::ACCELERATION_MM_PER_S2,
+                ),
+                BadValue::within(
+                    "marker_height_mm",
+                    l.marker_height_mm,
+                    plausible::HEIGHT_ABOVE_RAIL_MM,
+                ),
             ];
             for check in checks {
                 check.map_err(|p| source.error(&span, element.clone(), p.into()))?;
@@ -215,7 +234,7 @@ impl Scenario {
             wagon_lines
                 .register(&w.id, line)
                 .map_err(|d| source.error(&span, element.clone(), d.into()))?;
-            BadValue::positive("length_mm", w.length_mm)
+            BadValue::within("length_mm", w.length_mm, plausible::VEHICLE_LENGTH_MM)
                 .map_err(|p| source.error(&span, element, p.into()))?;
             wagons.push(WagonSpec {
                 id: w.id,
@@ -229,7 +248,7 @@ impl Scenario {
             let span = def.span();
             let line = source.line_of(span.start);
             let m = def.into_inner();
-            let element = format!("move {} (loco {})", i + 1, m.loco);
+            let element = move_element(i + 1, m.loco);
             if loco_lines.line_of(&m.loco.to_string()).is_none() {
                 return Err(source.error(
                     &span,
@@ -237,11 +256,16 @@ impl Scenario {
                     ScenarioProblem::UnknownLoco { id: m.loco },
                 ));
             }
-            BadValue::positive("speed_mm_per_s", m.speed_mm_per_s)
-                .map_err(|p| source.error(&span, element.clone(), p.into()))?;
-            BadValue::non_negative("dwell_s", m.dwell_s)
+            BadValue::positive_within(
+                "speed_mm_per_s",
+                m.speed_mm_per_s,
+                plausible::SPEED_MM_PER_S,
+            )
+            .map_err(|p| source.error(&span, element.clone(), p.into()))?;
+            BadValue::within("dwell_s", m.dwell_s, plausible::DWELL_S)
                 .map_err(|p| source.error(&span, element, p.into()))?;
             moves.push(MoveSpec {
+                number: i + 1,
                 loco: LocoId(m.loco),
                 to: m.to,
                 speed_mm_per_s: m.speed_mm_per_s,
@@ -309,8 +333,8 @@ impl Scenario {
                 moves: Vec::new(),
             });
         }
-        for (i, m) in self.moves.iter().enumerate() {
-            let element = format!("move {} (loco {})", i + 1, m.loco.0);
+        for m in &self.moves {
+            let element = m.element();
             let target = graph
                 .locate(&m.to)
                 .map_err(|e| self.error_at(m.line, element.clone(), e.into()))?;
@@ -352,12 +376,24 @@ impl Scenario {
             });
         }
         Ok(ResolvedScenario {
+            file: self.file.clone(),
             name: self.name.clone(),
             duration_s: self.duration_s,
             locos,
             wagons,
         })
     }
+}
+
+impl MoveSpec {
+    /// How errors name the move: "move 3 (loco 1)".
+    pub fn element(&self) -> String {
+        move_element(self.number, self.loco.0)
+    }
+}
+
+fn move_element(number: usize, loco: u16) -> String {
+    format!("move {number} (loco {loco})")
 }
 
 /// Distance under which a wagon counts as standing on a route, mm.
@@ -372,6 +408,8 @@ fn runs_through(graph: &TrackGraph, route: &Route, wagon: TrackPos) -> bool {
 /// A scenario placed on a plan.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ResolvedScenario {
+    /// The scenario's file, as its errors name it.
+    pub file: String,
     pub name: String,
     pub duration_s: Option<f64>,
     /// Sorted by id.
@@ -457,7 +495,7 @@ speed_mm_per_s = 200.0
             resolve(&TINY.replace("speed_mm_per_s = 200.0", "speed_mm_per_s = -1.0")).unwrap_err();
         assert!(
             e.to_string()
-                .contains("speed_mm_per_s = -1: must be positive"),
+                .contains("speed_mm_per_s = -1: must be more than 0 and at most 2000 mm/s"),
             "{e}"
         );
         let e = resolve(&TINY.replace("layout = \"tiny-switch\"", "layout = \"test-field\""))

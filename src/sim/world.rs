@@ -4,8 +4,9 @@
 use serde::Deserialize;
 use toml::Spanned;
 
+use crate::config::plausible;
 use crate::geom::YardPoint3;
-use crate::source::{BadValue, Duplicate, FileError, FirstLines, SourceText};
+use crate::source::{BadValue, Duplicate, FileError, FirstLines, Plausible, SourceText};
 use crate::vision::camera::{CameraModel, Distortion, Intrinsics, Pose};
 
 /// A stationary Marvelmind beacon, where it truly is.
@@ -159,29 +160,46 @@ impl TrueCamera {
         )
     }
 
-    /// Every number finite; focal lengths, height and image size positive.
+    /// Every number within its plausible range (`config::plausible`), the principal point on the
+    /// image.
     fn check(&self) -> Result<(), BadValue> {
-        BadValue::positive("fx_px", self.fx_px)?;
-        BadValue::positive("fy_px", self.fy_px)?;
-        BadValue::positive("z_mm", self.z_mm)?;
-        BadValue::positive("width_px", f64::from(self.width_px))?;
-        BadValue::positive("height_px", f64::from(self.height_px))?;
-        let rest = [
-            ("x_mm", self.x_mm),
-            ("y_mm", self.y_mm),
-            ("yaw_deg", self.yaw_deg),
-            ("pitch_deg", self.pitch_deg),
-            ("roll_deg", self.roll_deg),
-            ("cx_px", self.cx_px),
-            ("cy_px", self.cy_px),
-            ("k1", self.k1),
-            ("k2", self.k2),
-            ("p1", self.p1),
-            ("p2", self.p2),
-            ("k3", self.k3),
+        BadValue::positive_within("fx_px", self.fx_px, plausible::FOCAL_LENGTH_PX)?;
+        BadValue::positive_within("fy_px", self.fy_px, plausible::FOCAL_LENGTH_PX)?;
+        BadValue::positive_within("z_mm", self.z_mm, plausible::HEIGHT_IN_ROOM_MM)?;
+        let width = BadValue::within(
+            "width_px",
+            f64::from(self.width_px),
+            plausible::IMAGE_SIDE_PX,
+        )?;
+        let height = BadValue::within(
+            "height_px",
+            f64::from(self.height_px),
+            plausible::IMAGE_SIDE_PX,
+        )?;
+        let checks = [
+            ("x_mm", self.x_mm, plausible::YARD_COORDINATE_MM),
+            ("y_mm", self.y_mm, plausible::YARD_COORDINATE_MM),
+            ("yaw_deg", self.yaw_deg, plausible::ANGLE_DEG),
+            ("pitch_deg", self.pitch_deg, plausible::ANGLE_DEG),
+            ("roll_deg", self.roll_deg, plausible::ANGLE_DEG),
+            (
+                "cx_px",
+                self.cx_px,
+                Plausible::new(0.0, width, "px (on the image)"),
+            ),
+            (
+                "cy_px",
+                self.cy_px,
+                Plausible::new(0.0, height, "px (on the image)"),
+            ),
+            ("k1", self.k1, plausible::RADIAL_DISTORTION),
+            ("k2", self.k2, plausible::RADIAL_DISTORTION),
+            ("p1", self.p1, plausible::TANGENTIAL_DISTORTION),
+            ("p2", self.p2, plausible::TANGENTIAL_DISTORTION),
+            ("k3", self.k3, plausible::RADIAL_DISTORTION),
         ];
-        for (field, value) in rest {
-            BadValue::finite(field, value)?;
+        for (field, value, range) in checks {
+            BadValue::within(field, value, range)?;
         }
         Ok(())
     }
@@ -193,8 +211,12 @@ impl World {
         let raw: WorldFile = source.parse_toml(|message| WorldProblem::Syntax { message })?;
         let world_span = raw.world.span();
         let section = raw.world.into_inner();
-        BadValue::non_negative("plate_height_mm", section.plate_height_mm)
-            .map_err(|p| source.error(&world_span, "[world]", p.into()))?;
+        BadValue::within(
+            "plate_height_mm",
+            section.plate_height_mm,
+            plausible::HEIGHT_IN_ROOM_MM,
+        )
+        .map_err(|p| source.error(&world_span, "[world]", p.into()))?;
         let mut beacon_lines = FirstLines::new("beacon");
         let mut beacons = Vec::with_capacity(raw.beacon.len());
         for def in &raw.beacon {
@@ -205,8 +227,12 @@ impl World {
             beacon_lines
                 .register(&b.address.to_string(), source.line_of(span.start))
                 .map_err(|d| fail(d.into()))?;
-            for (field, value) in [("x_mm", b.x_mm), ("y_mm", b.y_mm), ("z_mm", b.z_mm)] {
-                BadValue::finite(field, value).map_err(|p| fail(p.into()))?;
+            for (field, value, range) in [
+                ("x_mm", b.x_mm, plausible::YARD_COORDINATE_MM),
+                ("y_mm", b.y_mm, plausible::YARD_COORDINATE_MM),
+                ("z_mm", b.z_mm, plausible::HEIGHT_IN_ROOM_MM),
+            ] {
+                BadValue::within(field, value, range).map_err(|p| fail(p.into()))?;
             }
             beacons.push(TrueBeacon {
                 address: b.address,
@@ -254,3 +280,59 @@ pub const BUILTIN_WORLDS: &[(&str, &str)] = &[(
     "test-field",
     include_str!("../../layout/worlds/test-field.toml"),
 )];
+
+#[cfg(test)]
+#[allow(
+    clippy::unwrap_used,
+    reason = "a test fails loudly on the first surprise"
+)]
+mod tests {
+    use super::*;
+
+    const TEST_FIELD: &str = include_str!("../../layout/worlds/test-field.toml");
+
+    #[test]
+    fn the_test_field_world_parses() {
+        let world = World::parse("test-field.toml", TEST_FIELD).unwrap();
+        assert_eq!(world.cameras.len(), 2);
+        assert!(!world.beacons.is_empty());
+    }
+
+    #[test]
+    fn values_beyond_a_lab_are_refused_with_their_range() {
+        let cases = [
+            (
+                "z_mm = 1700.0",
+                "z_mm = 1e9",
+                "z_mm = 1e9: must be within 0 to 10000 mm",
+            ),
+            (
+                "cx_px = 1926.4",
+                "cx_px = 5000.0",
+                "cx_px = 5000: must be within 0 to 3840 px (on the image)",
+            ),
+            (
+                "width_px = 3840",
+                "width_px = 4000000000",
+                "width_px = 4e9: must be within 1 to 16384 px",
+            ),
+            (
+                "k1 = -0.305",
+                "k1 = 1e300",
+                "k1 = 1e300: must be within -100 to 100",
+            ),
+            (
+                "latency_ms = 60.0",
+                "latency_ms = 1e12",
+                "latency_ms = 1e12: must be within 0 to 10000 ms",
+            ),
+        ];
+        for (good, bad, message) in cases {
+            assert!(TEST_FIELD.contains(good), "{good}");
+            let e = World::parse("w.toml", &TEST_FIELD.replacen(good, bad, 1))
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(message), "{e}");
+        }
+    }
+}

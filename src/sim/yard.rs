@@ -108,12 +108,14 @@ pub enum YardEvent {
         length_mm: f64,
     },
     Stopped(TrueStop),
-    /// No route from where the locomotive stands to its next target: it stays put.
+    /// The locomotive's next move cannot be planned from where it stands: it stays put, and its
+    /// remaining moves are dropped.
     Stuck {
         t: Timestamp,
         loco: LocoId,
         move_index: usize,
         target: String,
+        reason: String,
     },
     /// The bridge stopped on its own (link silent, emergency stop, position disagreement, …).
     FailSafe {

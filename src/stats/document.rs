@@ -1186,6 +1186,7 @@ mod tests {
             sim_duration_s: 100.0,
             wall_s: 3.5,
             finished: true,
+            ended_by: None,
             moves_planned: 2,
             moves_completed: 2,
             truth_samples: 10_000,

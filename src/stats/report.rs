@@ -21,6 +21,8 @@ pub struct RunReport {
     pub wall_s: f64,
     /// Whether every move ran to its end before the run stopped.
     pub finished: bool,
+    /// What ended the run (`null` for a replay, which ends with its recording).
+    pub ended_by: Option<RunEnd>,
     pub moves_planned: usize,
     pub moves_completed: usize,
     /// Ground-truth samples recorded (100 Hz per locomotive).
@@ -33,6 +35,42 @@ pub struct RunReport {
     pub stops: Vec<StopReport>,
     /// Orders and messages refused, in the order they happened.
     pub refusals: Vec<RefusalReport>,
+}
+
+/// What ended a run.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RunEnd {
+    /// Every move ran to its end.
+    Finished,
+    /// A move could not be planned from where its locomotive stood, or the yard stood still with
+    /// moves left (each reason in `refusals`).
+    Stuck,
+    /// The duration asked for ran out (`--duration-s`, or the scenario's `duration_s`).
+    Duration,
+    /// The run's time limit ran out with moves left.
+    TimeLimit,
+    /// SIGINT (Ctrl-C) or SIGTERM.
+    Signal,
+}
+
+impl RunEnd {
+    /// Whether the run did what it was asked: it ran every move, or it was stopped on purpose
+    /// (a duration, a signal) before the end.
+    pub fn as_asked(self) -> bool {
+        matches!(self, RunEnd::Finished | RunEnd::Duration | RunEnd::Signal)
+    }
+
+    /// In words, for the summary.
+    pub fn describe(self) -> &'static str {
+        match self {
+            RunEnd::Finished => "every move ran",
+            RunEnd::Stuck => "stuck: moves left that cannot run",
+            RunEnd::Duration => "stopped at the duration asked for",
+            RunEnd::TimeLimit => "stopped at the time limit with moves left",
+            RunEnd::Signal => "stopped by a signal",
+        }
+    }
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -57,13 +95,15 @@ pub struct StopReport {
     pub eoa_margin_mm: f64,
 }
 
-/// Something refused: an order the dispatcher's interlocking would not accept (asked again later),
-/// or a message a bridge would not take.
+/// Something refused: a move the planner could not plan from where its locomotive stood, an order
+/// the dispatcher's interlocking would not accept (asked again later), a message a bridge would
+/// not take, or, when the yard stood still for good, what each locomotive waited for.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct RefusalReport {
     pub t_s: f64,
     pub loco: u16,
-    /// `dispatcher` or `bridge`.
+    /// `planner`, `dispatcher`, `bridge` or `controller` (what a locomotive waited for when the
+    /// yard stood still for good).
     pub by: String,
     pub reason: String,
 }
@@ -187,14 +227,14 @@ pub struct SimulatedRun<'a> {
     pub events: &'a [YardEvent],
     /// Where the run stopped on its clock.
     pub end: Timestamp,
-    /// Whether every move ran to its end.
-    pub finished: bool,
+    /// What stopped it.
+    pub ended_by: RunEnd,
     pub wall_s: f64,
 }
 
 impl RunReport {
-    /// The report of a simulated run: its locomotives, moves and stops; no systems and no refusals
-    /// yet (the run adds those it ran).
+    /// The report of a simulated run: its locomotives, moves and stops, the moves the planner
+    /// could not plan; no systems yet, and not the controller's refusals (the run adds those).
     pub fn of_simulated_run(run: &SimulatedRun<'_>) -> Self {
         let stops: Vec<&TrueStop> = run
             .events
@@ -239,7 +279,8 @@ impl RunReport {
             scale: run.scale,
             sim_duration_s: run.end.as_secs_f64(),
             wall_s: run.wall_s,
-            finished: run.finished,
+            finished: run.ended_by == RunEnd::Finished,
+            ended_by: Some(run.ended_by),
             moves_planned: run.scenario.locos.iter().map(|l| l.moves.len()).sum(),
             moves_completed: stops.len(),
             truth_samples: run.truth.len(),
@@ -254,7 +295,25 @@ impl RunReport {
                     eoa_margin_mm: s.eoa_margin_mm,
                 })
                 .collect(),
-            refusals: Vec::new(),
+            refusals: run
+                .events
+                .iter()
+                .filter_map(|e| match e {
+                    YardEvent::Stuck {
+                        t,
+                        loco,
+                        target,
+                        reason,
+                        ..
+                    } => Some(RefusalReport {
+                        t_s: t.as_secs_f64(),
+                        loco: loco.0,
+                        by: "planner".to_owned(),
+                        reason: format!("the move to {target} cannot be planned: {reason}"),
+                    }),
+                    _ => None,
+                })
+                .collect(),
         }
     }
 }

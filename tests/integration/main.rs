@@ -29,5 +29,6 @@ mod marvelmind_capture;
 mod marvelmind_sim;
 mod plan_errors;
 mod recording;
+mod run_end;
 mod serial_pty;
 mod test_field;

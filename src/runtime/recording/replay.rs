@@ -925,6 +925,7 @@ impl Replay {
             sim_duration_s: report.span_s,
             wall_s: report.wall_s,
             finished: self.damage.is_none(),
+            ended_by: None,
             moves_planned: self.moves_planned,
             moves_completed: self.moves_completed,
             truth_samples: self.truth.len(),
