@@ -169,3 +169,34 @@ pub fn mjpeg_headers(data: &[u8]) -> bool {
     assert_eq!(jpeg::decode_gray(&completed, scale), decoded);
     true
 }
+
+/// A Marvelmind registration file (`calibration/marvelmind.toml`) or a survey's pairs CSV: what
+/// parses round-trips, and the pairs are fitted (robustly) when there are few enough for a quick
+/// search.
+pub fn registration_parse(data: &[u8]) -> bool {
+    use crate::ultrasonic::registration::{Registration, RegistrationKind, read_pairs_csv};
+    let Ok(text) = std::str::from_utf8(data) else {
+        return false;
+    };
+    if let Ok(registration) = Registration::from_toml_str(text) {
+        let reread = Registration::from_toml_str(&registration.to_toml_string());
+        assert_eq!(
+            reread.as_ref(),
+            Ok(&registration),
+            "a registration round-trips"
+        );
+        return true;
+    }
+    let Ok(pairs) = read_pairs_csv(text) else {
+        return false;
+    };
+    if pairs.len() <= 40 {
+        for kind in [RegistrationKind::Rigid, RegistrationKind::Similarity] {
+            if let Ok(r) = Registration::fit(&pairs, kind) {
+                let _ = r.gate();
+                let _ = r.validate();
+            }
+        }
+    }
+    true
+}

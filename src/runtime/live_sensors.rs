@@ -57,13 +57,12 @@ pub const CLOCK_WINDOW: Duration = Duration::from_ms(500);
 #[derive(Debug, thiserror::Error)]
 pub enum LiveSensorError {
     #[error(
-        "the Marvelmind registration {path}: {source} (fit it with `yardmaster marvelmind \
-         register`, or leave [marvelmind] out of lab.toml)"
+        "the Marvelmind registration: {source} (fit it with `yardmaster marvelmind register`, \
+         or leave [marvelmind] out of lab.toml)"
     )]
     ReadRegistration {
-        path: PathBuf,
         #[source]
-        source: std::io::Error,
+        source: crate::io::files::FileError,
     },
     #[error("the Marvelmind registration {path}: {source}")]
     Registration {
@@ -459,13 +458,11 @@ impl LiveSensors {
     }
 }
 
-/// The registration file's contents, parsed.
+/// The registration file's contents, parsed: a regular file within the text limit
+/// (`io::files::read_text`), its fields within their bounds (`Registration::from_toml_str`).
 fn read_registration(path: &std::path::Path) -> Result<Registration, LiveSensorError> {
-    let text =
-        std::fs::read_to_string(path).map_err(|source| LiveSensorError::ReadRegistration {
-            path: path.to_owned(),
-            source,
-        })?;
+    let text = crate::io::files::read_text(path)
+        .map_err(|source| LiveSensorError::ReadRegistration { source })?;
     Registration::from_toml_str(&text).map_err(|source| LiveSensorError::Registration {
         path: path.to_owned(),
         source,

@@ -14,18 +14,64 @@
 //! A similarity fit (free scale) absorbs the Marvelmind system's scale error: a wrong air
 //! temperature scales every range by about 0.17 %/°C. A rigid fit keeps scale 1.
 //!
+//! A survey holds mistakes (a mark misread, a hedge held on the wrong place): the fit is robust
+//! ([`crate::fit::umeyama_robust`], RANSAC over minimal sets of three pairs), a pair farther than
+//! [`INLIER_THRESHOLD_MM`] from the transform its fellows agree on is an outlier, left out and
+//! listed ([`Registration::outliers`]), and [`Registration::gate`] says whether the result is good
+//! enough to be used: the inliers' RMS residual, their number and their share of the pairs
+//! (docs/marvelmind-registration.md gives the thresholds and their reasons).
+//!
 //! The result is stored in `calibration/` as TOML ([`Registration::to_toml_string`]); the pairs come
 //! from a CSV file ([`read_pairs_csv`]). Both are strings here: the caller reads and writes files.
 
 use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
-use crate::fit::{FitError, Side, umeyama};
+use crate::fit::{FitError, RobustConfig, Side, umeyama_robust};
 use crate::geom::YardPoint;
 
 /// Largest deviation of `RᵀR` from the identity, and of `det R` from 1, accepted in a stored
 /// registration. The fit's own output is orthonormal to about 1e-15.
 pub const ROTATION_TOLERANCE: f64 = 1e-6;
+
+/// The largest coordinate a pair or a stored translation may have, mm: ±100 m, far beyond any
+/// room the Marvelmind system covers (its beacons reach about 30 m).
+pub const MAX_COORDINATE_MM: f64 = 100_000.0;
+
+/// The most pairs a survey may hold: a real one has tens; the robust fit's search grows with them.
+pub const MAX_PAIRS: usize = 10_000;
+
+/// A pair farther than this from the transform the others agree on is an outlier, mm: three times
+/// the ±20 mm ranging accuracy of docs/lab.md. A good survey's residuals stay within it (the
+/// simulated lab's largest is 21 mm); a misread mark or a wrong place is metres off.
+pub const INLIER_THRESHOLD_MM: f64 = 60.0;
+
+/// The largest RMS residual of the inliers [`Registration::gate`] passes, mm: a Marvelmind survey
+/// is good to about 20 mm (the simulated lab's is 9.8 mm), so 30 mm leaves room for a real one.
+pub const MAX_RMS_MM: f64 = 30.0;
+
+/// The smallest share of the pairs that must be inliers: a survey with more than one mistake in
+/// four is not one to trust, whatever the rest agree on.
+pub const MIN_INLIER_RATIO: f64 = 0.75;
+
+/// The fewest inliers of a rigid fit [`Registration::gate`] passes: three fix the transform, the
+/// fourth is the first that checks it.
+pub const MIN_INLIERS_RIGID: usize = 4;
+
+/// The fewest inliers of a similarity fit (one unknown more than a rigid one).
+pub const MIN_INLIERS_SIMILARITY: usize = 5;
+
+/// The scales a similarity registration may have: a wrong air temperature scales the ranges by
+/// about 0.17 %/°C, so ±10 % is far beyond any real error (a scale of 0.001 or 1000 is a survey in
+/// the wrong unit).
+pub const SCALE_RANGE: std::ops::RangeInclusive<f64> = 0.9..=1.1;
+
+/// Minimal sets the robust fit tries at most (every triple of up to 40 pairs).
+const MAX_HYPOTHESES: usize = 10_000;
+
+/// The seed of the robust fit's draws, for surveys of more than 40 pairs: fixed, so a survey
+/// always gives the same registration.
+const RANSAC_SEED: u64 = 0x5EED_0F4E_61FE;
 
 /// The header of the pairs CSV, column by column.
 pub const PAIRS_CSV_HEADER: [&str; 6] = [
@@ -94,6 +140,16 @@ pub enum RegistrationError {
     #[error("point pair {index} (0-based) has a coordinate that is not a finite number")]
     NonFinite { index: usize },
     #[error(
+        "point pair {index} (0-based) has a coordinate of {value_mm} mm, outside ±{limit_mm} mm"
+    )]
+    OutOfRange {
+        index: usize,
+        value_mm: f64,
+        limit_mm: f64,
+    },
+    #[error("{found} point pairs; at most {limit} are taken")]
+    TooManyPairs { found: usize, limit: usize },
+    #[error(
         "the {points} points are collinear or coincident: their spread across their main axis \
          (second singular value) is {singular_value_mm:.3} mm, at least {min_mm} mm is needed"
     )]
@@ -121,8 +177,58 @@ pub struct Registration {
     pub kind: RegistrationKind,
     /// `|yard − apply(marvelmind)|` of each pair, in input order, mm.
     pub residuals_mm: Vec<f64>,
-    /// Root mean square of the residuals, mm.
+    /// Root mean square of the inliers' residuals, mm.
     pub rms_mm: f64,
+    /// The pairs the fit left out as outliers (0-based, ascending): farther than
+    /// [`INLIER_THRESHOLD_MM`] from the transform the others agree on.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub outliers: Vec<usize>,
+}
+
+/// One reason a fitted registration is not good enough to be used.
+#[derive(Clone, Debug, PartialEq)]
+pub enum QualityProblem {
+    /// The inliers' RMS residual is above [`MAX_RMS_MM`].
+    Rms { rms_mm: f64, max_mm: f64 },
+    /// Fewer inliers than the kind needs to be checked.
+    TooFewInliers { inliers: usize, min: usize },
+    /// Too small a share of the pairs agree.
+    InlierRatio {
+        inliers: usize,
+        pairs: usize,
+        min_ratio: f64,
+    },
+}
+
+impl std::fmt::Display for QualityProblem {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            QualityProblem::Rms { rms_mm, max_mm } => write!(
+                f,
+                "the inliers' RMS residual is {rms_mm:.1} mm, more than the {max_mm} mm allowed"
+            ),
+            QualityProblem::TooFewInliers { inliers, min } => {
+                write!(f, "{inliers} inliers, at least {min} are needed")
+            }
+            QualityProblem::InlierRatio {
+                inliers,
+                pairs,
+                min_ratio,
+            } => write!(
+                f,
+                "{inliers} of {pairs} pairs are inliers ({:.0} %), at least {:.0} % are needed",
+                100.0 * *inliers as f64 / *pairs as f64,
+                100.0 * min_ratio
+            ),
+        }
+    }
+}
+
+/// Why [`Registration::gate`] refuses a registration: every problem found, in one line.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error("{}", .problems.iter().map(ToString::to_string).collect::<Vec<_>>().join("; "))]
+pub struct QualityRefusal {
+    pub problems: Vec<QualityProblem>,
 }
 
 /// The TOML file: one table named after the transform.
@@ -139,8 +245,16 @@ pub enum RegistrationFileError {
     Syntax { line: usize, message: String },
     #[error("{field} = {value}: must be a finite number")]
     NonFinite { field: &'static str, value: f64 },
-    #[error("scale = {scale}: must be positive")]
-    NonPositiveScale { scale: f64 },
+    #[error("scale = {scale}: must be within {} to {}", SCALE_RANGE.start(), SCALE_RANGE.end())]
+    ScaleOutOfRange { scale: f64 },
+    #[error("translation_mm = {value}: must be within ±{MAX_COORDINATE_MM} mm")]
+    TranslationOutOfRange { value: f64 },
+    #[error("rms_mm = {value}: must be zero or more")]
+    NegativeRms { value: f64 },
+    #[error(
+        "outliers = {outliers:?}: must be ascending pair indices below {pairs} (the residuals')"
+    )]
+    BadOutliers { outliers: Vec<usize>, pairs: usize },
     #[error("scale = {scale}: a rigid registration has scale 1")]
     RigidWithScale { scale: f64 },
     #[error("residuals_mm[{index}] = {value}: must be zero or more")]
@@ -181,6 +295,25 @@ pub enum PairsCsvError {
         name: &'static str,
         text: String,
     },
+    #[error(
+        "line {line}, column {column} ({name}): {value} mm is outside ±{MAX_COORDINATE_MM} mm \
+         (±100 m)"
+    )]
+    OutOfRange {
+        line: usize,
+        column: usize,
+        name: &'static str,
+        value: f64,
+    },
+    #[error("line {line}: more than {MAX_PAIRS} point pairs; a survey has tens")]
+    TooManyPairs { line: usize },
+}
+
+/// A pair of the CSV with the line it was read from (1-based).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CsvPair {
+    pub line: usize,
+    pub pair: PointPair,
 }
 
 fn from_rows(rows: &[[f64; 3]; 3]) -> Matrix3<f64> {
@@ -188,12 +321,39 @@ fn from_rows(rows: &[[f64; 3]; 3]) -> Matrix3<f64> {
 }
 
 impl Registration {
-    /// Fits `yard_from_marvelmind` to `pairs` by Umeyama's method.
+    /// Fits `yard_from_marvelmind` to `pairs` by Umeyama's method, robustly: the pairs farther
+    /// than [`INLIER_THRESHOLD_MM`] from what the others agree on are left out and listed in
+    /// [`Self::outliers`]; without any, this is the least-squares fit of all pairs.
     pub fn fit(pairs: &[PointPair], kind: RegistrationKind) -> Result<Self, RegistrationError> {
+        if pairs.len() > MAX_PAIRS {
+            return Err(RegistrationError::TooManyPairs {
+                found: pairs.len(),
+                limit: MAX_PAIRS,
+            });
+        }
+        for (index, pair) in pairs.iter().enumerate() {
+            if let Some(&value_mm) = pair
+                .marvelmind_mm
+                .iter()
+                .chain(&pair.yard_mm)
+                .find(|v| v.is_finite() && v.abs() > MAX_COORDINATE_MM)
+            {
+                return Err(RegistrationError::OutOfRange {
+                    index,
+                    value_mm,
+                    limit_mm: MAX_COORDINATE_MM,
+                });
+            }
+        }
         let pairs_mm: Vec<([f64; 3], [f64; 3])> =
             pairs.iter().map(|p| (p.marvelmind_mm, p.yard_mm)).collect();
-        let fit =
-            umeyama(&pairs_mm, kind == RegistrationKind::Similarity).map_err(|e| match e {
+        let config = RobustConfig {
+            inlier_threshold_mm: INLIER_THRESHOLD_MM,
+            max_hypotheses: MAX_HYPOTHESES,
+            seed: RANSAC_SEED,
+        };
+        let fit = umeyama_robust(&pairs_mm, kind == RegistrationKind::Similarity, &config)
+            .map_err(|e| match e {
                 FitError::TooFewPairs { found, needed } => {
                     RegistrationError::TooFewPairs { found, needed }
                 }
@@ -214,22 +374,85 @@ impl Registration {
                     RegistrationError::NoConvergence { iterations }
                 }
             })?;
-        let n = pairs.len() as f64;
+        let transform = fit.transform;
         let mut registration = Registration {
-            rotation: fit.rotation,
-            translation_mm: fit.translation_mm,
-            scale: fit.scale,
+            rotation: transform.rotation,
+            translation_mm: transform.translation_mm,
+            scale: transform.scale,
             kind,
             residuals_mm: Vec::new(),
             rms_mm: 0.0,
+            outliers: (0..pairs.len())
+                .filter(|i| fit.inliers.binary_search(i).is_err())
+                .collect(),
         };
         registration.residuals_mm = pairs
             .iter()
             .map(|p| distance(registration.apply(p.marvelmind_mm), p.yard_mm))
             .collect();
-        registration.rms_mm =
-            (registration.residuals_mm.iter().map(|r| r * r).sum::<f64>() / n).sqrt();
+        registration.rms_mm = registration.inlier_rms_mm();
         Ok(registration)
+    }
+
+    /// The RMS of the residuals of the pairs not in [`Self::outliers`], mm (0 without any).
+    fn inlier_rms_mm(&self) -> f64 {
+        let inliers: Vec<f64> = self
+            .residuals_mm
+            .iter()
+            .enumerate()
+            .filter(|(i, _)| self.outliers.binary_search(i).is_err())
+            .map(|(_, r)| r * r)
+            .collect();
+        if inliers.is_empty() {
+            return 0.0;
+        }
+        (inliers.iter().sum::<f64>() / inliers.len() as f64).sqrt()
+    }
+
+    /// The number of pairs the fit kept.
+    pub fn inliers(&self) -> usize {
+        self.residuals_mm.len().saturating_sub(self.outliers.len())
+    }
+
+    /// Whether the registration is good enough to be saved and used: the inliers' RMS residual
+    /// at most [`MAX_RMS_MM`], at least [`MIN_INLIERS_RIGID`] (rigid) or
+    /// [`MIN_INLIERS_SIMILARITY`] inliers, and at least [`MIN_INLIER_RATIO`] of the pairs.
+    pub fn gate(&self) -> Result<(), QualityRefusal> {
+        let mut problems = Vec::new();
+        if self.rms_mm > MAX_RMS_MM {
+            problems.push(QualityProblem::Rms {
+                rms_mm: self.rms_mm,
+                max_mm: MAX_RMS_MM,
+            });
+        }
+        let min = match self.kind {
+            RegistrationKind::Rigid => MIN_INLIERS_RIGID,
+            RegistrationKind::Similarity => MIN_INLIERS_SIMILARITY,
+        };
+        let inliers = self.inliers();
+        if inliers < min {
+            problems.push(QualityProblem::TooFewInliers { inliers, min });
+        }
+        let pairs = self.residuals_mm.len();
+        if (inliers as f64) < MIN_INLIER_RATIO * pairs as f64 {
+            problems.push(QualityProblem::InlierRatio {
+                inliers,
+                pairs,
+                min_ratio: MIN_INLIER_RATIO,
+            });
+        }
+        if problems.is_empty() {
+            Ok(())
+        } else {
+            Err(QualityRefusal { problems })
+        }
+    }
+
+    /// Whether the registration is one a registration file may hold (what [`Self::from_toml_str`]
+    /// checks): a proper rotation, a plausible scale and translation, residuals and RMS not
+    /// negative.
+    pub fn validate(&self) -> Result<(), RegistrationFileError> {
+        self.check()
     }
 
     /// The yard point of Marvelmind point `marvelmind_mm`, mm.
@@ -261,14 +484,22 @@ impl Registration {
             RegistrationKind::Similarity => "similarity",
             RegistrationKind::Rigid => "rigid",
         };
+        let pairs = self.residuals_mm.len();
+        let fitted_from = if self.outliers.is_empty() {
+            format!("{pairs} point pairs; RMS residual {:.3} mm.", self.rms_mm)
+        } else {
+            format!(
+                "{} of {pairs} point pairs (outliers = 0-based indices of the pairs left out); \
+                 RMS residual of the inliers {:.3} mm.",
+                self.inliers(),
+                self.rms_mm
+            )
+        };
         let header = format!(
             "# yard_from_marvelmind: yard_mm = scale · rotation · marvelmind_mm + translation_mm\n\
-             # Fitted by Umeyama's least-squares method ({kind}) from {pairs} point pairs; \
-             RMS residual {rms:.3} mm.\n\
+             # Fitted by Umeyama's least-squares method ({kind}) from {fitted_from}\n\
              # rotation is row-major; residuals_mm are |yard − fitted| per pair, in the pairs \
              file's order.\n\n",
-            pairs = self.residuals_mm.len(),
-            rms = self.rms_mm,
         );
         let file = RegistrationFile {
             yard_from_marvelmind: self.clone(),
@@ -310,11 +541,33 @@ impl Registration {
         for &value in &self.residuals_mm {
             finite("residuals_mm", value)?;
         }
-        if self.scale <= 0.0 {
-            return Err(RegistrationFileError::NonPositiveScale { scale: self.scale });
-        }
         if self.kind == RegistrationKind::Rigid && self.scale != 1.0 {
             return Err(RegistrationFileError::RigidWithScale { scale: self.scale });
+        }
+        if !SCALE_RANGE.contains(&self.scale) {
+            return Err(RegistrationFileError::ScaleOutOfRange { scale: self.scale });
+        }
+        if let Some(&value) = self
+            .translation_mm
+            .iter()
+            .find(|v| v.abs() > MAX_COORDINATE_MM)
+        {
+            return Err(RegistrationFileError::TranslationOutOfRange { value });
+        }
+        if self.rms_mm < 0.0 {
+            return Err(RegistrationFileError::NegativeRms { value: self.rms_mm });
+        }
+        let ascending = self.outliers.windows(2).all(|w| w[0] < w[1]);
+        if !ascending
+            || self
+                .outliers
+                .last()
+                .is_some_and(|&i| i >= self.residuals_mm.len())
+        {
+            return Err(RegistrationFileError::BadOutliers {
+                outliers: self.outliers.clone(),
+                pairs: self.residuals_mm.len(),
+            });
         }
         if let Some((index, &value)) = self
             .residuals_mm
@@ -355,7 +608,16 @@ fn line_of(text: &str, offset: usize) -> usize {
 
 /// Reads point pairs from CSV text: a header line [`PAIRS_CSV_HEADER`], then one pair per line.
 /// Blank lines and lines starting with `#` are skipped anywhere; fields may be padded with spaces.
+/// Every coordinate must be finite and within ±[`MAX_COORDINATE_MM`]; at most [`MAX_PAIRS`] pairs.
 pub fn read_pairs_csv(text: &str) -> Result<Vec<PointPair>, PairsCsvError> {
+    Ok(read_pairs_csv_lines(text)?
+        .into_iter()
+        .map(|p| p.pair)
+        .collect())
+}
+
+/// [`read_pairs_csv`], each pair with its line.
+pub fn read_pairs_csv_lines(text: &str) -> Result<Vec<CsvPair>, PairsCsvError> {
     let mut lines = text
         .lines()
         .enumerate()
@@ -373,26 +635,42 @@ pub fn read_pairs_csv(text: &str) -> Result<Vec<PointPair>, PairsCsvError> {
             });
         }
     }
-    lines
-        .map(|(line, text)| {
-            let values = fields(line, text)?;
-            let mut numbers = [0.0; 6];
-            for (column, (number, field)) in numbers.iter_mut().zip(values).enumerate() {
-                *number = field
-                    .parse::<f64>()
-                    .ok()
-                    .filter(|v| v.is_finite())
-                    .ok_or_else(|| PairsCsvError::BadNumber {
-                        line,
-                        column: column + 1,
-                        name: PAIRS_CSV_HEADER[column],
-                        text: field.to_owned(),
-                    })?;
+    let mut pairs = Vec::new();
+    for (line, text) in lines {
+        if pairs.len() == MAX_PAIRS {
+            return Err(PairsCsvError::TooManyPairs { line });
+        }
+        let values = fields(line, text)?;
+        let mut numbers = [0.0; 6];
+        for (column, (number, field)) in numbers.iter_mut().zip(values).enumerate() {
+            let name = PAIRS_CSV_HEADER[column];
+            let value = field
+                .parse::<f64>()
+                .ok()
+                .filter(|v| v.is_finite())
+                .ok_or_else(|| PairsCsvError::BadNumber {
+                    line,
+                    column: column + 1,
+                    name,
+                    text: field.to_owned(),
+                })?;
+            if value.abs() > MAX_COORDINATE_MM {
+                return Err(PairsCsvError::OutOfRange {
+                    line,
+                    column: column + 1,
+                    name,
+                    value,
+                });
             }
-            let [mx, my, mz, yx, yy, yz] = numbers;
-            Ok(PointPair::new([mx, my, mz], [yx, yy, yz]))
-        })
-        .collect()
+            *number = value;
+        }
+        let [mx, my, mz, yx, yy, yz] = numbers;
+        pairs.push(CsvPair {
+            line,
+            pair: PointPair::new([mx, my, mz], [yx, yy, yz]),
+        });
+    }
+    Ok(pairs)
 }
 
 /// The trimmed fields of one CSV line, exactly six of them.
@@ -607,11 +885,16 @@ mod tests {
             .collect();
         let r = Registration::fit(&pairs, RegistrationKind::Rigid).unwrap();
         assert!((from_rows(&r.rotation).determinant() - 1.0).abs() < 1e-12);
+        // A reflection cannot be fitted: only the four points on the plate (one plane, which a
+        // half turn about x mirrors) agree on a rotation, the rest are its outliers, and the gate
+        // refuses the result.
         assert!(
-            r.rms_mm > 100.0,
-            "a reflection cannot be fitted: rms {}",
-            r.rms_mm
+            r.outliers.len() * 2 >= pairs.len(),
+            "outliers {:?}, residuals {:?}",
+            r.outliers,
+            r.residuals_mm
         );
+        assert!(r.gate().is_err());
     }
 
     #[test]
@@ -706,6 +989,7 @@ mod tests {
             kind: RegistrationKind::Rigid,
             residuals_mm: vec![],
             rms_mm: 0.0,
+            outliers: vec![],
         };
         assert!(
             (quarter.apply_heading_rad(0.3) - (0.3 + std::f64::consts::FRAC_PI_2)).abs() < 1e-12
@@ -746,6 +1030,107 @@ mod tests {
             Err(RegistrationFileError::Syntax { line, .. }) => assert!(line > 4, "line {line}"),
             other => panic!("expected a syntax error, got {other:?}"),
         }
+    }
+
+    #[test]
+    fn an_outlier_is_left_out_listed_and_the_true_transform_recovered() {
+        let truth = rigid();
+        let mut pairs = noisy(&truth.pairs(&ROOM_POINTS), 5.0, 11);
+        // A mark misread by five metres.
+        pairs[4].yard_mm[1] -= 5000.0;
+        let r = Registration::fit(&pairs, RegistrationKind::Rigid).unwrap();
+        assert_eq!(r.outliers, vec![4]);
+        assert_eq!(r.inliers(), 7);
+        assert!(r.residuals_mm[4] > 4900.0, "{:?}", r.residuals_mm);
+        assert!(r.rms_mm < 15.0, "{}", r.rms_mm);
+        assert_recovers(&truth, &r, 0.5, 15.0, 0.0);
+        assert_eq!(r.gate(), Ok(()));
+        let text = r.to_toml_string();
+        assert!(
+            text.contains("from 7 of 8 point pairs (outliers = 0-based indices"),
+            "{text}"
+        );
+        assert!(text.contains("outliers = [4]"), "{text}");
+        assert_eq!(Registration::from_toml_str(&text).unwrap(), r);
+        // The plain least-squares fit of the same pairs is pulled metres away.
+        let pairs_mm: Vec<_> = pairs.iter().map(|p| (p.marvelmind_mm, p.yard_mm)).collect();
+        let plain = crate::fit::umeyama(&pairs_mm, false).unwrap();
+        let off = (Vector3::from(plain.translation_mm) - truth.translation_mm).norm();
+        assert!(off > 300.0, "{off}");
+    }
+
+    #[test]
+    fn the_gate_refuses_too_many_outliers_too_few_inliers_and_a_large_rms() {
+        let truth = rigid();
+        let mut pairs = truth.pairs(&ROOM_POINTS);
+        for (i, pair) in pairs.iter_mut().enumerate().take(3) {
+            pair.yard_mm[0] += 3000.0 * (i + 1) as f64;
+        }
+        let r = Registration::fit(&pairs, RegistrationKind::Rigid).unwrap();
+        assert_eq!(r.outliers, vec![0, 1, 2]);
+        assert_eq!(
+            r.gate().unwrap_err().to_string(),
+            "5 of 8 pairs are inliers (62 %), at least 75 % are needed"
+        );
+        let three =
+            Registration::fit(&truth.pairs(&ROOM_POINTS[..3]), RegistrationKind::Rigid).unwrap();
+        assert_eq!(
+            three.gate().unwrap_err().problems,
+            vec![QualityProblem::TooFewInliers { inliers: 3, min: 4 }]
+        );
+        let mut loose =
+            Registration::fit(&truth.pairs(&ROOM_POINTS), RegistrationKind::Rigid).unwrap();
+        loose.rms_mm = 41.0;
+        assert_eq!(
+            loose.gate().unwrap_err().to_string(),
+            "the inliers' RMS residual is 41.0 mm, more than the 30 mm allowed"
+        );
+    }
+
+    #[test]
+    fn pairs_and_stored_registrations_beyond_their_bounds_are_refused_with_the_range() {
+        let mut pairs = rigid().pairs(&ROOM_POINTS);
+        pairs[2].marvelmind_mm[0] = -1e9;
+        assert_eq!(
+            Registration::fit(&pairs, RegistrationKind::Rigid)
+                .unwrap_err()
+                .to_string(),
+            "point pair 2 (0-based) has a coordinate of -1000000000 mm, outside ±100000 mm"
+        );
+        let e = read_pairs_csv(&PAIRS_CSV.replace("3620", "-1e9")).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "line 7, column 5 (yard_y_mm): -1000000000 mm is outside ±100000 mm (±100 m)"
+        );
+        let r = Registration::fit(
+            &similarity().pairs(&ROOM_POINTS),
+            RegistrationKind::Similarity,
+        )
+        .unwrap();
+        let reread = |r: &Registration| {
+            Registration::from_toml_str(&r.to_toml_string())
+                .unwrap_err()
+                .to_string()
+        };
+        let mut scaled = r.clone();
+        scaled.scale = 1.5;
+        assert_eq!(reread(&scaled), "scale = 1.5: must be within 0.9 to 1.1");
+        scaled.scale = -1.0;
+        assert_eq!(reread(&scaled), "scale = -1: must be within 0.9 to 1.1");
+        let mut far = r.clone();
+        far.translation_mm[1] = 2e5;
+        assert_eq!(
+            reread(&far),
+            "translation_mm = 200000: must be within ±100000 mm"
+        );
+        let mut negative = r.clone();
+        negative.rms_mm = -0.5;
+        assert_eq!(reread(&negative), "rms_mm = -0.5: must be zero or more");
+        let mut outliers = r.clone();
+        outliers.outliers = vec![3, 2];
+        assert!(reread(&outliers).starts_with("outliers = [3, 2]: must be ascending"));
+        outliers.outliers = vec![8];
+        assert!(reread(&outliers).starts_with("outliers = [8]"));
     }
 
     const PAIRS_CSV: &str = "\

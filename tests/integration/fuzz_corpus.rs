@@ -25,6 +25,7 @@ const TARGETS: &[(&str, Target)] = &[
     ("arduino_lines", firmware_bridge::arduino::fuzz_one),
     ("recording_read", yardmaster::io::recording::fuzz_recording),
     ("scan_parse", yardmaster::plan::scan::fuzz_scan),
+    ("registration_parse", fuzzing::registration_parse),
 ];
 
 #[test]

@@ -26,6 +26,7 @@ mod golden;
 mod layers;
 mod live_lab;
 mod marvelmind_capture;
+mod marvelmind_cli;
 mod marvelmind_sim;
 mod plan_errors;
 mod recording;

@@ -24,7 +24,7 @@ fn the_committed_registration_is_the_surveys() {
     assert_eq!(
         fitted.to_toml_string(),
         SIM_REGISTRATION,
-        "calibration/sim/marvelmind.toml is stale: run `yardmaster marvelmind register --sim`"
+        "calibration/sim/marvelmind.toml is stale: run `yardmaster marvelmind register --sim --out calibration/sim/marvelmind.toml --force`"
     );
     assert!(fitted.rms_mm < 15.0, "{}", fitted.rms_mm);
 }

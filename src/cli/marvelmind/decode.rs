@@ -1,14 +1,16 @@
-//! `yardmaster marvelmind decode FILE [--json]`
+//! `yardmaster marvelmind decode FILE [--json]`: the capture streamed through the sans-IO decoder
+//! in chunks, each frame written as it is found, then the counts.
 
 use std::collections::BTreeMap;
-use std::io::Write;
+use std::io::{Read, Write};
 use std::path::PathBuf;
 
-use anyhow::{Context, anyhow};
+use anyhow::anyhow;
 use clap::Args;
 use serde::Serialize;
 
-use crate::cli::{Failure, InputContext};
+use crate::cli::Failure;
+use yardmaster::io::files::{FileError, open_regular};
 use yardmaster::ultrasonic::codec::{Counters, Decoder};
 
 #[derive(Debug, Args)]
@@ -58,31 +60,81 @@ struct FrameOut<'a> {
 }
 
 pub fn run(args: DecodeArgs) -> Result<(), Failure> {
-    let bytes = std::fs::read(&args.file)
-        .with_context(|| format!("cannot read {}", args.file.display()))
-        .input()?;
-    let mut decoder = Decoder::new();
-    decoder.push(&bytes);
-    decoder.finish();
+    // Streamed: a capture of any length is decoded in bounded memory (the decoder keeps less
+    // than a frame between chunks), so no size limit applies; a device or pipe is refused.
+    let file = open_regular(&args.file, u64::MAX)?;
     let stdout = std::io::stdout();
     let mut out = std::io::BufWriter::new(stdout.lock());
-    match write_frames(&mut out, &mut decoder, args.json) {
-        Ok(()) => {}
+    let read = match decode_stream(file, &mut out, args.json) {
+        Ok(read) => read,
         // A reader that stops early (`| head`) is not a failure.
-        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => return Ok(()),
-        Err(e) => return Err(Failure::Other(anyhow!("cannot write to stdout: {e}"))),
-    }
-    if decoder.counters().frames() == 0 && !bytes.is_empty() {
+        Err(StreamError::Write(e)) if e.kind() == std::io::ErrorKind::BrokenPipe => return Ok(()),
+        Err(StreamError::Write(e)) => {
+            return Err(Failure::Other(anyhow!("cannot write to stdout: {e}")));
+        }
+        Err(StreamError::Read(source)) => {
+            return Err(FileError::Read {
+                path: args.file.clone(),
+                source,
+            }
+            .into());
+        }
+    };
+    if read.frames == 0 && read.bytes > 0 {
         return Err(Failure::Input(anyhow!(
             "{}: no Marvelmind frame in {} bytes; is it a capture of the serial stream?",
             args.file.display(),
-            bytes.len()
+            read.bytes
         )));
     }
     Ok(())
 }
 
-/// Every frame, then the totals.
+/// Bytes read from the capture at a time.
+const CHUNK_LEN: usize = 64 << 10;
+
+/// What a decoded stream held.
+struct StreamRead {
+    bytes: u64,
+    frames: u64,
+}
+
+/// Why a stream could not be decoded to its end.
+enum StreamError {
+    Read(std::io::Error),
+    Write(std::io::Error),
+}
+
+/// Decodes `capture` chunk by chunk, writing every frame as it is found, then the totals.
+fn decode_stream(
+    mut capture: impl Read,
+    out: &mut impl Write,
+    json: bool,
+) -> Result<StreamRead, StreamError> {
+    let mut decoder = Decoder::new();
+    let mut chunk = vec![0u8; CHUNK_LEN];
+    let mut bytes = 0u64;
+    loop {
+        let n = match capture.read(&mut chunk) {
+            Ok(0) => break,
+            Ok(n) => n,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+            Err(e) => return Err(StreamError::Read(e)),
+        };
+        bytes += n as u64;
+        decoder.push(chunk.get(..n).unwrap_or_default());
+        write_frames(out, &mut decoder, json).map_err(StreamError::Write)?;
+    }
+    decoder.finish();
+    write_frames(out, &mut decoder, json).map_err(StreamError::Write)?;
+    write_totals(out, decoder.counters(), json).map_err(StreamError::Write)?;
+    Ok(StreamRead {
+        bytes,
+        frames: decoder.counters().frames(),
+    })
+}
+
+/// Every frame the decoder has found.
 fn write_frames(out: &mut impl Write, decoder: &mut Decoder, json: bool) -> std::io::Result<()> {
     while let Some(frame) = decoder.next_frame() {
         let code = format!("0x{:04X}", frame.packet.code());
@@ -111,7 +163,12 @@ fn write_frames(out: &mut impl Write, decoder: &mut Decoder, json: bool) -> std:
             }
         }
     }
-    let totals = totals(decoder.counters());
+    Ok(())
+}
+
+/// The totals line.
+fn write_totals(out: &mut impl Write, counters: &Counters, json: bool) -> std::io::Result<()> {
+    let totals = totals(counters);
     if json {
         writeln!(out, "{}", serde_json::to_string(&totals)?)?;
     } else {

@@ -1,19 +1,25 @@
-//! `yardmaster marvelmind register PAIRS.csv [--kind similarity|rigid] [--out FILE]`, or `--sim` for
-//! the simulated lab.
+//! `yardmaster marvelmind register PAIRS.csv [--kind similarity|rigid] [--out FILE] [--force]`, or
+//! `--sim` for the simulated lab.
+//!
+//! The fit is robust (outliers are left out and listed) and gated: a registration whose inliers'
+//! RMS residual, number or share of the pairs is beyond the thresholds of
+//! docs/marvelmind-registration.md is neither written nor printed unless `--force`. The result is
+//! printed unless `--out` names a file, which is written whole and never over an existing one
+//! without `--force`.
 
 use std::path::PathBuf;
 
-use anyhow::{Context, anyhow};
+use anyhow::anyhow;
 use clap::{Args, ValueEnum};
 
 use crate::cli::{Failure, InputContext, read_input};
+use yardmaster::io::files::{Overwrite, write_atomic};
 use yardmaster::plan::builtin_layout;
 use yardmaster::sim::marvelmind::sim_survey;
 use yardmaster::sim::{BUILTIN_WORLDS, World};
-use yardmaster::ultrasonic::registration::{Registration, RegistrationKind, read_pairs_csv};
-
-/// Where `--sim` writes the simulated lab's registration.
-const SIM_REGISTRATION_FILE: &str = "calibration/sim/marvelmind.toml";
+use yardmaster::ultrasonic::registration::{
+    CsvPair, Registration, RegistrationKind, read_pairs_csv_lines,
+};
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
 enum Kind {
@@ -33,9 +39,36 @@ pub struct RegisterArgs {
     sim: bool,
     #[arg(long, value_enum, default_value = "rigid")]
     kind: Kind,
-    /// Where to save the registration (default: print it; with --sim, calibration/sim/marvelmind.toml).
+    /// Where to save the registration (default: print it).
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Write (or print) it although the quality gate refuses it, and over an existing --out.
+    #[arg(long)]
+    force: bool,
+}
+
+/// The survey's pairs and where each came from, for the messages.
+struct Survey {
+    pairs: Vec<CsvPair>,
+    /// The pairs file, or `None` for the simulated lab.
+    file: Option<PathBuf>,
+}
+
+impl Survey {
+    /// "pair 5 (line 7)" for a file's pair, "pair 5" for the simulated lab's (1-based).
+    fn name(&self, index: usize) -> String {
+        match (&self.file, self.pairs.get(index)) {
+            (Some(_), Some(pair)) => format!("pair {} (line {})", index + 1, pair.line),
+            _ => format!("pair {}", index + 1),
+        }
+    }
+
+    fn source(&self) -> String {
+        self.file.as_ref().map_or_else(
+            || "the simulated survey".to_owned(),
+            |f| f.display().to_string(),
+        )
+    }
 }
 
 pub fn run(args: RegisterArgs) -> Result<(), Failure> {
@@ -43,33 +76,89 @@ pub fn run(args: RegisterArgs) -> Result<(), Failure> {
         Kind::Similarity => RegistrationKind::Similarity,
         Kind::Rigid => RegistrationKind::Rigid,
     };
-    let pairs = match &args.pairs {
+    let survey = match &args.pairs {
         Some(path) => {
             let text = read_input(path)?;
-            read_pairs_csv(&text)
-                .with_context(|| format!("{}", path.display()))
-                .input()?
+            let pairs = read_pairs_csv_lines(&text)
+                .map_err(|e| anyhow!("{}: {e}", path.display()))
+                .input()?;
+            Survey {
+                pairs,
+                file: Some(path.clone()),
+            }
         }
-        None => sim_pairs()?,
+        None => Survey {
+            pairs: sim_pairs()?
+                .into_iter()
+                .map(|pair| CsvPair { line: 0, pair })
+                .collect(),
+            file: None,
+        },
     };
-    let registration = Registration::fit(&pairs, kind).input()?;
+    let pairs: Vec<_> = survey.pairs.iter().map(|p| p.pair).collect();
+    let registration = Registration::fit(&pairs, kind)
+        .map_err(|e| anyhow!("{}: {e}", survey.source()))
+        .input()?;
     for (i, r) in registration.residuals_mm.iter().enumerate() {
-        eprintln!("pair {:>2}: residual {r:.2} mm", i + 1);
+        let outlier = if registration.outliers.contains(&i) {
+            "  outlier, left out"
+        } else {
+            ""
+        };
+        eprintln!("{}: residual {r:.2} mm{outlier}", survey.name(i));
     }
     eprintln!(
-        "RMS {:.2} mm over {} pairs",
+        "RMS {:.2} mm over {} inliers of {} pairs",
         registration.rms_mm,
+        registration.inliers(),
         pairs.len()
     );
+    let outlier_names: Vec<String> = registration
+        .outliers
+        .iter()
+        .map(|&i| {
+            format!(
+                "{}: {:.1} mm",
+                survey.name(i),
+                registration
+                    .residuals_mm
+                    .get(i)
+                    .copied()
+                    .unwrap_or(f64::NAN)
+            )
+        })
+        .collect();
+    let outliers = if outlier_names.is_empty() {
+        String::new()
+    } else {
+        format!("; outliers: {}", outlier_names.join("; "))
+    };
+    // A registration no file may hold is refused whatever --force says: it could not be read.
+    registration
+        .validate()
+        .map_err(|e| anyhow!("{}: the fit is implausible: {e}{outliers}", survey.source()))
+        .input()?;
+    match registration.gate() {
+        Ok(()) => {}
+        Err(refusal) if args.force => {
+            eprintln!("the quality gate refuses it ({refusal}); written anyway (--force)");
+        }
+        Err(refusal) => {
+            return Err(anyhow!(
+                "{}: not written: {refusal}{outliers} (docs/marvelmind-registration.md; \
+                 --force writes it anyway)",
+                survey.source()
+            ))
+            .input();
+        }
+    }
+    if !outlier_names.is_empty() {
+        eprintln!("left out as outliers: {}", outlier_names.join("; "));
+    }
     let text = registration.to_toml_string();
-    let out = args
-        .out
-        .or_else(|| args.sim.then(|| PathBuf::from(SIM_REGISTRATION_FILE)));
-    match out {
+    match args.out {
         Some(path) => {
-            std::fs::write(&path, text)
-                .with_context(|| format!("cannot write {}", path.display()))
-                .input()?;
+            write_atomic(&path, text.as_bytes(), Overwrite::when(args.force))?;
             eprintln!("wrote {}", path.display());
         }
         None => print!("{text}"),
@@ -77,7 +166,8 @@ pub fn run(args: RegisterArgs) -> Result<(), Failure> {
     Ok(())
 }
 
-/// The simulated lab's survey: the beacons, and a hedge held on every place of the test field.
+/// The simulated lab's survey: the beacons, and a hedge held on every place of the test field,
+/// from the built-in world and plan (nothing is read from the working directory).
 fn sim_pairs() -> Result<Vec<yardmaster::ultrasonic::registration::PointPair>, Failure> {
     let Some((name, text)) = BUILTIN_WORLDS.first() else {
         return Err(Failure::Other(anyhow!("no simulated world is built in")));
