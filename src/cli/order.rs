@@ -6,7 +6,10 @@
 //! standing in the yard come from a scenario (the built-in default unless `--scenario` names
 //! another). With `--lab`, the plan and the locomotive's length come from the lab's set-up, and the
 //! request goes to the live controller (`run --lab`) on the lab's control port, which plans it again,
-//! locks it and dispatches it, or refuses it with the reason.
+//! locks it and dispatches it, or refuses it with the reason. For `--wait-s` (default 10 s) the
+//! client retries a controller that is not listening yet, and the controller holds the request
+//! while the locomotive's link comes up; an order whose link is still down then is refused with
+//! the link's state.
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -17,15 +20,19 @@ use serde::Serialize;
 
 use crate::cli::run::load_scenario;
 use crate::cli::{Failure, InputContext, load_plan, route_edges};
-use yardmaster::io::control_port::{OrderCommand, OrderReply, send_order};
+use yardmaster::io::control_port::{MAX_LINK_WAIT_MS, OrderCommand, OrderReply, send_order};
 use yardmaster::io::lab_files::read_lab;
 use yardmaster::measure::LocoId;
 use yardmaster::orders::{OrderRequest, Origin, ParkedWagon, PlanConfig, PlannedMove, plan_order};
 use yardmaster::plan::TrackGraph;
-use yardmaster::time::Duration;
+use yardmaster::time::{Clock, Duration, MonotonicClock};
 
-/// How long to wait for the live controller's answer.
+/// How long to wait for the live controller's answer, beyond the wait for the link.
 const CONTROL_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(3);
+/// How long `--lab` waits for the controller and the locomotive's link when not told, s.
+const DEFAULT_WAIT_S: f64 = 10.0;
+/// Between attempts to reach a controller that is not listening yet.
+const RETRY_PERIOD: std::time::Duration = std::time::Duration::from_millis(100);
 /// Line speed of an order when none is given, mm/s.
 const DEFAULT_SPEED_MM_PER_S: f64 = 250.0;
 /// A locomotive's length when neither the lab nor the scenario names it, mm.
@@ -60,6 +67,10 @@ pub struct OrderArgs {
     /// Print the order as JSON (the wire order, with the route's names beside it).
     #[arg(long)]
     json: bool,
+    /// With --lab: how long to wait for the controller to listen and the locomotive's link to be
+    /// up before the order is refused, s (0 to 60).
+    #[arg(long, default_value_t = DEFAULT_WAIT_S)]
+    wait_s: f64,
 }
 
 #[derive(Debug, Serialize)]
@@ -91,6 +102,14 @@ struct OrderOut {
 pub fn run(args: OrderArgs) -> Result<(), Failure> {
     if !(args.speed.is_finite() && args.speed > 0.0) {
         return Err(anyhow!("--speed {} is not a positive speed", args.speed)).input();
+    }
+    let max_wait_s = MAX_LINK_WAIT_MS as f64 / 1000.0;
+    if !(0.0..=max_wait_s).contains(&args.wait_s) {
+        return Err(anyhow!(
+            "--wait-s {} is outside 0 to {max_wait_s} s",
+            args.wait_s
+        ))
+        .input();
     }
     let lab = match &args.lab {
         Some(path) => Some(read_lab(path).input()?.0),
@@ -154,14 +173,9 @@ pub fn run(args: OrderArgs) -> Result<(), Failure> {
             to: args.to.clone(),
             couple: args.couple,
             speed_mm_per_s: args.speed,
+            wait_for_link_ms: 0,
         };
-        let reply = send_order(lab.control, &command, CONTROL_TIMEOUT).map_err(|e| {
-            Failure::Other(anyhow!(
-                "not sent: no controller answers on {} ({e}); start it with `yardmaster run --lab`",
-                lab.control
-            ))
-        })?;
-        match reply {
+        match send_waiting(lab.control, command, args.wait_s)? {
             OrderReply::Accepted { order, moves } => {
                 eprintln!("sent: the controller took it as order {order} ({moves} moves)");
             }
@@ -173,6 +187,44 @@ pub fn run(args: OrderArgs) -> Result<(), Failure> {
         }
     }
     Ok(())
+}
+
+/// Sends `command` to the controller on `control`: while nothing listens there, tries again until
+/// `wait_s` has passed; the controller may hold it for the rest of the wait while the link comes
+/// up.
+fn send_waiting(
+    control: std::net::SocketAddr,
+    mut command: OrderCommand,
+    wait_s: f64,
+) -> Result<OrderReply, Failure> {
+    let clock = MonotonicClock::start();
+    let deadline = clock.now() + Duration::from_secs_f64(wait_s);
+    let mut said_waiting = false;
+    loop {
+        let left = deadline - clock.now();
+        command.wait_for_link_ms = u64::try_from(left.ns / 1_000_000).unwrap_or(0);
+        match send_order(control, &command, CONTROL_TIMEOUT) {
+            Ok(reply) => return Ok(reply),
+            Err(e) if e.kind() == std::io::ErrorKind::ConnectionRefused && left.ns > 0 => {
+                if !said_waiting {
+                    eprintln!("no controller on {control} yet; trying again for up to {wait_s} s");
+                    said_waiting = true;
+                }
+                std::thread::sleep(RETRY_PERIOD);
+            }
+            Err(e) => {
+                let waited = if said_waiting {
+                    format!(" for {wait_s} s")
+                } else {
+                    String::new()
+                };
+                return Err(Failure::Other(anyhow!(
+                    "not sent: no controller answers on {control}{waited} ({e}); start it with \
+                     `yardmaster run --lab`"
+                )));
+            }
+        }
+    }
 }
 
 /// The wagons standing in `scenario` (the built-in default when none is named) and the length it

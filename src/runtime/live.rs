@@ -6,8 +6,12 @@
 //! requests that arrived on the control port (one JSON object a line: an [`OrderCommand`], answered
 //! by an [`OrderReply`]), plans them on the lab's plan, lets the dispatcher lock their routes and
 //! grant authority, and sends orders, authority and heartbeats. A request the interlocking refuses
-//! is answered with the reason. Stopping the controller is safe by design: each bridge brakes to a
-//! stand when it has heard nothing for its link timeout.
+//! is answered with the reason. A request for a locomotive whose link is down (no session, or
+//! silent for [`LINK_SILENCE`]) is held while the link comes up, for as long as the request asks
+//! (`wait_for_link_ms`), then refused with the link's state ("loco 2's link is down (never
+//! connected: …)"): an order is never accepted for a bridge that cannot hear it. Stopping the
+//! controller is safe by design: each bridge brakes to a stand when it has heard nothing for its
+//! link timeout.
 //!
 //! The sensors ([`super::live_sensors`]): with a `[marvelmind]` section, the modem's stream is read
 //! from its serial port and fused, with the interlocking's switch positions, into a state per
@@ -41,12 +45,14 @@ use super::recording::{FusionClock, RunRecorder, RunStep, topic};
 use crate::config::LabConfig;
 use crate::fusion::FusionConfig;
 use crate::fusion::odometry::StatusOdometry;
-use crate::io::control_port::{ControlPort, ControlRequest};
+use crate::io::control_port::{ControlPort, ControlRequest, MAX_LINK_WAIT_MS};
 pub use crate::io::control_port::{OrderCommand, OrderReply};
 use crate::io::link::{LinkClient, LinkConfig, LinkEvent};
 use crate::io::recording::RecordingError;
 use crate::measure::LocoId;
-use crate::orders::{Dispatcher, OrderRequest, Origin, PlanConfig, PlannedMove, plan_order};
+use crate::orders::{
+    Dispatcher, OrderRequest, Origin, PlanConfig, PlannedMove, PlannedOrder, plan_order,
+};
 use crate::plan::{Direction, TrackGraph, TrackPos};
 use crate::time::{Clock, Duration, MonotonicClock, Timestamp};
 
@@ -55,6 +61,30 @@ use crate::time::{Clock, Duration, MonotonicClock, Timestamp};
 /// reckoning knows better. Half a second is 50 periods of the IMU-fused stream, 8 of the
 /// ultrasonic fixes, 10 statuses.
 const MAX_SENT_STATE_AGE: Duration = Duration::from_ms(500);
+
+/// A link whose session is up but from which nothing has been heard for this long counts as down:
+/// twenty of the bridge's 50 ms status periods, more than three times its own 300 ms link timeout
+/// (after which it brakes to a stand).
+pub const LINK_SILENCE: Duration = Duration::from_ms(1000);
+
+/// What the controller knows of one locomotive's link.
+#[derive(Clone, Debug, Default)]
+struct LinkHealth {
+    /// A session is up (connected, not disconnected since).
+    is_up: bool,
+    /// When the locomotive was last heard (its session came up, or a message arrived).
+    last_heard: Option<Timestamp>,
+    /// Why the last session or connection attempt failed.
+    last_failure: Option<String>,
+}
+
+/// A request held while its locomotive's link comes up.
+struct PendingRequest {
+    connection: u64,
+    command: OrderCommand,
+    /// When the wait it asked for ends.
+    deadline: Timestamp,
+}
 
 /// Why the live controller could not start.
 #[derive(Debug, thiserror::Error)]
@@ -129,6 +159,10 @@ pub struct LiveController {
     clock: Arc<MonotonicClock>,
     links: Vec<LinkClient>,
     control: ControlPort,
+    /// Requests waiting for their locomotive's link, in arrival order.
+    pending: Vec<PendingRequest>,
+    /// Every linked locomotive's link, as the link events tell it.
+    link_health: BTreeMap<LocoId, LinkHealth>,
     dispatcher: Dispatcher,
     statuses: BTreeMap<LocoId, LocoStatus>,
     sensors: LiveSensors,
@@ -184,6 +218,8 @@ impl LiveController {
             clock,
             links,
             control,
+            pending: Vec::new(),
+            link_health: BTreeMap::new(),
             statuses: BTreeMap::new(),
             sensors,
             placed: BTreeSet::new(),
@@ -255,16 +291,36 @@ impl LiveController {
             command,
         } in self.control.read_requests()
         {
-            let reply = self.take(&command);
-            self.control.respond(connection, &reply);
-            if matches!(reply, OrderReply::Accepted { .. }) {
-                self.place_on_first_order(LocoId(command.loco), now, &mut events);
+            // A request that cannot be taken whatever the link is refused at once.
+            if let Err(reason) = self.plan(&command) {
+                self.answer(
+                    connection,
+                    command,
+                    OrderReply::Refused { reason },
+                    now,
+                    &mut events,
+                );
+                continue;
             }
-            events.push(LiveEvent::Order {
-                t: now,
+            let wait = Duration::from_ms(command.wait_for_link_ms.min(MAX_LINK_WAIT_MS) as i64);
+            self.pending.push(PendingRequest {
+                connection,
                 command,
-                reply,
+                deadline: now + wait,
             });
+        }
+        for request in std::mem::take(&mut self.pending) {
+            if !self.control.is_open(request.connection) {
+                // The client gave up waiting: nobody would hear the answer.
+                continue;
+            }
+            let loco = LocoId(request.command.loco);
+            if now < request.deadline && self.link_down(loco, now).is_some() {
+                self.pending.push(request);
+                continue;
+            }
+            let reply = self.take(&request.command, now);
+            self.answer(request.connection, request.command, reply, now, &mut events);
         }
         self.control.drop_closed();
         let statuses: Vec<(LocoId, LocoStatus)> =
@@ -287,17 +343,66 @@ impl LiveController {
         events
     }
 
+    /// Answers a request on its connection, places the locomotive if it was accepted, logs it.
+    fn answer(
+        &mut self,
+        connection: u64,
+        command: OrderCommand,
+        reply: OrderReply,
+        now: Timestamp,
+        events: &mut Vec<LiveEvent>,
+    ) {
+        self.control.respond(connection, &reply);
+        if matches!(reply, OrderReply::Accepted { .. }) {
+            self.place_on_first_order(LocoId(command.loco), now, events);
+        }
+        events.push(LiveEvent::Order {
+            t: now,
+            command,
+            reply,
+        });
+    }
+
+    /// Why `loco`'s link is down at `now`, or `None` when it is up: a session and something
+    /// heard within [`LINK_SILENCE`].
+    fn link_down(&self, loco: LocoId, now: Timestamp) -> Option<String> {
+        let health = self.link_health.get(&loco).cloned().unwrap_or_default();
+        let failure = health
+            .last_failure
+            .map_or_else(String::new, |reason| format!("; {reason}"));
+        match health.last_heard {
+            Some(heard) if health.is_up && now - heard <= LINK_SILENCE => None,
+            Some(heard) if health.is_up => Some(format!(
+                "{loco}'s link is down (last heard {:.1} s ago: the session is silent)",
+                (now - heard).as_secs_f64()
+            )),
+            Some(heard) => Some(format!(
+                "{loco}'s link is down (last heard {:.1} s ago{failure})",
+                (now - heard).as_secs_f64()
+            )),
+            None => Some(format!("{loco}'s link is down (never connected{failure})")),
+        }
+    }
+
     /// Reads every link's news: connections, statuses (kept, and recorded), refusals.
     fn read_links(&mut self, events: &mut Vec<LiveEvent>) {
         for link in &self.links {
             let loco = link.loco();
+            let health = self.link_health.entry(loco).or_default();
             while let Some(event) = link.try_event() {
                 match event {
-                    LinkEvent::Connected { t, .. } => events.push(LiveEvent::Connected { t, loco }),
+                    LinkEvent::Connected { t, .. } => {
+                        health.is_up = true;
+                        health.last_heard = Some(t);
+                        events.push(LiveEvent::Connected { t, loco });
+                    }
                     LinkEvent::Disconnected { t, reason, .. } => {
+                        health.is_up = false;
+                        health.last_failure = Some(reason.clone());
                         events.push(LiveEvent::Disconnected { t, loco, reason });
                     }
                     LinkEvent::Message { t, envelope } => {
+                        health.last_heard = Some(t);
                         record(&mut self.recorder, t, events, |r| {
                             r.from_loco(t, loco, &envelope.message)
                         });
@@ -405,17 +510,16 @@ impl LiveController {
         });
     }
 
-    /// Plans and dispatches one request.
-    fn take(&mut self, command: &OrderCommand) -> OrderReply {
-        let refused = |reason: String| OrderReply::Refused { reason };
+    /// Plans one request on the lab's plan, or says why it cannot be taken whatever its link.
+    fn plan(&self, command: &OrderCommand) -> Result<PlannedOrder, String> {
         let Some(loco) = self.lab.locos.iter().find(|l| l.id.0 == command.loco) else {
-            return refused(format!("loco {} is not in the lab set-up", command.loco));
+            return Err(format!("loco {} is not in the lab set-up", command.loco));
         };
         if !self.links.iter().any(|l| l.loco() == loco.id) {
-            return refused(format!("{} has no link in the lab set-up", loco.id));
+            return Err(format!("{} has no link in the lab set-up", loco.id));
         }
         if !(command.speed_mm_per_s.is_finite() && command.speed_mm_per_s > 0.0) {
-            return refused(format!("{} mm/s is not a speed", command.speed_mm_per_s));
+            return Err(format!("{} mm/s is not a speed", command.speed_mm_per_s));
         }
         let request = OrderRequest {
             loco: loco.id,
@@ -427,10 +531,19 @@ impl LiveController {
             speed_mm_per_s: command.speed_mm_per_s.min(loco.max_speed_mm_per_s),
             dwell: Duration::ZERO,
         };
-        let order = match plan_order(&self.graph, &request, &[], &PlanConfig::default()) {
+        plan_order(&self.graph, &request, &[], &PlanConfig::default()).map_err(|e| e.to_string())
+    }
+
+    /// Plans and dispatches one request, refused when its locomotive's link is down.
+    fn take(&mut self, command: &OrderCommand, now: Timestamp) -> OrderReply {
+        let refused = |reason: String| OrderReply::Refused { reason };
+        let order = match self.plan(command) {
             Ok(order) => order,
-            Err(e) => return refused(e.to_string()),
+            Err(reason) => return refused(reason),
         };
+        if let Some(reason) = self.link_down(LocoId(command.loco), now) {
+            return refused(reason);
+        }
         let moves = order.moves.len();
         match self.dispatcher.request(order) {
             Ok(id) => OrderReply::Accepted { order: id, moves },

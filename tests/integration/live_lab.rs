@@ -195,11 +195,39 @@ fn run_lab_takes_an_order_from_the_control_port_and_dispatches_it_to_the_bridge(
         stderr.contains("refused it") && stderr.contains("still running order 1"),
         "{stderr}"
     );
+    // Loco 2's bridge is nowhere: after the wait, the order is refused with the link's state.
+    let no_bridge = yardmaster(&[
+        "order",
+        "--lab",
+        lab_arg,
+        "--loco",
+        "2",
+        "--from",
+        "class-2-stop",
+        "--to",
+        "class-lead-stop",
+        "--wait-s",
+        "1",
+    ]);
+    let stderr = String::from_utf8_lossy(&no_bridge.stderr);
+    assert_eq!(no_bridge.status.code(), Some(1), "{stderr}");
+    assert_eq!(stderr.trim_end().lines().count(), 1, "{stderr}");
+    assert!(
+        stderr.starts_with(
+            "error: the controller refused it: loco 2's link is down (never connected; link I/O \
+             failed: Connection refused"
+        ),
+        "{stderr}"
+    );
     controller.kill().unwrap();
     let log = controller.wait_with_output().unwrap();
     let log = String::from_utf8_lossy(&log.stderr);
     assert!(log.contains("loco 1: link up"), "{log}");
     assert!(log.contains("accepted as order 1"), "{log}");
+    assert!(
+        log.contains("order for loco 2 from class-2-stop to class-lead-stop: refused: loco 2's link is down (never connected"),
+        "{log}"
+    );
     assert!(
         log.contains("Marvelmind: outage (cannot open /dev/serial/by-id/no-such-modem"),
         "{log}"
@@ -211,6 +239,81 @@ fn run_lab_takes_an_order_from_the_control_port_and_dispatches_it_to_the_bridge(
         )),
         "{log}"
     );
+    bridge.stop();
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn an_order_sent_as_the_controller_starts_waits_for_the_link_and_is_accepted() {
+    let psk = Psk::from_hex(&"7e".repeat(32)).unwrap();
+    let dir = lab_dir("live-wait");
+    write_key(&dir.join("keys/loco-1.key"), &psk);
+    write_key(&dir.join("keys/loco-2.key"), &psk);
+    let control = free_port();
+    let bridge_address = free_port();
+    let repo = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let lab_path = dir.join("lab.toml");
+    std::fs::write(
+        &lab_path,
+        lab_toml(
+            control,
+            bridge_address,
+            &repo.join("calibration"),
+            "/dev/serial/by-id/no-such-modem",
+        ),
+    )
+    .unwrap();
+    let lab_arg = lab_path.to_str().unwrap();
+    let order = order_args(lab_arg);
+
+    // No controller: a failure of the world, said once.
+    let alone = yardmaster(&[&order[..], &["--wait-s", "0"]].concat());
+    let stderr = String::from_utf8_lossy(&alone.stderr);
+    assert_eq!(alone.status.code(), Some(1), "{stderr}");
+    assert_eq!(stderr.trim_end().lines().count(), 1, "{stderr}");
+    assert!(
+        stderr.starts_with(&format!(
+            "error: not sent: no controller answers on {control} (Connection refused"
+        )),
+        "{stderr}"
+    );
+    assert!(
+        stderr
+            .trim_end()
+            .ends_with("start it with `yardmaster run --lab`"),
+        "{stderr}"
+    );
+
+    // The order goes out as the controller starts, before its control port or the bridge is up.
+    let controller = Controller::start(&["run", "--lab", lab_arg, "--duration-s", "120"]);
+    // A generous wait: the machine may be busy; the test asserts no time.
+    let waiting = std::process::Command::new(env!("CARGO_BIN_EXE_yardmaster"))
+        .args([&order[..], &["--wait-s", "30"]].concat())
+        .current_dir(repo)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    controller.wait_for_log("loco 1: link down");
+    // Time for the order to reach the controller and be held there while the link is down (were
+    // it not held, it would be refused now); the bridge then comes up.
+    std::thread::sleep(std::time::Duration::from_secs(1));
+    let bridge = LoopbackBridge::start_on(1, &psk, BRIDGE_SEED, bridge_address);
+    let sent = waiting.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&sent.stderr);
+    assert!(sent.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("sent: the controller took it as order 1 (1 moves)"),
+        "{stderr}"
+    );
+    controller.wait_for_log("accepted as order 1");
+    let (_, log) = controller.terminate();
+    let up = log
+        .find("loco 1: link up")
+        .unwrap_or_else(|| panic!("{log}"));
+    let accepted = log.find("accepted as order 1").unwrap();
+    assert!(up < accepted, "{log}");
+    assert!(!log.contains(": refused:"), "{log}");
     bridge.stop();
     std::fs::remove_dir_all(&dir).unwrap();
 }

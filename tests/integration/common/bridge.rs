@@ -38,6 +38,16 @@ pub struct LoopbackBridge {
 impl LoopbackBridge {
     /// Locomotive `loco`'s bridge with key `psk`, configured as loco-bridge.example.toml says.
     pub fn start(loco: u16, psk: &Psk, seed: u64) -> Self {
+        Self::start_on(
+            loco,
+            psk,
+            seed,
+            std::net::SocketAddr::from(([127, 0, 0, 1], 0)),
+        )
+    }
+
+    /// The same bridge listening on `address` (port 0: any free one).
+    pub fn start_on(loco: u16, psk: &Psk, seed: u64, address: std::net::SocketAddr) -> Self {
         let text = include_str!("../../../firmware-bridge/loco-bridge.example.toml");
         let config = BridgeConfig::parse("loco-bridge.toml", text, Path::new(".")).unwrap();
         let node = BridgeNode::new(
@@ -48,7 +58,7 @@ impl LoopbackBridge {
         );
         let server = Server::new(node, MonotonicClock::start());
         let status = server.status();
-        let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        let listener = std::net::TcpListener::bind(address).unwrap();
         listener.set_nonblocking(true).unwrap();
         let address = listener.local_addr().unwrap();
         let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
