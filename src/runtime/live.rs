@@ -78,6 +78,29 @@ struct LinkHealth {
     last_failure: Option<String>,
 }
 
+impl LinkHealth {
+    /// Why the link is down at `now`, or `None` when it is up: a session, and something heard
+    /// within [`LINK_SILENCE`].
+    fn down_reason(&self, loco: LocoId, now: Timestamp) -> Option<String> {
+        let failure = self
+            .last_failure
+            .as_ref()
+            .map_or_else(String::new, |reason| format!("; {reason}"));
+        match self.last_heard {
+            Some(heard) if self.is_up && now - heard <= LINK_SILENCE => None,
+            Some(heard) if self.is_up => Some(format!(
+                "{loco}'s link is down (last heard {:.1} s ago: the session is silent)",
+                (now - heard).as_secs_f64()
+            )),
+            Some(heard) => Some(format!(
+                "{loco}'s link is down (last heard {:.1} s ago{failure})",
+                (now - heard).as_secs_f64()
+            )),
+            None => Some(format!("{loco}'s link is down (never connected{failure})")),
+        }
+    }
+}
+
 /// A request held while its locomotive's link comes up.
 struct PendingRequest {
     connection: u64,
@@ -363,25 +386,10 @@ impl LiveController {
         });
     }
 
-    /// Why `loco`'s link is down at `now`, or `None` when it is up: a session and something
-    /// heard within [`LINK_SILENCE`].
+    /// Why `loco`'s link is down at `now`, or `None` when it is up.
     fn link_down(&self, loco: LocoId, now: Timestamp) -> Option<String> {
         let health = self.link_health.get(&loco).cloned().unwrap_or_default();
-        let failure = health
-            .last_failure
-            .map_or_else(String::new, |reason| format!("; {reason}"));
-        match health.last_heard {
-            Some(heard) if health.is_up && now - heard <= LINK_SILENCE => None,
-            Some(heard) if health.is_up => Some(format!(
-                "{loco}'s link is down (last heard {:.1} s ago: the session is silent)",
-                (now - heard).as_secs_f64()
-            )),
-            Some(heard) => Some(format!(
-                "{loco}'s link is down (last heard {:.1} s ago{failure})",
-                (now - heard).as_secs_f64()
-            )),
-            None => Some(format!("{loco}'s link is down (never connected{failure})")),
-        }
+        health.down_reason(loco, now)
     }
 
     /// Reads every link's news: connections, statuses (kept, and recorded), refusals.
@@ -579,5 +587,46 @@ fn record(
             t,
             reason: e.to_string(),
         });
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn at_s(s: i64) -> Timestamp {
+        Timestamp::ZERO + Duration::from_ms(s * 1000)
+    }
+
+    #[test]
+    fn a_link_is_down_until_a_session_is_up_and_heard_and_the_refusal_says_how() {
+        let loco = LocoId(2);
+        let mut health = LinkHealth::default();
+        assert_eq!(
+            health.down_reason(loco, at_s(1)).as_deref(),
+            Some("loco 2's link is down (never connected)")
+        );
+        health.last_failure = Some("link I/O failed: Connection refused (os error 111)".into());
+        assert_eq!(
+            health.down_reason(loco, at_s(1)).as_deref(),
+            Some(
+                "loco 2's link is down (never connected; link I/O failed: Connection refused \
+                 (os error 111))"
+            )
+        );
+        health.is_up = true;
+        health.last_heard = Some(at_s(2));
+        assert_eq!(health.down_reason(loco, at_s(2)), None);
+        assert_eq!(health.down_reason(loco, at_s(2) + LINK_SILENCE), None);
+        assert_eq!(
+            health.down_reason(loco, at_s(5)).as_deref(),
+            Some("loco 2's link is down (last heard 3.0 s ago: the session is silent)")
+        );
+        health.is_up = false;
+        health.last_failure = Some("the peer closed the connection".into());
+        assert_eq!(
+            health.down_reason(loco, at_s(6)).as_deref(),
+            Some("loco 2's link is down (last heard 4.0 s ago; the peer closed the connection)")
+        );
     }
 }
