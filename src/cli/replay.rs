@@ -1,4 +1,4 @@
-//! `yardmaster replay FILE.mcap [--plan FILE.toml] [--scan FILE] [--report DIR] [--json] [--no-frames]`
+//! `yardmaster replay FILE.mcap [--plan FILE.toml] [--scan FILE] [--report DIR] [--force] [--json] [--no-frames]`
 //!
 //! Replays a recording of `yardmaster run --record`: the recorded Marvelmind bytes through the same
 //! decoder, registration and pre-filter, the recorded camera frames through the same detection
@@ -9,7 +9,12 @@
 //! the reference: the plan (`--plan` names another), or the room's scan (`--scan`, CSV or PLY of
 //! track-centre points), to which the plan is fitted first, per-track residuals printed, and whose
 //! polylines then measure the lateral deviation. `--report DIR` writes report.md, report.json and
-//! the plots. A damaged recording replays up to the damage, and the replay says where it stopped.
+//! the plots (refusing to replace report files already there without `--force`). The recording is
+//! read as a stream. One that is no MCAP file, is damaged before its first message or is not a
+//! yardmaster recording is refused (exit 2); a damaged one replays up to the damage, says where it
+//! stopped and exits 3, as does a replay whose fused states or camera fixes differ from the
+//! recording's. A `--plan` that most fixes miss by more than 100 mm is warned of as probably the
+//! wrong one.
 
 use std::path::{Path, PathBuf};
 
@@ -18,7 +23,7 @@ use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::cli::{Failure, InputContext, load_plan};
-use yardmaster::io::files::{MAX_SCAN_FILE_BYTES, read_bytes};
+use yardmaster::io::files::{MAX_SCAN_FILE_BYTES, Overwrite, read_bytes, write_atomic};
 use yardmaster::plan::TrackGraph;
 use yardmaster::plan::scan::{
     FitOptions, ScanFit, ScanFormat, ScanReference, fit_layout, parse_scan,
@@ -27,7 +32,9 @@ use yardmaster::runtime::recording::{
     CameraSource, Replay, ReplayOptions, ReplayProgress, ReplayReport, replay_file_observed,
 };
 use yardmaster::stats::document::{ReportInput, report_files};
-use yardmaster::stats::replay::{LateralReference, ReplayJudge, ReplayedSystems};
+use yardmaster::stats::replay::{
+    LateralReference, PlanFit, ReplayJudge, ReplayedSystems, WRONG_PLAN_LATERAL_MM,
+};
 use yardmaster::time::{Clock, MonotonicClock};
 
 #[derive(Debug, Args)]
@@ -43,6 +50,9 @@ pub struct ReplayArgs {
     /// Write report.md, report.json and the PNG plots into this folder.
     #[arg(long, value_name = "DIR")]
     report: Option<PathBuf>,
+    /// Replace report files already in the --report folder.
+    #[arg(long)]
+    force: bool,
     /// Print the replay's report as one JSON object on stdout.
     #[arg(long)]
     json: bool,
@@ -54,7 +64,7 @@ pub struct ReplayArgs {
 
 pub fn run(args: ReplayArgs) -> Result<(), Failure> {
     let wall = MonotonicClock::start();
-    if !args.file.is_file() {
+    if !args.file.exists() {
         return Err(Failure::Input(anyhow!(
             "{}: no such recording",
             args.file.display()
@@ -66,14 +76,20 @@ pub fn run(args: ReplayArgs) -> Result<(), Failure> {
     // A progress bar on stderr while the replay runs (hidden when stderr is not a terminal).
     let bar = ProgressBar::new(0);
     bar.set_style(
-        ProgressStyle::with_template("{spinner} [{bar:30}] {pos}/{len} messages · {msg}")
-            .unwrap_or_else(|_| ProgressStyle::default_bar())
-            .progress_chars("=> "),
+        ProgressStyle::with_template(
+            "{spinner} [{bar:30}] {bytes}/{total_bytes} · {msg}",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar())
+        .progress_chars("=> "),
     );
     let replay = replay_file_observed(&args.file, &options, &mut |p: ReplayProgress| {
-        bar.set_length(p.messages as u64);
-        bar.set_position(p.messages_done as u64);
-        bar.set_message(format!("t = {:.1} s", p.t.as_secs_f64()));
+        bar.set_length(p.bytes_total);
+        bar.set_position(p.bytes_done);
+        bar.set_message(format!(
+            "{} messages, t = {:.1} s",
+            p.messages_done,
+            p.t.as_secs_f64()
+        ));
     });
     bar.finish_and_clear();
     let replay = replay
@@ -109,9 +125,17 @@ pub fn run(args: ReplayArgs) -> Result<(), Failure> {
         },
         &reference,
     );
-    let report = replay.report(&args.file, &judge, wall_s);
+    let mut report = replay.report(&args.file, &judge, wall_s);
+    if let (Some(path), LateralReference::Plan(_)) = (&args.plan, &reference) {
+        let fit = judge.plan_fit();
+        if fit.probably_wrong() {
+            let warning = wrong_plan(path, &fit);
+            eprintln!("warning: {warning}");
+            report.warnings.push(warning);
+        }
+    }
     if let Some(dir) = &args.report {
-        write_report(dir, &replay, &judge, &report)?;
+        write_report(dir, &replay, &judge, &report, Overwrite::when(args.force))?;
         if !args.json {
             println!("wrote the report to {}", dir.display());
         }
@@ -124,8 +148,53 @@ pub fn run(args: ReplayArgs) -> Result<(), Failure> {
     } else {
         print!("{}", summary(&report));
     }
+    verdict(&args.file, &replay, &report)
+}
+
+/// The warning of a `--plan` at `path` that most fixes miss.
+fn wrong_plan(path: &Path, fit: &PlanFit) -> String {
+    let median = fit
+        .median_lateral_mm
+        .filter(|m| m.is_finite())
+        .map_or_else(
+            || "beyond the projection's reach".to_owned(),
+            |m| format!("{m:.0} mm"),
+        );
+    format!(
+        "{} is probably not the plan this recording was made on: {} of {} fixes lie more than \
+         {WRONG_PLAN_LATERAL_MM:.0} mm from its tracks (median {median})",
+        path.display(),
+        fit.far,
+        fit.fixes
+    )
+}
+
+/// Exit status 3 for a replay that stopped at damage or did not reproduce the recording, after
+/// its figures are out.
+fn verdict(file: &Path, replay: &Replay, report: &ReplayReport) -> Result<(), Failure> {
     if let Some(damage) = &replay.damage {
-        eprintln!("{}: {damage}", args.file.display());
+        return Err(Failure::Unfinished(anyhow!(
+            "{}: {damage}; the replay stopped there",
+            file.display()
+        )));
+    }
+    if !report.reproduced {
+        return Err(Failure::Unfinished(anyhow!(
+            "{}: {} of {} recorded fused states came out differently in the replay",
+            file.display(),
+            report.mismatched,
+            report.fused_recorded
+        )));
+    }
+    if let CameraSource::Frames {
+        mismatched_fixes, ..
+    } = report.camera
+        && mismatched_fixes > 0
+    {
+        return Err(Failure::Unfinished(anyhow!(
+            "{}: {mismatched_fixes} recorded camera fixes were not detected again exactly",
+            file.display()
+        )));
     }
     Ok(())
 }
@@ -177,12 +246,14 @@ fn fit_summary(path: &Path, fit: &ScanFit) -> String {
     out
 }
 
-/// report.md, report.json and the plots of every system into `dir`.
+/// report.md, report.json and the plots of every system into `dir`, each written whole; a report
+/// file already there is refused before any is written, unless `overwrite` replaces them.
 fn write_report(
     dir: &Path,
     replay: &Replay,
     judge: &ReplayJudge<'_>,
     report: &ReplayReport,
+    overwrite: Overwrite,
 ) -> Result<(), Failure> {
     let run = replay.run_report(report);
     let files = report_files(&ReportInput {
@@ -192,14 +263,16 @@ fn write_report(
     })
     .context("cannot draw the report")
     .map_err(Failure::Other)?;
-    std::fs::create_dir_all(dir)
-        .with_context(|| format!("cannot create {}", dir.display()))
-        .map_err(Failure::Other)?;
+    if overwrite == Overwrite::Refuse
+        && let Some(existing) = files
+            .iter()
+            .map(|file| dir.join(&file.name))
+            .find(|path| path.symlink_metadata().is_ok())
+    {
+        return Err(yardmaster::io::files::FileError::Exists { path: existing }.into());
+    }
     for file in files {
-        let path = dir.join(&file.name);
-        std::fs::write(&path, &file.bytes)
-            .with_context(|| format!("cannot write {}", path.display()))
-            .map_err(Failure::Other)?;
+        write_atomic(&dir.join(&file.name), &file.bytes, overwrite)?;
     }
     Ok(())
 }

@@ -16,12 +16,13 @@ use yardmaster::vision::calib::file as calibration_file;
 use crate::cli::{Failure, InputContext};
 use yardmaster::config::DEFAULT_SCALE;
 use yardmaster::fusion::FusionConfig;
+use yardmaster::io::files::Overwrite;
 use yardmaster::io::lab_files::LabSource;
 use yardmaster::io::scenario_files::ScenarioSource;
 use yardmaster::runtime::live::{LiveController, LiveEvent, OrderReply};
 use yardmaster::runtime::live_sensors::MarvelmindEvent;
 use yardmaster::runtime::recording::{RecordOptions, RunRecorder, RunSources};
-use yardmaster::runtime::{Observer, RuntimeSnapshot, SimRunOptions, run_simulated};
+use yardmaster::runtime::{Observer, RunError, RuntimeSnapshot, SimRunOptions, run_simulated};
 use yardmaster::sim::marvelmind::Family;
 use yardmaster::sim::{Scenario, World, YardEvent};
 use yardmaster::stats::report::RunReport;
@@ -86,6 +87,9 @@ pub struct RunArgs {
     /// N-th frame time; 0 records none.
     #[arg(long, value_name = "N", default_value_t = 1)]
     record_frames_every: u32,
+    /// Replace an existing --record file.
+    #[arg(long)]
+    force: bool,
 }
 
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]
@@ -149,7 +153,12 @@ pub fn run(args: RunArgs) -> Result<(), Failure> {
         )));
     }
     if let Some(lab) = &args.lab {
-        return run_lab(lab, args.duration_s, args.record.as_deref());
+        return run_lab(
+            lab,
+            args.duration_s,
+            args.record.as_deref(),
+            Overwrite::when(args.force),
+        );
     }
     let source = ScenarioSource::load(args.scenario.as_deref()).input()?;
     let (graph, layout_toml) = source.plan().input()?;
@@ -191,6 +200,7 @@ pub fn run(args: RunArgs) -> Result<(), Failure> {
         link_cut: None,
         record: args.record.clone().map(|path| RecordOptions {
             path,
+            overwrite: Overwrite::when(args.force),
             sources: RunSources {
                 layout_toml,
                 scenario_toml,
@@ -212,7 +222,10 @@ pub fn run(args: RunArgs) -> Result<(), Failure> {
         &options,
         &mut progress,
     )
-    .map_err(|e| Failure::Other(e.into()))?;
+    .map_err(|e| match &e {
+        RunError::Recording(recording) if recording.is_input() => Failure::Input(e.into()),
+        _ => Failure::Other(e.into()),
+    })?;
     progress.finish();
     if let Some(path) = &args.record {
         eprintln!("recorded {}", path.display());
@@ -266,7 +279,12 @@ fn stop_on_signal() -> anyhow::Result<Arc<AtomicBool>> {
 /// control port (`yardmaster order --lab`), fusing the Marvelmind stream, until `duration_s` or
 /// until SIGINT/SIGTERM; recorded to `record` or to recordings/live-NNN.mcap beside lab.toml. The
 /// set-up's camera calibration is checked and reported (the live cameras are not wired yet).
-fn run_lab(path: &Path, duration_s: Option<f64>, record: Option<&Path>) -> Result<(), Failure> {
+fn run_lab(
+    path: &Path,
+    duration_s: Option<f64>,
+    record: Option<&Path>,
+    overwrite: Overwrite,
+) -> Result<(), Failure> {
     let source = LabSource::load(path).input()?;
     let lab = &source.lab;
     let graph = Arc::clone(&source.graph);
@@ -306,7 +324,7 @@ fn run_lab(path: &Path, duration_s: Option<f64>, record: Option<&Path>) -> Resul
         lab.control,
         path.display()
     );
-    let recording = match live_recorder(&source, record, &fusion).and_then(|(file, recorder)| {
+    let recording = match live_recorder(&source, record, overwrite, &fusion).and_then(|(file, recorder)| {
         controller.record(recorder)?;
         Ok(file)
     }) {
@@ -335,15 +353,18 @@ fn run_lab(path: &Path, duration_s: Option<f64>, record: Option<&Path>) -> Resul
 fn live_recorder(
     source: &LabSource,
     record: Option<&Path>,
+    overwrite: Overwrite,
     fusion: &FusionConfig,
 ) -> anyhow::Result<(PathBuf, RunRecorder)> {
-    let file = match record {
-        Some(file) => file.to_path_buf(),
-        None => source.next_recording()?,
+    let (file, overwrite) = match record {
+        Some(file) => (file.to_path_buf(), overwrite),
+        // The first free number: nothing to replace.
+        None => (source.next_recording()?, Overwrite::Refuse),
     };
     let texts = source.recording_texts()?;
     let recorder = RunRecorder::create_live(
         &file,
+        overwrite,
         Arc::clone(&source.graph),
         &source.lab,
         &texts,

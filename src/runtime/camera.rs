@@ -443,11 +443,6 @@ impl FrameReplay {
         })
     }
 
-    /// The number of cameras.
-    pub(super) fn cameras(&self) -> usize {
-        self.pipelines.len()
-    }
-
     /// One frame time's JPEGs (at most one per camera, by camera index), each camera's on its own
     /// thread as in the run: the measurements they give, in camera order. A frame of a camera the
     /// calibration lacks is ignored.

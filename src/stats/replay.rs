@@ -135,6 +135,53 @@ impl<'a> ReplayJudge<'a> {
     pub fn reference(&self) -> &LateralReference {
         self.reference
     }
+
+    /// How far every system's fixes lie from the reference's plan (see [`PlanFit`]).
+    pub fn plan_fit(&self) -> PlanFit {
+        let mut lateral_mm: Vec<f64> = self
+            .systems
+            .iter()
+            .flat_map(|(_, fixes)| fixes)
+            .map(|fix| {
+                self.reference
+                    .plan()
+                    .project(fix.xy)
+                    .map_or(f64::INFINITY, |p| p.lateral_mm.abs())
+            })
+            .collect();
+        lateral_mm.sort_by(f64::total_cmp);
+        PlanFit {
+            fixes: lateral_mm.len(),
+            far: lateral_mm
+                .iter()
+                .filter(|&&d| d > WRONG_PLAN_LATERAL_MM)
+                .count(),
+            median_lateral_mm: lateral_mm.get(lateral_mm.len() / 2).copied(),
+        }
+    }
+}
+
+/// The lateral distance from a plan beyond which a fix is far from it: 100 mm, a track spacing's
+/// worth and ten times the worst lateral error of a system on its own plan.
+pub const WRONG_PLAN_LATERAL_MM: f64 = 100.0;
+
+/// How far a replay's fixes (every system's) lie from a plan: a plan they mostly miss is probably
+/// not the one the recording was made on.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PlanFit {
+    pub fixes: usize,
+    /// Fixes more than [`WRONG_PLAN_LATERAL_MM`] from the plan, or beyond the projection's bound.
+    pub far: usize,
+    /// The median lateral distance (infinite when most lie beyond the projection's bound).
+    pub median_lateral_mm: Option<f64>,
+}
+
+impl PlanFit {
+    /// Whether most fixes lie far from the plan: the median beyond [`WRONG_PLAN_LATERAL_MM`].
+    pub fn probably_wrong(&self) -> bool {
+        self.median_lateral_mm
+            .is_some_and(|median| median > WRONG_PLAN_LATERAL_MM)
+    }
 }
 
 /// Each system's fixes in time order: Marvelmind's as the replay decoded them and the cameras' as

@@ -14,9 +14,13 @@
 //! leaves a file that reads back up to its last flushed chunk: at most a second of data is lost.
 //! Only [`Recorder::finish`] (or dropping the recorder) writes the summary section and footer.
 //!
-//! **Reading** never needs the summary: [`RecordingReader`] walks the records from the start,
-//! decodes each chunk whole (checking its CRC) before yielding any of its messages, and stops at the
-//! first record it cannot use, saying where and why in a [`Damage`]. A truncated or corrupt file
+//! **Reading** never needs the summary: [`RecordingReader`] walks the records from the start as a
+//! stream (the memory of one record at a time, whatever the file's length), decodes each chunk
+//! whole (checking its CRC) before yielding any of its messages, checks every other CRC the file
+//! carries (attachments, the data section's, the summary's), and stops at the first record it
+//! cannot use, saying where and why in a [`Damage`]: "not an MCAP file", or "damaged at byte N"
+//! with what is wrong there. [`RecordingReader::read_head`] reads only what a recorder writes
+//! first (attachments, metadata), which a replay needs before its first message. A truncated or corrupt file
 //! therefore yields a prefix of what was written, and never a panic; [`fuzz_recording`] checks that.
 //! Messages come in file order, which is the order they were written in (their log times need not
 //! increase across topics: a frame is stamped at capture, a serial chunk at arrival).
@@ -45,7 +49,7 @@ mod tests;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
-pub use reader::{RecordingReader, fuzz_recording};
+pub use reader::{RecordingHead, RecordingReader, fuzz_recording};
 pub use recorded::{
     Damage, DamageReason, Entry, ImageMessage, JsonMessage, OtherMessage, PoseMessage, RawMessage,
     Recorded, RecordedAttachment, RecordedMetadata, Recording, TransformMessage,
@@ -76,11 +80,9 @@ pub enum RecordingError {
         path: PathBuf,
         source: std::io::Error,
     },
-    #[error("cannot open the recording file {path}: {source}")]
-    Open {
-        path: PathBuf,
-        source: std::io::Error,
-    },
+    /// The file cannot be opened for reading, or exists and is not to be replaced.
+    #[error(transparent)]
+    File(#[from] crate::io::files::FileError),
     #[error("writing {what} to the recording failed: {source}")]
     Write {
         /// What was being written, e.g. `the message on topic '/camera/0'`.
@@ -130,4 +132,12 @@ pub enum RecordingError {
     NoSchema { type_name: &'static str },
     #[error("metadata name '{name}' is reserved for the recording header")]
     ReservedMetadataName { name: String },
+}
+
+impl RecordingError {
+    /// Whether the fault is the input's (a file that cannot be read, or exists and is not to be
+    /// replaced), not the world's (a disk that fails a write).
+    pub fn is_input(&self) -> bool {
+        matches!(self, RecordingError::File(error) if error.is_input())
+    }
 }

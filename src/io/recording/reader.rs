@@ -5,8 +5,12 @@
 //! MCAP spec §Records), so it knows the byte offset of each, and leaves the bodies to the mcap
 //! crate: `mcap::parse_record` for plain records, its sans-IO `LinearReader` to decompress a chunk
 //! and check its CRC. Index and summary records are skipped (they only speed up seeking), as are
-//! records of unknown opcodes, as the spec asks. Bodies are read into memory one at a time, so a
-//! recording of any length reads in the memory of its largest chunk.
+//! records of unknown opcodes, as the spec asks; but every CRC the file carries is checked: each
+//! attachment's, each chunk's (of its uncompressed records), the data section's (in the data end
+//! record, over every byte before it) and the summary section's (in the footer, over the summary
+//! and the footer's offsets). Bodies are read into memory one at a time and the input is never read
+//! ahead of the record being read, so a recording of any length reads in the memory of its largest
+//! chunk ([`RecordingReader::buffer_capacity_bytes`]).
 
 use std::collections::{BTreeMap, VecDeque};
 use std::fs::File;
@@ -25,6 +29,7 @@ use super::recorded::{
     Recorded, RecordedAttachment, RecordedMetadata, Recording, TransformMessage,
 };
 use super::{HEADER_METADATA_NAME, RecordingError, RecordingHeader};
+use crate::io::files::open_regular;
 use crate::time::Timestamp;
 
 /// The longest record (or decompressed chunk) the reader accepts. Ours stay far below it: a chunk
@@ -41,6 +46,8 @@ const STRING_LENGTH_BYTES: usize = 4;
 const DATA_LENGTH_BYTES: usize = 8;
 /// Bytes of an attachment's trailing CRC.
 const CRC_BYTES: usize = 4;
+/// Bytes of the footer's fields the summary CRC covers: the summary's start and its offsets' start.
+const FOOTER_OFFSETS_BYTES: usize = 16;
 
 impl Recording {
     /// Reads a recording held in memory.
@@ -48,14 +55,57 @@ impl Recording {
         RecordingReader::new(bytes).into_recording()
     }
 
-    /// Reads a recording file; only failing to open it is an error, a damaged file reads up to the
-    /// damage.
+    /// Reads a recording file whole into memory (tests and tools; a replay streams the file
+    /// through [`RecordingReader::open`]); only failing to open it is an error, a damaged file
+    /// reads up to the damage.
     pub fn read_file(path: &Path) -> Result<Recording, RecordingError> {
-        let file = File::open(path).map_err(|source| RecordingError::Open {
-            path: path.to_owned(),
-            source,
-        })?;
-        Ok(RecordingReader::new(BufReader::new(file)).into_recording())
+        Ok(RecordingReader::open(path)?.into_recording())
+    }
+}
+
+impl RecordingReader<BufReader<File>> {
+    /// A reader of the recording file at `path`, from its start: a regular file (a folder, a
+    /// device or a pipe is refused before it is read) of any length, read as a stream.
+    pub fn open(path: &Path) -> Result<Self, RecordingError> {
+        let file = open_regular(path, u64::MAX)?;
+        Ok(Self::new(BufReader::new(file)))
+    }
+}
+
+/// What a recording holds before its first message — its header, attachments and metadata, as a
+/// recorder writes them first — read without reading the rest ([`RecordingReader::read_head`]).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct RecordingHead {
+    pub header: RecordingHeader,
+    pub attachments: Vec<RecordedAttachment>,
+    /// Except the header's metadata, which is in [`Self::header`].
+    pub metadata: Vec<RecordedMetadata>,
+    /// Where reading stopped at damage, if it did before it was asked to stop.
+    pub damage: Option<Damage>,
+}
+
+impl RecordingHead {
+    /// The first attachment named `name`.
+    pub fn attachment(&self, name: &str) -> Option<&RecordedAttachment> {
+        self.attachments.iter().find(|a| a.name == name)
+    }
+
+    /// The first metadata record named `name`.
+    pub fn metadata(&self, name: &str) -> Option<&RecordedMetadata> {
+        self.metadata.iter().find(|m| m.name == name)
+    }
+}
+
+impl Recording {
+    /// The head of a recording read whole: its header, attachments and metadata (all of them,
+    /// wherever they are in the file), and its damage if it has no message.
+    pub fn head(&self) -> RecordingHead {
+        RecordingHead {
+            header: self.header.clone(),
+            attachments: self.attachments.clone(),
+            metadata: self.metadata.clone(),
+            damage: self.damage.clone().filter(|d| d.messages_read == 0),
+        }
     }
 }
 
@@ -105,6 +155,12 @@ pub struct RecordingReader<R> {
     damage: Option<Damage>,
     /// Reused record body buffer.
     body: Vec<u8>,
+    /// CRC of every byte of the data section read so far (from the magic to the data end record).
+    data_crc: crc32fast::Hasher,
+    /// CRC of every byte after the data end record read so far.
+    summary_crc: crc32fast::Hasher,
+    /// Where the summary section starts: just after the data end record.
+    summary_start_bytes: u64,
 }
 
 impl<R: Read> RecordingReader<R> {
@@ -121,7 +177,21 @@ impl<R: Read> RecordingReader<R> {
             pending: VecDeque::new(),
             damage: None,
             body: Vec::new(),
+            data_crc: crc32fast::Hasher::new(),
+            summary_crc: crc32fast::Hasher::new(),
+            summary_start_bytes: 0,
         }
+    }
+
+    /// Bytes of the input read so far: the offset of the next record.
+    pub fn offset_bytes(&self) -> u64 {
+        self.offset_bytes
+    }
+
+    /// The capacity of the reader's record buffer: what it holds of the file at a time, as large
+    /// as the largest record read so far (and at most twice that), whatever the file's length.
+    pub fn buffer_capacity_bytes(&self) -> usize {
+        self.body.capacity()
     }
 
     /// The recording's header; complete once the first entry is read, as a recorder writes it
@@ -156,6 +226,32 @@ impl<R: Read> RecordingReader<R> {
         }
     }
 
+    /// Reads what a recorder writes before the first message (the header, attachments and
+    /// metadata), then the messages as long as `more` asks for the one after each; the messages are
+    /// dropped (a replay reads them again from the start). Stops at the first damage, which the
+    /// head then holds.
+    pub fn read_head(&mut self, mut more: impl FnMut(&Recorded) -> bool) -> RecordingHead {
+        let mut attachments = Vec::new();
+        let mut metadata = Vec::new();
+        for entry in self.by_ref() {
+            match entry {
+                Entry::Message(message) => {
+                    if !more(&message) {
+                        break;
+                    }
+                }
+                Entry::Attachment(attachment) => attachments.push(attachment),
+                Entry::Metadata(record) => metadata.push(record),
+            }
+        }
+        RecordingHead {
+            header: self.header.clone(),
+            attachments,
+            metadata,
+            damage: self.damage.clone(),
+        }
+    }
+
     /// Reads one record (or the magic), queueing its entries; on failure records the damage.
     fn step(&mut self) {
         if let Err(reason) = self.try_step() {
@@ -180,7 +276,9 @@ impl<R: Read> RecordingReader<R> {
             Stage::Header | Stage::Data | Stage::Summary => {
                 let mut body = std::mem::take(&mut self.body);
                 let taken = self.read_record(&mut body).and_then(|record| match record {
-                    Some((opcode, len_bytes)) => {
+                    Some((prefix, len_bytes)) => {
+                        let opcode = prefix[0];
+                        self.hash_record(&prefix, &body);
                         let flow = self.take_record(opcode, &body)?;
                         self.offset_bytes += len_bytes;
                         match flow {
@@ -197,9 +295,35 @@ impl<R: Read> RecordingReader<R> {
         }
     }
 
-    /// Reads the next record into `body`: its opcode and total length, or `None` at the end of the
-    /// file.
-    fn read_record(&mut self, body: &mut Vec<u8>) -> Result<Option<(u8, u64)>, DamageReason> {
+    /// Adds a record read whole to the CRC of its section: the data section's up to (not including)
+    /// the data end record, the summary section's after it, up to the footer's offsets.
+    fn hash_record(&mut self, prefix: &[u8], body: &[u8]) {
+        let opcode = prefix[0];
+        match self.stage {
+            Stage::Magic | Stage::Done => {}
+            Stage::Header | Stage::Data if opcode == op::DATA_END => {}
+            Stage::Header | Stage::Data => {
+                self.data_crc.update(prefix);
+                self.data_crc.update(body);
+            }
+            Stage::Summary => {
+                self.summary_crc.update(prefix);
+                if opcode == op::FOOTER {
+                    self.summary_crc
+                        .update(body.get(..FOOTER_OFFSETS_BYTES).unwrap_or(body));
+                } else {
+                    self.summary_crc.update(body);
+                }
+            }
+        }
+    }
+
+    /// Reads the next record into `body`: its opcode and length prefix and its total length, or
+    /// `None` at the end of the file.
+    fn read_record(
+        &mut self,
+        body: &mut Vec<u8>,
+    ) -> Result<Option<([u8; RECORD_PREFIX_BYTES], u64)>, DamageReason> {
         let mut prefix = [0u8; RECORD_PREFIX_BYTES];
         let available_bytes = read_up_to(&mut self.input, &mut prefix)?;
         if available_bytes == 0 {
@@ -232,7 +356,7 @@ impl<R: Read> RecordingReader<R> {
                 available_bytes,
             });
         }
-        Ok(Some((opcode, RECORD_PREFIX_BYTES as u64 + len_bytes)))
+        Ok(Some((prefix, RECORD_PREFIX_BYTES as u64 + len_bytes)))
     }
 
     /// Handles a top-level record.
@@ -272,10 +396,36 @@ impl<R: Read> RecordingReader<R> {
                 Ok(())
             }
             (Stage::Data, op::DATA_END) => {
+                if let Record::DataEnd(end) = parse(opcode, body)? {
+                    let calculated = self.data_crc.clone().finalize();
+                    if end.data_section_crc != 0 && end.data_section_crc != calculated {
+                        return Err(DamageReason::DataSectionCrc {
+                            end_bytes: self.offset_bytes,
+                            saved: end.data_section_crc,
+                            calculated,
+                        });
+                    }
+                }
                 self.stage = Stage::Summary;
+                self.summary_start_bytes = self.offset_bytes + RECORD_PREFIX_BYTES as u64
+                    + body.len() as u64;
                 Ok(())
             }
-            (Stage::Data | Stage::Summary, op::FOOTER) => return Ok(Flow::Footer),
+            (Stage::Data, op::FOOTER) => Err(DamageReason::NoDataEnd),
+            (Stage::Summary, op::FOOTER) => {
+                if let Record::Footer(footer) = parse(opcode, body)? {
+                    let calculated = self.summary_crc.clone().finalize();
+                    if footer.summary_crc != 0 && footer.summary_crc != calculated {
+                        return Err(DamageReason::SummaryCrc {
+                            start_bytes: self.summary_start_bytes,
+                            end_bytes: self.offset_bytes,
+                            saved: footer.summary_crc,
+                            calculated,
+                        });
+                    }
+                }
+                return Ok(Flow::Footer);
+            }
             // Indexes, statistics, summary repeats and unknown records: nothing to read in them.
             _ => Ok(()),
         }?;
@@ -419,6 +569,9 @@ impl<R: Read> RecordingReader<R> {
                 _ => DamageReason::BadEndMagic,
             });
         }
+        if self.stage == Stage::Magic {
+            self.data_crc.update(&magic);
+        }
         self.offset_bytes += magic.len() as u64;
         Ok(())
     }
@@ -446,7 +599,15 @@ fn read_attachment(opcode: u8, body: &[u8]) -> Result<RecordedAttachment, Damage
     if !attachment_fits(body) {
         return Err(bad("the attachment's fields overrun the record".to_owned()));
     }
-    let Record::Attachment { header, data, .. } = parse(opcode, body)? else {
+    let record = mcap::parse_record(opcode, body).map_err(|error| match error {
+        McapError::BadAttachmentCrc { saved, calculated } => DamageReason::AttachmentCrc {
+            name: attachment_name(body),
+            saved,
+            calculated,
+        },
+        other => bad(other.to_string()),
+    })?;
+    let Record::Attachment { header, data, .. } = record else {
         return Err(bad("not an attachment".to_owned()));
     };
     Ok(RecordedAttachment {
@@ -564,6 +725,21 @@ fn parse(opcode: u8, body: &[u8]) -> Result<Record<'_>, DamageReason> {
     })
 }
 
+/// The name of the attachment whose body is `body` (which [`attachment_fits`]), as far as it is
+/// text.
+fn attachment_name(body: &[u8]) -> String {
+    let name_at = ATTACHMENT_TIMES_BYTES + STRING_LENGTH_BYTES;
+    let len = body
+        .get(ATTACHMENT_TIMES_BYTES..name_at)
+        .and_then(|field| field.try_into().ok())
+        .map_or(0, u32::from_le_bytes);
+    let name = usize::try_from(len)
+        .ok()
+        .and_then(|len| body.get(name_at..name_at.checked_add(len)?))
+        .unwrap_or_default();
+    String::from_utf8_lossy(name).into_owned()
+}
+
 /// Whether an attachment body is long enough for `mcap::parse_record`, which slices it assuming
 /// so (mcap 0.26 panics on a body that ends within 4 bytes after the data length field).
 fn attachment_fits(body: &[u8]) -> bool {
@@ -647,10 +823,26 @@ fn read_up_to(input: &mut impl Read, buf: &mut [u8]) -> Result<usize, DamageReas
     Ok(filled)
 }
 
-/// Fuzz body: reads arbitrary bytes as a recording, and its JSON messages as maps. Must never
-/// panic; returns whether the bytes are an undamaged recording.
+/// Fuzz body: reads arbitrary bytes as a recording — its head (header, attachments, metadata)
+/// with the attachments looked up by name as a replay does, then all of it through the summary
+/// and footer, its CRCs checked — and its JSON messages as maps. Must never panic, and the head
+/// must agree with the whole read; returns whether the bytes are an undamaged recording.
 pub fn fuzz_recording(data: &[u8]) -> bool {
+    let mut reader = RecordingReader::new(data);
+    let head = reader.read_head(|_| false);
+    for attachment in &head.attachments {
+        let found = head.attachment(&attachment.name).map(|a| a.name.as_str());
+        assert_eq!(found, Some(attachment.name.as_str()));
+        let _ = std::str::from_utf8(&attachment.data);
+    }
     let recording = Recording::from_bytes(data);
+    assert!(
+        recording.attachments.starts_with(&head.attachments),
+        "the head's attachments are the file's first"
+    );
+    if let Some(damage) = &head.damage {
+        assert_eq!(recording.damage.as_ref(), Some(damage), "the head stops where the file does");
+    }
     for message in &recording.messages {
         if let Recorded::Json(json) = message {
             let _ = json.deserialize::<BTreeMap<String, serde_json::Value>>();

@@ -140,8 +140,7 @@ pub enum Entry {
 }
 
 /// Where and why reading stopped before the end of a well-formed file.
-#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
-#[error("the recording stops at byte {offset_bytes}, after {messages_read} messages: {reason}")]
+#[derive(Clone, Debug, PartialEq, Eq)]
 pub struct Damage {
     /// Offset of the first record not read (for an unfinished file, its length).
     pub offset_bytes: u64,
@@ -150,10 +149,56 @@ pub struct Damage {
     pub reason: DamageReason,
 }
 
+impl Damage {
+    /// Whether the file is no MCAP file at all: empty, too short for the magic, or not starting
+    /// with it.
+    pub fn is_not_mcap(&self) -> bool {
+        self.offset_bytes == 0
+            && matches!(
+                self.reason,
+                DamageReason::TruncatedMagic { .. } | DamageReason::BadMagic
+            )
+    }
+}
+
+impl std::fmt::Display for Damage {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let Self {
+            offset_bytes,
+            messages_read,
+            reason,
+        } = self;
+        if self.is_not_mcap() {
+            write!(f, "{reason}")
+        } else if *reason == DamageReason::Unfinished {
+            write!(
+                f,
+                "the recording ends at byte {offset_bytes}, after {messages_read} messages, {reason}"
+            )
+        } else {
+            write!(
+                f,
+                "the recording is damaged at byte {offset_bytes}, after {messages_read} messages: \
+                 {reason}"
+            )
+        }
+    }
+}
+
+impl std::error::Error for Damage {}
+
+/// The text of a magic cut short after `available_bytes`.
+fn truncated_magic(available_bytes: usize) -> String {
+    match available_bytes {
+        0 => "the file is empty".to_owned(),
+        n => format!("the file holds {n} bytes, fewer than the 8 of the MCAP magic"),
+    }
+}
+
 /// Why reading stopped.
 #[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
 pub enum DamageReason {
-    #[error("the file ends after {available_bytes} of the 8 bytes of the MCAP magic")]
+    #[error("not an MCAP file: {}", truncated_magic(*available_bytes))]
     TruncatedMagic { available_bytes: usize },
     #[error("not an MCAP file: it does not start with the MCAP magic")]
     BadMagic,
@@ -177,16 +222,48 @@ pub enum DamageReason {
         limit_bytes: u64,
     },
     #[error(
-        "the file ends after its last complete record, without a footer: \
-         the writer did not finish it (killed, or still writing)"
+        "without a footer, after its last complete record: the writer did not finish it \
+         (killed, or still writing)"
     )]
     Unfinished,
     #[error("the first record is opcode {opcode:#04x}, not the header")]
     NoHeader { opcode: u8 },
     #[error("a record (opcode {opcode:#04x}) does not parse: {why}")]
     BadRecord { opcode: u8, why: String },
-    #[error("chunk CRC mismatch: stored {saved:#010x}, computed {calculated:#010x}")]
+    #[error(
+        "a chunk's records do not match its CRC (stored {saved:#010x}, computed {calculated:#010x})"
+    )]
     ChunkCrc { saved: u32, calculated: u32 },
+    #[error(
+        "the attachment '{name}' does not match its CRC (stored {saved:#010x}, computed \
+         {calculated:#010x})"
+    )]
+    AttachmentCrc {
+        name: String,
+        saved: u32,
+        calculated: u32,
+    },
+    #[error(
+        "the data section, bytes 0 to {end_bytes}, does not match the CRC of its data end record \
+         (stored {saved:#010x}, computed {calculated:#010x})"
+    )]
+    DataSectionCrc {
+        end_bytes: u64,
+        saved: u32,
+        calculated: u32,
+    },
+    #[error(
+        "the summary section, bytes {start_bytes} to {end_bytes}, does not match the footer's CRC \
+         (stored {saved:#010x}, computed {calculated:#010x})"
+    )]
+    SummaryCrc {
+        start_bytes: u64,
+        end_bytes: u64,
+        saved: u32,
+        calculated: u32,
+    },
+    #[error("the footer comes without the data end record before it")]
+    NoDataEnd,
     #[error("a chunk does not decompress: {why}")]
     Decompression { why: String },
     #[error("a chunk is compressed with '{compression}', which this build cannot read")]

@@ -10,6 +10,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::*;
+use crate::io::files::Overwrite;
 use crate::time::{Duration, Timestamp};
 
 /// Bytes of the MCAP magic.
@@ -455,12 +456,14 @@ fn a_corrupt_byte_in_a_chunk_stops_reading_at_that_chunk() {
         let mut damaged = file.clone();
         damaged[corrupt_at] ^= 0x5A;
         let recording = Recording::from_bytes(&damaged);
-        let Some(damage) = recording.damage else {
+        let damage = recording.damage.unwrap();
+        if let DamageReason::DataSectionCrc { .. } = damage.reason {
             // A longer final match of the run of equal bytes still decompresses to the same
-            // records (the reader stops at the chunk's uncompressed size): nothing is lost.
+            // records (the reader stops at the chunk's uncompressed size): nothing is lost, and
+            // the data section's CRC finds the byte.
             assert_eq!(recording.messages, complete, "byte {corrupt_at}");
             continue;
-        };
+        }
         assert_eq!(
             damage.offset_bytes, second_offset as u64,
             "byte {corrupt_at}"
@@ -482,10 +485,26 @@ fn a_recording_file_round_trips_through_create_and_read_file() {
         "yardmaster-recording-test-{}.mcap",
         std::process::id()
     ));
-    let mut recorder = Recorder::create(&path, header()).unwrap();
+    let _ = std::fs::remove_file(&path);
+    let mut recorder = Recorder::create(&path, Overwrite::Refuse, header()).unwrap();
     record_every_kind(&mut recorder);
     recorder.finish().unwrap();
     let from_file = Recording::read_file(&path).unwrap();
+    // The file is there now: refused, unless told to replace it.
+    let refused = Recorder::create(&path, Overwrite::Refuse, header())
+        .err()
+        .unwrap();
+    assert!(refused.is_input(), "{refused}");
+    assert_eq!(
+        refused.to_string(),
+        format!("{} exists; --force replaces it", path.display())
+    );
+    assert_eq!(Recording::read_file(&path).unwrap(), from_file);
+    Recorder::create(&path, Overwrite::Replace, header())
+        .unwrap()
+        .finish()
+        .unwrap();
+    assert!(Recording::read_file(&path).unwrap().messages.is_empty());
     std::fs::remove_file(&path).unwrap();
 
     assert_eq!(from_file, Recording::from_bytes(&finished_every_kind()));
@@ -577,6 +596,19 @@ fn the_header_metadata_name_is_reserved() {
 
 #[test]
 fn inputs_that_are_not_recordings_say_why() {
+    let said = |bytes: &[u8]| Recording::from_bytes(bytes).damage.unwrap().to_string();
+    assert_eq!(said(b""), "not an MCAP file: the file is empty");
+    assert_eq!(
+        said(b"\x89MCA"),
+        "not an MCAP file: the file holds 4 bytes, fewer than the 8 of the MCAP magic"
+    );
+    let mut rng = ChaCha8Rng::seed_from_u64(16);
+    let random: Vec<u8> = (0..4096).map(|_| rng.random::<u8>()).collect();
+    assert_eq!(
+        said(&random),
+        "not an MCAP file: it does not start with the MCAP magic"
+    );
+    assert!(Recording::from_bytes(&random).damage.unwrap().is_not_mcap());
     let reason = |bytes: &[u8]| Recording::from_bytes(bytes).damage.unwrap().reason;
     assert_eq!(
         reason(b""),
@@ -692,9 +724,12 @@ mod properties {
 /// A file of CRC-less chunks, which the reader cannot check, written by the mcap crate with our
 /// channels' schemas: corruption reaches the records inside.
 fn crc_less_file(compression: Option<mcap::Compression>) -> Vec<u8> {
+    // Without the data section's CRC too: mcap 0.26's seeking writer leaves the chunks' data out
+    // of it when it computes no chunk CRCs.
     let mut writer = mcap::WriteOptions::new()
         .compression(compression)
         .calculate_chunk_crcs(false)
+        .calculate_data_section_crc(false)
         .create(Cursor::new(Vec::new()))
         .unwrap();
     let no_metadata = BTreeMap::new();
@@ -747,4 +782,213 @@ fn corrupt_records_inside_unchecked_chunks_are_damage_not_panics() {
             assert!(recording.messages.len() <= complete.messages.len());
         }
     }
+}
+
+/// The offset and body length of the first top-level record of `opcode`.
+fn first_record(bytes: &[u8], opcode: u8) -> (usize, usize) {
+    top_level_records(bytes)
+        .into_iter()
+        .find(|&(_, op, _)| op == opcode)
+        .map(|(offset, _, len)| (offset, len))
+        .unwrap_or_else(|| panic!("no record {opcode:#04x}"))
+}
+
+/// What reading `bytes` with one bit flipped at `at` says.
+fn flipped(bytes: &[u8], at: usize, bit: u8) -> (String, Recording) {
+    let mut damaged = bytes.to_vec();
+    damaged[at] ^= 1 << bit;
+    let recording = Recording::from_bytes(&damaged);
+    let said = recording
+        .damage
+        .as_ref()
+        .map(ToString::to_string)
+        .unwrap_or_else(|| panic!("a bit flipped at {at} went unnoticed"));
+    (said, recording)
+}
+
+/// One flipped bit anywhere — the magic, a record's length, a chunk, an attachment, an index the
+/// reader skips, the data end record, the summary — is found, named with its byte offset.
+#[test]
+fn a_flipped_bit_is_named_with_its_byte_offset() {
+    use mcap::records::op;
+    let file = finished_every_kind();
+    let crc = |at: usize| u32::from_le_bytes(file[at..at + 4].try_into().unwrap());
+
+    let (said, _) = flipped(&file, 0, 3);
+    assert_eq!(said, "not an MCAP file: it does not start with the MCAP magic");
+
+    // A record's length: its highest bit makes the length absurd.
+    let (chunk_at, chunk_len) = first_record(&file, op::CHUNK);
+    let (said, recording) = flipped(&file, chunk_at + 8, 7);
+    let claimed = chunk_len as u64 | 1 << 63;
+    assert_eq!(
+        said,
+        format!(
+            "the recording is damaged at byte {chunk_at}, after 0 messages: a record (opcode \
+             0x06) claims {claimed} bytes, over the 268435456 limit"
+        )
+    );
+    assert_eq!(recording.attachments.len(), 1, "what comes before is read");
+
+    // A chunk: its stored CRC of the uncompressed records (after the start and end times and
+    // the uncompressed size).
+    let crc_at = chunk_at + PREFIX_BYTES + 24;
+    let (said, recording) = flipped(&file, crc_at, 0);
+    assert_eq!(
+        said,
+        format!(
+            "the recording is damaged at byte {chunk_at}, after 0 messages: a chunk's records do \
+             not match its CRC (stored {:#010x}, computed {:#010x})",
+            crc(crc_at) ^ 1,
+            crc(crc_at)
+        )
+    );
+    assert!(recording.messages.is_empty());
+
+    // An attachment: a bit of its data.
+    let (attachment_at, attachment_len) = first_record(&file, op::ATTACHMENT);
+    let body_end = attachment_at + PREFIX_BYTES + attachment_len;
+    let data_at = body_end - CRC_LEN - b"[track]\n".len();
+    let mut damaged = file.clone();
+    damaged[data_at] ^= 0x20;
+    let computed = crc32fast::hash(&damaged[attachment_at + PREFIX_BYTES..body_end - CRC_LEN]);
+    let (said, recording) = flipped(&file, data_at, 5);
+    assert_eq!(
+        said,
+        format!(
+            "the recording is damaged at byte {attachment_at}, after 0 messages: the attachment \
+             'layout.toml' does not match its CRC (stored {:#010x}, computed {computed:#010x})",
+            crc(body_end - CRC_LEN)
+        )
+    );
+    assert!(recording.attachments.is_empty());
+
+    // A message index, which the reader skips: the data section's CRC finds it, all messages
+    // read.
+    let (data_end_at, _) = first_record(&file, op::DATA_END);
+    let stored_data_crc = crc(data_end_at + PREFIX_BYTES);
+    let (index_at, _) = first_record(&file, op::MESSAGE_INDEX);
+    let mut damaged = file.clone();
+    damaged[index_at + PREFIX_BYTES] ^= 1;
+    let computed = crc32fast::hash(&damaged[..data_end_at]);
+    let (said, recording) = flipped(&file, index_at + PREFIX_BYTES, 0);
+    let data_section = |stored: u32, computed: u32| {
+        format!(
+            "the recording is damaged at byte {data_end_at}, after 5 messages: the data section, \
+             bytes 0 to {data_end_at}, does not match the CRC of its data end record (stored \
+             {stored:#010x}, computed {computed:#010x})"
+        )
+    };
+    assert_eq!(said, data_section(stored_data_crc, computed));
+    assert_eq!(recording.messages.len(), 5);
+
+    // The data end record's CRC itself.
+    let (said, _) = flipped(&file, data_end_at + PREFIX_BYTES + 2, 4);
+    assert_eq!(
+        said,
+        data_section(stored_data_crc ^ 1 << 20, stored_data_crc)
+    );
+
+    // The summary: a bit of its statistics record.
+    let summary_at = data_end_at + PREFIX_BYTES + 4;
+    let (footer_at, _) = first_record(&file, op::FOOTER);
+    let stored_summary_crc = crc(footer_at + PREFIX_BYTES + 16);
+    let (statistics_at, _) = first_record(&file, op::STATISTICS);
+    let mut damaged = file.clone();
+    damaged[statistics_at + PREFIX_BYTES] ^= 1 << 6;
+    let computed = crc32fast::hash(&damaged[summary_at..footer_at + PREFIX_BYTES + 16]);
+    let (said, recording) = flipped(&file, statistics_at + PREFIX_BYTES, 6);
+    assert_eq!(
+        said,
+        format!(
+            "the recording is damaged at byte {footer_at}, after 5 messages: the summary \
+             section, bytes {summary_at} to {footer_at}, does not match the footer's CRC (stored \
+             {stored_summary_crc:#010x}, computed {computed:#010x})"
+        )
+    );
+    assert_eq!(recording.messages.len(), 5);
+}
+
+/// Bytes of a CRC field.
+const CRC_LEN: usize = 4;
+
+/// A reader that counts the bytes read through it.
+struct CountingReader<R> {
+    inner: R,
+    read_bytes: std::rc::Rc<std::cell::Cell<u64>>,
+}
+
+impl<R: std::io::Read> std::io::Read for CountingReader<R> {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        let n = self.inner.read(buf)?;
+        self.read_bytes.set(self.read_bytes.get() + n as u64);
+        Ok(n)
+    }
+}
+
+/// A recording of 24 MiB of frames reads as a stream: the reader never reads ahead of the record
+/// it yields from, and holds at most its largest record (a 256 KiB chunk) at a time; its head (the
+/// attachment before the first message) reads from the first kilobytes.
+#[test]
+fn a_long_recording_reads_in_the_memory_of_its_largest_record() {
+    const FRAMES: usize = 384;
+    const FRAME_BYTES: usize = 64 * 1024;
+    const FRAMES_PER_CHUNK: usize = 4;
+    let path = std::env::temp_dir().join(format!(
+        "yardmaster-recording-long-{}.mcap",
+        std::process::id()
+    ));
+    let mut recorder = Recorder::create(&path, Overwrite::Replace, header()).unwrap();
+    recorder
+        .attach("layout.toml", "application/toml", b"[track]\n", t_ms(0))
+        .unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(24);
+    let mut frame = vec![0u8; FRAME_BYTES];
+    for i in 0..FRAMES {
+        // Incompressible, as JPEG is.
+        rng.fill(&mut frame[..]);
+        let t = t_ms(40 * i as i64);
+        recorder
+            .compressed_image("/camera/ceiling-west/image", "ceiling-west", t, &frame)
+            .unwrap();
+        if (i + 1) % FRAMES_PER_CHUNK == 0 {
+            recorder.flush(t).unwrap();
+        }
+    }
+    recorder.finish().unwrap();
+    let file_bytes = std::fs::metadata(&path).unwrap().len();
+    assert!(file_bytes > (FRAMES * FRAME_BYTES) as u64, "{file_bytes}");
+
+    let read_bytes = std::rc::Rc::new(std::cell::Cell::new(0));
+    let counting = || CountingReader {
+        inner: std::fs::File::open(&path).unwrap(),
+        read_bytes: std::rc::Rc::clone(&read_bytes),
+    };
+    let mut head_reader = RecordingReader::new(counting());
+    let head = head_reader.read_head(|_| false);
+    assert_eq!(head.damage, None);
+    assert!(head.attachment("layout.toml").is_some());
+    // The head and the first chunk (whose first message ends it), nothing further.
+    let chunk_bytes = (FRAMES_PER_CHUNK * FRAME_BYTES) as u64;
+    assert!(read_bytes.get() < 2 * chunk_bytes, "{}", read_bytes.get());
+
+    read_bytes.set(0);
+    let mut reader = RecordingReader::new(counting());
+    let bound_bytes = 2 * chunk_bytes as usize;
+    let mut messages = 0;
+    let mut peak_buffer_bytes = 0;
+    while let Some(entry) = reader.next() {
+        messages += usize::from(matches!(entry, Entry::Message(_)));
+        // Everything read so far is the records before the next one: no read-ahead.
+        assert_eq!(read_bytes.get(), reader.offset_bytes());
+        peak_buffer_bytes = peak_buffer_bytes.max(reader.buffer_capacity_bytes());
+    }
+    assert_eq!(reader.damage(), None);
+    assert_eq!(messages, FRAMES);
+    assert_eq!(read_bytes.get(), file_bytes);
+    assert!(
+        peak_buffer_bytes < bound_bytes,
+        "{peak_buffer_bytes} bytes buffered for a file of {file_bytes}"
+    );
+    std::fs::remove_file(&path).unwrap();
 }

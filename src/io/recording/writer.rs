@@ -13,6 +13,7 @@ use serde::Serialize;
 
 use super::codec::{self, ChannelKind, JPEG_FORMAT, RawBytes};
 use super::{HEADER_METADATA_NAME, RecordingError, RecordingHeader};
+use crate::io::files::{FileError, Overwrite};
 use crate::time::{Duration, Timestamp};
 
 /// The longest a written message waits in memory before [`Recorder::flush_if_due`] writes it out.
@@ -44,11 +45,31 @@ pub struct Recorder<W: Write + Seek> {
 }
 
 impl Recorder<BufWriter<File>> {
-    /// Creates (or truncates) the file at `path` and starts a recording in it.
-    pub fn create(path: &Path, header: RecordingHeader) -> Result<Self, RecordingError> {
-        let file = File::create(path).map_err(|source| RecordingError::Create {
-            path: path.to_owned(),
-            source,
+    /// Creates the file at `path` and starts a recording in it. A file already there is refused
+    /// ([`FileError::Exists`]) unless `overwrite` is [`Overwrite::Replace`], which truncates it;
+    /// the check and the creation are one step, so a file that appears meanwhile is not replaced.
+    pub fn create(
+        path: &Path,
+        overwrite: Overwrite,
+        header: RecordingHeader,
+    ) -> Result<Self, RecordingError> {
+        let mut options = std::fs::OpenOptions::new();
+        options.write(true);
+        match overwrite {
+            Overwrite::Refuse => options.create_new(true),
+            Overwrite::Replace => options.create(true).truncate(true),
+        };
+        let file = options.open(path).map_err(|source| {
+            if source.kind() == std::io::ErrorKind::AlreadyExists {
+                RecordingError::File(FileError::Exists {
+                    path: path.to_owned(),
+                })
+            } else {
+                RecordingError::Create {
+                    path: path.to_owned(),
+                    source,
+                }
+            }
         })?;
         Self::new(BufWriter::new(file), header)
     }

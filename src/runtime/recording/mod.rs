@@ -33,6 +33,7 @@ use crate::fusion::run::SwitchSet;
 use crate::fusion::{FusedState, FusionConfig};
 use crate::geom::YardPoint;
 use crate::hardware::ByteChunk;
+use crate::io::files::Overwrite;
 use crate::io::lab_files::RecordingTexts;
 use crate::io::recording::{Recorder, RecordingError, RecordingHeader};
 use crate::measure::{LocoId, Measurement};
@@ -91,24 +92,25 @@ pub mod topic {
     const LOCO: &str = "/loco/";
     const TO: &str = "/to";
     const FROM: &str = "/from";
-    /// `/camera/<index>/image`: the frames as the camera delivered them.
-    pub fn camera_image(camera: usize) -> String {
+    /// `/camera/<name>/image`: the frames as the camera delivered them; the camera named as its
+    /// calibration names it (e.g. `ceiling-west`).
+    pub fn camera_image(camera: &str) -> String {
         format!("{CAMERA}{camera}{IMAGE}")
     }
-    /// `/camera/<index>/training`: the empty yard's frames the background trained on before the
+    /// `/camera/<name>/training`: the empty yard's frames the background trained on before the
     /// run's time 0 (logged at 0, in order), recorded with every frame so the detection replays.
-    pub fn camera_training(camera: usize) -> String {
+    pub fn camera_training(camera: &str) -> String {
         format!("{CAMERA}{camera}{TRAINING}")
     }
     /// The camera whose frames a topic of [`camera_image`] or [`camera_training`] records, and
     /// whether they are training frames.
-    pub fn frames_of(topic: &str) -> Option<(usize, bool)> {
+    pub fn frames_of(topic: &str) -> Option<(&str, bool)> {
         let rest = topic.strip_prefix(CAMERA)?;
-        let (number, training) = match rest.strip_suffix(IMAGE) {
-            Some(number) => (number, false),
+        let (name, training) = match rest.strip_suffix(IMAGE) {
+            Some(name) => (name, false),
             None => (rest.strip_suffix(TRAINING)?, true),
         };
-        Some((number.parse().ok()?, training))
+        (!name.is_empty() && !name.contains('/')).then_some((name, training))
     }
     const CAMERA: &str = "/camera/";
     const IMAGE: &str = "/image";
@@ -171,6 +173,8 @@ pub struct RunSources {
 #[derive(Clone, Debug, PartialEq)]
 pub struct RecordOptions {
     pub path: PathBuf,
+    /// Whether a file already at `path` is replaced (`run --force`) or refused.
+    pub overwrite: Overwrite,
     pub sources: RunSources,
     /// Record every n-th frame time's camera frames (MJPEG runs: the JPEG as delivered); 0 records
     /// none.
@@ -279,10 +283,14 @@ impl<E> RunStep<E> {
 pub struct RunRecorder {
     recorder: Recorder<std::io::BufWriter<std::fs::File>>,
     graph: Arc<TrackGraph>,
+    /// The cameras' names in the calibration's order (a frame's camera index): its topics and
+    /// frame ids.
+    cameras: Vec<String>,
 }
 
 impl RunRecorder {
-    /// Creates the file and writes the run's sources and settings.
+    /// Creates the file at `options.path` (refusing one already there unless
+    /// `options.overwrite` replaces it) and writes the run's sources and settings.
     pub fn create(
         options: &RecordOptions,
         graph: Arc<TrackGraph>,
@@ -305,13 +313,21 @@ impl RunRecorder {
                 (*text).to_owned(),
             ));
         }
-        Self::open(&options.path, graph, &attachments, settings, fusion)
+        Self::open(
+            &options.path,
+            options.overwrite,
+            graph,
+            &attachments,
+            settings,
+            fusion,
+        )
     }
 
     /// Creates the file at `path` with the TOML `attachments` (name, text) and the metadata of
     /// `settings` and the fusion settings.
     fn open(
         path: &Path,
+        overwrite: Overwrite,
         graph: Arc<TrackGraph>,
         attachments: &[(String, String)],
         mut settings: BTreeMap<String, String>,
@@ -321,7 +337,8 @@ impl RunRecorder {
             library: format!("yardmaster {}", env!("CARGO_PKG_VERSION")),
             metadata: BTreeMap::new(),
         };
-        let mut recorder = Recorder::create(path, header)?;
+        let cameras = camera_names(attachments);
+        let mut recorder = Recorder::create(path, overwrite, header)?;
         for (name, text) in attachments {
             recorder.attach(name, TOML, text.as_bytes(), Timestamp::ZERO)?;
         }
@@ -330,7 +347,11 @@ impl RunRecorder {
             serde_json::to_string(fusion).unwrap_or_default(),
         );
         recorder.metadata(RUN_METADATA, settings)?;
-        Ok(Self { recorder, graph })
+        Ok(Self {
+            recorder,
+            graph,
+            cameras,
+        })
     }
 
     pub fn placements(
@@ -405,15 +426,20 @@ impl RunRecorder {
             .json(topic, "yardmaster.Measurement", m.t_arrival, m)
     }
 
-    /// A camera frame as delivered; a training frame (before time 0) is logged at 0.
+    /// A camera frame as delivered, on its camera's topic by the calibration's name (its frame
+    /// id too); a training frame (before time 0) is logged at 0.
     pub fn frame(&mut self, frame: &CapturedFrame) -> Result<(), RecordingError> {
+        let name = self
+            .cameras
+            .get(frame.camera)
+            .cloned()
+            .unwrap_or_else(|| frame.camera.to_string());
         let (topic, t) = if frame.training {
-            (topic::camera_training(frame.camera), Timestamp::ZERO)
+            (topic::camera_training(&name), Timestamp::ZERO)
         } else {
-            (topic::camera_image(frame.camera), frame.t_capture)
+            (topic::camera_image(&name), frame.t_capture)
         };
-        self.recorder
-            .compressed_image(&topic, &format!("camera-{}", frame.camera), t, &frame.jpeg)
+        self.recorder.compressed_image(&topic, &name, t, &frame.jpeg)
     }
 
     /// A message on a locomotive's link, on its topic of [`topic::to_loco`] or
@@ -522,6 +548,7 @@ impl RunRecorder {
     /// set-up's name, locomotives and Marvelmind system, `mode = "live"`, the fusion settings).
     pub fn create_live(
         path: &Path,
+        overwrite: Overwrite,
         graph: Arc<TrackGraph>,
         lab: &LabConfig,
         texts: &RecordingTexts,
@@ -558,8 +585,28 @@ impl RunRecorder {
             settings.insert("marvelmind_family".to_owned(), family.name().to_owned());
             settings.insert("marvelmind_port".to_owned(), m.port.display().to_string());
         }
-        Self::open(path, graph, &attachments, settings, fusion)
+        Self::open(path, overwrite, graph, &attachments, settings, fusion)
     }
+}
+
+/// The cameras' names in the order of the calibration among `attachments` (a frame's camera
+/// index); none when it is not there or does not load (then a run has no cameras either).
+fn camera_names(attachments: &[(String, String)]) -> Vec<String> {
+    super::calibration::CameraSetCalibration::parse(|name| {
+        let wanted = format!("{}{name}", attachment::CALIBRATION);
+        Ok(attachments
+            .iter()
+            .find(|(n, _)| *n == wanted)
+            .map(|(_, text)| text.clone()))
+    })
+    .map(|calibration| {
+        calibration
+            .cameras
+            .into_iter()
+            .map(|camera| camera.camera_id)
+            .collect()
+    })
+    .unwrap_or_default()
 }
 
 #[cfg(test)]
@@ -586,7 +633,7 @@ mod tests {
 
     #[test]
     fn a_frame_topic_names_its_camera_and_whether_it_trained_the_background() {
-        for camera in [0, 1, 7] {
+        for camera in ["ceiling-west", "ceiling-east", "7"] {
             assert_eq!(
                 topic::frames_of(&topic::camera_image(camera)),
                 Some((camera, false))
@@ -596,8 +643,36 @@ mod tests {
                 Some((camera, true))
             );
         }
-        for other in [topic::CAMERA_FIX, "/camera/-1/image", "/camera/1/video"] {
+        for other in [
+            topic::CAMERA_FIX,
+            "/camera//image",
+            "/camera/a/b/image",
+            "/camera/1/video",
+        ] {
             assert_eq!(topic::frames_of(other), None, "{other}");
         }
+    }
+
+    /// The simulated lab's recording names its cameras as the calibration does, in its order.
+    #[test]
+    fn a_recording_names_the_cameras_as_their_calibration_does() {
+        let attachments: Vec<(String, String)> = super::super::calibration::SIM_CALIBRATION_FILES
+            .iter()
+            .map(|(name, text)| {
+                (
+                    format!("{}{name}", attachment::CALIBRATION),
+                    (*text).to_owned(),
+                )
+            })
+            .collect();
+        let names = camera_names(&attachments);
+        let calibration = super::super::calibration::CameraSetCalibration::builtin_sim();
+        let expected: Vec<String> = calibration
+            .map(|c| c.cameras.into_iter().map(|c| c.camera_id).collect())
+            .unwrap_or_default();
+        assert_eq!(names, expected);
+        assert!(names.iter().any(|n| n == "ceiling-west"), "{names:?}");
+        assert!(names.iter().any(|n| n == "ceiling-east"), "{names:?}");
+        assert_eq!(camera_names(&[]), Vec::<String>::new());
     }
 }

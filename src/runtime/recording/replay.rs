@@ -15,6 +15,8 @@
 //! the steps its fusion-clock marks record: the same fused states, bit for bit.
 
 use std::collections::BTreeMap;
+use std::hash::{Hash as _, Hasher as _};
+use std::io::{Read, Seek, SeekFrom};
 use std::path::Path;
 use std::sync::Arc;
 
@@ -30,8 +32,10 @@ use crate::fusion::odometry::StatusOdometry;
 use crate::fusion::run::{FusionRun, SwitchSet};
 use crate::fusion::{FusedState, FusionConfig};
 use crate::hardware::ByteChunk;
+use crate::io::files::FileError;
 use crate::io::recording::{
-    Damage, ImageMessage, JsonMessage, Recorded, Recording, RecordingError,
+    Damage, Entry, ImageMessage, JsonMessage, Recorded, Recording, RecordingError, RecordingHead,
+    RecordingReader,
 };
 use crate::measure::{LocoId, Measurement};
 use crate::plan::{Direction, PlanError, TrackGraph, TrackPos, parse_layout};
@@ -103,31 +107,31 @@ impl Default for ReplayOptions {
 }
 /// A recorded message by what [`RunRecorder::step`] and its siblings wrote it as: how both replays
 /// read a recording.
-enum Input<'a> {
+enum Input {
     MarvelmindBytes(ByteChunk),
     /// A camera frame (training or delivered), for the detection.
-    Frame(&'a ImageMessage),
-    CameraFix(&'a JsonMessage),
+    Frame(ImageMessage),
+    CameraFix(JsonMessage),
     /// A message on a locomotive's link, sent or received.
-    Link(&'a JsonMessage),
-    Placement(&'a JsonMessage),
-    Switch(&'a JsonMessage),
-    FusionClock(&'a JsonMessage),
-    Fused(&'a JsonMessage),
-    Truth(&'a JsonMessage),
-    Event(&'a JsonMessage),
+    Link(JsonMessage),
+    Placement(JsonMessage),
+    Switch(JsonMessage),
+    FusionClock(JsonMessage),
+    Fused(JsonMessage),
+    Truth(JsonMessage),
+    Event(JsonMessage),
     /// What the run derived and a replay derives again (the Marvelmind fixes, the odometry), the
     /// fused poses for Foxglove, and anything a replay does not read.
     Derived,
 }
 
-impl<'a> Input<'a> {
-    fn of(message: &'a Recorded) -> Self {
+impl Input {
+    fn of(message: Recorded) -> Self {
         match message {
             Recorded::Raw(raw) if raw.topic == topic::MARVELMIND_RAW => {
                 Self::MarvelmindBytes(ByteChunk {
                     t_arrival: raw.t,
-                    bytes: raw.bytes.clone(),
+                    bytes: raw.bytes,
                 })
             }
             Recorded::Image(image) => Self::Frame(image),
@@ -147,12 +151,159 @@ impl<'a> Input<'a> {
     }
 }
 
+/// Where a replay's messages come from: a recording file read as a stream, or one in memory.
+trait Messages {
+    /// The next message in file order; `None` at the end or at damage.
+    fn next_message(&mut self) -> Option<Recorded>;
+    /// Where the recording is damaged, once the messages have run out.
+    fn damage(&self) -> Option<Damage>;
+    /// How far into the file, and its length (0 and 0 for a recording in memory).
+    fn bytes(&self) -> (u64, u64);
+}
+
+/// A recording file's messages, read as a stream.
+struct Streamed<R> {
+    reader: RecordingReader<R>,
+    len_bytes: u64,
+}
+
+impl<R: Read> Messages for Streamed<R> {
+    fn next_message(&mut self) -> Option<Recorded> {
+        self.reader.by_ref().find_map(|entry| match entry {
+            Entry::Message(message) => Some(message),
+            Entry::Attachment(_) | Entry::Metadata(_) => None,
+        })
+    }
+
+    fn damage(&self) -> Option<Damage> {
+        self.reader.damage().cloned()
+    }
+
+    fn bytes(&self) -> (u64, u64) {
+        (self.reader.offset_bytes(), self.len_bytes)
+    }
+}
+
+/// A recording's messages in memory.
+struct InMemory<'a> {
+    messages: std::slice::Iter<'a, Recorded>,
+    damage: Option<&'a Damage>,
+}
+
+impl Messages for InMemory<'_> {
+    fn next_message(&mut self) -> Option<Recorded> {
+        self.messages.next().cloned()
+    }
+
+    fn damage(&self) -> Option<Damage> {
+        self.damage.cloned()
+    }
+
+    fn bytes(&self) -> (u64, u64) {
+        (0, 0)
+    }
+}
+
+/// What a replay knows before its first message: the recording's head, and how many training
+/// frames each camera (by name) has.
+struct Head {
+    head: RecordingHead,
+    training_frames: BTreeMap<String, u32>,
+}
+
+impl Head {
+    /// Reads the head of a recording file: what comes before the first message, and the training
+    /// frames after it (they come first, logged at 0).
+    fn read<R: Read>(reader: &mut RecordingReader<R>) -> Self {
+        let mut training_frames = BTreeMap::new();
+        let head = reader.read_head(|message| count_training(&mut training_frames, message));
+        Self {
+            head,
+            training_frames,
+        }
+    }
+
+    /// The head of a recording in memory.
+    fn of(recording: &Recording) -> Self {
+        let mut training_frames = BTreeMap::new();
+        for message in &recording.messages {
+            count_training(&mut training_frames, message);
+        }
+        Self {
+            head: recording.head(),
+            training_frames,
+        }
+    }
+
+    /// The text of the attachment `name`.
+    fn text(&self, name: &'static str) -> Result<&str, ReplayError> {
+        let attachment = self
+            .head
+            .attachment(name)
+            .ok_or(ReplayError::MissingAttachment(name))?;
+        std::str::from_utf8(&attachment.data).map_err(|_| ReplayError::NotText { name })
+    }
+
+    /// The run's settings.
+    fn settings(&self) -> BTreeMap<String, String> {
+        self.head
+            .metadata(RUN_METADATA)
+            .map(|m| m.entries.clone())
+            .unwrap_or_default()
+    }
+
+    /// Refuses a recording that is no MCAP file, is damaged before its first message, or is an
+    /// MCAP file another program wrote.
+    fn check(&self) -> Result<(), ReplayError> {
+        if let Some(damage) = &self.head.damage
+            && damage.messages_read == 0
+        {
+            return Err(ReplayError::Damaged(damage.clone()));
+        }
+        if self.head.attachment(attachment::LAYOUT).is_none()
+            && self.head.metadata(RUN_METADATA).is_none()
+        {
+            return Err(ReplayError::NotYardmaster {
+                library: self.head.header.library.clone(),
+            });
+        }
+        Ok(())
+    }
+}
+
+/// Counts `message` if it is a training frame; whether it is.
+fn count_training(counts: &mut BTreeMap<String, u32>, message: &Recorded) -> bool {
+    match message {
+        Recorded::Image(image) => match topic::frames_of(&image.topic) {
+            Some((camera, true)) => {
+                *counts.entry(camera.to_owned()).or_default() += 1;
+                true
+            }
+            _ => false,
+        },
+        _ => false,
+    }
+}
+
 /// Why a recording cannot be replayed.
 #[derive(Debug, thiserror::Error)]
 pub enum ReplayError {
     #[error(transparent)]
     Open(#[from] RecordingError),
-    #[error("the recording has no attachment '{0}': it was not made by `yardmaster run --record`")]
+    #[error(transparent)]
+    File(#[from] FileError),
+    /// No MCAP file, or one damaged before its first message: nothing to replay.
+    #[error(transparent)]
+    Damaged(Damage),
+    #[error(
+        "an MCAP file, but not a yardmaster recording: it has neither the attachment '{}' nor \
+         the metadata '{}' that `yardmaster run --record` writes (its header names the library \
+         '{library}')",
+        attachment::LAYOUT,
+        RUN_METADATA
+    )]
+    NotYardmaster { library: String },
+    #[error("the recording has no attachment '{0}', which `yardmaster run --record` writes")]
     MissingAttachment(&'static str),
     #[error("the recording's attachment '{name}' is not UTF-8 text")]
     NotText { name: &'static str },
@@ -201,8 +352,9 @@ pub struct Replay {
     pub graph: Arc<TrackGraph>,
     /// The fused states the replay computed, in tick order.
     pub fused: Vec<FusedState>,
-    /// The fused states the run recorded, as JSON.
-    pub recorded_fused: Vec<serde_json::Value>,
+    /// The fused states the run recorded, each as its time and the digest of its JSON (the
+    /// JSON itself is not kept: an hour's states would take a gigabyte).
+    pub recorded_fused: Vec<RecordedState>,
     /// Recorded states the replay computed differently (or did not compute): their count and the
     /// first one's index.
     pub mismatched: usize,
@@ -218,6 +370,7 @@ pub struct Replay {
     /// The scenario's moves, and the moves the recorded events show run to a stop.
     pub moves_planned: usize,
     pub moves_completed: usize,
+    /// Messages read.
     pub messages: usize,
     /// The recording's span on the run clock.
     pub end: Timestamp,
@@ -226,13 +379,35 @@ pub struct Replay {
     pub settings: BTreeMap<String, String>,
 }
 
+/// A fused state as the run recorded it, for the comparison.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct RecordedState {
+    /// Its tick, if the JSON has one.
+    pub t: Option<Timestamp>,
+    /// A 64-bit digest of its JSON value.
+    pub digest: u64,
+}
+
+impl RecordedState {
+    fn of(value: &serde_json::Value) -> Self {
+        Self {
+            t: Timestamp::deserialize(&value["t"]).ok(),
+            digest: json_digest(value),
+        }
+    }
+}
+
+/// The digest of a JSON value: of its text, whose object keys serde_json writes in one order for
+/// equal values.
+fn json_digest(value: &serde_json::Value) -> u64 {
+    let mut hasher = std::hash::DefaultHasher::new();
+    value.to_string().hash(&mut hasher);
+    hasher.finish()
+}
+
 impl Replay {
-    /// A replay of `recording` on `graph` about to read its first message.
-    fn started(
-        graph: &Arc<TrackGraph>,
-        recording: &Recording,
-        settings: BTreeMap<String, String>,
-    ) -> Self {
+    /// A replay on `graph` about to read its first message.
+    fn started(graph: &Arc<TrackGraph>, settings: BTreeMap<String, String>) -> Self {
         Self {
             graph: Arc::clone(graph),
             fused: Vec::new(),
@@ -246,22 +421,35 @@ impl Replay {
             truth: Vec::new(),
             moves_planned: 0,
             moves_completed: 0,
-            messages: recording.messages.len(),
+            messages: 0,
             end: Timestamp::ZERO,
-            damage: recording.damage.clone(),
+            damage: None,
             settings,
         }
     }
 
-    /// The `done`-th message is read: the span grows, and `progress` hears every thousandth.
-    fn read(&mut self, done: usize, message: &Recorded, progress: &mut dyn FnMut(ReplayProgress)) {
+    /// The next message from `source`: the span grows, and `progress` hears every thousandth.
+    fn next(
+        &mut self,
+        source: &mut dyn Messages,
+        progress: &mut dyn FnMut(ReplayProgress),
+    ) -> Option<Recorded> {
+        let message = source.next_message()?;
         self.end = self.end.max(message.t());
-        if done.is_multiple_of(PROGRESS_EVERY) {
-            progress(ReplayProgress {
-                messages_done: done,
-                messages: self.messages,
-                t: self.end,
-            });
+        if self.messages.is_multiple_of(PROGRESS_EVERY) {
+            progress(self.progress(source));
+        }
+        self.messages += 1;
+        Some(message)
+    }
+
+    fn progress(&self, source: &dyn Messages) -> ReplayProgress {
+        let (bytes_done, bytes_total) = source.bytes();
+        ReplayProgress {
+            messages_done: self.messages,
+            bytes_done,
+            bytes_total,
+            t: self.end,
         }
     }
 
@@ -292,26 +480,11 @@ impl Replay {
             .collect()
     }
 
-    /// Every message is read.
-    fn read_all(&self, progress: &mut dyn FnMut(ReplayProgress)) {
-        progress(ReplayProgress {
-            messages_done: self.messages,
-            messages: self.messages,
-            t: self.end,
-        });
+    /// Every message is read: the damage, if any, is known.
+    fn read_all(&mut self, source: &dyn Messages, progress: &mut dyn FnMut(ReplayProgress)) {
+        self.damage = source.damage();
+        progress(self.progress(source));
     }
-}
-
-fn text_attachment<'a>(
-    recording: &'a Recording,
-    name: &'static str,
-) -> Result<&'a str, ReplayError> {
-    let attachment = recording
-        .attachments
-        .iter()
-        .find(|a| a.name == name)
-        .ok_or(ReplayError::MissingAttachment(name))?;
-    std::str::from_utf8(&attachment.data).map_err(|_| ReplayError::NotText { name })
 }
 
 fn parse<T: serde::de::DeserializeOwned>(
@@ -324,18 +497,33 @@ fn parse<T: serde::de::DeserializeOwned>(
     })
 }
 
-/// Replays the recording at `path` (see the module's documentation).
+/// Replays the recording at `path` (see the module's documentation), reading it as a stream: in
+/// the memory of its largest chunk and the replay's results, whatever its length.
 pub fn replay_file(path: &Path, options: &ReplayOptions) -> Result<Replay, ReplayError> {
-    replay(&Recording::read_file(path)?, options)
+    replay_file_observed(path, options, &mut |_| {})
 }
 
-/// [`replay_file`] with [`replay_observed`]'s progress.
+/// [`replay_file`] with [`replay_observed`]'s progress. The file is read twice from its start:
+/// its head (attachments, settings, training frames) first, then every message.
 pub fn replay_file_observed(
     path: &Path,
     options: &ReplayOptions,
     progress: &mut dyn FnMut(ReplayProgress),
 ) -> Result<Replay, ReplayError> {
-    replay_observed(&Recording::read_file(path)?, options, progress)
+    let mut file = crate::io::files::open_regular(path, u64::MAX)?;
+    let read_error = |source| FileError::Read {
+        path: path.to_owned(),
+        source,
+    };
+    let len_bytes = file.metadata().map_err(read_error)?.len();
+    let head = Head::read(&mut RecordingReader::new(std::io::BufReader::new(&mut file)));
+    head.check()?;
+    file.seek(SeekFrom::Start(0)).map_err(read_error)?;
+    let mut source = Streamed {
+        reader: RecordingReader::new(std::io::BufReader::new(file)),
+        len_bytes,
+    };
+    replay_source(&head, &mut source, options, progress)
 }
 
 /// Replays `recording` (see the module's documentation).
@@ -347,7 +535,9 @@ pub fn replay(recording: &Recording, options: &ReplayOptions) -> Result<Replay, 
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ReplayProgress {
     pub messages_done: usize,
-    pub messages: usize,
+    /// How far into the file, and its length (both 0 for a recording in memory).
+    pub bytes_done: u64,
+    pub bytes_total: u64,
     /// The run clock at the message just replayed.
     pub t: Timestamp,
 }
@@ -361,25 +551,30 @@ pub fn replay_observed(
     options: &ReplayOptions,
     progress: &mut dyn FnMut(ReplayProgress),
 ) -> Result<Replay, ReplayError> {
-    let settings = recording
-        .metadata
-        .iter()
-        .find(|m| m.name == RUN_METADATA)
-        .map(|m| m.entries.clone())
-        .unwrap_or_default();
+    let head = Head::of(recording);
+    head.check()?;
+    let mut source = InMemory {
+        messages: recording.messages.iter(),
+        damage: recording.damage.as_ref(),
+    };
+    replay_source(&head, &mut source, options, progress)
+}
+
+/// Replays the messages of `source`, whose head is `head`: a live run's or a simulated run's.
+fn replay_source(
+    head: &Head,
+    source: &mut dyn Messages,
+    options: &ReplayOptions,
+    progress: &mut dyn FnMut(ReplayProgress),
+) -> Result<Replay, ReplayError> {
+    let settings = head.settings();
     if settings.get("mode").map(String::as_str) == Some(LIVE_MODE) {
-        return replay_live(recording, settings, progress);
+        return replay_live(head, source, settings, progress);
     }
-    let layout = text_attachment(recording, attachment::LAYOUT)?;
+    let layout = head.text(attachment::LAYOUT)?;
     let graph = Arc::new(parse_layout(attachment::LAYOUT, layout)?);
-    let scenario = Scenario::parse(
-        attachment::SCENARIO,
-        text_attachment(recording, attachment::SCENARIO)?,
-    )?;
-    let mut world = World::parse(
-        attachment::WORLD,
-        text_attachment(recording, attachment::WORLD)?,
-    )?;
+    let scenario = Scenario::parse(attachment::SCENARIO, head.text(attachment::SCENARIO)?)?;
+    let mut world = World::parse(attachment::WORLD, head.text(attachment::WORLD)?)?;
     // The run may have streamed another packet family than its world file names.
     if let Some(family) = settings
         .get("marvelmind_family")
@@ -391,19 +586,22 @@ pub fn replay_observed(
     let specs: Vec<_> = resolved.locos.iter().map(|l| l.spec.clone()).collect();
     let mut pipeline = sim_pipeline(&graph, &specs, &world)?;
     let config = fusion_settings(&settings)?;
-    let mut cameras = frame_detection(recording, &graph, &resolved, &settings, options)?;
+    let mut cameras = frame_detection(head, &graph, &resolved, &settings, options)?;
     let mut placements = Vec::new();
     let mut fusion: Option<FusionRun> = None;
     let mut odometry = StatusOdometry::new();
     let mut recorded_camera_fixes = Vec::new();
-    let mut replay = Replay::started(&graph, recording, settings);
+    let mut replay = Replay::started(&graph, settings);
     replay.moves_planned = resolved.locos.iter().map(|l| l.moves.len()).sum();
-    for (done, message) in recording.messages.iter().enumerate() {
-        replay.read(done, message, progress);
-        let input = Input::of(message);
+    while let Some(message) = replay.next(source, progress) {
+        let mut input = Input::of(message);
         if let Detection::Frames(frames) = &mut cameras {
             let measurements = match input {
-                Input::Frame(image) => frames.push(image),
+                Input::Frame(image) => {
+                    let measurements = frames.push(image);
+                    input = Input::Derived;
+                    measurements
+                }
                 _ => frames.flush(),
             };
             for m in measurements {
@@ -419,9 +617,9 @@ pub fn replay_observed(
                     fusion.measurement(output.measurement);
                 }
             }
-            Input::Placement(json) => placements.push(recorded_placement(&graph, json)?),
+            Input::Placement(json) => placements.push(recorded_placement(&graph, &json)?),
             Input::CameraFix(json) => {
-                let m: Measurement = parse(json)?;
+                let m: Measurement = parse(&json)?;
                 if matches!(cameras, Detection::Frames(_)) {
                     recorded_camera_fixes.push(m);
                 } else {
@@ -430,15 +628,15 @@ pub fn replay_observed(
                 }
             }
             Input::Switch(json) => {
-                recorded_switch(started(&mut fusion, &graph, config, &placements), json)?;
+                recorded_switch(started(&mut fusion, &graph, config, &placements), &json)?;
             }
-            Input::Fused(json) => replay.recorded_fused.push(json.value.clone()),
-            Input::Truth(json) => replay.truth.push(parse(json)?),
+            Input::Fused(json) => replay.recorded_fused.push(RecordedState::of(&json.value)),
+            Input::Truth(json) => replay.truth.push(parse(&json)?),
             Input::Event(json) => {
                 replay.moves_completed += usize::from(json.value.get("Stopped").is_some());
             }
             Input::Link(json) => {
-                if let Some(m) = link_odometry(json, &mut odometry, StatusTime::Bridge)? {
+                if let Some(m) = link_odometry(&json, &mut odometry, StatusTime::Bridge)? {
                     replay.odometry.push(m);
                     started(&mut fusion, &graph, config, &placements).measurement(m);
                 }
@@ -448,7 +646,7 @@ pub fn replay_observed(
             Input::FusionClock(_) | Input::Frame(_) | Input::Derived => {}
         }
     }
-    replay.read_all(progress);
+    replay.read_all(source, progress);
     if let Detection::Frames(frames) = &mut cameras {
         for m in frames.flush() {
             replay.camera_fixes.push(m);
@@ -469,7 +667,7 @@ pub fn replay_observed(
     let last_tick = replay
         .recorded_fused
         .last()
-        .and_then(|v| Timestamp::deserialize(&v["t"]).ok())
+        .and_then(|state| state.t)
         .unwrap_or(replay.end);
     if last_tick > replay.end || last_tick - Timestamp::ZERO > MAX_SIMULATED_SPAN {
         return Err(ReplayError::FusionClock {
@@ -538,25 +736,24 @@ fn link_odometry(
 /// and those into a [`FusionRun`] started where the run's started and advanced where the run's
 /// steps advanced it. No truth: the figures are the systems' against the plan or the scan.
 fn replay_live(
-    recording: &Recording,
+    head: &Head,
+    source: &mut dyn Messages,
     settings: BTreeMap<String, String>,
     progress: &mut dyn FnMut(ReplayProgress),
 ) -> Result<Replay, ReplayError> {
-    let layout = text_attachment(recording, attachment::LAYOUT)?;
+    let layout = head.text(attachment::LAYOUT)?;
     let graph = Arc::new(parse_layout(attachment::LAYOUT, layout)?);
     let lab = LabConfig::parse(
         RunRecorder::LAB_ATTACHMENT,
-        text_attachment(recording, RunRecorder::LAB_ATTACHMENT)?,
+        head.text(RunRecorder::LAB_ATTACHMENT)?,
         Path::new("."),
     )
     .map_err(ReplayError::Lab)?;
     let mut feed = match &lab.marvelmind {
         Some(marvelmind) => {
-            let registration = Registration::from_toml_str(text_attachment(
-                recording,
-                attachment::MARVELMIND_REGISTRATION,
-            )?)
-            .map_err(ReplayError::Registration)?;
+            let registration =
+                Registration::from_toml_str(head.text(attachment::MARVELMIND_REGISTRATION)?)
+                    .map_err(ReplayError::Registration)?;
             Some(
                 MarvelmindFeed::new(&graph, &lab, marvelmind, registration)
                     .map_err(ReplayError::LiveSensors)?,
@@ -569,24 +766,23 @@ fn replay_live(
     // How far the run's steps have run fusion's ticks.
     let mut fusion_time = Timestamp::ZERO;
     let mut odometry = StatusOdometry::new();
-    let mut replay = Replay::started(&graph, recording, settings);
-    for (done, message) in recording.messages.iter().enumerate() {
-        replay.read(done, message, progress);
+    let mut replay = Replay::started(&graph, settings);
+    while let Some(message) = replay.next(source, progress) {
         match Input::of(message) {
             Input::MarvelmindBytes(chunk) => {
                 let Some(feed) = feed.as_mut() else {
                     continue;
                 };
-                let fusion = live_fusion(&mut fusion, message.topic())?;
+                let fusion = live_fusion(&mut fusion, topic::MARVELMIND_RAW)?;
                 for fix in feed.push(chunk).fixes {
                     replay.marvelmind_fixes.push(fix);
                     fusion.measurement(fix);
                 }
             }
-            Input::FusionClock(json) => match parse::<FusionClock>(json)? {
+            Input::FusionClock(json) => match parse::<FusionClock>(&json)? {
                 FusionClock::Started { t } => {
                     if fusion.is_some() {
-                        return Err(clock_error(json, "fusion starts a second time"));
+                        return Err(clock_error(&json, "fusion starts a second time"));
                     }
                     fusion = Some(FusionRun::new(Arc::clone(&graph), config, t, &[]));
                     fusion_time = t;
@@ -594,7 +790,7 @@ fn replay_live(
                 FusionClock::AdvancedTo { t } => {
                     if t < fusion_time || t > json.t || t - fusion_time > MAX_FUSION_STEP {
                         return Err(clock_error(
-                            json,
+                            &json,
                             &format!(
                                 "a step to {:.3} s from {:.3} s (steps go forward, by at most \
                                  {} s, and never past their own record)",
@@ -611,13 +807,15 @@ fn replay_live(
                 }
             },
             Input::Placement(json) => {
-                let (loco, pos, facing) = recorded_placement(&graph, json)?;
+                let (loco, pos, facing) = recorded_placement(&graph, &json)?;
                 live_fusion(&mut fusion, &json.topic)?.place(loco, json.t, pos, facing);
             }
-            Input::Switch(json) => recorded_switch(live_fusion(&mut fusion, &json.topic)?, json)?,
-            Input::Fused(json) => replay.recorded_fused.push(json.value.clone()),
+            Input::Switch(json) => {
+                recorded_switch(live_fusion(&mut fusion, &json.topic)?, &json)?;
+            }
+            Input::Fused(json) => replay.recorded_fused.push(RecordedState::of(&json.value)),
             Input::Link(json) => {
-                if let Some(m) = link_odometry(json, &mut odometry, StatusTime::Arrival)? {
+                if let Some(m) = link_odometry(&json, &mut odometry, StatusTime::Arrival)? {
                     replay.odometry.push(m);
                     live_fusion(&mut fusion, &json.topic)?.measurement(m);
                 }
@@ -631,7 +829,7 @@ fn replay_live(
             | Input::Derived => {}
         }
     }
-    replay.read_all(progress);
+    replay.read_all(source, progress);
     compare(&mut replay);
     Ok(replay)
 }
@@ -690,20 +888,20 @@ fn live_fusion<'a>(
 }
 
 /// Where the replay's camera fixes come from.
-enum Detection<'a> {
+enum Detection {
     Recorded { why: String },
-    Frames(FrameGroups<'a>),
+    Frames(FrameGroups),
 }
 
 /// The cameras' detection for a replay of `recording`: the frames through the pipelines when the
 /// options ask for it and the recording holds them all, else the recorded fixes (and why).
-fn frame_detection<'a>(
-    recording: &'a Recording,
+fn frame_detection(
+    head: &Head,
     graph: &Arc<TrackGraph>,
     scenario: &crate::sim::ResolvedScenario,
     settings: &BTreeMap<String, String>,
     options: &ReplayOptions,
-) -> Result<Detection<'a>, ReplayError> {
+) -> Result<Detection, ReplayError> {
     if !options.frames {
         return Ok(Detection::Recorded {
             why: "`--no-frames` asked for the recorded fixes".to_owned(),
@@ -735,30 +933,32 @@ fn frame_detection<'a>(
     }
     let calibration = CameraSetCalibration::parse(|name| {
         let wanted = format!("{}{name}", attachment::CALIBRATION);
-        Ok(recording
-            .attachments
-            .iter()
-            .find(|a| a.name == wanted)
+        Ok(head
+            .head
+            .attachment(&wanted)
             .and_then(|a| String::from_utf8(a.data.clone()).ok()))
     })
     .map_err(|e| ReplayError::Cameras(CameraSetupError::Calibration(e)))?;
     let detection =
         FrameReplay::new(graph, scenario, &calibration, scale).map_err(ReplayError::Cameras)?;
+    let cameras: Vec<String> = calibration
+        .cameras
+        .iter()
+        .map(|c| c.camera_id.clone())
+        .collect();
     // The training frames' times are not recorded (they are before 0): each camera's frames stand
     // a period apart, the last a period before 0, as in the run.
-    let mut training = vec![0u32; detection.cameras()];
-    for message in &recording.messages {
-        if let Recorded::Image(image) = message
-            && let Some((camera, true)) = topic::frames_of(&image.topic)
-            && let Some(count) = training.get_mut(camera)
-        {
-            *count += 1;
-        }
-    }
+    let training_frames = cameras
+        .iter()
+        .filter_map(|name| head.training_frames.get(name))
+        .copied()
+        .max()
+        .unwrap_or(0);
     Ok(Detection::Frames(FrameGroups {
         detection,
+        cameras,
         period,
-        training_frames: training.into_iter().max().unwrap_or(0),
+        training_frames,
         trained: 0,
         pending: None,
     }))
@@ -766,27 +966,32 @@ fn frame_detection<'a>(
 
 /// The recorded frames gathered into the run's frame times (one frame per camera, consecutive in
 /// the file) and read by the detection a frame time at a time.
-struct FrameGroups<'a> {
+struct FrameGroups {
     detection: FrameReplay,
+    /// The cameras by the calibration's names, in its order (the detection's camera indices).
+    cameras: Vec<String>,
     period: Duration,
     training_frames: u32,
     /// Training frame times read so far.
     trained: u32,
-    pending: Option<PendingFrames<'a>>,
+    pending: Option<PendingFrames>,
 }
 
 /// One frame time's frames, as far as they have been read.
-struct PendingFrames<'a> {
+struct PendingFrames {
     t: Timestamp,
     training: bool,
-    /// The recording's JPEGs, borrowed.
-    jpegs: Vec<(usize, &'a [u8])>,
+    /// The JPEGs by camera index.
+    jpegs: Vec<(usize, Vec<u8>)>,
 }
 
-impl<'a> FrameGroups<'a> {
+impl FrameGroups {
     /// A recorded image: the measurements of the frame time it completes (if it starts the next).
-    fn push(&mut self, image: &'a ImageMessage) -> Vec<Measurement> {
-        let Some((camera, training)) = topic::frames_of(&image.topic) else {
+    /// A frame of a camera the calibration does not name ends the frame time and is left out.
+    fn push(&mut self, image: ImageMessage) -> Vec<Measurement> {
+        let Some((camera, training)) = topic::frames_of(&image.topic)
+            .and_then(|(name, training)| Some((self.camera_index(name)?, training)))
+        else {
             return self.flush();
         };
         let next_time = self.pending.as_ref().is_some_and(|p| {
@@ -800,8 +1005,13 @@ impl<'a> FrameGroups<'a> {
                 jpegs: Vec::new(),
             })
             .jpegs
-            .push((camera, image.jpeg.as_slice()));
+            .push((camera, image.jpeg));
         done
+    }
+
+    /// The index of the camera named `name` in the calibration's order.
+    fn camera_index(&self, name: &str) -> Option<usize> {
+        self.cameras.iter().position(|c| c == name)
     }
 
     /// The pending frame time through the detection: its measurements (none for training).
@@ -809,14 +1019,19 @@ impl<'a> FrameGroups<'a> {
         let Some(pending) = self.pending.take() else {
             return Vec::new();
         };
+        let jpegs: Vec<(usize, &[u8])> = pending
+            .jpegs
+            .iter()
+            .map(|(camera, jpeg)| (*camera, jpeg.as_slice()))
+            .collect();
         if pending.training {
             let t = training_time(self.period, self.training_frames, self.trained);
             self.trained += 1;
             // As in the run: the backgrounds learn, nothing is reported.
-            self.detection.frame_time(t, &pending.jpegs);
+            self.detection.frame_time(t, &jpegs);
             return Vec::new();
         }
-        self.detection.frame_time(pending.t, &pending.jpegs)
+        self.detection.frame_time(pending.t, &jpegs)
     }
 }
 
@@ -845,9 +1060,8 @@ fn compare(replay: &mut Replay) {
     let n = replay.recorded_fused.len().max(replay.fused.len());
     for i in 0..n {
         let same = match (replay.recorded_fused.get(i), replay.fused.get(i)) {
-            (Some(recorded), Some(state)) => {
-                serde_json::to_value(state).is_ok_and(|value| &value == recorded)
-            }
+            (Some(recorded), Some(state)) => serde_json::to_value(state)
+                .is_ok_and(|value| json_digest(&value) == recorded.digest),
             _ => false,
         };
         if !same {
@@ -879,6 +1093,8 @@ pub struct ReplayReport {
     /// Span over wall time.
     pub speed_x: f64,
     pub systems: BTreeMap<PositioningSystem, SystemReport>,
+    /// What the replay warns of, one sentence each (e.g. a `--plan` most fixes miss).
+    pub warnings: Vec<String>,
 }
 
 impl Replay {
@@ -887,11 +1103,11 @@ impl Replay {
     pub fn report(&self, file: &Path, judge: &ReplayJudge<'_>, wall_s: f64) -> ReplayReport {
         let span_s = self.end.as_secs_f64();
         let first_mismatch_t_s = self.first_mismatch.and_then(|i| {
-            self.fused.get(i).map(|s| s.t.as_secs_f64()).or_else(|| {
-                self.recorded_fused.get(i)?["t"]
-                    .as_i64()
-                    .map(|ns| ns as f64 * 1e-9)
-            })
+            self.fused
+                .get(i)
+                .map(|s| s.t)
+                .or_else(|| self.recorded_fused.get(i)?.t)
+                .map(Timestamp::as_secs_f64)
         });
         ReplayReport {
             file: file.display().to_string(),
@@ -907,6 +1123,7 @@ impl Replay {
             wall_s,
             speed_x: if wall_s > 0.0 { span_s / wall_s } else { 0.0 },
             systems: judge.figures(),
+            warnings: Vec::new(),
         }
     }
 
