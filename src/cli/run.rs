@@ -223,7 +223,8 @@ pub fn run(args: RunArgs) -> Result<(), Failure> {
         &mut progress,
     )
     .map_err(|e| match &e {
-        RunError::Recording(recording) if recording.is_input() => Failure::Input(e.into()),
+        // Its cause said once: the message already holds the file's.
+        RunError::Recording(recording) if recording.is_input() => Failure::Input(anyhow!("{e}")),
         _ => Failure::Other(e.into()),
     })?;
     progress.finish();

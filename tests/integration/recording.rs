@@ -66,6 +66,7 @@ fn recorded_run(
         fusion: yardmaster::fusion::FusionConfig::default(),
         record: Some(RecordOptions {
             path: path.to_owned(),
+            overwrite: yardmaster::io::files::Overwrite::Replace,
             sources: RunSources {
                 layout_toml,
                 scenario_toml,
@@ -239,7 +240,15 @@ fn a_replay_with_the_cameras_is_bit_for_bit_too() {
         })
         .collect();
     assert!(frames.len() >= 20, "{}", frames.len());
-    assert!(frames.iter().any(|f| f.topic == "/camera/1/image"));
+    // On each camera's topic by its calibration's name, its frame id that name too.
+    for camera in ["ceiling-west", "ceiling-east"] {
+        let topic = format!("/camera/{camera}/image");
+        assert!(
+            frames.iter().any(|f| f.topic == topic && f.frame_id == camera),
+            "no frame on {topic}"
+        );
+    }
+    assert!(frames.iter().all(|f| !f.frame_id.starts_with("camera-")));
     for frame in &frames {
         assert!(
             yardmaster::vision::jpeg::decode_gray(
@@ -315,7 +324,10 @@ fn a_recorder_killed_with_sigkill_leaves_a_file_that_reads_to_its_last_chunk() {
     child.wait().unwrap();
     let recording = Recording::read_file(&path).unwrap();
     let damage = recording.damage.clone().unwrap();
-    assert!(damage.to_string().contains("stops at byte"), "{damage}");
+    assert!(
+        damage.to_string().starts_with("the recording ends at byte"),
+        "{damage}"
+    );
     assert!(recording.messages.len() >= 100);
     let replayed = replay(&recording, &ReplayOptions::default()).unwrap();
     assert!(!replayed.fused.is_empty());
@@ -434,4 +446,324 @@ fn replay_against_the_scan_writes_the_report() {
     assert_eq!(wrong.status.code(), Some(2));
     let stderr = String::from_utf8_lossy(&wrong.stderr);
     assert!(stderr.contains("no scan point lies near track"), "{stderr}");
+}
+
+/// `yardmaster run --record` of `seconds` of the tiny-switch scenario into `path`.
+fn recorded_tiny(path: &Path, seconds: &str) {
+    let _ = std::fs::remove_file(path);
+    common::stdout_json(&common::yardmaster(&[
+        "run",
+        "--scenario",
+        "tiny-switch",
+        "--no-camera",
+        "--duration-s",
+        seconds,
+        "--json",
+        "--record",
+        path.to_str().unwrap(),
+    ]));
+}
+
+/// `yardmaster replay FILE --json` and more: the exit status, stdout and stderr.
+fn replayed(path: &Path, more: &[&str]) -> (Option<i32>, String, String) {
+    let mut args = vec!["replay", path.to_str().unwrap(), "--json"];
+    args.extend_from_slice(more);
+    let output = common::yardmaster(&args);
+    (
+        output.status.code(),
+        String::from_utf8_lossy(&output.stdout).into_owned(),
+        String::from_utf8_lossy(&output.stderr).into_owned(),
+    )
+}
+
+/// The offset and body length of the first top-level record of `opcode` in an MCAP file.
+fn record_of(bytes: &[u8], opcode: u8) -> (usize, usize) {
+    let mut at = 8;
+    while at + 9 <= bytes.len() {
+        let len = u64::from_le_bytes(bytes[at + 1..at + 9].try_into().unwrap()) as usize;
+        if bytes[at] == opcode {
+            return (at, len);
+        }
+        at += 9 + len;
+    }
+    panic!("no record {opcode:#04x}");
+}
+
+#[test]
+fn replay_refuses_what_is_no_yardmaster_recording_with_exit_2() {
+    let refused = |path: &Path| {
+        let (code, stdout, stderr) = replayed(path, &[]);
+        assert_eq!(code, Some(2), "{stderr}");
+        assert_eq!(stdout, "");
+        stderr
+    };
+    let empty = temp_file("empty.mcap");
+    std::fs::write(&empty, b"").unwrap();
+    assert_eq!(
+        refused(&empty),
+        format!("error: {}: not an MCAP file: the file is empty\n", empty.display())
+    );
+    let random = temp_file("random.mcap");
+    let bytes: Vec<u8> = (0..5000u32)
+        .map(|i| (i.wrapping_mul(2_654_435_761) >> 13) as u8)
+        .collect();
+    std::fs::write(&random, &bytes).unwrap();
+    assert_eq!(
+        refused(&random),
+        format!(
+            "error: {}: not an MCAP file: it does not start with the MCAP magic\n",
+            random.display()
+        )
+    );
+    let folder = temp_file("folder.mcap");
+    std::fs::create_dir_all(&folder).unwrap();
+    assert!(refused(&folder).contains("not a regular file"));
+    // A valid MCAP file another program wrote.
+    let foreign = temp_file("foreign.mcap");
+    let mut recorder = yardmaster::io::recording::Recorder::create(
+        &foreign,
+        yardmaster::io::files::Overwrite::Replace,
+        yardmaster::io::recording::RecordingHeader {
+            library: "someone else 1.0".to_owned(),
+            metadata: Default::default(),
+        },
+    )
+    .unwrap();
+    recorder
+        .raw_bytes("/serial", yardmaster::time::Timestamp::ZERO, b"hello")
+        .unwrap();
+    recorder.finish().unwrap();
+    assert_eq!(
+        refused(&foreign),
+        format!(
+            "error: {}: an MCAP file, but not a yardmaster recording: it has neither the \
+             attachment 'layout.toml' nor the metadata 'run' that `yardmaster run --record` \
+             writes (its header names the library 'someone else 1.0')\n",
+            foreign.display()
+        )
+    );
+    // A recording whose layout attachment has a bit flipped: damaged before its first message.
+    let tiny = temp_file("flipped-attachment.mcap");
+    recorded_tiny(&tiny, "1");
+    let mut bytes = std::fs::read(&tiny).unwrap();
+    let (at, len) = record_of(&bytes, 0x09);
+    let stored_crc = u32::from_le_bytes(bytes[at + 9 + len - 4..at + 9 + len].try_into().unwrap());
+    bytes[at + 9 + len - 10] ^= 0x04;
+    let computed = crc32fast_hash(&bytes[at + 9..at + 9 + len - 4]);
+    std::fs::write(&tiny, &bytes).unwrap();
+    assert_eq!(
+        refused(&tiny),
+        format!(
+            "error: {}: the recording is damaged at byte {at}, after 0 messages: the attachment \
+             'layout.toml' does not match its CRC (stored {stored_crc:#010x}, computed \
+             {computed:#010x})\n",
+            tiny.display()
+        )
+    );
+}
+
+/// CRC-32 (IEEE), as MCAP's.
+fn crc32fast_hash(bytes: &[u8]) -> u32 {
+    let mut crc = !0u32;
+    for &byte in bytes {
+        crc ^= u32::from(byte);
+        for _ in 0..8 {
+            crc = if crc & 1 == 1 {
+                (crc >> 1) ^ 0xEDB8_8320
+            } else {
+                crc >> 1
+            };
+        }
+    }
+    !crc
+}
+
+/// Writes `recording` anew to `path`, each message through `edit` first.
+fn rewritten(
+    recording: &Recording,
+    path: &Path,
+    mut edit: impl FnMut(&mut yardmaster::io::recording::Recorded),
+) {
+    use yardmaster::io::recording::{Recorded, Recorder};
+    let mut recorder = Recorder::create(
+        path,
+        yardmaster::io::files::Overwrite::Replace,
+        recording.header.clone(),
+    )
+    .unwrap();
+    for a in &recording.attachments {
+        recorder.attach(&a.name, &a.media_type, &a.data, a.t).unwrap();
+    }
+    for m in &recording.metadata {
+        recorder.metadata(&m.name, m.entries.clone()).unwrap();
+    }
+    for message in &recording.messages {
+        let mut message = message.clone();
+        edit(&mut message);
+        match &message {
+            Recorded::Raw(m) => recorder.raw_bytes(&m.topic, m.t, &m.bytes),
+            Recorded::Json(m) => recorder.json(&m.topic, &m.schema_name, m.t, &m.value),
+            Recorded::Image(m) => recorder.compressed_image(&m.topic, &m.frame_id, m.t, &m.jpeg),
+            Recorded::Pose(m) => {
+                recorder.pose(&m.topic, &m.frame_id, m.t, m.x_mm, m.y_mm, m.heading_rad)
+            }
+            Recorded::Transform(_) | Recorded::Other(_) => Ok(()),
+        }
+        .unwrap();
+    }
+    recorder.finish().unwrap();
+}
+
+#[test]
+fn a_replay_that_stops_at_damage_or_differs_exits_3_with_its_figures() {
+    let path = temp_file("exit-3.mcap");
+    recorded_tiny(&path, "3");
+    let bytes = std::fs::read(&path).unwrap();
+    let (code, stdout, stderr) = replayed(&path, &[]);
+    assert_eq!(code, Some(0), "{stderr}");
+    assert_eq!(serde_json::from_str::<serde_json::Value>(&stdout).unwrap()["damage"], serde_json::Value::Null);
+
+    // Cut short: replayed up to the cut, the figures out, exit 3 naming where it stopped.
+    let cut = temp_file("exit-3-cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() * 3 / 5]).unwrap();
+    let (code, stdout, stderr) = replayed(&cut, &[]);
+    assert_eq!(code, Some(3), "{stderr}");
+    let report: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    assert!(report["fused_replayed"].as_u64().unwrap() > 0);
+    let damage = report["damage"].as_str().unwrap();
+    assert!(damage.starts_with("the recording is damaged at byte "), "{damage}");
+    assert!(damage.contains(": the file ends inside a record"), "{damage}");
+    assert_eq!(
+        stderr,
+        format!("error: {}: {damage}; the replay stopped there\n", cut.display())
+    );
+
+    // A bit of the data end record's CRC: every message replays, bit for bit, and the damage
+    // still exits 3.
+    let flipped = temp_file("exit-3-data-end.mcap");
+    let mut damaged = bytes.clone();
+    let (data_end_at, _) = record_of(&damaged, 0x0F);
+    damaged[data_end_at + 9] ^= 1;
+    std::fs::write(&flipped, &damaged).unwrap();
+    let (code, stdout, stderr) = replayed(&flipped, &[]);
+    assert_eq!(code, Some(3), "{stderr}");
+    let report: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    assert_eq!(report["reproduced"], true);
+    let damage = report["damage"].as_str().unwrap();
+    assert!(
+        damage.starts_with(&format!(
+            "the recording is damaged at byte {data_end_at}, after {} messages: the data \
+             section, bytes 0 to {data_end_at}, does not match the CRC of its data end record",
+            report["messages"]
+        )),
+        "{damage}"
+    );
+
+    // One recorded fused state changed: the replay differs, exit 3.
+    let recording = Recording::read_file(&path).unwrap();
+    let differing = temp_file("exit-3-differs.mcap");
+    let mut changed = false;
+    rewritten(&recording, &differing, |message| {
+        if let yardmaster::io::recording::Recorded::Json(json) = message
+            && json.topic == "/fused/state"
+            && !changed
+        {
+            json.value["s_mm"] = serde_json::json!(json.value["s_mm"].as_f64().unwrap() + 1.0);
+            changed = true;
+        }
+    });
+    assert!(changed);
+    let (code, stdout, stderr) = replayed(&differing, &[]);
+    let report: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    assert_eq!(code, Some(3), "{stderr}");
+    assert_eq!(report["reproduced"], false);
+    assert_eq!(report["mismatched"], 1);
+    assert_eq!(
+        stderr,
+        format!(
+            "error: {}: 1 of {} recorded fused states came out differently in the replay\n",
+            differing.display(),
+            report["fused_recorded"]
+        )
+    );
+}
+
+#[test]
+fn replay_warns_of_a_plan_the_fixes_miss() {
+    let path = temp_file("wrong-plan.mcap");
+    recorded_tiny(&path, "3");
+    let (code, stdout, stderr) = replayed(&path, &["--plan", "test-field"]);
+    assert_eq!(code, Some(0), "{stderr}");
+    let report: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    let warnings = report["warnings"].as_array().unwrap();
+    assert_eq!(warnings.len(), 1, "{warnings:?}");
+    let warning = warnings[0].as_str().unwrap();
+    assert!(
+        warning.starts_with(
+            "test-field is probably not the plan this recording was made on: "
+        ) && warning.contains(" fixes lie more than 100 mm from its tracks (median "),
+        "{warning}"
+    );
+    assert_eq!(stderr, format!("warning: {warning}\n"));
+    // Its own plan: no warning.
+    let (code, stdout, stderr) = replayed(&path, &["--plan", "tiny-switch"]);
+    assert_eq!(code, Some(0), "{stderr}");
+    let report: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    assert_eq!(report["warnings"], serde_json::json!([]));
+    assert_eq!(stderr, "");
+}
+
+#[test]
+fn an_existing_recording_or_report_is_replaced_only_with_force() {
+    let path = temp_file("existing.mcap");
+    recorded_tiny(&path, "1");
+    let before = std::fs::read(&path).unwrap();
+    let run = |force: bool| {
+        let mut args = vec![
+            "run",
+            "--scenario",
+            "tiny-switch",
+            "--no-camera",
+            "--duration-s",
+            "2",
+            "--json",
+            "--record",
+            path.to_str().unwrap(),
+        ];
+        if force {
+            args.push("--force");
+        }
+        common::yardmaster(&args)
+    };
+    let refused = run(false);
+    assert_eq!(refused.status.code(), Some(2));
+    assert_eq!(
+        String::from_utf8_lossy(&refused.stderr),
+        format!(
+            "error: recording: {} exists; --force replaces it\n",
+            path.display()
+        )
+    );
+    assert_eq!(std::fs::read(&path).unwrap(), before, "left as it was");
+    common::stdout_json(&run(true));
+    assert_ne!(std::fs::read(&path).unwrap(), before);
+
+    let dir = temp_file("existing-report");
+    let _ = std::fs::remove_dir_all(&dir);
+    let report = |force: bool| {
+        let mut more = vec!["--report", dir.to_str().unwrap()];
+        if force {
+            more.push("--force");
+        }
+        replayed(&path, &more)
+    };
+    assert_eq!(report(false).0, Some(0));
+    let (code, _, stderr) = report(false);
+    assert_eq!(code, Some(2), "{stderr}");
+    assert!(
+        stderr.starts_with(&format!("error: {}/", dir.display()))
+            && stderr.ends_with(" exists; --force replaces it\n"),
+        "{stderr}"
+    );
+    assert_eq!(report(true).0, Some(0));
 }
