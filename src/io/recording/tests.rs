@@ -992,3 +992,76 @@ fn a_long_recording_reads_in_the_memory_of_its_largest_record() {
     );
     std::fs::remove_file(&path).unwrap();
 }
+
+/// The recording_read fuzz corpus's inputs made here: a small valid recording of every kind, and
+/// it with one bit flipped at each place a CRC or a length guards, empty and cut before its end.
+/// Each is named for the damage it holds and read with the reason the name says.
+/// `UPDATE_RECORDING_CORPUS=1 cargo test --lib recording::tests::the_fuzz_corpus` rewrites them.
+#[test]
+fn the_fuzz_corpus_holds_a_valid_recording_and_each_damage() {
+    use mcap::records::op;
+    let file = finished_every_kind();
+    let flip = |at: usize, bit: u8| {
+        let mut damaged = file.clone();
+        damaged[at] ^= 1 << bit;
+        damaged
+    };
+    let (chunk_at, _) = first_record(&file, op::CHUNK);
+    let (attachment_at, attachment_len) = first_record(&file, op::ATTACHMENT);
+    let (data_end_at, _) = first_record(&file, op::DATA_END);
+    let (statistics_at, _) = first_record(&file, op::STATISTICS);
+    type Check = fn(&DamageReason) -> bool;
+    let inputs: [(&str, Vec<u8>, Option<Check>); 9] = [
+        ("valid-every-kind.mcap", file.clone(), None),
+        ("empty.mcap", Vec::new(), Some(|r| matches!(r, DamageReason::TruncatedMagic { .. }))),
+        ("flipped-magic.mcap", flip(3, 0), Some(|r| *r == DamageReason::BadMagic)),
+        (
+            "flipped-record-length.mcap",
+            flip(chunk_at + 8, 7),
+            Some(|r| matches!(r, DamageReason::RecordTooLarge { .. })),
+        ),
+        (
+            "flipped-chunk-crc.mcap",
+            flip(chunk_at + PREFIX_BYTES + 24, 0),
+            Some(|r| matches!(r, DamageReason::ChunkCrc { .. })),
+        ),
+        (
+            "flipped-attachment.mcap",
+            flip(attachment_at + PREFIX_BYTES + attachment_len - CRC_LEN - 2, 1),
+            Some(|r| matches!(r, DamageReason::AttachmentCrc { .. })),
+        ),
+        (
+            "flipped-data-end.mcap",
+            flip(data_end_at + PREFIX_BYTES, 2),
+            Some(|r| matches!(r, DamageReason::DataSectionCrc { .. })),
+        ),
+        (
+            "flipped-summary.mcap",
+            flip(statistics_at + PREFIX_BYTES, 6),
+            Some(|r| matches!(r, DamageReason::SummaryCrc { .. })),
+        ),
+        (
+            "no-footer.mcap",
+            file[..data_end_at].to_vec(),
+            Some(|r| *r == DamageReason::Unfinished),
+        ),
+    ];
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("fuzz/corpus/recording_read");
+    for (name, bytes, check) in &inputs {
+        let path = dir.join(name);
+        if std::env::var_os("UPDATE_RECORDING_CORPUS").is_some() {
+            std::fs::write(&path, bytes).unwrap();
+        }
+        let committed = std::fs::read(&path).unwrap();
+        assert!(committed.len() < 8192, "{name}: {} bytes", committed.len());
+        let damage = Recording::from_bytes(&committed).damage;
+        match (check, &damage) {
+            (None, None) => assert!(fuzz_recording(&committed), "{name}"),
+            (Some(check), Some(damage)) => {
+                assert!(check(&damage.reason), "{name}: {damage}");
+                assert!(!fuzz_recording(&committed), "{name}");
+            }
+            _ => panic!("{name}: {damage:?}"),
+        }
+    }
+}
