@@ -76,11 +76,9 @@ pub fn run(args: ReplayArgs) -> Result<(), Failure> {
     // A progress bar on stderr while the replay runs (hidden when stderr is not a terminal).
     let bar = ProgressBar::new(0);
     bar.set_style(
-        ProgressStyle::with_template(
-            "{spinner} [{bar:30}] {bytes}/{total_bytes} · {msg}",
-        )
-        .unwrap_or_else(|_| ProgressStyle::default_bar())
-        .progress_chars("=> "),
+        ProgressStyle::with_template("{spinner} [{bar:30}] {bytes}/{total_bytes} · {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> "),
     );
     let replay = replay_file_observed(&args.file, &options, &mut |p: ReplayProgress| {
         bar.set_length(p.bytes_total);
@@ -153,13 +151,10 @@ pub fn run(args: ReplayArgs) -> Result<(), Failure> {
 
 /// The warning of a `--plan` at `path` that most fixes miss.
 fn wrong_plan(path: &Path, fit: &PlanFit) -> String {
-    let median = fit
-        .median_lateral_mm
-        .filter(|m| m.is_finite())
-        .map_or_else(
-            || "beyond the projection's reach".to_owned(),
-            |m| format!("{m:.0} mm"),
-        );
+    let median = fit.median_lateral_mm.filter(|m| m.is_finite()).map_or_else(
+        || "beyond the projection's reach".to_owned(),
+        |m| format!("{m:.0} mm"),
+    );
     format!(
         "{} is probably not the plan this recording was made on: {} of {} fixes lie more than \
          {WRONG_PLAN_LATERAL_MM:.0} mm from its tracks (median {median})",

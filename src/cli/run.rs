@@ -325,7 +325,8 @@ fn run_lab(
         lab.control,
         path.display()
     );
-    let recording = match live_recorder(&source, record, overwrite, &fusion).and_then(|(file, recorder)| {
+    let record = record.map(|file| (file, overwrite));
+    let recording = match live_recorder(&source, record, &fusion).and_then(|(file, recorder)| {
         controller.record(recorder)?;
         Ok(file)
     }) {
@@ -353,12 +354,11 @@ fn run_lab(
 /// with the plan, lab.toml, the Marvelmind registration and the calibration folder's files attached.
 fn live_recorder(
     source: &LabSource,
-    record: Option<&Path>,
-    overwrite: Overwrite,
+    record: Option<(&Path, Overwrite)>,
     fusion: &FusionConfig,
 ) -> anyhow::Result<(PathBuf, RunRecorder)> {
     let (file, overwrite) = match record {
-        Some(file) => (file.to_path_buf(), overwrite),
+        Some((file, overwrite)) => (file.to_path_buf(), overwrite),
         // The first free number: nothing to replace.
         None => (source.next_recording()?, Overwrite::Refuse),
     };

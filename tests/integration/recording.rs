@@ -244,7 +244,9 @@ fn a_replay_with_the_cameras_is_bit_for_bit_too() {
     for camera in ["ceiling-west", "ceiling-east"] {
         let topic = format!("/camera/{camera}/image");
         assert!(
-            frames.iter().any(|f| f.topic == topic && f.frame_id == camera),
+            frames
+                .iter()
+                .any(|f| f.topic == topic && f.frame_id == camera),
             "no frame on {topic}"
         );
     }
@@ -501,7 +503,10 @@ fn replay_refuses_what_is_no_yardmaster_recording_with_exit_2() {
     std::fs::write(&empty, b"").unwrap();
     assert_eq!(
         refused(&empty),
-        format!("error: {}: not an MCAP file: the file is empty\n", empty.display())
+        format!(
+            "error: {}: not an MCAP file: the file is empty\n",
+            empty.display()
+        )
     );
     let random = temp_file("random.mcap");
     let bytes: Vec<u8> = (0..5000u32)
@@ -592,7 +597,9 @@ fn rewritten(
     )
     .unwrap();
     for a in &recording.attachments {
-        recorder.attach(&a.name, &a.media_type, &a.data, a.t).unwrap();
+        recorder
+            .attach(&a.name, &a.media_type, &a.data, a.t)
+            .unwrap();
     }
     for m in &recording.metadata {
         recorder.metadata(&m.name, m.entries.clone()).unwrap();
@@ -621,7 +628,10 @@ fn a_replay_that_stops_at_damage_or_differs_exits_3_with_its_figures() {
     let bytes = std::fs::read(&path).unwrap();
     let (code, stdout, stderr) = replayed(&path, &[]);
     assert_eq!(code, Some(0), "{stderr}");
-    assert_eq!(serde_json::from_str::<serde_json::Value>(&stdout).unwrap()["damage"], serde_json::Value::Null);
+    assert_eq!(
+        serde_json::from_str::<serde_json::Value>(&stdout).unwrap()["damage"],
+        serde_json::Value::Null
+    );
 
     // Cut short: replayed up to the cut, the figures out, exit 3 naming where it stopped.
     let cut = temp_file("exit-3-cut.mcap");
@@ -631,11 +641,20 @@ fn a_replay_that_stops_at_damage_or_differs_exits_3_with_its_figures() {
     let report: serde_json::Value = serde_json::from_str(&stdout).unwrap();
     assert!(report["fused_replayed"].as_u64().unwrap() > 0);
     let damage = report["damage"].as_str().unwrap();
-    assert!(damage.starts_with("the recording is damaged at byte "), "{damage}");
-    assert!(damage.contains(": the file ends inside a record"), "{damage}");
+    assert!(
+        damage.starts_with("the recording is damaged at byte "),
+        "{damage}"
+    );
+    assert!(
+        damage.contains(": the file ends inside a record"),
+        "{damage}"
+    );
     assert_eq!(
         stderr,
-        format!("error: {}: {damage}; the replay stopped there\n", cut.display())
+        format!(
+            "error: {}: {damage}; the replay stopped there\n",
+            cut.display()
+        )
     );
 
     // A bit of the data end record's CRC: every message replays, bit for bit, and the damage
@@ -699,9 +718,8 @@ fn replay_warns_of_a_plan_the_fixes_miss() {
     assert_eq!(warnings.len(), 1, "{warnings:?}");
     let warning = warnings[0].as_str().unwrap();
     assert!(
-        warning.starts_with(
-            "test-field is probably not the plan this recording was made on: "
-        ) && warning.contains(" fixes lie more than 100 mm from its tracks (median "),
+        warning.starts_with("test-field is probably not the plan this recording was made on: ")
+            && warning.contains(" fixes lie more than 100 mm from its tracks (median "),
         "{warning}"
     );
     assert_eq!(stderr, format!("warning: {warning}\n"));

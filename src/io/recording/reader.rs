@@ -407,8 +407,8 @@ impl<R: Read> RecordingReader<R> {
                     }
                 }
                 self.stage = Stage::Summary;
-                self.summary_start_bytes = self.offset_bytes + RECORD_PREFIX_BYTES as u64
-                    + body.len() as u64;
+                self.summary_start_bytes =
+                    self.offset_bytes + RECORD_PREFIX_BYTES as u64 + body.len() as u64;
                 Ok(())
             }
             (Stage::Data, op::FOOTER) => Err(DamageReason::NoDataEnd),
@@ -841,7 +841,11 @@ pub fn fuzz_recording(data: &[u8]) -> bool {
         "the head's attachments are the file's first"
     );
     if let Some(damage) = &head.damage {
-        assert_eq!(recording.damage.as_ref(), Some(damage), "the head stops where the file does");
+        assert_eq!(
+            recording.damage.as_ref(),
+            Some(damage),
+            "the head stops where the file does"
+        );
     }
     for message in &recording.messages {
         if let Recorded::Json(json) = message {

@@ -815,7 +815,10 @@ fn a_flipped_bit_is_named_with_its_byte_offset() {
     let crc = |at: usize| u32::from_le_bytes(file[at..at + 4].try_into().unwrap());
 
     let (said, _) = flipped(&file, 0, 3);
-    assert_eq!(said, "not an MCAP file: it does not start with the MCAP magic");
+    assert_eq!(
+        said,
+        "not an MCAP file: it does not start with the MCAP magic"
+    );
 
     // A record's length: its highest bit makes the length absurd.
     let (chunk_at, chunk_len) = first_record(&file, op::CHUNK);
@@ -1013,8 +1016,16 @@ fn the_fuzz_corpus_holds_a_valid_recording_and_each_damage() {
     type Check = fn(&DamageReason) -> bool;
     let inputs: [(&str, Vec<u8>, Option<Check>); 9] = [
         ("valid-every-kind.mcap", file.clone(), None),
-        ("empty.mcap", Vec::new(), Some(|r| matches!(r, DamageReason::TruncatedMagic { .. }))),
-        ("flipped-magic.mcap", flip(3, 0), Some(|r| *r == DamageReason::BadMagic)),
+        (
+            "empty.mcap",
+            Vec::new(),
+            Some(|r| matches!(r, DamageReason::TruncatedMagic { .. })),
+        ),
+        (
+            "flipped-magic.mcap",
+            flip(3, 0),
+            Some(|r| *r == DamageReason::BadMagic),
+        ),
         (
             "flipped-record-length.mcap",
             flip(chunk_at + 8, 7),
@@ -1027,7 +1038,10 @@ fn the_fuzz_corpus_holds_a_valid_recording_and_each_damage() {
         ),
         (
             "flipped-attachment.mcap",
-            flip(attachment_at + PREFIX_BYTES + attachment_len - CRC_LEN - 2, 1),
+            flip(
+                attachment_at + PREFIX_BYTES + attachment_len - CRC_LEN - 2,
+                1,
+            ),
             Some(|r| matches!(r, DamageReason::AttachmentCrc { .. })),
         ),
         (

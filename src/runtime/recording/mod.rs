@@ -439,7 +439,8 @@ impl RunRecorder {
         } else {
             (topic::camera_image(&name), frame.t_capture)
         };
-        self.recorder.compressed_image(&topic, &name, t, &frame.jpeg)
+        self.recorder
+            .compressed_image(&topic, &name, t, &frame.jpeg)
     }
 
     /// A message on a locomotive's link, on its topic of [`topic::to_loco`] or

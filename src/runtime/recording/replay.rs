@@ -516,7 +516,9 @@ pub fn replay_file_observed(
         source,
     };
     let len_bytes = file.metadata().map_err(read_error)?.len();
-    let head = Head::read(&mut RecordingReader::new(std::io::BufReader::new(&mut file)));
+    let head = Head::read(&mut RecordingReader::new(std::io::BufReader::new(
+        &mut file,
+    )));
     head.check()?;
     file.seek(SeekFrom::Start(0)).map_err(read_error)?;
     let mut source = Streamed {
