@@ -13,6 +13,12 @@
 //!
 //! A live run's replay builds the modem's feed from lab.toml and the registration and repeats
 //! the steps its fusion-clock marks record: the same fused states, bit for bit.
+//!
+//! A file replays as a stream ([`replay_file`]), read twice from its start: its head (the
+//! attachments, the settings and the training frames, all before the run's first instant), then
+//! every message, one at a time. A file that is no MCAP file, is damaged before its first message,
+//! or is another program's MCAP file is refused before anything is replayed; one damaged further on
+//! replays up to the damage, which [`Replay::damage`] says.
 
 use std::collections::BTreeMap;
 use std::hash::{Hash as _, Hasher as _};
@@ -212,8 +218,8 @@ struct Head {
 }
 
 impl Head {
-    /// Reads the head of a recording file: what comes before the first message, and the training
-    /// frames after it (they come first, logged at 0).
+    /// Reads the head of a recording file: what comes before the first message, and the messages
+    /// logged at 0 after it, which hold the training frames.
     fn read<R: Read>(reader: &mut RecordingReader<R>) -> Self {
         let mut training_frames = BTreeMap::new();
         let head = reader.read_head(|message| count_training(&mut training_frames, message));
@@ -271,7 +277,9 @@ impl Head {
     }
 }
 
-/// Counts `message` if it is a training frame; whether it is.
+/// Counts `message` if it is a training frame; whether the training frames may go on after it:
+/// they are logged at 0, before any frame of the run, so a later message or a delivered frame
+/// ends them.
 fn count_training(counts: &mut BTreeMap<String, u32>, message: &Recorded) -> bool {
     match message {
         Recorded::Image(image) => match topic::frames_of(&image.topic) {
@@ -281,7 +289,7 @@ fn count_training(counts: &mut BTreeMap<String, u32>, message: &Recorded) -> boo
             }
             _ => false,
         },
-        _ => false,
+        other => other.t() <= Timestamp::ZERO,
     }
 }
 
