@@ -85,7 +85,6 @@ pub enum Failure {
     /// Something else went wrong: exit status 1.
     Other(anyhow::Error),
     /// The command ran but did not achieve what it was asked: exit status 3.
-    #[allow(dead_code, reason = "the honest runs and replays construct it")]
     Unfinished(anyhow::Error),
 }
 
