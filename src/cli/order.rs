@@ -13,6 +13,8 @@
 
 use std::path::PathBuf;
 use std::sync::Arc;
+use yardmaster::config::plausible;
+use yardmaster::source::BadValue;
 
 use anyhow::anyhow;
 use clap::Args;
@@ -100,9 +102,7 @@ struct OrderOut {
 }
 
 pub fn run(args: OrderArgs) -> Result<(), Failure> {
-    if !(args.speed.is_finite() && args.speed > 0.0) {
-        return Err(anyhow!("--speed {} is not a positive speed", args.speed)).input();
-    }
+    BadValue::positive_within("--speed", args.speed, plausible::SPEED_MM_PER_S).input()?;
     let max_wait_s = MAX_LINK_WAIT_MS as f64 / 1000.0;
     if !(0.0..=max_wait_s).contains(&args.wait_s) {
         return Err(anyhow!(

@@ -24,12 +24,14 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::cli::{Failure, InputContext, load_plan};
 use yardmaster::io::files::{MAX_SCAN_FILE_BYTES, Overwrite, read_bytes, write_atomic};
+use yardmaster::io::recording::RecordingError;
 use yardmaster::plan::TrackGraph;
 use yardmaster::plan::scan::{
     FitOptions, ScanFit, ScanFormat, ScanReference, fit_layout, parse_scan,
 };
 use yardmaster::runtime::recording::{
-    CameraSource, Replay, ReplayOptions, ReplayProgress, ReplayReport, replay_file_observed,
+    CameraSource, Replay, ReplayError, ReplayOptions, ReplayProgress, ReplayReport,
+    replay_file_observed,
 };
 use yardmaster::stats::document::{ReportInput, report_files};
 use yardmaster::stats::replay::{
@@ -90,8 +92,14 @@ pub fn run(args: ReplayArgs) -> Result<(), Failure> {
         ));
     });
     bar.finish_and_clear();
+    // A file that cannot be opened names itself; anything found inside it is named by the file.
     let replay = replay
-        .with_context(|| format!("{}", args.file.display()))
+        .map_err(|e| match e {
+            ReplayError::File(_) | ReplayError::Open(RecordingError::File(_)) => {
+                anyhow::Error::from(e)
+            }
+            e => anyhow::Error::from(e).context(args.file.display().to_string()),
+        })
         .input()?;
     let wall_s = wall.now().as_secs_f64();
     let plan = match &args.plan {

@@ -16,7 +16,7 @@ use yardmaster::vision::calib::file as calibration_file;
 use crate::cli::{Failure, InputContext};
 use yardmaster::config::{DEFAULT_SCALE, plausible};
 use yardmaster::fusion::FusionConfig;
-use yardmaster::io::files::Overwrite;
+use yardmaster::io::files::{FileError, Overwrite};
 use yardmaster::io::lab_files::LabSource;
 use yardmaster::io::scenario_files::ScenarioSource;
 use yardmaster::orders::{PlanConfig, check_scenario};
@@ -295,6 +295,17 @@ fn run_lab(
     record: Option<&Path>,
     overwrite: Overwrite,
 ) -> Result<(), Failure> {
+    // A recording the user named and would lose is refused before the lab starts; one that fails
+    // later is reported and the run goes on.
+    if let Some(file) = record
+        && overwrite == Overwrite::Refuse
+        && file.symlink_metadata().is_ok()
+    {
+        return Err(FileError::Exists {
+            path: file.to_path_buf(),
+        }
+        .into());
+    }
     let source = LabSource::load(path).input()?;
     let lab = &source.lab;
     let graph = Arc::clone(&source.graph);

@@ -25,8 +25,8 @@ pub enum FileError {
         path: PathBuf,
         source: std::io::Error,
     },
-    #[error("cannot read {}: not a regular file (a folder, a device or a pipe)", .path.display())]
-    NotRegular { path: PathBuf },
+    #[error("cannot read {}: not a regular file ({kind})", .path.display())]
+    NotRegular { path: PathBuf, kind: &'static str },
     #[error("cannot read {}: larger than the {} MiB such a file may have", .path.display(), .limit >> 20)]
     TooLarge { path: PathBuf, limit: u64 },
     #[error("cannot read {}: not UTF-8 text", .path.display())]
@@ -90,6 +90,7 @@ pub fn open_regular(path: &Path, limit: u64) -> Result<std::fs::File, FileError>
     if !metadata.is_file() {
         return Err(FileError::NotRegular {
             path: path.to_owned(),
+            kind: kind_of(&metadata.file_type()),
         });
     }
     if metadata.len() > limit {
@@ -99,6 +100,22 @@ pub fn open_regular(path: &Path, limit: u64) -> Result<std::fs::File, FileError>
         });
     }
     std::fs::File::open(path).map_err(read_error)
+}
+
+/// What a file that is not a regular one is, in words.
+fn kind_of(file_type: &std::fs::FileType) -> &'static str {
+    use std::os::unix::fs::FileTypeExt as _;
+    if file_type.is_dir() {
+        "a folder"
+    } else if file_type.is_char_device() || file_type.is_block_device() {
+        "a device"
+    } else if file_type.is_fifo() {
+        "a pipe"
+    } else if file_type.is_socket() {
+        "a socket"
+    } else {
+        "neither a file nor a folder"
+    }
 }
 
 /// Whether a write may replace a file that is already there.
@@ -194,8 +211,14 @@ mod tests {
 
     #[test]
     fn a_device_a_folder_an_oversized_or_binary_file_is_refused_before_it_is_read() {
-        assert!(refusal(Path::new("/dev/zero")).contains("not a regular file"));
-        assert!(refusal(Path::new(".")).contains("not a regular file"));
+        assert_eq!(
+            refusal(Path::new("/dev/zero")),
+            "cannot read /dev/zero: not a regular file (a device)"
+        );
+        assert_eq!(
+            refusal(Path::new(".")),
+            "cannot read .: not a regular file (a folder)"
+        );
         let dir = scratch("read");
         let large = dir.join("large.toml");
         // Sparse: the size is what counts, nothing is written.

@@ -236,7 +236,7 @@ fn register_sim_prints_from_any_folder_and_writes_only_where_told() {
 fn decode_refuses_a_device_and_streams_a_large_capture_as_it_decodes_the_whole() {
     assert_refused(
         &yardmaster(&["marvelmind", "decode", "/dev/zero"]),
-        "cannot read /dev/zero: not a regular file (a folder, a device or a pipe)",
+        "cannot read /dev/zero: not a regular file (a device)",
     );
     let capture = std::fs::read(
         Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/marvelmind/hedge-stream-2016.bin"),
