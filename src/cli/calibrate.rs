@@ -3,13 +3,15 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, anyhow};
+use anyhow::anyhow;
 use clap::{Args, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 use nalgebra::IsometryMatrix3;
 use serde_json::json;
 
 use crate::cli::{Failure, InputContext, load_plan};
+use yardmaster::io::files::{Overwrite, write_atomic};
+use yardmaster::io::image_files::read_gray_image;
 use yardmaster::sim::lab_calibration::{
     SIM_BOARD, SimCalibrationOptions, SimCalibrationStep, calibrate_simulated_lab,
 };
@@ -21,15 +23,17 @@ use yardmaster::vision::calib::chessboard::{BoardSize, DetectOptions, find_chess
 use yardmaster::vision::calib::file::{
     self as calibration_file, CalibrationQuality, CameraCalibration, StereoCalibration,
 };
+use yardmaster::vision::calib::gates::{
+    GateFailures, intrinsics_gate, plate_gate, stereo_gate,
+};
 use yardmaster::vision::calib::intrinsics::calibrate_intrinsics_without_outliers;
-use yardmaster::vision::calib::pnp::{plate_pose_from_board, plate_pose_from_points};
+use yardmaster::vision::calib::pnp::{
+    PLATE_OUTLIER_THRESHOLD_PX, robust_plate_pose_from_board, robust_plate_pose_from_points,
+};
 use yardmaster::vision::calib::stereo::calibrate_stereo;
 use yardmaster::vision::calib::{Board, BoardView, CalibrationOptions, ImageSize, StereoView};
 use yardmaster::vision::camera::DistortionModel;
 use yardmaster::vision::geometry::rotation::isometry_matrix;
-
-/// Where `calibrate sim` writes by default.
-const SIM_CALIBRATION_DIR: &str = "calibration/sim";
 
 #[derive(Debug, Subcommand)]
 pub enum CalibrateCommand {
@@ -66,6 +70,9 @@ pub struct ImportArgs {
     /// Where to write the calibration (default: calibration/<camera-id>.toml).
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Replace the file when it exists.
+    #[arg(long)]
+    force: bool,
 }
 
 #[derive(Debug, Args)]
@@ -75,6 +82,9 @@ pub struct ExportArgs {
     /// The YAML file to write (default: print it).
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Replace the file when it exists.
+    #[arg(long)]
+    force: bool,
 }
 
 /// The lens model to fit.
@@ -138,7 +148,7 @@ fn parse_board_size(text: &str) -> Result<BoardSize, String> {
 pub struct IntrinsicsArgs {
     #[command(flatten)]
     board: BoardArgs,
-    /// The chessboard images (JPEG or PNG).
+    /// The chessboard images (PNG, JPEG, PGM/PPM, BMP or TIFF, recognised by their content).
     #[arg(required = true)]
     images: Vec<PathBuf>,
     #[arg(long, value_enum, default_value = "brown-conrady")]
@@ -149,6 +159,9 @@ pub struct IntrinsicsArgs {
     /// Where to write the calibration (default: calibration/<camera-id>.toml).
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Write even when the fit fails its quality gate, and replace an existing file.
+    #[arg(long)]
+    force: bool,
     /// Print the result as JSON.
     #[arg(long)]
     json: bool,
@@ -173,15 +186,26 @@ pub struct StereoArgs {
     /// Where to write the stereo calibration (default: stereo.toml beside the left calibration).
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Write even when the fit fails its quality gate, and replace an existing file.
+    #[arg(long)]
+    force: bool,
     #[arg(long)]
     json: bool,
 }
 
 #[derive(Debug, Args)]
 pub struct PlateArgs {
-    /// The camera's calibration file; its plate pose is written into it.
+    /// The camera's calibration file; its plate pose is written into it (a pose it already has is
+    /// replaced only with --force), or into --out.
     #[arg(long)]
     calibration: PathBuf,
+    /// Write the camera's file with its plate pose here instead (refused if it exists, unless
+    /// --force).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Write even when the fit fails its quality gate, and replace an existing pose or file.
+    #[arg(long)]
+    force: bool,
     /// Inner corners of the board lying on the plate (with --board-at).
     #[arg(long, value_parser = parse_board_size, requires = "board_at")]
     board: Option<BoardSize>,
@@ -221,9 +245,13 @@ pub struct SimArgs {
     /// Render at this fraction of the cameras' resolution (quick checks; the lab's files use 1).
     #[arg(long, default_value_t = 1.0)]
     image_scale: f64,
-    /// Folder to write the calibration files into.
-    #[arg(long, default_value = SIM_CALIBRATION_DIR)]
+    /// Folder to write the calibration files into (`calibration/sim` regenerates the committed
+    /// files, with --force).
+    #[arg(long)]
     out: PathBuf,
+    /// Replace calibration files already in the folder.
+    #[arg(long)]
+    force: bool,
     /// Print the comparison with the simulated truth as JSON.
     #[arg(long)]
     json: bool,
@@ -287,7 +315,7 @@ fn import_opencv(args: ImportArgs) -> Result<(), Failure> {
     let out = args
         .out
         .unwrap_or_else(|| PathBuf::from("calibration").join(file.file_name()));
-    write_file(&out, &text)
+    write_file(&out, &text, Overwrite::when(args.force))
 }
 
 fn export_opencv(args: ExportArgs) -> Result<(), Failure> {
@@ -297,7 +325,7 @@ fn export_opencv(args: ExportArgs) -> Result<(), Failure> {
         Some(file.quality.rms_px),
     );
     match &args.out {
-        Some(path) => write_file(path, &text),
+        Some(path) => write_file(path, &text, Overwrite::when(args.force)),
         None => {
             print!("{text}");
             Ok(())
@@ -305,23 +333,39 @@ fn export_opencv(args: ExportArgs) -> Result<(), Failure> {
     }
 }
 
-/// Loads an image as 8-bit grey.
-fn load_gray(path: &Path) -> Result<image::GrayImage, Failure> {
-    let image = image::open(path)
-        .with_context(|| format!("cannot read the image {}", path.display()))
-        .input()?;
-    Ok(image.to_luma8())
+/// An image of a command over many that was left out, and why.
+struct LeftOut {
+    image: String,
+    reason: String,
 }
 
-/// Finds the board in each image; an image without a board is reported by name and left out.
-fn find_boards(
-    paths: &[PathBuf],
-    size: BoardSize,
-) -> Result<(Vec<Option<BoardView>>, ImageSize), Failure> {
+/// What [`find_boards`] found: per image its board (`None` when left out), the images' size.
+struct Boards {
+    views: Vec<Option<BoardView>>,
+    image_size: ImageSize,
+    left_out: Vec<LeftOut>,
+}
+
+/// Finds the board in each image; an image that cannot be read (missing, damaged, too large) or
+/// shows no board is named, left out and listed.
+fn find_boards(paths: &[PathBuf], size: BoardSize) -> Result<Boards, Failure> {
     let mut views = Vec::new();
     let mut image_size: Option<ImageSize> = None;
+    let mut left_out = Vec::new();
     for path in paths {
-        let image = load_gray(path)?;
+        let name = path.display().to_string();
+        let image = match read_gray_image(path) {
+            Ok(image) => image,
+            Err(error) => {
+                eprintln!("{error}; left out");
+                left_out.push(LeftOut {
+                    image: name,
+                    reason: error.to_string(),
+                });
+                views.push(None);
+                continue;
+            }
+        };
         let this_size = ImageSize {
             width_px: image.width(),
             height_px: image.height(),
@@ -340,36 +384,99 @@ fn find_boards(
             }
             Some(_) => {}
         }
-        let name = path.display().to_string();
         match find_chessboard_corners(&image, size, &DetectOptions::default()) {
             Ok(corners_px) => views.push(Some(BoardView { name, corners_px })),
             Err(e) => {
                 eprintln!("{name}: no board found ({e}); left out");
+                left_out.push(LeftOut {
+                    image: name,
+                    reason: format!("no board found ({e})"),
+                });
                 views.push(None);
             }
         }
     }
-    let size = image_size.ok_or_else(|| Failure::Input(anyhow!("no images given")))?;
-    Ok((views, size))
+    let image_size = image_size.ok_or_else(|| {
+        Failure::Input(anyhow!(
+            "none of the {} images given could be read",
+            paths.len()
+        ))
+    })?;
+    Ok(Boards {
+        views,
+        image_size,
+        left_out,
+    })
 }
 
-fn write_file(path: &Path, text: &str) -> Result<(), Failure> {
-    if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
-        std::fs::create_dir_all(parent)
-            .with_context(|| format!("cannot create {}", parent.display()))
-            .map_err(Failure::Other)?;
+fn left_out_json(left_out: &[LeftOut]) -> serde_json::Value {
+    left_out
+        .iter()
+        .map(|l| json!({"image": l.image, "reason": l.reason}))
+        .collect()
+}
+
+/// Refuses a fit that failed its quality gate, unless `force`; a forced one is said on stderr.
+fn pass_gate(what: &str, failures: &GateFailures, force: bool) -> Result<(), Failure> {
+    if failures.passed() {
+        return Ok(());
     }
-    std::fs::write(path, text)
-        .with_context(|| format!("cannot write {}", path.display()))
-        .map_err(Failure::Other)?;
+    if force {
+        eprintln!("{what}: {failures}; written anyway (--force)");
+        return Ok(());
+    }
+    Err(Failure::Input(anyhow!(
+        "{what} not written: {failures} (--force writes it anyway)"
+    )))
+}
+
+/// Refuses an image whose size is not the camera's calibrated one.
+fn check_image_size(
+    image: &str,
+    size: ImageSize,
+    camera: &CameraCalibration,
+) -> Result<(), Failure> {
+    let intrinsics = &camera.camera.intrinsics;
+    if (size.width_px, size.height_px) != (intrinsics.width_px, intrinsics.height_px) {
+        return Err(Failure::Input(anyhow!(
+            "{image} is {}×{} px, camera {} is calibrated at {}×{} px",
+            size.width_px,
+            size.height_px,
+            camera.camera_id,
+            intrinsics.width_px,
+            intrinsics.height_px
+        )));
+    }
+    Ok(())
+}
+
+/// Writes a camera's calibration once its text reads back: a value beyond the file's ranges
+/// (docs/calibration-format.md) is refused here, not by the next command that reads it.
+fn write_camera_file(
+    path: &Path,
+    file: &CameraCalibration,
+    overwrite: Overwrite,
+) -> Result<(), Failure> {
+    let text = file.to_toml_string();
+    CameraCalibration::from_toml_str(&path.display().to_string(), &text).input()?;
+    write_file(path, &text, overwrite)
+}
+
+/// Writes `text` to `path` whole (a temporary file renamed into place).
+fn write_file(path: &Path, text: &str, overwrite: Overwrite) -> Result<(), Failure> {
+    write_atomic(path, text.as_bytes(), overwrite)?;
     eprintln!("wrote {}", path.display());
     Ok(())
 }
 
 fn intrinsics(args: IntrinsicsArgs) -> Result<(), Failure> {
     let board = args.board.board()?;
-    let (found, image_size) = find_boards(&args.images, board.size)?;
-    let views: Vec<BoardView> = found.into_iter().flatten().collect();
+    let Boards {
+        views,
+        image_size,
+        left_out,
+    } = find_boards(&args.images, board.size)?;
+    let views: Vec<BoardView> = views.into_iter().flatten().collect();
     let model = match args.model {
         Model::BrownConrady => DistortionModel::BrownConrady,
         Model::Rational => DistortionModel::Rational,
@@ -408,12 +515,17 @@ fn intrinsics(args: IntrinsicsArgs) -> Result<(), Failure> {
         },
         plate_pose: None,
     };
+    let gate = intrinsics_gate(calibration.rms_px);
+    pass_gate("the intrinsics calibration", &gate, args.force)?;
     let out = args
         .out
         .unwrap_or_else(|| PathBuf::from("calibration").join(file.file_name()));
-    write_file(&out, &file.to_toml_string())?;
+    write_camera_file(&out, &file, Overwrite::when(args.force))?;
     if args.json {
         let report = json!({
+            "left_out": left_out_json(&left_out),
+            "outliers": outliers.iter().map(|o| json!({"image": o.name, "rms_px": o.rms_px})).collect::<Vec<_>>(),
+            "gate_failures": gate.0,
             "rms_px": calibration.rms_px,
             "fx": intrinsics.fx_px,
             "fy": intrinsics.fy_px,
@@ -466,11 +578,14 @@ fn stereo(args: StereoArgs) -> Result<(), Failure> {
     }
     let left = read_camera_file(&args.left)?;
     let right = read_camera_file(&args.right)?;
-    let (left_views, _) = find_boards(&args.left_images, board.size)?;
-    let (right_views, _) = find_boards(&args.right_images, board.size)?;
-    let pairs: Vec<StereoView> = left_views
+    let left_boards = find_boards(&args.left_images, board.size)?;
+    let right_boards = find_boards(&args.right_images, board.size)?;
+    check_image_size("the left images", left_boards.image_size, &left)?;
+    check_image_size("the right images", right_boards.image_size, &right)?;
+    let pairs: Vec<StereoView> = left_boards
+        .views
         .into_iter()
-        .zip(right_views)
+        .zip(right_boards.views)
         .filter_map(|pair| match pair {
             (Some(left), Some(right)) => Some(StereoView { left, right }),
             _ => None,
@@ -493,13 +608,25 @@ fn stereo(args: StereoArgs) -> Result<(), Failure> {
         epipolar_rms_px: calibration.epipolar_rms_px,
         pairs_used: u32::try_from(calibration.pairs_used).unwrap_or(u32::MAX),
     };
+    let gate = stereo_gate(
+        calibration.rms_px,
+        calibration.epipolar_rms_px,
+        calibration.pairs_used,
+    );
+    pass_gate("the stereo calibration", &gate, args.force)?;
     let out = args.out.unwrap_or_else(|| {
         crate::cli::folder_of(&args.left).join(calibration_file::STEREO_FILE_NAME)
     });
-    write_file(&out, &file.to_toml_string())?;
+    let text = file.to_toml_string();
+    StereoCalibration::from_toml_str(&out.display().to_string(), &text).input()?;
+    write_file(&out, &text, Overwrite::when(args.force))?;
     let baseline_mm = calibration.right_from_left.translation.vector.norm();
     if args.json {
+        let mut left_out = left_boards.left_out;
+        left_out.extend(right_boards.left_out);
         let report = json!({
+            "left_out": left_out_json(&left_out),
+            "gate_failures": gate.0,
             "rms_px": calibration.rms_px,
             "epipolar_rms_px": calibration.epipolar_rms_px,
             "pairs_used": calibration.pairs_used,
@@ -520,6 +647,8 @@ fn stereo(args: StereoArgs) -> Result<(), Failure> {
 struct MarkedPoints {
     yard_mm: Vec<[f64; 3]>,
     pixels_px: Vec<[f64; 2]>,
+    /// The line of each point in its file.
+    lines: Vec<usize>,
 }
 
 /// Reads marked points: `x_mm,y_mm,z_mm,u_px,v_px` per line (a header line and `#` comments allowed).
@@ -527,6 +656,7 @@ fn read_points_csv(path: &Path) -> Result<MarkedPoints, Failure> {
     let text = crate::cli::read_input(path)?;
     let mut yard = Vec::new();
     let mut pixels = Vec::new();
+    let mut lines = Vec::new();
     for (number, line) in text.lines().enumerate() {
         let line = line.trim();
         if line.is_empty() || line.starts_with('#') {
@@ -538,6 +668,7 @@ fn read_points_csv(path: &Path) -> Result<MarkedPoints, Failure> {
             Ok(v) if v.len() == 5 && v.iter().all(|x| x.is_finite()) => {
                 yard.push([v[0], v[1], v[2]]);
                 pixels.push([v[3], v[4]]);
+                lines.push(number + 1);
             }
             Err(_) if yard.is_empty() && number == 0 => {} // a header
             _ => {
@@ -552,20 +683,28 @@ fn read_points_csv(path: &Path) -> Result<MarkedPoints, Failure> {
     Ok(MarkedPoints {
         yard_mm: yard,
         pixels_px: pixels,
+        lines,
     })
 }
 
 fn plate(args: PlateArgs) -> Result<(), Failure> {
     let mut file = read_camera_file(&args.calibration)?;
-    let (pose, yard_points, pixels) = match (&args.points, args.board_at) {
+    // Each point as a message names it: a mark by its line, a corner by its index.
+    let (robust, yard_points, pixels, point_names) = match (&args.points, args.board_at) {
         (Some(points), _) => {
             let marked = read_points_csv(points)?;
-            let pose =
-                plate_pose_from_points(&file.camera, &marked.yard_mm, &marked.pixels_px).input()?;
-            (pose, marked.yard_mm, marked.pixels_px)
+            let robust =
+                robust_plate_pose_from_points(&file.camera, &marked.yard_mm, &marked.pixels_px)
+                    .input()?;
+            let names = marked
+                .lines
+                .iter()
+                .map(|line| format!("{}:{line}", points.display()))
+                .collect::<Vec<_>>();
+            (robust, marked.yard_mm, marked.pixels_px, names)
         }
         (None, Some([x_mm, y_mm, heading_deg])) => {
-            let (Some(size), Some(square_mm), Some(image)) =
+            let (Some(size), Some(square_mm), Some(image_path)) =
                 (args.board, args.square_mm, &args.image)
             else {
                 return Err(Failure::Input(anyhow!(
@@ -577,21 +716,33 @@ fn plate(args: PlateArgs) -> Result<(), Failure> {
                 square_mm,
             }
             .board()?;
-            let (views, _) = find_boards(std::slice::from_ref(image), board.size)?;
-            let Some(Some(view)) = views.into_iter().next() else {
-                return Err(Failure::Input(anyhow!(
-                    "{}: no {}x{} board found",
-                    image.display(),
-                    board.size.columns,
-                    board.size.rows
-                )));
-            };
+            let image = read_gray_image(image_path).input()?;
+            check_image_size(
+                &image_path.display().to_string(),
+                ImageSize {
+                    width_px: image.width(),
+                    height_px: image.height(),
+                },
+                &file,
+            )?;
+            let corners_px = find_chessboard_corners(&image, board.size, &DetectOptions::default())
+                .map_err(|e| {
+                    Failure::Input(anyhow!(
+                        "{}: no {}x{} board found ({e})",
+                        image_path.display(),
+                        board.size.columns,
+                        board.size.rows
+                    ))
+                })?;
             let yard_from_board = yard_from_lying_board(x_mm, y_mm, heading_deg);
             let yard = board_corners_in_yard(&board, &yard_from_board);
-            let pose =
-                plate_pose_from_board(&file.camera, &board, &view.corners_px, yard_from_board)
+            let robust =
+                robust_plate_pose_from_board(&file.camera, &board, &corners_px, yard_from_board)
                     .input()?;
-            (pose, yard, view.corners_px)
+            let names = (0..corners_px.len())
+                .map(|i| format!("corner {i}"))
+                .collect::<Vec<_>>();
+            (robust, yard, corners_px, names)
         }
         (None, None) => {
             return Err(Failure::Input(anyhow!(
@@ -599,28 +750,64 @@ fn plate(args: PlateArgs) -> Result<(), Failure> {
             )));
         }
     };
-    let rms_mm = plate_rms_mm(&pose.pose, &file.camera, &yard_points, &pixels);
+    let pose = &robust.solution;
+    for outlier in &robust.outliers {
+        let name = point_names
+            .get(outlier.index)
+            .map_or("a point", String::as_str);
+        eprintln!(
+            "{name}: {:.1} px from where the pose puts it (outliers lie beyond {PLATE_OUTLIER_THRESHOLD_PX} px); left out",
+            outlier.error_px
+        );
+    }
+    let inlier_yard: Vec<[f64; 3]> = robust.inliers.iter().map(|&i| yard_points[i]).collect();
+    let inlier_pixels: Vec<[f64; 2]> = robust.inliers.iter().map(|&i| pixels[i]).collect();
+    let rms_mm = plate_rms_mm(&pose.pose, &file.camera, &inlier_yard, &inlier_pixels);
+    let gate = plate_gate(pose.rms_px, robust.inliers.len(), pixels.len());
+    pass_gate(
+        &format!("the plate pose of {}", file.camera_id),
+        &gate,
+        args.force,
+    )?;
+    let had_pose = file.plate_pose.is_some();
     let yard_from_camera = isometry_matrix(&pose.pose.yard_from_camera);
     file.plate_pose = Some(calibration_file::PlatePose {
         yard_from_camera,
         fit_rms_px: Some(pose.rms_px),
         fit_rms_mm: Some(rms_mm),
     });
-    write_file(&args.calibration, &file.to_toml_string())?;
+    match &args.out {
+        Some(out) => write_camera_file(out, &file, Overwrite::when(args.force))?,
+        None if had_pose && !args.force => {
+            return Err(Failure::Input(anyhow!(
+                "{} already has a plate pose; --force replaces it, --out FILE writes elsewhere",
+                args.calibration.display()
+            )));
+        }
+        // The file's intrinsics are written back as read: only the pose is added.
+        None => write_camera_file(&args.calibration, &file, Overwrite::Replace)?,
+    }
     if args.json {
         let report = json!({
             "rms_px": pose.rms_px,
             "rms_mm": rms_mm,
             "points": pixels.len(),
+            "inliers": robust.inliers.len(),
+            "outliers": robust.outliers.iter().map(|o| json!({
+                "point": point_names.get(o.index),
+                "error_px": o.error_px,
+            })).collect::<Vec<_>>(),
+            "gate_failures": gate.0,
             "yard_from_camera": isometry_json(&yard_from_camera),
         });
         println!("{report:#}");
     } else {
         println!(
-            "plate pose of {}: RMS {:.3} px, {:.2} mm over {} points; camera at ({:.1}, {:.1}, {:.1}) mm",
+            "plate pose of {}: RMS {:.3} px, {:.2} mm over {} of {} points; camera at ({:.1}, {:.1}, {:.1}) mm",
             file.camera_id,
             pose.rms_px,
             rms_mm,
+            robust.inliers.len(),
             pixels.len(),
             yard_from_camera.translation.x,
             yard_from_camera.translation.y,
@@ -641,6 +828,27 @@ fn sim(args: SimArgs) -> Result<(), Failure> {
         return Err(Failure::Other(anyhow!("no simulated world is built in")));
     };
     let world = World::parse(&format!("layout/worlds/{name}.toml"), text).input()?;
+    // What would be written, refused before the minutes of rendering.
+    let mut names: Vec<String> = world
+        .cameras
+        .iter()
+        .map(|camera| format!("{}.toml", camera.id))
+        .collect();
+    names.push(calibration_file::STEREO_FILE_NAME.to_owned());
+    names.push(calibration_file::STITCH_FILE_NAME.to_owned());
+    let overwrite = Overwrite::when(args.force);
+    if overwrite == Overwrite::Refuse
+        && let Some(existing) = names
+            .iter()
+            .map(|name| args.out.join(name))
+            .find(|path| path.symlink_metadata().is_ok())
+    {
+        return Err(Failure::Input(anyhow!(
+            "{} exists; --force replaces the calibration files in {}",
+            existing.display(),
+            args.out.display()
+        )));
+    }
     let graph = load_plan(Path::new(&world.layout))?;
     let options = SimCalibrationOptions {
         seed: args.seed,
@@ -678,15 +886,17 @@ fn sim(args: SimArgs) -> Result<(), Failure> {
     .map_err(|e| Failure::Other(e.into()))?;
     bar.finish_and_clear();
     for camera in &calibration.cameras {
-        write_file(&args.out.join(camera.file_name()), &camera.to_toml_string())?;
+        write_camera_file(&args.out.join(camera.file_name()), camera, overwrite)?;
     }
     write_file(
         &args.out.join(calibration_file::STEREO_FILE_NAME),
         &calibration.stereo.to_toml_string(),
+        overwrite,
     )?;
     write_file(
         &args.out.join(calibration_file::STITCH_FILE_NAME),
         &calibration.stitch.to_toml_string(),
+        overwrite,
     )?;
     let report = &calibration.report;
     if args.json {

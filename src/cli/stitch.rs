@@ -3,11 +3,15 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, anyhow};
+use image::DynamicImage;
 use clap::{Args, Subcommand};
 use serde_json::json;
 
 use crate::cli::{Failure, InputContext};
+use yardmaster::io::files::{Overwrite, write_atomic};
+use yardmaster::io::image_files::read_image;
 use yardmaster::runtime::calibration::CameraSetCalibration;
+use yardmaster::vision::calib::gates::homography_gate;
 use yardmaster::vision::features::surf::{Surf, SurfOptions};
 use yardmaster::vision::features::{FeatureExtractor, MatchOptions, match_features};
 use yardmaster::vision::geometry::homography::{
@@ -37,9 +41,16 @@ pub struct HomographyArgs {
     /// Seed of RANSAC's sampling.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Print the homography even when it fails its quality gate (too few inliers).
+    #[arg(long)]
+    force: bool,
     #[arg(long)]
     json: bool,
 }
+
+/// How much better the frames must agree swapped than as given for `stitch panorama` to refuse
+/// them as given the wrong way round (a difference of correlations, each −1 … 1).
+const SWAPPED_CORRELATION_MARGIN: f64 = 0.2;
 
 #[derive(Debug, Args)]
 pub struct PanoramaArgs {
@@ -53,6 +64,9 @@ pub struct PanoramaArgs {
     /// The panorama PNG to write.
     #[arg(long)]
     out: PathBuf,
+    /// Stitch frames that look swapped, and replace an existing panorama.
+    #[arg(long)]
+    force: bool,
 }
 
 pub fn run(command: StitchCommand) -> Result<(), Failure> {
@@ -62,10 +76,8 @@ pub fn run(command: StitchCommand) -> Result<(), Failure> {
     }
 }
 
-fn open_image(path: &Path) -> Result<image::DynamicImage, Failure> {
-    image::open(path)
-        .with_context(|| format!("cannot read the image {}", path.display()))
-        .input()
+fn open_image(path: &Path) -> Result<DynamicImage, Failure> {
+    read_image(path).input()
 }
 
 fn homography(args: HomographyArgs) -> Result<(), Failure> {
@@ -99,6 +111,20 @@ fn homography(args: HomographyArgs) -> Result<(), Failure> {
             )
         })
         .input()?;
+    let gate = homography_gate(estimate.inliers.len(), correspondences.len());
+    if !gate.passed() {
+        let failure = format!(
+            "{} and {}: no overlap homography: {gate}",
+            args.a.display(),
+            args.b.display()
+        );
+        if !args.force {
+            return Err(Failure::Input(anyhow!(
+                "{failure} (--force prints it anyway)"
+            )));
+        }
+        eprintln!("{failure}; printed anyway (--force)");
+    }
     let h = estimate.model;
     let rows: Vec<[f64; 3]> = (0..3).map(|r| [h[(r, 0)], h[(r, 1)], h[(r, 2)]]).collect();
     if args.json {
@@ -108,6 +134,7 @@ fn homography(args: HomographyArgs) -> Result<(), Failure> {
             "matches": correspondences.len(),
             "features": [features_a.len(), features_b.len()],
             "iterations": estimate.iterations,
+            "gate_failures": gate.0,
         });
         println!("{report:#}");
     } else {
@@ -170,6 +197,7 @@ fn panorama(args: PanoramaArgs) -> Result<(), Failure> {
             )));
         }
     }
+    check_order(&table, &calibration, &frame_a, &frame_b, &args)?;
     let colour = frame_a.color().has_color() && frame_b.color().has_color();
     let written = if colour {
         let pixels = table
@@ -186,10 +214,12 @@ fn panorama(args: PanoramaArgs) -> Result<(), Failure> {
     };
     let written =
         written.ok_or_else(|| Failure::Other(anyhow!("the panorama has the wrong size")))?;
+    let mut png = std::io::Cursor::new(Vec::new());
     written
-        .save(&args.out)
-        .with_context(|| format!("cannot write {}", args.out.display()))
+        .write_to(&mut png, image::ImageFormat::Png)
+        .with_context(|| format!("cannot encode {}", args.out.display()))
         .map_err(Failure::Other)?;
+    write_atomic(&args.out, png.get_ref(), Overwrite::when(args.force))?;
     let coverage = table.coverage();
     eprintln!(
         "wrote {} ({}×{} px at {} mm/px; {} px blended, {} px unseen)",
@@ -201,4 +231,47 @@ fn panorama(args: PanoramaArgs) -> Result<(), Failure> {
         coverage.unseen_px
     );
     Ok(())
+}
+
+/// Refuses frames that agree better in the overlap the other way round: `a` must be stitch.toml's
+/// `from` camera's frame and `b` its `to` camera's (the reference's).
+fn check_order(
+    table: &StitchTable,
+    calibration: &CameraSetCalibration,
+    frame_a: &DynamicImage,
+    frame_b: &DynamicImage,
+    args: &PanoramaArgs,
+) -> Result<(), Failure> {
+    let (gray_a, gray_b) = (frame_a.to_luma8(), frame_b.to_luma8());
+    let given = table
+        .overlap_correlation(gray_b.as_raw(), gray_a.as_raw())
+        .input()?;
+    // Frames of another size than their cameras were refused already; swapped frames of two
+    // cameras of different sizes were refused by that.
+    let swapped = table
+        .overlap_correlation(gray_a.as_raw(), gray_b.as_raw())
+        .ok()
+        .flatten();
+    let (Some(given), Some(swapped)) = (given, swapped) else {
+        return Ok(());
+    };
+    if swapped <= given + SWAPPED_CORRELATION_MARGIN {
+        return Ok(());
+    }
+    let [from, to] = [
+        &calibration.cameras[0].camera_id,
+        &calibration.cameras[1].camera_id,
+    ];
+    let message = format!(
+        "{} and {} look swapped: their overlap agrees with correlation {given:.2} as given and \
+         {swapped:.2} the other way round; give stitch.toml's `from` camera ({from}) first, then \
+         its `to` camera ({to})",
+        args.a.display(),
+        args.b.display()
+    );
+    if args.force {
+        eprintln!("{message}; stitched as given (--force)");
+        return Ok(());
+    }
+    Err(Failure::Input(anyhow!("{message} (--force stitches them as given)")))
 }

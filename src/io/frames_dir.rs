@@ -17,18 +17,25 @@
 //! frames are those of [`FramesDirOptions::camera`] at the fixed [`FramesDirOptions::rate_hz`] from
 //! time 0.
 //!
-//! JPEGs are passed on as read, as a webcam's MJPEG frames are; their size comes from the frame
-//! header (SOF) marker read by [`jpeg_size_px`], which needs no Huffman tables (MJPEG frames omit
-//! them). PNGs are decoded to 8-bit grey (image's luma conversion, ITU-R BT.601 weights). Files are
-//! read as they are polled, so a folder of 4K frames need not fit in memory.
+//! The images are the files named `*.jpg`, `*.jpeg`, `*.png`, `*.pgm`, `*.ppm`, `*.pnm`, `*.bmp`,
+//! `*.tif` or `*.tiff`, but each is read by its content, whatever its name: a JPEG is passed on as
+//! read, as a webcam's MJPEG frames are, its size from the frame header (SOF) marker read by
+//! [`jpeg_size_px`], which needs no Huffman tables (MJPEG frames omit them), and it is decoded (a
+//! damaged one refused) where the pipeline decodes every frame; any other image is decoded to 8-bit
+//! grey by [`crate::vision::image_file`], the one still-image reader (bounded size, damage refused).
+//! Each file is read within [`files::MAX_IMAGE_FILE_BYTES`] and the timestamps file within
+//! [`files::MAX_TEXT_FILE_BYTES`]. Files are read as they are polled, so a folder of 4K frames need
+//! not fit in memory.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use crate::hardware::{CameraId, Frame, FrameSource, PixelFormat, SeamError};
+use crate::io::files;
 use crate::source::FileError;
 use crate::time::Timestamp;
+use crate::vision::image_file::{self, ImageFileError, ImageFileFormat};
 
 /// The optional timestamps file in a frames folder.
 pub const TIMESTAMPS_FILE: &str = "frames.csv";
@@ -89,13 +96,10 @@ pub enum TimestampsProblem {
 pub enum FramesDirError {
     #[error("cannot read the frames folder {dir}: {source}")]
     ReadDir { dir: String, source: std::io::Error },
-    #[error("the frames folder {dir} holds no images (*.jpg, *.jpeg, *.png)")]
+    #[error("the frames folder {dir} holds no images (*.{})", IMAGE_EXTENSIONS.join(", *."))]
     NoImages { dir: String },
-    #[error("cannot read {path}: {source}")]
-    ReadTimestamps {
-        path: String,
-        source: std::io::Error,
-    },
+    #[error(transparent)]
+    ReadTimestamps(files::FileError),
     #[error(transparent)]
     Timestamps(#[from] FileError<TimestampsProblem>),
     #[error("{csv} has no row for the image {file}: with a timestamps file every image needs one")]
@@ -108,43 +112,33 @@ pub enum FramesDirError {
     },
     #[error("rate_hz = {rate_hz}: the frame rate must be positive and finite")]
     BadRate { rate_hz: f64 },
-    #[error("cannot read the frame {path}: {source}")]
-    ReadFrame {
-        path: String,
-        source: std::io::Error,
-    },
+    #[error(transparent)]
+    ReadFrame(files::FileError),
     #[error("the frame {path} is not a JPEG with a frame header (SOF marker)")]
     BadJpeg { path: String },
     #[error("cannot decode the frame {path}: {source}")]
-    BadPng {
+    BadImage {
         path: String,
-        source: image::ImageError,
+        source: ImageFileError,
     },
 }
 
-/// How a frame's file is turned into a [`Frame`].
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-enum ImageKind {
-    Jpeg,
-    Png,
-}
+/// The file names (extensions, any case) a frames folder plays.
+const IMAGE_EXTENSIONS: [&str; 9] = [
+    "jpg", "jpeg", "png", "pgm", "ppm", "pnm", "bmp", "tif", "tiff",
+];
 
-impl ImageKind {
-    fn of(path: &Path) -> Option<Self> {
-        let extension = path.extension()?.to_str()?.to_ascii_lowercase();
-        match extension.as_str() {
-            "jpg" | "jpeg" => Some(Self::Jpeg),
-            "png" => Some(Self::Png),
-            _ => None,
-        }
-    }
+/// Whether `path` is named as an image (its content decides how it is read).
+fn is_image_name(path: &Path) -> bool {
+    path.extension()
+        .and_then(|e| e.to_str())
+        .is_some_and(|e| IMAGE_EXTENSIONS.contains(&e.to_ascii_lowercase().as_str()))
 }
 
 /// A frame still to be read.
 #[derive(Clone, Debug, PartialEq)]
 struct PlannedFrame {
     path: PathBuf,
-    kind: ImageKind,
     t_capture: Timestamp,
 }
 
@@ -176,12 +170,7 @@ impl FramesDir {
         let images = list_images(dir)?;
         let csv_path = dir.join(TIMESTAMPS_FILE);
         let frames = if csv_path.exists() {
-            let text = std::fs::read_to_string(&csv_path).map_err(|source| {
-                FramesDirError::ReadTimestamps {
-                    path: csv_path.display().to_string(),
-                    source,
-                }
-            })?;
+            let text = files::read_text(&csv_path).map_err(FramesDirError::ReadTimestamps)?;
             let csv = csv_path.display().to_string();
             let rows = parse_timestamps(&csv, &text, &images)?;
             frames_from_rows(&csv, &images, &rows, options.camera)?
@@ -238,7 +227,7 @@ impl FrameSource for FramesDir {
 }
 
 /// The images of `dir` by file name.
-fn list_images(dir: &Path) -> Result<BTreeMap<String, (PathBuf, ImageKind)>, FramesDirError> {
+fn list_images(dir: &Path) -> Result<BTreeMap<String, PathBuf>, FramesDirError> {
     let read_dir_error = |source| FramesDirError::ReadDir {
         dir: dir.display().to_string(),
         source,
@@ -246,9 +235,9 @@ fn list_images(dir: &Path) -> Result<BTreeMap<String, (PathBuf, ImageKind)>, Fra
     let mut images = BTreeMap::new();
     for entry in std::fs::read_dir(dir).map_err(read_dir_error)? {
         let path = entry.map_err(read_dir_error)?.path();
-        if let (Some(kind), Some(name)) = (ImageKind::of(&path), path.file_name()) {
+        if let (true, Some(name)) = (is_image_name(&path), path.file_name()) {
             let name = name.to_string_lossy().into_owned();
-            images.insert(name, (path, kind));
+            images.insert(name, path);
         }
     }
     if images.is_empty() {
@@ -261,15 +250,14 @@ fn list_images(dir: &Path) -> Result<BTreeMap<String, (PathBuf, ImageKind)>, Fra
 
 /// Every image at `rate_hz` from time 0, in file-name order.
 fn frames_at_rate(
-    images: &BTreeMap<String, (PathBuf, ImageKind)>,
+    images: &BTreeMap<String, PathBuf>,
     rate_hz: f64,
 ) -> Vec<PlannedFrame> {
     images
         .values()
         .enumerate()
-        .map(|(i, (path, kind))| PlannedFrame {
+        .map(|(i, path)| PlannedFrame {
             path: path.clone(),
-            kind: *kind,
             // From the index each time, so rounding does not accumulate.
             t_capture: Timestamp::from_secs_f64(i as f64 / rate_hz),
         })
@@ -341,7 +329,7 @@ fn parse_timestamps<V>(
 /// The frames of `camera` from the rows, checked: every image listed, times increasing.
 fn frames_from_rows(
     csv: &str,
-    images: &BTreeMap<String, (PathBuf, ImageKind)>,
+    images: &BTreeMap<String, PathBuf>,
     rows: &BTreeMap<String, TimestampRow>,
     camera: CameraId,
 ) -> Result<Vec<PlannedFrame>, FramesDirError> {
@@ -354,11 +342,10 @@ fn frames_from_rows(
     check_times_increase(csv, rows)?;
     let frames: Vec<PlannedFrame> = images
         .iter()
-        .filter_map(|(name, (path, kind))| {
+        .filter_map(|(name, path)| {
             let row = rows.get(name).filter(|row| row.camera == camera.0)?;
             Some(PlannedFrame {
                 path: path.clone(),
-                kind: *kind,
                 t_capture: row.t_capture,
             })
         })
@@ -405,24 +392,22 @@ fn check_times_increase(
 /// Reads one planned frame (camera and sequence are the caller's to set).
 fn read_frame(planned: &PlannedFrame) -> Result<Frame, FramesDirError> {
     let path = || planned.path.display().to_string();
-    let bytes = std::fs::read(&planned.path).map_err(|source| FramesDirError::ReadFrame {
-        path: path(),
-        source,
-    })?;
-    let (width_px, height_px, format, data): (u32, u32, PixelFormat, Arc<[u8]>) = match planned.kind
-    {
-        ImageKind::Jpeg => {
+    let bytes = files::read_bytes(&planned.path, files::MAX_IMAGE_FILE_BYTES)
+        .map_err(FramesDirError::ReadFrame)?;
+    let is_jpeg = ImageFileFormat::of_bytes(&bytes) == Some(ImageFileFormat::Jpeg);
+    let (width_px, height_px, format, data): (u32, u32, PixelFormat, Arc<[u8]>) = match is_jpeg {
+        true => {
             let (width_px, height_px) =
                 jpeg_size_px(&bytes).ok_or_else(|| FramesDirError::BadJpeg { path: path() })?;
             (width_px, height_px, PixelFormat::Jpeg, bytes.into())
         }
-        ImageKind::Png => {
-            let gray = image::load_from_memory_with_format(&bytes, image::ImageFormat::Png)
-                .map_err(|source| FramesDirError::BadPng {
+        false => {
+            let gray = image_file::decode_gray(&bytes).map_err(|source| {
+                FramesDirError::BadImage {
                     path: path(),
                     source,
-                })?
-                .into_luma8();
+                }
+            })?;
             let (width_px, height_px) = gray.dimensions();
             (
                 width_px,
@@ -807,7 +792,7 @@ mod tests {
             "{error}"
         );
         let error = source.next_frame().unwrap_err();
-        assert!(matches!(error, FramesDirError::BadPng { .. }));
+        assert!(matches!(error, FramesDirError::BadImage { .. }));
         assert!(error.to_string().contains("f2.png"), "{error}");
         let frame = source.next_frame().unwrap().unwrap();
         assert_eq!((frame.sequence, frame.width_px, frame.height_px), (3, 3, 2));

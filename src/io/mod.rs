@@ -5,6 +5,7 @@ pub mod camera;
 pub mod control_port;
 pub mod files;
 pub mod frames_dir;
+pub mod image_files;
 pub mod lab_files;
 pub mod link;
 pub mod recording;

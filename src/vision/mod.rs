@@ -10,12 +10,14 @@
 //! - [`stitch`]: the panorama of the two ceiling views;
 //! - [`detect`]: locomotives in a frame (masks, background models, blobs, positions in the yard,
 //!   the per-frame pipeline);
-//! - [`jpeg`]: Motion-JPEG frames in and out.
+//! - [`jpeg`]: Motion-JPEG frames in and out;
+//! - [`image_file`]: still images from their bytes (PNG, JPEG, PNM, BMP, TIFF by content), bounded.
 
 pub mod calib;
 pub mod camera;
 pub mod detect;
 pub mod features;
 pub mod geometry;
+pub mod image_file;
 pub mod jpeg;
 pub mod stitch;

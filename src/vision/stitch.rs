@@ -164,6 +164,12 @@ impl PanoramaGrid {
     }
 }
 
+/// Every how many panorama pixels [`StitchTable::overlap_correlation`] samples.
+pub const OVERLAP_SAMPLE_STEP: usize = 7;
+
+/// Fewest blended samples [`StitchTable::overlap_correlation`] judges from.
+pub const MIN_OVERLAP_SAMPLES: usize = 100;
+
 /// One bilinear sample of one camera's frame: the top-left neighbour's index and the fractions
 /// towards the right and lower neighbours, in 1/256.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -453,6 +459,63 @@ impl StitchTable {
         let mut panorama = vec![UNSEEN_GRAY; self.sources.len() * 3];
         self.stitch_into::<3>(reference, other, &mut panorama)?;
         Ok(panorama)
+    }
+
+    /// How well two grey frames agree where both cameras see the plate: the normalised
+    /// cross-correlation (−1 … 1, blind to gain and offset) of the reference's and the other's
+    /// samples over every [`OVERLAP_SAMPLE_STEP`]-th blended pixel. `None` when fewer than
+    /// [`MIN_OVERLAP_SAMPLES`] pixels are blended or either side is uniform there. Frames of the
+    /// calibrated cameras taken together agree closely; frames given the wrong way round do not.
+    ///
+    /// # Errors
+    ///
+    /// [`StitchError::FrameSizeMismatch`] when a frame has the wrong size.
+    pub fn overlap_correlation(
+        &self,
+        reference: &[u8],
+        other: &[u8],
+    ) -> Result<Option<f64>, StitchError> {
+        self.check_len(0, 1, reference.len())?;
+        self.check_len(1, 1, other.len())?;
+        let sample = |frame: &[u8], width: usize, tap: Tap| -> f64 {
+            let at = |offset: usize| f64::from(frame.get(tap.index as usize + offset).copied().unwrap_or(0));
+            let fu = f64::from(tap.frac_u) / f64::from(FIXED_POINT_ONE);
+            let fv = f64::from(tap.frac_v) / f64::from(FIXED_POINT_ONE);
+            let top = at(0) * (1.0 - fu) + at(1) * fu;
+            let bottom = at(width) * (1.0 - fu) + at(width + 1) * fu;
+            top * (1.0 - fv) + bottom * fv
+        };
+        let widths = [
+            self.frame_sizes_px[0][0] as usize,
+            self.frame_sizes_px[1][0] as usize,
+        ];
+        let pairs: Vec<(f64, f64)> = self
+            .sources
+            .iter()
+            .step_by(OVERLAP_SAMPLE_STEP)
+            .filter_map(|source| match *source {
+                Source::Blend {
+                    reference: a,
+                    other: b,
+                    ..
+                } => Some((sample(reference, widths[0], a), sample(other, widths[1], b))),
+                _ => None,
+            })
+            .collect();
+        if pairs.len() < MIN_OVERLAP_SAMPLES {
+            return Ok(None);
+        }
+        let n = pairs.len() as f64;
+        let mean_a = pairs.iter().map(|p| p.0).sum::<f64>() / n;
+        let mean_b = pairs.iter().map(|p| p.1).sum::<f64>() / n;
+        let (mut ab, mut aa, mut bb) = (0.0, 0.0, 0.0);
+        for (a, b) in &pairs {
+            ab += (a - mean_a) * (b - mean_b);
+            aa += (a - mean_a) * (a - mean_a);
+            bb += (b - mean_b) * (b - mean_b);
+        }
+        let denominator = (aa * bb).sqrt();
+        Ok((denominator > 0.0).then(|| ab / denominator))
     }
 
     fn check_len(&self, camera: usize, channels: usize, len: usize) -> Result<(), StitchError> {

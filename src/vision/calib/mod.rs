@@ -26,6 +26,7 @@
 pub mod board_orientation;
 pub mod chessboard;
 pub mod file;
+pub mod gates;
 pub mod intrinsics;
 pub mod pnp;
 pub mod radial;

@@ -363,3 +363,232 @@ pub(super) fn apply_homography(h: &Matrix3<f64>, p: [f64; 2]) -> [f64; 2] {
     let q = h * Vector3::new(p[0], p[1], 1.0);
     [q.x / q.z, q.y / q.z]
 }
+
+/// A point's reprojection error beyond which the robust plate pose calls it an outlier, px: well
+/// above the error of a hand-marked point (a pixel or two) or a detected corner (a tenth).
+pub const PLATE_OUTLIER_THRESHOLD_PX: f64 = 5.0;
+
+/// Most minimal subsets the robust plate pose tries; fewer point sets are tried whole.
+const PLATE_RANSAC_MAX_SUBSETS: usize = 300;
+
+/// Seed of the subsets drawn when there are more than [`PLATE_RANSAC_MAX_SUBSETS`].
+const PLATE_RANSAC_SEED: u64 = 0x706c_6174_65;
+
+/// A point left out of the robust plate pose.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlateOutlier {
+    /// Its index in the points given.
+    pub index: usize,
+    /// Its reprojection error under the pose fitted to the inliers, px.
+    pub error_px: f64,
+}
+
+/// The plate pose fitted robustly: [`PlatePoseSolution`] on the inliers, and the outliers.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RobustPlatePose {
+    /// The pose refitted on the inliers; its RMS and residuals are the inliers'.
+    pub solution: PlatePoseSolution,
+    /// Indices of the points within [`PLATE_OUTLIER_THRESHOLD_PX`], ascending.
+    pub inliers: Vec<usize>,
+    /// The others, ascending by index.
+    pub outliers: Vec<PlateOutlier>,
+}
+
+/// Reprojection error of each point under `camera_from_object` (infinite behind the camera).
+fn reprojection_errors_px(
+    camera: &CameraModel,
+    camera_from_object: &Isometry3<f64>,
+    object_points_mm: &[[f64; 3]],
+    image_points_px: &[[f64; 2]],
+) -> Vec<f64> {
+    object_points_mm
+        .iter()
+        .zip(image_points_px)
+        .map(|(&[x, y, z], pixel)| {
+            let p = camera_from_object * nalgebra::Point3::new(x, y, z);
+            camera
+                .project([p.x, p.y, p.z])
+                .map_or(f64::INFINITY, |[u, v]| (u - pixel[0]).hypot(v - pixel[1]))
+        })
+        .collect()
+}
+
+/// Every `k`-subset of `0..n` in lexicographic order when there are at most `max` of them, else
+/// `max` subsets drawn with a seeded generator.
+fn pose_subsets(n: usize, k: usize, max: usize) -> Vec<Vec<usize>> {
+    use rand::{RngExt as _, SeedableRng as _};
+    let mut count: u128 = 1;
+    for i in 0..k {
+        count = count * (n - i) as u128 / (i + 1) as u128;
+    }
+    if count <= max as u128 {
+        let mut subsets = Vec::new();
+        let mut subset: Vec<usize> = (0..k).collect();
+        loop {
+            subsets.push(subset.clone());
+            let Some(i) = (0..k).rev().find(|&i| subset[i] < n - k + i) else {
+                return subsets;
+            };
+            subset[i] += 1;
+            for j in i + 1..k {
+                subset[j] = subset[j - 1] + 1;
+            }
+        }
+    }
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(PLATE_RANSAC_SEED);
+    (0..max)
+        .map(|_| {
+            let mut subset: Vec<usize> = Vec::with_capacity(k);
+            while subset.len() < k {
+                let candidate = rng.random_range(0..n);
+                if !subset.contains(&candidate) {
+                    subset.push(candidate);
+                }
+            }
+            subset.sort_unstable();
+            subset
+        })
+        .collect()
+}
+
+/// PnP robust to outliers: the fit of all points when every point lies within
+/// [`PLATE_OUTLIER_THRESHOLD_PX`]; otherwise RANSAC over minimal subsets (four points when
+/// coplanar, six otherwise; every subset when there are at most 300, else 300 seeded ones), the
+/// subset with most points within the threshold (then the smallest sum of their errors) winning,
+/// refitted on those points and the inliers taken again under the refitted pose.
+fn solve_pnp_robust(
+    camera: &CameraModel,
+    object_points_mm: &[[f64; 3]],
+    image_points_px: &[[f64; 2]],
+) -> Result<(PnpSolution, Vec<usize>, Vec<PlateOutlier>), CalibrationError> {
+    let all = solve_pnp(camera, object_points_mm, image_points_px);
+    let split = |solution: PnpSolution| {
+        let errors = reprojection_errors_px(
+            camera,
+            &solution.camera_from_object,
+            object_points_mm,
+            image_points_px,
+        );
+        let inliers: Vec<usize> = (0..errors.len())
+            .filter(|&i| errors[i] <= PLATE_OUTLIER_THRESHOLD_PX)
+            .collect();
+        let outliers = (0..errors.len())
+            .filter(|&i| errors[i] > PLATE_OUTLIER_THRESHOLD_PX)
+            .map(|index| PlateOutlier {
+                index,
+                error_px: errors[index],
+            })
+            .collect::<Vec<_>>();
+        (solution, inliers, outliers)
+    };
+    let first_error = match all {
+        Ok(solution) => {
+            let (solution, inliers, outliers) = split(solution);
+            if outliers.is_empty() {
+                return Ok((solution, inliers, outliers));
+            }
+            None
+        }
+        Err(error) => Some(error),
+    };
+    let n = object_points_mm.len();
+    let mut best: Option<(usize, f64, Vec<usize>)> = None;
+    for k in [MIN_COPLANAR_POINTS, MIN_NON_PLANAR_POINTS] {
+        if n < k {
+            break;
+        }
+        for subset in pose_subsets(n, k, PLATE_RANSAC_MAX_SUBSETS) {
+            let objects: Vec<[f64; 3]> = subset.iter().map(|&i| object_points_mm[i]).collect();
+            let pixels: Vec<[f64; 2]> = subset.iter().map(|&i| image_points_px[i]).collect();
+            let Ok(fit) = solve_pnp(camera, &objects, &pixels) else {
+                continue;
+            };
+            let errors = reprojection_errors_px(
+                camera,
+                &fit.camera_from_object,
+                object_points_mm,
+                image_points_px,
+            );
+            let inliers: Vec<usize> = (0..n)
+                .filter(|&i| errors[i] <= PLATE_OUTLIER_THRESHOLD_PX)
+                .collect();
+            let sum: f64 = inliers.iter().map(|&i| errors[i]).sum();
+            let better = best.as_ref().is_none_or(|(count, best_sum, _)| {
+                inliers.len() > *count || (inliers.len() == *count && sum < *best_sum)
+            });
+            if better {
+                best = Some((inliers.len(), sum, inliers));
+            }
+        }
+        if best.is_some() {
+            break;
+        }
+    }
+    let Some((_, _, inliers)) = best else {
+        return Err(first_error.unwrap_or(CalibrationError::TooFewPoints {
+            points: n,
+            minimum: MIN_COPLANAR_POINTS,
+        }));
+    };
+    let objects: Vec<[f64; 3]> = inliers.iter().map(|&i| object_points_mm[i]).collect();
+    let pixels: Vec<[f64; 2]> = inliers.iter().map(|&i| image_points_px[i]).collect();
+    let refit = solve_pnp(camera, &objects, &pixels)?;
+    let (refit_all, inliers, outliers) = split(refit);
+    // The reported fit is the one on the inliers as taken under the refitted pose.
+    let objects: Vec<[f64; 3]> = inliers.iter().map(|&i| object_points_mm[i]).collect();
+    let pixels: Vec<[f64; 2]> = inliers.iter().map(|&i| image_points_px[i]).collect();
+    let solution = solve_pnp(camera, &objects, &pixels).unwrap_or(refit_all);
+    Ok((solution, inliers, outliers))
+}
+
+/// [`plate_pose_from_points`] robust to outliers (see [`PLATE_OUTLIER_THRESHOLD_PX`]): a mark
+/// measured or clicked wrongly is left out and listed instead of pulling the pose away.
+///
+/// # Errors
+///
+/// Those of [`solve_pnp`] on the points or on the inliers.
+pub fn robust_plate_pose_from_points(
+    camera: &CameraModel,
+    yard_points_mm: &[[f64; 3]],
+    pixels_px: &[[f64; 2]],
+) -> Result<RobustPlatePose, CalibrationError> {
+    let (solution, inliers, outliers) = solve_pnp_robust(camera, yard_points_mm, pixels_px)?;
+    Ok(RobustPlatePose {
+        solution: PlatePoseSolution {
+            pose: Pose {
+                yard_from_camera: solution.camera_from_object.inverse(),
+            },
+            rms_px: solution.rms_px,
+            residuals_px: solution.residuals_px,
+        },
+        inliers,
+        outliers,
+    })
+}
+
+/// [`plate_pose_from_board`] robust to outliers among the corners.
+///
+/// # Errors
+///
+/// [`CalibrationError::InvalidBoard`], and those of [`solve_pnp`].
+pub fn robust_plate_pose_from_board(
+    camera: &CameraModel,
+    board: &Board,
+    corners_px: &[[f64; 2]],
+    yard_from_board: Isometry3<f64>,
+) -> Result<RobustPlatePose, CalibrationError> {
+    board.validate()?;
+    let (solution, inliers, outliers) =
+        solve_pnp_robust(camera, &board.object_points_mm(), corners_px)?;
+    Ok(RobustPlatePose {
+        solution: PlatePoseSolution {
+            pose: Pose {
+                yard_from_camera: yard_from_board * solution.camera_from_object.inverse(),
+            },
+            rms_px: solution.rms_px,
+            residuals_px: solution.residuals_px,
+        },
+        inliers,
+        outliers,
+    })
+}

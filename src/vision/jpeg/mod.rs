@@ -45,7 +45,7 @@ pub mod segments;
 #[cfg(test)]
 mod tests;
 
-use image::GrayImage;
+use image::{GrayImage, RgbImage};
 
 use crate::vision::jpeg::huffman::insert_standard_tables;
 use crate::vision::jpeg::segments::{HeaderScan, scan_header};
@@ -396,13 +396,41 @@ impl GrayDecoder {
         scale: DecodeScale,
         out: &mut GrayImage,
     ) -> Result<(), JpegError> {
+        let (width_px, height_px) = out.dimensions();
+        let pixels: &mut [u8] = out;
+        self.decompress_pixels(
+            jpeg,
+            scan,
+            scale,
+            Output {
+                pixels,
+                width_px,
+                height_px,
+                format: turbojpeg::PixelFormat::GRAY,
+            },
+        )
+    }
+
+    /// Decodes into `out.pixels`, of the frame's size at `scale` in `out.format`.
+    fn decompress_pixels(
+        &mut self,
+        jpeg: &[u8],
+        scan: &HeaderScan,
+        scale: DecodeScale,
+        out: Output<'_>,
+    ) -> Result<(), JpegError> {
         let data = if scan.needs_standard_tables() {
             insert_standard_tables(jpeg, scan.frame_start, &mut self.with_tables);
             &self.with_tables
         } else {
             jpeg
         };
-        let (width_px, height_px) = out.dimensions();
+        let Output {
+            pixels,
+            width_px,
+            height_px,
+            format,
+        } = out;
         let too_large = || JpegError::TooLarge {
             width_px,
             height_px,
@@ -414,16 +442,48 @@ impl GrayDecoder {
             .set_scaling_factor(scale.factor())
             .map_err(decoder_error)?;
         let image = turbojpeg::Image {
-            pixels: &mut **out,
+            pixels,
             width,
-            pitch: width,
+            pitch: width * format.size(),
             height,
-            format: turbojpeg::PixelFormat::GRAY,
+            format,
         };
         self.decompressor
             .decompress(data, image)
             .map_err(decoder_error)
     }
+}
+
+/// Where a decode writes: interleaved pixels of `format`, `width_px × height_px` of them.
+struct Output<'a> {
+    pixels: &'a mut [u8],
+    width_px: u32,
+    height_px: u32,
+    format: turbojpeg::PixelFormat,
+}
+
+/// Decodes a JPEG to 8-bit RGB at full size (a colour still image, such as a frame given to
+/// `stitch panorama`), with the checks of [`decode_gray`]: the size bound before any allocation,
+/// and the decoder's warnings (corrupt or cut entropy-coded data) as errors.
+pub fn decode_rgb(jpeg: &[u8]) -> Result<RgbImage, JpegError> {
+    let mut decoder = GrayDecoder::new()?;
+    let scan = scan_header(jpeg)?;
+    check_frame_size(&scan.header)?;
+    let (width_px, height_px) = (scan.header.width_px, scan.header.height_px);
+    let mut out = RgbImage::new(width_px, height_px);
+    let pixels: &mut [u8] = &mut out;
+    decoder.decompress_pixels(
+        jpeg,
+        &scan,
+        DecodeScale::Full,
+        Output {
+            pixels,
+            width_px,
+            height_px,
+            format: turbojpeg::PixelFormat::RGB,
+        },
+    )?;
+    Ok(out)
 }
 
 /// Rejects frames above [`MAX_FRAME_PIXELS`] before anything is allocated for them.
