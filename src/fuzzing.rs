@@ -169,3 +169,112 @@ pub fn mjpeg_headers(data: &[u8]) -> bool {
     assert_eq!(jpeg::decode_gray(&completed, scale), decoded);
     true
 }
+
+/// Still-image bytes through the one still-image reader ([`crate::vision::image_file`]): any
+/// format recognised by content, decoded within the bounds; a decoded image is within them and
+/// decodes to grey at the same size. An invariant broken panics.
+pub fn image_decode(data: &[u8]) -> bool {
+    crate::vision::image_file::fuzz_image_decode(data)
+}
+
+/// A grey test card: a gradient with a checker, so a decode that loses rows shows.
+pub fn card(width_px: u32, height_px: u32) -> image::GrayImage {
+    image::GrayImage::from_fn(width_px, height_px, |u, v| {
+        let checker = if (u / 8 + v / 8) % 2 == 0 { 60 } else { 0 };
+        image::Luma([((u * 3 + v * 2) % 190) as u8 + checker])
+    })
+}
+
+/// `image` encoded in memory as `format`; empty if the encoder refuses it.
+pub fn encoded(image: &image::DynamicImage, format: image::ImageFormat) -> Vec<u8> {
+    let mut bytes = std::io::Cursor::new(Vec::new());
+    match image.write_to(&mut bytes, format) {
+        Ok(()) => bytes.into_inner(),
+        Err(_) => Vec::new(),
+    }
+}
+
+/// A colour JPEG of the card made by the camera frames' encoder, quality 90.
+pub fn card_jpeg(width_px: u32, height_px: u32) -> Vec<u8> {
+    let rgb = image::DynamicImage::ImageLuma8(card(width_px, height_px)).into_rgb8();
+    crate::vision::jpeg::encode::encode_mjpeg(&rgb, 90).unwrap_or_default()
+}
+
+/// The offset of a JPEG's first entropy-coded byte (after its first SOS segment), or its length.
+pub fn entropy_data_start(jpeg: &[u8]) -> usize {
+    let Some(sos) = jpeg.windows(2).position(|w| w == [0xFF, 0xDA]) else {
+        return jpeg.len();
+    };
+    let length = match jpeg.get(sos + 2..sos + 4) {
+        Some(&[hi, lo]) => usize::from(u16::from_be_bytes([hi, lo])),
+        _ => 0,
+    };
+    (sos + 2 + length).min(jpeg.len())
+}
+
+/// A PNG whose IHDR claims `width_px × height_px` (8-bit RGB) with valid CRCs and a tiny,
+/// unfinished IDAT: a decompression bomb's header.
+pub fn png_header_claiming(width_px: u32, height_px: u32) -> Vec<u8> {
+    fn chunk(out: &mut Vec<u8>, kind: &[u8; 4], data: &[u8]) {
+        out.extend_from_slice(&u32::try_from(data.len()).unwrap_or(0).to_be_bytes());
+        // CRC-32 (ISO-HDLC, PNG's) over the type and data, bit by bit.
+        let mut crc = !0_u32;
+        for &byte in kind.iter().chain(data) {
+            crc ^= u32::from(byte);
+            for _ in 0..8 {
+                crc = if crc & 1 == 1 {
+                    (crc >> 1) ^ 0xEDB8_8320
+                } else {
+                    crc >> 1
+                };
+            }
+        }
+        out.extend_from_slice(kind);
+        out.extend_from_slice(data);
+        out.extend_from_slice(&(!crc).to_be_bytes());
+    }
+    let mut out = b"\x89PNG\r\n\x1a\n".to_vec();
+    let mut ihdr = Vec::new();
+    ihdr.extend_from_slice(&width_px.to_be_bytes());
+    ihdr.extend_from_slice(&height_px.to_be_bytes());
+    // 8-bit RGB, deflate, adaptive filtering, no interlace.
+    ihdr.extend_from_slice(&[8, 2, 0, 0, 0]);
+    chunk(&mut out, b"IHDR", &ihdr);
+    // The start of a zlib stream: it would inflate to the whole image.
+    chunk(&mut out, b"IDAT", &[0x78, 0x9C, 0xED, 0xC1, 0x01, 0x0D, 0x00, 0x00]);
+    chunk(&mut out, b"IEND", &[]);
+    out
+}
+
+/// The committed corpus of `image_decode` (fuzz/corpus/image_decode/), by file name, with whether
+/// each decodes: small images of every format and the damage the reader refuses.
+/// tests/integration/fuzz_corpus.rs checks the files against it and rewrites them with
+/// `YARDMASTER_WRITE_IMAGE_CORPUS=1`.
+pub fn image_decode_corpus() -> Vec<(&'static str, Vec<u8>, bool)> {
+    use image::{DynamicImage, ImageFormat, Rgb, RgbImage};
+    let card = DynamicImage::ImageLuma8(card(24, 16));
+    let colour = DynamicImage::ImageRgb8(RgbImage::from_fn(24, 16, |u, v| {
+        Rgb([(u * 10) as u8, (v * 15) as u8, 128])
+    }));
+    let jpeg = card_jpeg(48, 32);
+    let start = entropy_data_start(&jpeg);
+    let mut flipped = jpeg.clone();
+    if let Some(byte) = flipped.get_mut(start + (jpeg.len() - start) / 3) {
+        *byte ^= 0x10;
+    }
+    let png = encoded(&card, ImageFormat::Png);
+    vec![
+        ("gray.png", png.clone(), true),
+        ("colour.png", encoded(&colour, ImageFormat::Png), true),
+        ("gray.pgm", encoded(&card, ImageFormat::Pnm), true),
+        ("colour.ppm", encoded(&colour, ImageFormat::Pnm), true),
+        ("gray.bmp", encoded(&card, ImageFormat::Bmp), true),
+        ("gray.tif", encoded(&card, ImageFormat::Tiff), true),
+        ("colour.jpg", jpeg.clone(), true),
+        ("colour-cut-in-half.jpg", jpeg[..jpeg.len() / 2].to_vec(), false),
+        ("colour-bit-flipped.jpg", flipped, false),
+        ("gray-cut.png", png[..png.len() * 2 / 3].to_vec(), false),
+        ("bomb-20000x20000.png", png_header_claiming(20_000, 20_000), false),
+        ("not-an-image.gif", b"GIF89a\x01\x00\x01\x00".to_vec(), false),
+    ]
+}

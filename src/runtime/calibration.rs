@@ -3,6 +3,8 @@
 
 use std::path::Path;
 
+use crate::io::files;
+
 use crate::vision::calib::file::{
     self as calibration_file, CalibrationFileError, CameraCalibration, StitchCalibration,
 };
@@ -44,6 +46,8 @@ pub enum CalibrationLoadError {
         path: String,
         source: std::io::Error,
     },
+    #[error(transparent)]
+    Unreadable(#[from] files::FileError),
     #[error(transparent)]
     File(#[from] CalibrationFileError),
     #[error("{file} is for camera \"{found}\", but stitch.toml names \"{expected}\"")]
@@ -112,23 +116,16 @@ impl CameraSetCalibration {
     ///
     /// # Errors
     ///
-    /// As [`CameraSetCalibration::parse`], with the path of a file that cannot be read.
+    /// As [`CameraSetCalibration::parse`], with the path of a file that cannot be read (a folder,
+    /// a device or a file over [`files::MAX_TEXT_FILE_BYTES`] is refused before it is read).
     pub fn load_dir(dir: &Path) -> Result<Self, CalibrationLoadError> {
         Self::parse(|name| {
             let path = dir.join(name);
-            match std::fs::read_to_string(&path) {
-                Ok(text) => Ok(Some(text)),
-                Err(e)
-                    if e.kind() == std::io::ErrorKind::NotFound
-                        && name == calibration_file::STEREO_FILE_NAME =>
-                {
-                    Ok(None)
-                }
-                Err(source) => Err(CalibrationLoadError::Read {
-                    path: path.display().to_string(),
-                    source,
-                }),
+            // Only stereo.toml may be missing; every other file is read within the text bound.
+            if name == calibration_file::STEREO_FILE_NAME && path.symlink_metadata().is_err() {
+                return Ok(None);
             }
+            Ok(Some(files::read_text(&path)?))
         })
     }
 

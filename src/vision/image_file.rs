@@ -262,72 +262,12 @@ pub fn fuzz_image_decode(data: &[u8]) -> bool {
     clippy::unwrap_used,
     reason = "a test fails loudly on the first surprise"
 )]
-pub(crate) mod tests {
+mod tests {
     use super::*;
 
-    use image::{ImageFormat, Luma, Rgb, RgbImage};
+    use image::{ImageFormat, Rgb, RgbImage};
 
-    /// A grey test card: a gradient with a checker, so a decode that loses rows shows.
-    pub(crate) fn card(width_px: u32, height_px: u32) -> GrayImage {
-        GrayImage::from_fn(width_px, height_px, |u, v| {
-            let checker = if (u / 8 + v / 8) % 2 == 0 { 60 } else { 0 };
-            Luma([((u * 3 + v * 2) % 190) as u8 + checker])
-        })
-    }
-
-    pub(crate) fn encoded(image: &DynamicImage, format: ImageFormat) -> Vec<u8> {
-        let mut bytes = Cursor::new(Vec::new());
-        image.write_to(&mut bytes, format).unwrap();
-        bytes.into_inner()
-    }
-
-    /// A colour JPEG of the card made by the camera frames' encoder, quality 90.
-    pub(crate) fn card_jpeg(width_px: u32, height_px: u32) -> Vec<u8> {
-        let rgb = DynamicImage::ImageLuma8(card(width_px, height_px)).into_rgb8();
-        jpeg::encode::encode_mjpeg(&rgb, 90).unwrap()
-    }
-
-    /// The offset of the first scan's entropy-coded data: after the SOS segment.
-    pub(crate) fn entropy_data_start(jpeg: &[u8]) -> usize {
-        let sos = jpeg.windows(2).position(|w| w == [0xFF, 0xDA]).unwrap();
-        let length = usize::from(u16::from_be_bytes([jpeg[sos + 2], jpeg[sos + 3]]));
-        sos + 2 + length
-    }
-
-    /// A PNG whose IHDR claims `width_px × height_px` with valid CRCs and a tiny, unfinished IDAT:
-    /// a decompression bomb's header.
-    pub(crate) fn png_header_claiming(width_px: u32, height_px: u32) -> Vec<u8> {
-        fn chunk(out: &mut Vec<u8>, kind: &[u8; 4], data: &[u8]) {
-            out.extend_from_slice(&u32::try_from(data.len()).unwrap().to_be_bytes());
-            // CRC-32 (ISO-HDLC, PNG's) over the type and data, bit by bit.
-            let mut crc = !0_u32;
-            for &byte in kind.iter().chain(data) {
-                crc ^= u32::from(byte);
-                for _ in 0..8 {
-                    crc = if crc & 1 == 1 {
-                        (crc >> 1) ^ 0xEDB8_8320
-                    } else {
-                        crc >> 1
-                    };
-                }
-            }
-            out.extend_from_slice(kind);
-            out.extend_from_slice(data);
-            out.extend_from_slice(&(!crc).to_be_bytes());
-        }
-        let mut out = b"\x89PNG\r\n\x1a\n".to_vec();
-        let mut ihdr = Vec::new();
-        ihdr.extend_from_slice(&width_px.to_be_bytes());
-        ihdr.extend_from_slice(&height_px.to_be_bytes());
-        // 8-bit RGB, deflate, adaptive filtering, no interlace.
-        ihdr.extend_from_slice(&[8, 2, 0, 0, 0]);
-        chunk(&mut out, b"IHDR", &ihdr);
-        // A zlib stream of zeros: it would inflate to the whole image.
-        chunk(&mut out, b"IDAT", &[0x78, 0x9C, 0xED, 0xC1, 0x01, 0x0D, 0x00, 0x00]);
-        chunk(&mut out, b"IEND", &[]);
-        out
-    }
-
+    use crate::fuzzing::{card, card_jpeg, encoded, entropy_data_start, png_header_claiming};
     #[test]
     fn every_format_is_recognised_by_its_first_bytes_and_reads_the_same_pixels() {
         let card = DynamicImage::ImageLuma8(card(40, 24));

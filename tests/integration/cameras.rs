@@ -695,7 +695,7 @@ fn calibrate_plate_from_marked_points_recovers_a_cameras_place() {
     }
     let points = dir.join("marks.csv");
     std::fs::write(&points, csv).unwrap();
-    let json = stdout_json(&yardmaster(&[
+    let args = [
         "calibrate",
         "plate",
         "--calibration",
@@ -703,7 +703,18 @@ fn calibrate_plate_from_marked_points_recovers_a_cameras_place() {
         "--points",
         points.to_str().unwrap(),
         "--json",
-    ]));
+    ];
+    // The committed file has a plate pose already: it is replaced only when told.
+    let refused = yardmaster(&args);
+    assert_eq!(refused.status.code(), Some(2));
+    assert!(
+        String::from_utf8_lossy(&refused.stderr).contains("already has a plate pose; --force replaces it"),
+        "{}",
+        String::from_utf8_lossy(&refused.stderr)
+    );
+    let mut forced = args.to_vec();
+    forced.push("--force");
+    let json = stdout_json(&yardmaster(&forced));
     let t = &json["yard_from_camera"]["translation_mm"];
     let error = (t[0].as_f64().unwrap() - truth.x_mm)
         .hypot(t[1].as_f64().unwrap() - truth.y_mm)
@@ -783,6 +794,27 @@ fn stitch_panorama_shows_the_plate_where_the_plan_puts_it() {
         "{}",
         String::from_utf8_lossy(&output.stderr)
     );
+    // Swapped frames agree worse in the overlap than as calibrated: refused, the order named.
+    let swapped = yardmaster(&[
+        "stitch",
+        "panorama",
+        "--calibration",
+        "calibration/sim",
+        &frames[1],
+        &frames[0],
+        "--out",
+        dir.join("swapped.png").to_str().unwrap(),
+    ]);
+    let stderr = String::from_utf8_lossy(&swapped.stderr);
+    assert_eq!(swapped.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.contains(&format!("{} and {} look swapped", frames[1], frames[0]))
+            && stderr.contains(
+                "give stitch.toml's `from` camera (ceiling-east) first, then its `to` camera (ceiling-west)"
+            ),
+        "{stderr}"
+    );
+    assert!(!dir.join("swapped.png").exists());
     let panorama = image::open(&out).unwrap().to_luma8();
     let grid = &calibration.stitch.panorama;
     assert_eq!(panorama.dimensions(), (grid.width_px, grid.height_px));
@@ -903,5 +935,160 @@ fn import_opencv_makes_a_camera_file_from_opencvs_yaml() {
     let mut with_rms = args.to_vec();
     with_rms.extend(["--rms-px", "0.3"]);
     assert!(yardmaster(&with_rms).status.success());
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// The marks of the west camera's plate pose as its true model sees them, as CSV lines.
+fn true_marks(world: &World, marks: &[(f64, f64)]) -> Vec<String> {
+    let truth = &world.cameras[0];
+    marks
+        .iter()
+        .map(|&(x, y)| {
+            let [u, v] = truth
+                .pose()
+                .pixel_from_yard(&truth.model(), [x, y, 0.0])
+                .unwrap();
+            format!("{x},{y},0,{u},{v}")
+        })
+        .collect()
+}
+
+#[test]
+fn a_plate_pose_with_a_wrong_mark_leaves_it_out_and_is_gated() {
+    let dir = temp_dir("plate-outlier");
+    let world = world();
+    let committed = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("calibration/sim/ceiling-west.toml"),
+    )
+    .unwrap();
+    // The camera without its plate pose, as `calibrate intrinsics` leaves it.
+    let without_pose = committed[..committed.find("[yard_from_camera]").unwrap()].to_owned();
+    let file = dir.join("ceiling-west.toml");
+    let marks = true_marks(
+        &world,
+        &[(600.0, 600.0), (2000.0, 700.0), (2200.0, 2900.0), (500.0, 3000.0), (1300.0, 1800.0), (2600.0, 1500.0)],
+    );
+    let plate = |lines: &[String], extra: &[&str]| {
+        std::fs::write(&file, &without_pose).unwrap();
+        let points = dir.join("marks.csv");
+        std::fs::write(&points, format!("x_mm,y_mm,z_mm,u_px,v_px\n{}\n", lines.join("\n"))).unwrap();
+        let mut args = vec![
+            "calibrate",
+            "plate",
+            "--calibration",
+            file.to_str().unwrap(),
+            "--points",
+            points.to_str().unwrap(),
+            "--json",
+        ];
+        args.extend_from_slice(extra);
+        (yardmaster(&args), points)
+    };
+    // One mark clicked 4000 px off among six: left out, named, the pose from the five.
+    let mut one_wrong = marks.clone();
+    one_wrong[2] = "2200,2900,0,3900.5,100.25".to_owned();
+    let (output, points) = plate(&one_wrong, &[]);
+    let json = stdout_json(&output);
+    assert_eq!(json["inliers"], 5, "{json}");
+    assert_eq!(json["outliers"][0]["point"], format!("{}:4", points.display()));
+    assert!(json["outliers"][0]["error_px"].as_f64().unwrap() > 1000.0, "{json}");
+    assert!(json["rms_px"].as_f64().unwrap() < 1.0, "{json}");
+    let text = String::from_utf8_lossy(&output.stderr);
+    assert!(text.contains(&format!("{}:4: ", points.display())) && text.contains("left out"), "{text}");
+    // Among five, four inliers are too few to check the pose: refused, the file untouched.
+    let (refused, _) = plate(&one_wrong[1..], &[]);
+    let text = String::from_utf8_lossy(&refused.stderr);
+    assert_eq!(refused.status.code(), Some(2), "{text}");
+    assert!(
+        text.contains("error: the plate pose of ceiling-west not written: 4 inliers, fewer than the 5 a plate pose needs (--force writes it anyway)"),
+        "{text}"
+    );
+    assert_eq!(std::fs::read_to_string(&file).unwrap(), without_pose);
+    // With --force it is written, and says so.
+    let (forced, _) = plate(&one_wrong[1..], &["--force"]);
+    let json = stdout_json(&forced);
+    assert_eq!(json["inliers"], 4, "{json}");
+    assert!(String::from_utf8_lossy(&forced.stderr).contains("written anyway (--force)"));
+    let written = std::fs::read_to_string(&file).unwrap();
+    assert!(
+        yardmaster::vision::calib::file::CameraCalibration::from_toml_str("f", &written)
+            .unwrap()
+            .plate_pose
+            .is_some()
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn absurd_or_mismatched_calibrations_are_refused_with_the_range() {
+    let dir = temp_dir("absurd");
+    let committed = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("calibration/sim/ceiling-west.toml"),
+    )
+    .unwrap();
+    let wide = dir.join("wide.toml");
+    std::fs::write(&wide, committed.replace("width_px = 3840", "width_px = 4000000000")).unwrap();
+    let output = yardmaster(&["calibrate", "export-opencv", wide.to_str().unwrap()]);
+    let text = String::from_utf8_lossy(&output.stderr);
+    assert_eq!(output.status.code(), Some(2), "{text}");
+    assert!(
+        text.contains("width_px = 4000000000: must lie within 1.0 to 16384.0 px"),
+        "{text}"
+    );
+    let focal = dir.join("focal.toml");
+    std::fs::write(&focal, committed.replace("fx_px = 1498.9271271374985", "fx_px = 4e9")).unwrap();
+    let output = yardmaster(&["calibrate", "export-opencv", focal.to_str().unwrap()]);
+    assert!(
+        String::from_utf8_lossy(&output.stderr).contains("fx_px = 4000000000: must lie within 10.0 to 100000.0 px"),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    // A 640×480 image for a camera calibrated at 3840×2160.
+    let camera = dir.join("ceiling-west.toml");
+    std::fs::write(&camera, &committed).unwrap();
+    let output = yardmaster(&[
+        "calibrate",
+        "plate",
+        "--calibration",
+        camera.to_str().unwrap(),
+        "--board",
+        "9x6",
+        "--square-mm",
+        "25",
+        "--board-at",
+        "1000,1000,0",
+        "--image",
+        &format!("{OPENCV}/left01.jpg"),
+    ]);
+    let text = String::from_utf8_lossy(&output.stderr);
+    assert_eq!(output.status.code(), Some(2), "{text}");
+    assert!(
+        text.contains(&format!(
+            "{OPENCV}/left01.jpg is 640×480 px, camera ceiling-west is calibrated at 3840×2160 px"
+        )),
+        "{text}"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn calibrate_sim_needs_its_folder_and_refuses_files_there() {
+    let dir = temp_dir("sim-existing");
+    std::fs::write(dir.join("stitch.toml"), "kept").unwrap();
+    let output = yardmaster(&["calibrate", "sim", "--out", dir.to_str().unwrap()]);
+    let text = String::from_utf8_lossy(&output.stderr);
+    assert_eq!(output.status.code(), Some(2), "{text}");
+    assert!(
+        text.contains(&format!(
+            "{} exists; --force replaces the calibration files in {}",
+            dir.join("stitch.toml").display(),
+            dir.display()
+        )),
+        "{text}"
+    );
+    assert_eq!(std::fs::read_to_string(dir.join("stitch.toml")).unwrap(), "kept");
+    let no_out = yardmaster(&["calibrate", "sim"]);
+    assert_eq!(no_out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&no_out.stderr).contains("--out"));
     std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -21,6 +21,7 @@ const TARGETS: &[(&str, Target)] = &[
     ("opencv_yaml_parse", fuzzing::opencv_yaml_parse),
     ("calibration_toml_parse", fuzzing::calibration_toml_parse),
     ("mjpeg_headers", fuzzing::mjpeg_headers),
+    ("image_decode", fuzzing::image_decode),
     ("link_frames", firmware_bridge::link::fuzz_one),
     ("arduino_lines", firmware_bridge::arduino::fuzz_one),
     ("recording_read", yardmaster::io::recording::fuzz_recording),
@@ -44,5 +45,24 @@ fn every_corpus_input_runs_without_panicking() {
             .count();
         // Each corpus holds valid seeds as well as broken ones.
         assert!(accepted > 0, "{name}: no input of the corpus is accepted");
+    }
+}
+
+#[test]
+fn the_image_corpus_is_what_its_generator_makes() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("fuzz/corpus/image_decode");
+    let write = std::env::var_os("YARDMASTER_WRITE_IMAGE_CORPUS").is_some();
+    for (name, bytes, decodes) in fuzzing::image_decode_corpus() {
+        let path = dir.join(name);
+        if write {
+            std::fs::create_dir_all(&dir).unwrap();
+            std::fs::write(&path, &bytes).unwrap();
+        }
+        assert_eq!(
+            std::fs::read(&path).unwrap(),
+            bytes,
+            "{name} differs: YARDMASTER_WRITE_IMAGE_CORPUS=1 rewrites the corpus"
+        );
+        assert_eq!(fuzzing::image_decode(&bytes), decodes, "{name}");
     }
 }

@@ -19,6 +19,7 @@ mod camera_run;
 mod cameras;
 mod cli;
 mod closed_loop_tcp;
+mod damaged_images;
 mod determinism;
 mod estop_cli;
 mod fuzz_corpus;

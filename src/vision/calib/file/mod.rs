@@ -393,6 +393,108 @@ impl OpenCvLens {
 }
 
 // ---------------------------------------------------------------------------------------------
+// Plausible ranges: every number of the files lies within one, or the file is refused with the
+// range in the message (docs/calibration-format.md § Ranges has the table).
+
+/// Defines a check that `value` is finite and within `min ..= max`, the range in its message.
+macro_rules! plausible {
+    ($(#[$doc:meta])* $name:ident, $min:literal ..= $max:literal $unit:literal) => {
+        $(#[$doc])*
+        pub(super) fn $name(field: &'static str, value: f64) -> Result<f64, BadValue> {
+            if value.is_finite() && ($min..=$max).contains(&value) {
+                Ok(value)
+            } else {
+                Err(BadValue {
+                    field,
+                    value,
+                    expected: concat!(
+                        "must lie within ",
+                        stringify!($min),
+                        " to ",
+                        stringify!($max),
+                        " ",
+                        $unit
+                    ),
+                })
+            }
+        }
+    };
+}
+
+/// Plausible ranges of the calibration files' numbers.
+pub(super) mod range {
+    use crate::source::BadValue;
+
+    plausible!(
+        /// An image's width or height: the still images' bound
+        /// ([`crate::vision::image_file::MAX_IMAGE_SIDE_PX`]).
+        image_side_px, 1.0 ..= 16384.0 "px"
+    );
+    plausible!(
+        /// A panorama's width or height: [`crate::vision::stitch::MAX_PANORAMA_SIDE_PX`].
+        panorama_side_px, 1.0 ..= 30000.0 "px"
+    );
+    plausible!(
+        /// A focal length: from a fisheye on a tiny sensor to a narrow lens on a 16K one.
+        focal_length_px, 10.0 ..= 100000.0 "px"
+    );
+    plausible!(
+        /// A radial coefficient (k1–k6) or a fisheye one (Kannala–Brandt k1–k4).
+        radial_coefficient, -1000.0 ..= 1000.0 "(a radial distortion coefficient)"
+    );
+    plausible!(
+        /// A tangential coefficient (p1, p2): decentring is a small correction.
+        tangential_coefficient, -1.0 ..= 1.0 "(a tangential distortion coefficient)"
+    );
+    plausible!(
+        /// A reprojection or transfer error (RMS, per image, epipolar).
+        error_px, 0.0 ..= 1000.0 "px"
+    );
+    plausible!(
+        /// An error on the plate.
+        error_mm, 0.0 ..= 10000.0 "mm"
+    );
+    plausible!(
+        /// A chessboard square's side.
+        square_mm, 1.0 ..= 1000.0 "mm"
+    );
+    plausible!(
+        /// Inner corners along a chessboard's side.
+        board_corners, 2.0 ..= 100.0 "corners"
+    );
+    plausible!(
+        /// A coordinate of a translation (a camera's place, a stereo baseline), of a panorama's
+        /// origin: within 100 m.
+        position_mm, -100000.0 ..= 100000.0 "mm"
+    );
+    plausible!(
+        /// A panorama's scale.
+        mm_per_px, 0.01 ..= 100.0 "mm/px"
+    );
+    plausible!(
+        /// The height of the panorama's plane.
+        plane_z_mm, -10000.0 ..= 10000.0 "mm"
+    );
+
+    /// The check of the distortion coefficient `name`.
+    pub(super) fn coefficient(name: &str) -> super::toml_text::Check {
+        match name {
+            "p1" | "p2" => tangential_coefficient,
+            _ => radial_coefficient,
+        }
+    }
+}
+
+/// Every coefficient of `distortion` within its range.
+fn check_distortion(distortion: &crate::vision::camera::Distortion) -> Result<(), BadValue> {
+    let names = distortion.model().coefficient_names();
+    for (name, value) in names.iter().zip(distortion.coefficients()) {
+        range::coefficient(name)(name, value)?;
+    }
+    Ok(())
+}
+
+// ---------------------------------------------------------------------------------------------
 // Checks shared by the TOML and YAML readers.
 
 /// A field of the intrinsics, to place an error of [`check_intrinsics`].
@@ -404,10 +506,11 @@ enum IntrinsicsField {
     Cy,
 }
 
-/// Focal lengths positive and finite, the principal point finite and inside the image.
+/// Focal lengths within [`range::focal_length_px`], the principal point finite and inside the
+/// image.
 fn check_intrinsics(i: &Intrinsics) -> Result<(), (IntrinsicsField, CalibrationProblem)> {
-    BadValue::positive("fx_px", i.fx_px).map_err(|e| (IntrinsicsField::Fx, e.into()))?;
-    BadValue::positive("fy_px", i.fy_px).map_err(|e| (IntrinsicsField::Fy, e.into()))?;
+    range::focal_length_px("fx_px", i.fx_px).map_err(|e| (IntrinsicsField::Fx, e.into()))?;
+    range::focal_length_px("fy_px", i.fy_px).map_err(|e| (IntrinsicsField::Fy, e.into()))?;
     principal_point_in_image("cx_px", i.cx_px, i.width_px).map_err(|e| (IntrinsicsField::Cx, e))?;
     principal_point_in_image("cy_px", i.cy_px, i.height_px)
         .map_err(|e| (IntrinsicsField::Cy, e))?;

@@ -843,7 +843,7 @@ impl YamlReader<'_> {
         key: &'static str,
     ) -> Result<u32, CalibrationFileError> {
         let value = self.unsigned("", key, &entry.node)?;
-        BadValue::positive(key, f64::from(value))
+        super::range::image_side_px(key, f64::from(value))
             .map_err(|e| self.fail(entry.node.line, "", e.into()))?;
         Ok(value)
     }
@@ -1071,6 +1071,7 @@ pub(super) fn read_opencv_yaml(
             _ => reader.fail(d_entry.line, d_key, problem),
         },
     )?;
+    super::check_distortion(&distortion).map_err(|e| reader.fail(d_entry.line, d_key, e.into()))?;
 
     let avg_reprojection_error_px = find_entry(&entries, "avg_reprojection_error")
         .map(|entry| {

@@ -518,22 +518,22 @@ const CAMERA_ERRORS: &[(&str, &str, &str)] = &[
     (
         "width_px = 3840",
         "width_px = 0",
-        "c.toml:10: width_px = 0: must be positive and finite",
+        "c.toml:10: width_px = 0: must lie within 1.0 to 16384.0 px",
     ),
     (
         "fx_px = 1500.25",
         "fx_px = -1500.25",
-        "c.toml:14: [intrinsics]: fx_px = -1500.25: must be positive and finite",
+        "c.toml:14: [intrinsics]: fx_px = -1500.25: must lie within 10.0 to 100000.0 px",
     ),
     (
         "fy_px = 1499.75",
         "fy_px = nan",
-        "c.toml:15: [intrinsics]: fy_px = NaN: must be positive and finite",
+        "c.toml:15: [intrinsics]: fy_px = NaN: must lie within 10.0 to 100000.0 px",
     ),
     (
         "fx_px = 1500.25",
         "fx_px = inf",
-        "c.toml:14: [intrinsics]: fx_px = inf: must be positive and finite",
+        "c.toml:14: [intrinsics]: fx_px = inf: must lie within 10.0 to 100000.0 px",
     ),
     (
         "cx_px = 1919.5",
@@ -566,7 +566,7 @@ const CAMERA_ERRORS: &[(&str, &str, &str)] = &[
     (
         "k2 = 0.043",
         "k2 = -inf",
-        "c.toml:22: [distortion]: k2 = -inf: must be a finite number",
+        "c.toml:22: [distortion]: k2 = -inf: must lie within -1000.0 to 1000.0 (a radial distortion coefficient)",
     ),
     (
         "k3 = -0.0031",
@@ -576,7 +576,7 @@ const CAMERA_ERRORS: &[(&str, &str, &str)] = &[
     (
         "rms_px = 0.231",
         "rms_px = -0.231",
-        "c.toml:28: [quality]: rms_px = -0.231: must be zero or more and finite",
+        "c.toml:28: [quality]: rms_px = -0.231: must lie within 0.0 to 1000.0 px",
     ),
     (
         "images_used = 8",
@@ -591,7 +591,7 @@ const CAMERA_ERRORS: &[(&str, &str, &str)] = &[
     (
         "0.24, 0.18,",
         "0.24, -0.18,",
-        "c.toml:32: [quality]: per_image_rms_px = -0.18: must be zero or more and finite",
+        "c.toml:32: [quality]: per_image_rms_px = -0.18: must lie within 0.0 to 1000.0 px",
     ),
     (
         "[9, 6]",
@@ -601,12 +601,12 @@ const CAMERA_ERRORS: &[(&str, &str, &str)] = &[
     (
         "[9, 6]",
         "[9, 0]",
-        "c.toml:34: [quality]: board_inner_corners = 0: must be positive and finite",
+        "c.toml:34: [quality]: board_inner_corners = 0: must lie within 2.0 to 100.0 corners",
     ),
     (
         "square_mm = 25.0",
         "square_mm = 0.0",
-        "c.toml:35: [quality]: square_mm = 0: must be positive and finite",
+        "c.toml:35: [quality]: square_mm = 0: must lie within 1.0 to 1000.0 mm",
     ),
     (
         "[1000.0, 2000.0, 2500.0]",
@@ -641,7 +641,7 @@ const CAMERA_ERRORS: &[(&str, &str, &str)] = &[
     (
         "fit_rms_px = 0.4",
         "fit_rms_px = -0.4",
-        "c.toml:45: [yard_from_camera]: fit_rms_px = -0.4: must be zero or more and finite",
+        "c.toml:45: [yard_from_camera]: fit_rms_px = -0.4: must lie within 0.0 to 1000.0 px",
     ),
 ];
 
@@ -665,7 +665,7 @@ const STEREO_ERRORS: &[(&str, &str, &str)] = &[
     (
         "epipolar_rms_px = 0.12",
         "epipolar_rms_px = -0.12",
-        "s.toml:10: epipolar_rms_px = -0.12: must be zero or more and finite",
+        "s.toml:10: epipolar_rms_px = -0.12: must lie within 0.0 to 1000.0 px",
     ),
     (
         "pairs_used = 13",
@@ -715,12 +715,12 @@ const STITCH_ERRORS: &[(&str, &str, &str)] = &[
     (
         "rms_px = 0.8",
         "rms_px = inf",
-        "h.toml:13: rms_px = inf: must be zero or more and finite",
+        "h.toml:13: rms_px = inf: must lie within 0.0 to 1000.0 px",
     ),
     (
         "mm_per_px = 3.0",
         "mm_per_px = 0.0",
-        "h.toml:21: [panorama]: mm_per_px = 0: must be positive and finite",
+        "h.toml:21: [panorama]: mm_per_px = 0: must lie within 0.01 to 100.0 mm/px",
     ),
     (
         "origin_mm = [-150.0, 3150.0]",
@@ -730,12 +730,12 @@ const STITCH_ERRORS: &[(&str, &str, &str)] = &[
     (
         "height_px = 1100",
         "height_px = 0",
-        "h.toml:24: [panorama]: height_px = 0: must be positive and finite",
+        "h.toml:24: [panorama]: height_px = 0: must lie within 1.0 to 30000.0 px",
     ),
     (
         "plane_z_mm = 45.0",
         "plane_z_mm = nan",
-        "h.toml:25: [panorama]: plane_z_mm = NaN: must be a finite number",
+        "h.toml:25: [panorama]: plane_z_mm = NaN: must lie within -10000.0 to 10000.0 mm",
     ),
 ];
 
@@ -1226,7 +1226,7 @@ const YAML_ERRORS: &[(&str, &str, &str)] = &[
     (
         "image_width: 640",
         "image_width: 0",
-        "f.yml:3: image_width = 0: must be positive and finite",
+        "f.yml:3: image_width = 0: must lie within 1.0 to 16384.0 px",
     ),
     (
         "500., 239.5",
@@ -1287,7 +1287,7 @@ const YAML_ERRORS: &[(&str, &str, &str)] = &[
     (
         "[ 500., 0.,",
         "[ -500., 0.,",
-        "f.yml:9: camera_matrix: fx_px = -500: must be positive and finite",
+        "f.yml:9: camera_matrix: fx_px = -500: must lie within 10.0 to 100000.0 px",
     ),
     (
         "319.5",
@@ -1449,8 +1449,20 @@ fn non_negative() -> impl Strategy<Value = f64> {
     finite().prop_map(f64::abs)
 }
 
-fn positive() -> impl Strategy<Value = f64> {
-    non_negative().prop_filter("positive", |v| *v > 0.0)
+/// A number within `min ..= max` (a plausible range of the files): its ends, any value between,
+/// and random bits that fall within it (subnormals near a zero end).
+fn within(min: f64, max: f64) -> impl Strategy<Value = f64> {
+    prop_oneof![
+        Just(min),
+        Just(max),
+        min..=max,
+        // Random bits folded into the range: subnormals and long mantissas survive near a zero end.
+        finite().prop_map(move |v| if (min..=max).contains(&v) {
+            v
+        } else {
+            (min + v.abs() % (max - min)).clamp(min, max)
+        }),
+    ]
 }
 
 fn camera_id() -> impl Strategy<Value = String> {
@@ -1459,10 +1471,10 @@ fn camera_id() -> impl Strategy<Value = String> {
 
 fn intrinsics() -> impl Strategy<Value = Intrinsics> {
     (
-        1..=20_000_u32,
-        1..=20_000_u32,
-        positive(),
-        positive(),
+        1..=16_384_u32,
+        1..=16_384_u32,
+        within(10.0, 100_000.0),
+        within(10.0, 100_000.0),
         0.0..=1.0_f64,
         0.0..=1.0_f64,
     )
@@ -1479,9 +1491,18 @@ fn intrinsics() -> impl Strategy<Value = Intrinsics> {
 fn distortion() -> impl Strategy<Value = Distortion> {
     prop_oneof![
         Just(Distortion::None),
-        prop::array::uniform5(finite())
-            .prop_map(|[k1, k2, p1, p2, k3]| { Distortion::BrownConrady { k1, k2, p1, p2, k3 } }),
-        prop::array::uniform8(finite()).prop_map(|[k1, k2, p1, p2, k3, k4, k5, k6]| {
+        (
+            prop::array::uniform3(within(-1000.0, 1000.0)),
+            prop::array::uniform2(within(-1.0, 1.0))
+        )
+            .prop_map(|([k1, k2, k3], [p1, p2])| {
+                Distortion::BrownConrady { k1, k2, p1, p2, k3 }
+            }),
+        (
+            prop::array::uniform6(within(-1000.0, 1000.0)),
+            prop::array::uniform2(within(-1.0, 1.0))
+        )
+            .prop_map(|([k1, k2, k3, k4, k5, k6], [p1, p2])| {
             Distortion::Rational {
                 k1,
                 k2,
@@ -1493,7 +1514,7 @@ fn distortion() -> impl Strategy<Value = Distortion> {
                 k6,
             }
         }),
-        prop::array::uniform4(finite()).prop_map(|[k1, k2, k3, k4]| Distortion::KannalaBrandt {
+        prop::array::uniform4(within(-1000.0, 1000.0)).prop_map(|[k1, k2, k3, k4]| Distortion::KannalaBrandt {
             k1,
             k2,
             k3,
@@ -1515,7 +1536,7 @@ fn rigid() -> impl Strategy<Value = IsometryMatrix3<f64>> {
         angle.clone(),
         angle.clone(),
         angle,
-        prop::array::uniform3(finite()),
+        prop::array::uniform3(within(-100_000.0, 100_000.0)),
     )
         .prop_map(|(roll, pitch, yaw, [x, y, z])| {
             IsometryMatrix3::from_parts(
@@ -1527,10 +1548,10 @@ fn rigid() -> impl Strategy<Value = IsometryMatrix3<f64>> {
 
 fn camera_calibration() -> impl Strategy<Value = CameraCalibration> {
     let quality = (
-        non_negative(),
-        prop::collection::vec(non_negative(), 1..40),
-        prop::array::uniform2(1..=40_u32),
-        positive(),
+        within(0.0, 1000.0),
+        prop::collection::vec(within(0.0, 1000.0), 1..40),
+        prop::array::uniform2(2..=100_u32),
+        within(1.0, 1000.0),
         prop::option::of(any::<String>()),
     )
         .prop_map(
@@ -1548,8 +1569,8 @@ fn camera_calibration() -> impl Strategy<Value = CameraCalibration> {
     let plate_pose = prop::option::of(
         (
             rigid(),
-            prop::option::of(non_negative()),
-            prop::option::of(non_negative()),
+            prop::option::of(within(0.0, 1000.0)),
+            prop::option::of(within(0.0, 10_000.0)),
         )
             .prop_map(|(yard_from_camera, fit_rms_px, fit_rms_mm)| PlatePose {
                 yard_from_camera,
@@ -1572,8 +1593,8 @@ fn stereo_calibration() -> impl Strategy<Value = StereoCalibration> {
         camera_id(),
         camera_id(),
         rigid(),
-        non_negative(),
-        non_negative(),
+        within(0.0, 1000.0),
+        within(0.0, 1000.0),
         1..=u32::MAX,
     )
         .prop_filter("two cameras", |(left, right, ..)| left != right)
@@ -1605,11 +1626,11 @@ fn stitch_calibration() -> impl Strategy<Value = StitchCalibration> {
             relative_determinant(h) >= HOMOGRAPHY_MIN_RELATIVE_DETERMINANT
         });
     let panorama = (
-        positive(),
-        prop::array::uniform2(finite()),
-        1..=u32::MAX,
-        1..=u32::MAX,
-        finite(),
+        within(0.01, 100.0),
+        prop::array::uniform2(within(-100_000.0, 100_000.0)),
+        1..=30_000_u32,
+        1..=30_000_u32,
+        within(-10_000.0, 10_000.0),
     )
         .prop_map(
             |(mm_per_px, origin_mm, width_px, height_px, plane_z_mm)| Panorama {
@@ -1626,7 +1647,7 @@ fn stitch_calibration() -> impl Strategy<Value = StitchCalibration> {
         homography,
         MIN_HOMOGRAPHY_INLIERS..=100_000,
         0..=100_000_u32,
-        non_negative(),
+        within(0.0, 1000.0),
         panorama,
     )
         .prop_filter("two cameras", |(from, to, ..)| from != to)

@@ -16,6 +16,7 @@ use super::{
     TOML_FLOATS_PER_LINE, check_intrinsics, is_valid_camera_id, proper_rotation,
     relative_determinant,
 };
+use super::range;
 use crate::source::{BadValue, SourceText};
 use crate::vision::camera::{
     CameraModel, DISTORTION_COEFFICIENT_NAMES, Distortion, DistortionModel, Intrinsics,
@@ -179,6 +180,18 @@ impl<'a> Table<'a> {
         value.map(|v| self.number(field, v, check)).transpose()
     }
 
+    /// An integer within `check`'s range.
+    pub(super) fn ranged_count(
+        &self,
+        field: &'static str,
+        value: &Spanned<u32>,
+        check: Check,
+    ) -> Result<u32, CalibrationFileError> {
+        let count = *value.get_ref();
+        check(field, f64::from(count)).map_err(|e| self.fail(&value.span(), e))?;
+        Ok(count)
+    }
+
     /// A count that must be positive.
     pub(super) fn count(
         &self,
@@ -265,6 +278,10 @@ impl<'a> Table<'a> {
         rotation: &SpannedMatrix,
     ) -> Result<IsometryMatrix3<f64>, CalibrationFileError> {
         let [x_mm, y_mm, z_mm] = self.floats::<3>("translation_mm", translation_mm)?;
+        self.length("translation_mm", translation_mm, 3)?;
+        for value in translation_mm.get_ref() {
+            self.number("translation_mm", value, range::position_mm)?;
+        }
         let m = self.matrix3("rotation", rotation)?;
         let rotation = proper_rotation(m).map_err(|e| self.fail(&rotation.span(), e))?;
         Ok(IsometryMatrix3::from_parts(
@@ -343,7 +360,7 @@ impl DistortionTable {
                     },
                 )
             })?;
-            table.number(name, value, BadValue::finite)
+            table.number(name, value, range::coefficient(name))
         };
         Ok(match model {
             DistortionModel::None => Distortion::None,
@@ -379,14 +396,14 @@ impl QualityTable {
         self,
         table: Table<'_>,
     ) -> Result<CalibrationQuality, CalibrationFileError> {
-        let rms_px = table.number("rms_px", &self.rms_px, BadValue::non_negative)?;
+        let rms_px = table.number("rms_px", &self.rms_px, range::error_px)?;
         // 0 when the images are not known: a calibration imported from OpenCV or MATLAB.
         let images_used = *self.images_used.get_ref();
         let per_image_rms_px = self
             .per_image_rms_px
             .get_ref()
             .iter()
-            .map(|v| table.number("per_image_rms_px", v, BadValue::non_negative))
+            .map(|v| table.number("per_image_rms_px", v, range::error_px))
             .collect::<Result<Vec<f64>, _>>()?;
         if per_image_rms_px.len() != images_used as usize {
             return Err(table.fail(
@@ -403,14 +420,14 @@ impl QualityTable {
             .iter_mut()
             .zip(self.board_inner_corners.get_ref())
         {
-            *slot = table.count("board_inner_corners", value)?;
+            *slot = table.ranged_count("board_inner_corners", value, range::board_corners)?;
         }
         Ok(CalibrationQuality {
             rms_px,
             images_used,
             per_image_rms_px,
             board_inner_corners,
-            square_mm: table.number("square_mm", &self.square_mm, BadValue::positive)?,
+            square_mm: table.number("square_mm", &self.square_mm, range::square_mm)?,
             source: self.source,
         })
     }
@@ -423,12 +440,12 @@ impl PlatePoseTable {
             fit_rms_px: table.optional_number(
                 "fit_rms_px",
                 self.fit_rms_px.as_ref(),
-                BadValue::non_negative,
+                range::error_px,
             )?,
             fit_rms_mm: table.optional_number(
                 "fit_rms_mm",
                 self.fit_rms_mm.as_ref(),
-                BadValue::non_negative,
+                range::error_mm,
             )?,
         })
     }
@@ -643,8 +660,8 @@ impl CameraCalibration {
         let raw: CameraFile = parse_toml(&source)?;
         let top = Table::new(source, "");
         let camera_id = top.camera_id(&raw.camera_id)?;
-        let width_px = top.count("width_px", &raw.width_px)?;
-        let height_px = top.count("height_px", &raw.height_px)?;
+        let width_px = top.ranged_count("width_px", &raw.width_px, range::image_side_px)?;
+        let height_px = top.ranged_count("height_px", &raw.height_px, range::image_side_px)?;
         let intrinsics =
             raw.intrinsics
                 .parse(Table::new(source, "[intrinsics]"), width_px, height_px)?;
@@ -709,11 +726,11 @@ impl StereoCalibration {
                 },
             ));
         }
-        let rms_px = top.number("rms_px", &raw.rms_px, BadValue::non_negative)?;
+        let rms_px = top.number("rms_px", &raw.rms_px, range::error_px)?;
         let epipolar_rms_px = top.number(
             "epipolar_rms_px",
             &raw.epipolar_rms_px,
-            BadValue::non_negative,
+            range::error_px,
         )?;
         let pairs_used = top.count("pairs_used", &raw.pairs_used)?;
         let right_from_left = Table::new(source, "[right_from_left]").rigid(
@@ -801,7 +818,7 @@ impl StitchCalibration {
                 CalibrationProblem::InliersExceedMatches { inliers, matches },
             ));
         }
-        let rms_px = top.number("rms_px", &raw.rms_px, BadValue::non_negative)?;
+        let rms_px = top.number("rms_px", &raw.rms_px, range::error_px)?;
         let to_from_from = top.matrix3("h", &raw.h)?;
         let relative_determinant = relative_determinant(&to_from_from);
         // A NaN (from an overflowing norm) is refused too.
@@ -822,15 +839,29 @@ impl StitchCalibration {
             .optional_number(
                 "mm_per_px",
                 raw_panorama.mm_per_px.as_ref(),
-                BadValue::positive,
+                range::mm_per_px,
             )?
             .unwrap_or(DEFAULT_MM_PER_PX);
         let panorama = Panorama {
             mm_per_px,
-            origin_mm: table.floats::<2>("origin_mm", &raw_panorama.origin_mm)?,
-            width_px: table.count("width_px", &raw_panorama.width_px)?,
-            height_px: table.count("height_px", &raw_panorama.height_px)?,
-            plane_z_mm: table.number("plane_z_mm", &raw_panorama.plane_z_mm, BadValue::finite)?,
+            origin_mm: {
+                let origin_mm = table.floats::<2>("origin_mm", &raw_panorama.origin_mm)?;
+                for value in raw_panorama.origin_mm.get_ref() {
+                    table.number("origin_mm", value, range::position_mm)?;
+                }
+                origin_mm
+            },
+            width_px: table.ranged_count(
+                "width_px",
+                &raw_panorama.width_px,
+                range::panorama_side_px,
+            )?,
+            height_px: table.ranged_count(
+                "height_px",
+                &raw_panorama.height_px,
+                range::panorama_side_px,
+            )?,
+            plane_z_mm: table.number("plane_z_mm", &raw_panorama.plane_z_mm, range::plane_z_mm)?,
         };
         Ok(Self {
             from_camera_id,
