@@ -212,6 +212,23 @@ pub fn entropy_data_start(jpeg: &[u8]) -> usize {
     (sos + 2 + length).min(jpeg.len())
 }
 
+/// `jpeg` with one bit flipped in its entropy-coded data: the first flip of bit 4, from a third
+/// of the way in, that throws the Huffman decoding out of step, so the still-image reader refuses
+/// it (a flip that only changes a coefficient's value decodes to a valid image: JPEG carries no
+/// checksum). `jpeg` unchanged when no such flip exists.
+pub fn flip_breaking_the_code_stream(jpeg: &[u8]) -> Vec<u8> {
+    let start = entropy_data_start(jpeg);
+    let from = start + (jpeg.len().saturating_sub(start)) / 3;
+    for at in from..jpeg.len().saturating_sub(2) {
+        let mut flipped = jpeg.to_vec();
+        flipped[at] ^= 0x10;
+        if crate::vision::image_file::decode_gray(&flipped).is_err() {
+            return flipped;
+        }
+    }
+    jpeg.to_vec()
+}
+
 /// A PNG whose IHDR claims `width_px × height_px` (8-bit RGB) with valid CRCs and a tiny,
 /// unfinished IDAT: a decompression bomb's header.
 pub fn png_header_claiming(width_px: u32, height_px: u32) -> Vec<u8> {
@@ -241,7 +258,11 @@ pub fn png_header_claiming(width_px: u32, height_px: u32) -> Vec<u8> {
     ihdr.extend_from_slice(&[8, 2, 0, 0, 0]);
     chunk(&mut out, b"IHDR", &ihdr);
     // The start of a zlib stream: it would inflate to the whole image.
-    chunk(&mut out, b"IDAT", &[0x78, 0x9C, 0xED, 0xC1, 0x01, 0x0D, 0x00, 0x00]);
+    chunk(
+        &mut out,
+        b"IDAT",
+        &[0x78, 0x9C, 0xED, 0xC1, 0x01, 0x0D, 0x00, 0x00],
+    );
     chunk(&mut out, b"IEND", &[]);
     out
 }
@@ -257,11 +278,7 @@ pub fn image_decode_corpus() -> Vec<(&'static str, Vec<u8>, bool)> {
         Rgb([(u * 10) as u8, (v * 15) as u8, 128])
     }));
     let jpeg = card_jpeg(48, 32);
-    let start = entropy_data_start(&jpeg);
-    let mut flipped = jpeg.clone();
-    if let Some(byte) = flipped.get_mut(start + (jpeg.len() - start) / 3) {
-        *byte ^= 0x10;
-    }
+    let flipped = flip_breaking_the_code_stream(&jpeg);
     let png = encoded(&card, ImageFormat::Png);
     vec![
         ("gray.png", png.clone(), true),
@@ -271,10 +288,22 @@ pub fn image_decode_corpus() -> Vec<(&'static str, Vec<u8>, bool)> {
         ("gray.bmp", encoded(&card, ImageFormat::Bmp), true),
         ("gray.tif", encoded(&card, ImageFormat::Tiff), true),
         ("colour.jpg", jpeg.clone(), true),
-        ("colour-cut-in-half.jpg", jpeg[..jpeg.len() / 2].to_vec(), false),
+        (
+            "colour-cut-in-half.jpg",
+            jpeg[..jpeg.len() / 2].to_vec(),
+            false,
+        ),
         ("colour-bit-flipped.jpg", flipped, false),
         ("gray-cut.png", png[..png.len() * 2 / 3].to_vec(), false),
-        ("bomb-20000x20000.png", png_header_claiming(20_000, 20_000), false),
-        ("not-an-image.gif", b"GIF89a\x01\x00\x01\x00".to_vec(), false),
+        (
+            "bomb-20000x20000.png",
+            png_header_claiming(20_000, 20_000),
+            false,
+        ),
+        (
+            "not-an-image.gif",
+            b"GIF89a\x01\x00\x01\x00".to_vec(),
+            false,
+        ),
     ]
 }

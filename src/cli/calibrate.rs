@@ -23,9 +23,7 @@ use yardmaster::vision::calib::chessboard::{BoardSize, DetectOptions, find_chess
 use yardmaster::vision::calib::file::{
     self as calibration_file, CalibrationQuality, CameraCalibration, StereoCalibration,
 };
-use yardmaster::vision::calib::gates::{
-    GateFailures, intrinsics_gate, plate_gate, stereo_gate,
-};
+use yardmaster::vision::calib::gates::{GateFailures, intrinsics_gate, plate_gate, stereo_gate};
 use yardmaster::vision::calib::intrinsics::calibrate_intrinsics_without_outliers;
 use yardmaster::vision::calib::pnp::{
     PLATE_OUTLIER_THRESHOLD_PX, robust_plate_pose_from_board, robust_plate_pose_from_points,

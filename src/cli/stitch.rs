@@ -3,8 +3,8 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, anyhow};
-use image::DynamicImage;
 use clap::{Args, Subcommand};
+use image::DynamicImage;
 use serde_json::json;
 
 use crate::cli::{Failure, InputContext};
@@ -273,5 +273,7 @@ fn check_order(
         eprintln!("{message}; stitched as given (--force)");
         return Ok(());
     }
-    Err(Failure::Input(anyhow!("{message} (--force stitches them as given)")))
+    Err(Failure::Input(anyhow!(
+        "{message} (--force stitches them as given)"
+    )))
 }

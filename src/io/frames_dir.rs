@@ -249,10 +249,7 @@ fn list_images(dir: &Path) -> Result<BTreeMap<String, PathBuf>, FramesDirError> 
 }
 
 /// Every image at `rate_hz` from time 0, in file-name order.
-fn frames_at_rate(
-    images: &BTreeMap<String, PathBuf>,
-    rate_hz: f64,
-) -> Vec<PlannedFrame> {
+fn frames_at_rate(images: &BTreeMap<String, PathBuf>, rate_hz: f64) -> Vec<PlannedFrame> {
     images
         .values()
         .enumerate()
@@ -402,12 +399,11 @@ fn read_frame(planned: &PlannedFrame) -> Result<Frame, FramesDirError> {
             (width_px, height_px, PixelFormat::Jpeg, bytes.into())
         }
         false => {
-            let gray = image_file::decode_gray(&bytes).map_err(|source| {
-                FramesDirError::BadImage {
+            let gray =
+                image_file::decode_gray(&bytes).map_err(|source| FramesDirError::BadImage {
                     path: path(),
                     source,
-                }
-            })?;
+                })?;
             let (width_px, height_px) = gray.dimensions();
             (
                 width_px,

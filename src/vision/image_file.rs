@@ -18,7 +18,11 @@
 //! A truncated or corrupt image is an error, never an image with a grey or black hole. JPEGs are
 //! decoded by libjpeg-turbo through [`jpeg`], the camera frames' decoder, whose warnings ("Premature
 //! end of JPEG file", "Corrupt JPEG data: …") are errors: the same decision that counts a replayed
-//! frame as corrupt. The PNG decoder refuses a chunk whose CRC does not match and data that ends
+//! frame as corrupt. A JPEG carries no checksum, so this refuses the damage that breaks the
+//! entropy-coded stream (a cut, a flipped bit that throws the Huffman decoding out of step, which
+//! a lenient decoder would end in grey); a flipped bit that only changes one coefficient's value
+//! decodes to a valid, slightly different image, which no decoder can tell from the original. On
+//! the test card a third of all single-bit flips in the entropy-coded data break the stream. The PNG decoder refuses a chunk whose CRC does not match and data that ends
 //! early; the PNM, BMP and TIFF decoders refuse data that ends before the pixels the header
 //! promises.
 
@@ -145,10 +149,13 @@ fn limits() -> Limits {
 }
 
 /// Refuses a size beyond [`MAX_IMAGE_SIDE_PX`] or [`MAX_IMAGE_PIXELS`].
-fn check_size(format: ImageFileFormat, width_px: u32, height_px: u32) -> Result<(), ImageFileError> {
+fn check_size(
+    format: ImageFileFormat,
+    width_px: u32,
+    height_px: u32,
+) -> Result<(), ImageFileError> {
     let pixels = u64::from(width_px) * u64::from(height_px);
-    if width_px > MAX_IMAGE_SIDE_PX || height_px > MAX_IMAGE_SIDE_PX || pixels > MAX_IMAGE_PIXELS
-    {
+    if width_px > MAX_IMAGE_SIDE_PX || height_px > MAX_IMAGE_SIDE_PX || pixels > MAX_IMAGE_PIXELS {
         return Err(ImageFileError::TooLarge {
             format: format.name(),
             width_px,
@@ -267,7 +274,9 @@ mod tests {
 
     use image::{ImageFormat, Rgb, RgbImage};
 
-    use crate::fuzzing::{card, card_jpeg, encoded, entropy_data_start, png_header_claiming};
+    use crate::fuzzing::{
+        card, card_jpeg, encoded, flip_breaking_the_code_stream, png_header_claiming,
+    };
     #[test]
     fn every_format_is_recognised_by_its_first_bytes_and_reads_the_same_pixels() {
         let card = DynamicImage::ImageLuma8(card(40, 24));
@@ -292,7 +301,10 @@ mod tests {
             );
         }
         let jpeg = card_jpeg(40, 24);
-        assert_eq!(ImageFileFormat::of_bytes(&jpeg), Some(ImageFileFormat::Jpeg));
+        assert_eq!(
+            ImageFileFormat::of_bytes(&jpeg),
+            Some(ImageFileFormat::Jpeg)
+        );
         let gray = decode_gray(&jpeg).unwrap();
         assert_eq!(gray.dimensions(), (40, 24));
         let colour = decode_image(&jpeg).unwrap();
@@ -351,9 +363,8 @@ mod tests {
             "{error}"
         );
         assert!(decode_image(half).is_err());
-        let start = entropy_data_start(&jpeg);
-        let mut flipped = jpeg.clone();
-        flipped[start + (jpeg.len() - start) / 3] ^= 0x10;
+        let flipped = flip_breaking_the_code_stream(&jpeg);
+        assert_eq!(flipped.len(), jpeg.len());
         let error = decode_gray(&flipped).unwrap_err().to_string();
         assert!(error.contains("JPEG decoder"), "{error}");
         assert!(decode_image(&flipped).is_err());

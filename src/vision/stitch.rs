@@ -478,7 +478,9 @@ impl StitchTable {
         self.check_len(0, 1, reference.len())?;
         self.check_len(1, 1, other.len())?;
         let sample = |frame: &[u8], width: usize, tap: Tap| -> f64 {
-            let at = |offset: usize| f64::from(frame.get(tap.index as usize + offset).copied().unwrap_or(0));
+            let at = |offset: usize| {
+                f64::from(frame.get(tap.index as usize + offset).copied().unwrap_or(0))
+            };
             let fu = f64::from(tap.frac_u) / f64::from(FIXED_POINT_ONE);
             let fv = f64::from(tap.frac_v) / f64::from(FIXED_POINT_ONE);
             let top = at(0) * (1.0 - fu) + at(1) * fu;

@@ -708,7 +708,8 @@ fn calibrate_plate_from_marked_points_recovers_a_cameras_place() {
     let refused = yardmaster(&args);
     assert_eq!(refused.status.code(), Some(2));
     assert!(
-        String::from_utf8_lossy(&refused.stderr).contains("already has a plate pose; --force replaces it"),
+        String::from_utf8_lossy(&refused.stderr)
+            .contains("already has a plate pose; --force replaces it"),
         "{}",
         String::from_utf8_lossy(&refused.stderr)
     );
@@ -934,6 +935,11 @@ fn import_opencv_makes_a_camera_file_from_opencvs_yaml() {
     assert!(String::from_utf8_lossy(&output.stderr).contains("--rms-px"));
     let mut with_rms = args.to_vec();
     with_rms.extend(["--rms-px", "0.3"]);
+    // left.toml was written above: it is replaced only when told.
+    let refused = yardmaster(&with_rms);
+    assert_eq!(refused.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&refused.stderr).contains("exists; --force replaces it"));
+    with_rms.push("--force");
     assert!(yardmaster(&with_rms).status.success());
     std::fs::remove_dir_all(&dir).unwrap();
 }
@@ -962,16 +968,27 @@ fn a_plate_pose_with_a_wrong_mark_leaves_it_out_and_is_gated() {
     )
     .unwrap();
     // The camera without its plate pose, as `calibrate intrinsics` leaves it.
-    let without_pose = committed[..committed.find("[yard_from_camera]").unwrap()].to_owned();
+    let without_pose = committed[..committed.rfind("\n[yard_from_camera]").unwrap() + 1].to_owned();
     let file = dir.join("ceiling-west.toml");
     let marks = true_marks(
         &world,
-        &[(600.0, 600.0), (2000.0, 700.0), (2200.0, 2900.0), (500.0, 3000.0), (1300.0, 1800.0), (2600.0, 1500.0)],
+        &[
+            (600.0, 600.0),
+            (2000.0, 700.0),
+            (2200.0, 2900.0),
+            (500.0, 3000.0),
+            (1300.0, 1800.0),
+            (2600.0, 1500.0),
+        ],
     );
     let plate = |lines: &[String], extra: &[&str]| {
         std::fs::write(&file, &without_pose).unwrap();
         let points = dir.join("marks.csv");
-        std::fs::write(&points, format!("x_mm,y_mm,z_mm,u_px,v_px\n{}\n", lines.join("\n"))).unwrap();
+        std::fs::write(
+            &points,
+            format!("x_mm,y_mm,z_mm,u_px,v_px\n{}\n", lines.join("\n")),
+        )
+        .unwrap();
         let mut args = vec![
             "calibrate",
             "plate",
@@ -990,11 +1007,20 @@ fn a_plate_pose_with_a_wrong_mark_leaves_it_out_and_is_gated() {
     let (output, points) = plate(&one_wrong, &[]);
     let json = stdout_json(&output);
     assert_eq!(json["inliers"], 5, "{json}");
-    assert_eq!(json["outliers"][0]["point"], format!("{}:4", points.display()));
-    assert!(json["outliers"][0]["error_px"].as_f64().unwrap() > 1000.0, "{json}");
+    assert_eq!(
+        json["outliers"][0]["point"],
+        format!("{}:4", points.display())
+    );
+    assert!(
+        json["outliers"][0]["error_px"].as_f64().unwrap() > 1000.0,
+        "{json}"
+    );
     assert!(json["rms_px"].as_f64().unwrap() < 1.0, "{json}");
     let text = String::from_utf8_lossy(&output.stderr);
-    assert!(text.contains(&format!("{}:4: ", points.display())) && text.contains("left out"), "{text}");
+    assert!(
+        text.contains(&format!("{}:4: ", points.display())) && text.contains("left out"),
+        "{text}"
+    );
     // Among five, four inliers are too few to check the pose: refused, the file untouched.
     let (refused, _) = plate(&one_wrong[1..], &[]);
     let text = String::from_utf8_lossy(&refused.stderr);
@@ -1027,7 +1053,11 @@ fn absurd_or_mismatched_calibrations_are_refused_with_the_range() {
     )
     .unwrap();
     let wide = dir.join("wide.toml");
-    std::fs::write(&wide, committed.replace("width_px = 3840", "width_px = 4000000000")).unwrap();
+    std::fs::write(
+        &wide,
+        committed.replace("width_px = 3840", "width_px = 4000000000"),
+    )
+    .unwrap();
     let output = yardmaster(&["calibrate", "export-opencv", wide.to_str().unwrap()]);
     let text = String::from_utf8_lossy(&output.stderr);
     assert_eq!(output.status.code(), Some(2), "{text}");
@@ -1036,10 +1066,15 @@ fn absurd_or_mismatched_calibrations_are_refused_with_the_range() {
         "{text}"
     );
     let focal = dir.join("focal.toml");
-    std::fs::write(&focal, committed.replace("fx_px = 1498.9271271374985", "fx_px = 4e9")).unwrap();
+    std::fs::write(
+        &focal,
+        committed.replace("fx_px = 1498.9271271374985", "fx_px = 4e9"),
+    )
+    .unwrap();
     let output = yardmaster(&["calibrate", "export-opencv", focal.to_str().unwrap()]);
     assert!(
-        String::from_utf8_lossy(&output.stderr).contains("fx_px = 4000000000: must lie within 10.0 to 100000.0 px"),
+        String::from_utf8_lossy(&output.stderr)
+            .contains("fx_px = 4000000000: must lie within 10.0 to 100000.0 px"),
         "{}",
         String::from_utf8_lossy(&output.stderr)
     );
@@ -1086,7 +1121,10 @@ fn calibrate_sim_needs_its_folder_and_refuses_files_there() {
         )),
         "{text}"
     );
-    assert_eq!(std::fs::read_to_string(dir.join("stitch.toml")).unwrap(), "kept");
+    assert_eq!(
+        std::fs::read_to_string(dir.join("stitch.toml")).unwrap(),
+        "kept"
+    );
     let no_out = yardmaster(&["calibrate", "sim"]);
     assert_eq!(no_out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&no_out.stderr).contains("--out"));

@@ -34,7 +34,10 @@ fn assert_refused(output: &Output, words: &str) {
     assert!(text.starts_with("error: "), "{text}");
     assert_eq!(text.trim_end().lines().count(), 1, "not one line: {text}");
     assert!(text.contains(words), "{text:?} lacks {words:?}");
-    assert!(!text.contains("panicked") && !text.contains("memory allocation"), "{text}");
+    assert!(
+        !text.contains("panicked") && !text.contains("memory allocation"),
+        "{text}"
+    );
 }
 
 /// The binary under a 1 GB address-space limit: an allocation for a 20000×20000 RGB image
@@ -58,7 +61,11 @@ fn yardmaster_within_1_gb(args: &[&str]) -> Output {
 fn a_decompression_bomb_is_refused_in_bounded_memory() {
     let dir = scratch("bomb");
     let bomb = dir.join("bomb.png");
-    std::fs::write(&bomb, yardmaster::fuzzing::png_header_claiming(20_000, 20_000)).unwrap();
+    std::fs::write(
+        &bomb,
+        yardmaster::fuzzing::png_header_claiming(20_000, 20_000),
+    )
+    .unwrap();
     let bomb = bomb.to_str().unwrap();
     let claims = "the PNG header claims 20000×20000 px; an image read has at most 16384 px a side \
                   and 33554432 px in all";
@@ -87,14 +94,15 @@ fn a_decompression_bomb_is_refused_in_bounded_memory() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
-/// left01.jpg cut in half, and with one bit flipped a third into its entropy-coded data.
+/// left01.jpg cut in half, and with one bit flipped in its entropy-coded data (the first flip from a
+/// third of the way in that breaks the code stream: one that only changes a coefficient's value
+/// is a valid JPEG, which no reader can refuse).
 fn damaged_jpegs(dir: &Path) -> [PathBuf; 2] {
     let jpeg = std::fs::read(format!("{OPENCV}/left01.jpg")).unwrap();
     let half = dir.join("left01-half.jpg");
     std::fs::write(&half, &jpeg[..jpeg.len() / 2]).unwrap();
-    let start = yardmaster::fuzzing::entropy_data_start(&jpeg);
-    let mut flipped = jpeg.clone();
-    flipped[start + (jpeg.len() - start) / 3] ^= 0x10;
+    let flipped = yardmaster::fuzzing::flip_breaking_the_code_stream(&jpeg);
+    assert_ne!(flipped, jpeg);
     let flipped_path = dir.join("left01-flipped.jpg");
     std::fs::write(&flipped_path, flipped).unwrap();
     [half, flipped_path]
@@ -144,7 +152,10 @@ fn damaged_jpegs_are_left_out_by_calibrate_and_refused_by_stitch() {
     }
     let text = stderr(&output);
     for path in &damaged {
-        assert!(text.contains(&format!("{}: damaged", path.display())), "{text}");
+        assert!(
+            text.contains(&format!("{}: damaged", path.display())),
+            "{text}"
+        );
     }
     // A fixed pair cannot leave one out.
     for path in &damaged {
@@ -164,7 +175,15 @@ fn damaged_jpegs_are_left_out_by_calibrate_and_refused_by_stitch() {
     }
     // Written once, the calibration is not replaced without --force.
     let again = yardmaster(&refs);
-    assert_refused(&again, &format!("{} exists; --force replaces it", out.display()));
+    assert_eq!(again.status.code(), Some(2));
+    assert!(
+        stderr(&again).trim_end().ends_with(&format!(
+            "error: {} exists; --force replaces it",
+            out.display()
+        )),
+        "{}",
+        stderr(&again)
+    );
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
@@ -196,7 +215,12 @@ fn images_are_read_by_content_whatever_their_names_in_every_format() {
     let text = dir.join("notes.png");
     std::fs::write(&text, "not an image\n").unwrap();
     assert_refused(
-        &yardmaster(&["stitch", "homography", text.to_str().unwrap(), bmp.to_str().unwrap()]),
+        &yardmaster(&[
+            "stitch",
+            "homography",
+            text.to_str().unwrap(),
+            bmp.to_str().unwrap(),
+        ]),
         "not an image read here (PNG, JPEG, PGM/PPM, BMP or TIFF, recognised by their first bytes)",
     );
     std::fs::remove_dir_all(&dir).unwrap();
@@ -211,5 +235,8 @@ fn unrelated_images_give_no_homography_unless_forced() {
     assert!(stderr(&output).contains("an overlap homography needs"));
     let forced = yardmaster(&["stitch", "homography", &a, &b, "--force", "--json"]);
     let json = stdout_json(&forced);
-    assert!(!json["gate_failures"].as_array().unwrap().is_empty(), "{json}");
+    assert!(
+        !json["gate_failures"].as_array().unwrap().is_empty(),
+        "{json}"
+    );
 }

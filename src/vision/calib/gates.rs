@@ -76,7 +76,9 @@ pub fn intrinsics_gate(rms_px: f64) -> GateFailures {
 pub fn stereo_gate(rms_px: f64, epipolar_rms_px: f64, pairs_used: usize) -> GateFailures {
     let mut failures = GateFailures::default();
     failures.check(rms_px <= MAX_STEREO_RMS_PX, || {
-        format!("RMS {rms_px:.3} px exceeds the {MAX_STEREO_RMS_PX} px a stereo calibration may have")
+        format!(
+            "RMS {rms_px:.3} px exceeds the {MAX_STEREO_RMS_PX} px a stereo calibration may have"
+        )
     });
     failures.check(epipolar_rms_px <= MAX_STEREO_EPIPOLAR_RMS_PX, || {
         format!(
@@ -84,7 +86,9 @@ pub fn stereo_gate(rms_px: f64, epipolar_rms_px: f64, pairs_used: usize) -> Gate
         )
     });
     failures.check(pairs_used >= MIN_STEREO_PAIRS, || {
-        format!("{pairs_used} pairs used, fewer than the {MIN_STEREO_PAIRS} a stereo calibration needs")
+        format!(
+            "{pairs_used} pairs used, fewer than the {MIN_STEREO_PAIRS} a stereo calibration needs"
+        )
     });
     failures
 }
@@ -114,7 +118,9 @@ pub fn plate_gate(rms_px: f64, inliers: usize, points: usize) -> GateFailures {
 pub fn homography_gate(inliers: usize, matches: usize) -> GateFailures {
     let mut failures = GateFailures::default();
     failures.check(inliers >= MIN_HOMOGRAPHY_INLIERS, || {
-        format!("{inliers} inliers, fewer than the {MIN_HOMOGRAPHY_INLIERS} an overlap homography needs")
+        format!(
+            "{inliers} inliers, fewer than the {MIN_HOMOGRAPHY_INLIERS} an overlap homography needs"
+        )
     });
     let ratio = inliers as f64 / matches.max(1) as f64;
     failures.check(ratio >= MIN_HOMOGRAPHY_INLIER_RATIO, || {

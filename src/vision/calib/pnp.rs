@@ -372,7 +372,7 @@ pub const PLATE_OUTLIER_THRESHOLD_PX: f64 = 5.0;
 const PLATE_RANSAC_MAX_SUBSETS: usize = 300;
 
 /// Seed of the subsets drawn when there are more than [`PLATE_RANSAC_MAX_SUBSETS`].
-const PLATE_RANSAC_SEED: u64 = 0x706c_6174_65;
+const PLATE_RANSAC_SEED: u64 = 0x0070_6c61_7465;
 
 /// A point left out of the robust plate pose.
 #[derive(Debug, Clone, PartialEq)]

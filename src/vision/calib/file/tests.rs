@@ -1503,23 +1503,19 @@ fn distortion() -> impl Strategy<Value = Distortion> {
             prop::array::uniform2(within(-1.0, 1.0))
         )
             .prop_map(|([k1, k2, k3, k4, k5, k6], [p1, p2])| {
-            Distortion::Rational {
-                k1,
-                k2,
-                p1,
-                p2,
-                k3,
-                k4,
-                k5,
-                k6,
-            }
-        }),
-        prop::array::uniform4(within(-1000.0, 1000.0)).prop_map(|[k1, k2, k3, k4]| Distortion::KannalaBrandt {
-            k1,
-            k2,
-            k3,
-            k4
-        }),
+                Distortion::Rational {
+                    k1,
+                    k2,
+                    p1,
+                    p2,
+                    k3,
+                    k4,
+                    k5,
+                    k6,
+                }
+            }),
+        prop::array::uniform4(within(-1000.0, 1000.0))
+            .prop_map(|[k1, k2, k3, k4]| Distortion::KannalaBrandt { k1, k2, k3, k4 }),
     ]
 }
 

@@ -9,6 +9,7 @@ use nalgebra::{IsometryMatrix3, Matrix3};
 use serde::Deserialize;
 use toml::Spanned;
 
+use super::range;
 use super::{
     CalibrationFileError, CalibrationProblem, CalibrationQuality, CameraCalibration,
     DEFAULT_MM_PER_PX, HOMOGRAPHY_MIN_RELATIVE_DETERMINANT, IntrinsicsField, MAX_CAMERA_ID_LEN,
@@ -16,7 +17,6 @@ use super::{
     TOML_FLOATS_PER_LINE, check_intrinsics, is_valid_camera_id, proper_rotation,
     relative_determinant,
 };
-use super::range;
 use crate::source::{BadValue, SourceText};
 use crate::vision::camera::{
     CameraModel, DISTORTION_COEFFICIENT_NAMES, Distortion, DistortionModel, Intrinsics,
@@ -727,11 +727,8 @@ impl StereoCalibration {
             ));
         }
         let rms_px = top.number("rms_px", &raw.rms_px, range::error_px)?;
-        let epipolar_rms_px = top.number(
-            "epipolar_rms_px",
-            &raw.epipolar_rms_px,
-            range::error_px,
-        )?;
+        let epipolar_rms_px =
+            top.number("epipolar_rms_px", &raw.epipolar_rms_px, range::error_px)?;
         let pairs_used = top.count("pairs_used", &raw.pairs_used)?;
         let right_from_left = Table::new(source, "[right_from_left]").rigid(
             &raw.right_from_left.translation_mm,
