@@ -622,6 +622,40 @@ mod tests {
     }
 
     #[test]
+    fn frames_are_read_by_content_whatever_their_names() {
+        let dir = TempDir::new("content");
+        let gray_frame = gray(6, 4, 3);
+        // A PNG named .jpg is decoded, a JPEG named .png passed on, PGM, BMP and TIFF decoded.
+        dir.write("f0.jpg", &encoded(&gray_frame, ImageFormat::Png));
+        dir.write("f1.png", &jpeg(3, 2, 0));
+        dir.write("f2.pgm", &encoded(&gray_frame, ImageFormat::Pnm));
+        dir.write("f3.bmp", &encoded(&gray_frame, ImageFormat::Bmp));
+        dir.write("f4.tif", &encoded(&gray_frame, ImageFormat::Tiff));
+        dir.write(
+            "f5.png",
+            &crate::fuzzing::png_header_claiming(20_000, 20_000),
+        );
+        let mut source = FramesDir::open(&dir.0, &FramesDirOptions::default()).unwrap();
+        let first = source.next_frame().unwrap().unwrap();
+        assert_eq!(first.format, PixelFormat::Gray8);
+        assert_eq!(&*first.data, gray_frame.as_raw().as_slice());
+        let second = source.next_frame().unwrap().unwrap();
+        assert_eq!(
+            (second.format, second.width_px, second.height_px),
+            (PixelFormat::Jpeg, 3, 2)
+        );
+        for _ in 2..5 {
+            let frame = source.next_frame().unwrap().unwrap();
+            assert_eq!(&*frame.data, gray_frame.as_raw().as_slice());
+        }
+        let bomb = source.next_frame().unwrap_err().to_string();
+        assert!(
+            bomb.contains("f5.png") && bomb.contains("the PNG header claims 20000×20000 px"),
+            "{bomb}"
+        );
+    }
+
+    #[test]
     fn timestamps_come_from_frames_csv_and_select_the_camera() {
         let dir = TempDir::new("csv");
         for name in ["w_000.jpg", "w_001.jpg", "e_000.jpg", "e_001.jpg"] {
