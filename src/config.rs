@@ -605,7 +605,7 @@ mod tests {
             (
                 "scale = 32.0",
                 "scale = 1e308",
-                "[lab]: scale = 1e308: must be within 1 to 1000 ",
+                "[lab]: scale = 1e308: must be within 1 to 1000",
             ),
             (
                 "along_mm = 130.0",

@@ -106,6 +106,15 @@ impl Plausible {
     pub fn contains(&self, value: f64) -> bool {
         value.is_finite() && value >= self.min && value <= self.max
     }
+
+    /// The unit after a number: " mm", or nothing for a plain factor.
+    fn suffix(&self) -> String {
+        if self.unit.is_empty() {
+            String::new()
+        } else {
+            format!(" {}", self.unit)
+        }
+    }
 }
 
 /// A number as a user would write it: 1e308 stays 1e308, not 309 digits.
