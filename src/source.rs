@@ -152,8 +152,10 @@ impl BadValue {
     /// `value` within `range` (which also makes it finite): "must be within 50 to 2000 mm".
     pub fn within(field: &'static str, value: f64, range: Plausible) -> Result<f64, BadValue> {
         let expected = format!(
-            "must be within {} to {} {}",
-            range.min, range.max, range.unit
+            "must be within {} to {}{}",
+            range.min,
+            range.max,
+            range.suffix()
         );
         Self::unless(range.contains(value), field, value, expected)
     }
@@ -165,8 +167,9 @@ impl BadValue {
         range: Plausible,
     ) -> Result<f64, BadValue> {
         let expected = format!(
-            "must be more than 0 and at most {} {}",
-            range.max, range.unit
+            "must be more than 0 and at most {}{}",
+            range.max,
+            range.suffix()
         );
         Self::unless(range.contains(value) && value > 0.0, field, value, expected)
     }
