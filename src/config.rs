@@ -21,7 +21,20 @@ use crate::source::{BadValue, Duplicate, FileError, FirstLines, SourceText};
 /// scenarios and the simulated worlds (docs/layout-format.md § Plausible values lists them): a
 /// value outside its range is a typo or a wrong unit, refused with the range in the message.
 pub mod plausible {
-    use crate::source::Plausible;
+    use crate::source::{BadValue, Plausible};
+
+    /// A locomotive's own numbers, as lab.toml and a scenario give them: its length, top speed and
+    /// marker height.
+    pub fn locomotive(
+        length_mm: f64,
+        max_speed_mm_per_s: f64,
+        marker_height_mm: f64,
+    ) -> Result<(), BadValue> {
+        BadValue::within("length_mm", length_mm, VEHICLE_LENGTH_MM)?;
+        BadValue::positive_within("max_speed_mm_per_s", max_speed_mm_per_s, SPEED_MM_PER_S)?;
+        BadValue::within("marker_height_mm", marker_height_mm, HEIGHT_ABOVE_RAIL_MM)?;
+        Ok(())
+    }
 
     /// A locomotive or a wagon, buffer to buffer: a G-gauge vehicle is 150–800 mm.
     pub const VEHICLE_LENGTH_MM: Plausible = Plausible::new(50.0, 2000.0, "mm");
@@ -288,22 +301,8 @@ impl LabConfig {
             if l.name.trim().is_empty() {
                 return Err(fail(ConfigProblem::Empty { field: "name" }));
             }
-            let checks = [
-                BadValue::within("length_mm", l.length_mm, plausible::VEHICLE_LENGTH_MM),
-                BadValue::positive_within(
-                    "max_speed_mm_per_s",
-                    l.max_speed_mm_per_s,
-                    plausible::SPEED_MM_PER_S,
-                ),
-                BadValue::within(
-                    "marker_height_mm",
-                    l.marker_height_mm,
-                    plausible::HEIGHT_ABOVE_RAIL_MM,
-                ),
-            ];
-            for check in checks {
-                check.map_err(|p| fail(p.into()))?;
-            }
+            plausible::locomotive(l.length_mm, l.max_speed_mm_per_s, l.marker_height_mm)
+                .map_err(|p| fail(p.into()))?;
             if let Some(decel) = l.service_decel_mm_per_s2 {
                 BadValue::positive_within(
                     "service_decel_mm_per_s2",

@@ -421,6 +421,19 @@ fn describe_live(event: &LiveEvent) -> String {
             "{:8.2} s  the recording failed ({reason}); the run goes on without it",
             t.as_secs_f64()
         ),
+        LiveEvent::Held {
+            t,
+            command,
+            reason,
+            wait_s,
+        } => format!(
+            "{:8.2} s  order for loco {} from {} to {}: held up to {wait_s:.0} s for the link \
+             ({reason})",
+            t.as_secs_f64(),
+            command.loco,
+            command.from,
+            command.to,
+        ),
         LiveEvent::Order { t, command, reply } => format!(
             "{:8.2} s  order for loco {} from {} to {}: {}",
             t.as_secs_f64(),

@@ -159,6 +159,14 @@ pub enum LiveEvent {
         command: OrderCommand,
         reply: OrderReply,
     },
+    /// A request held while its locomotive's link is down, for at most `wait_s`; its answer follows
+    /// as an [`LiveEvent::Order`].
+    Held {
+        t: Timestamp,
+        command: OrderCommand,
+        reason: String,
+        wait_s: f64,
+    },
     /// Fusion placed a locomotive where its first order starts.
     Placed {
         t: Timestamp,
@@ -326,6 +334,16 @@ impl LiveController {
                 continue;
             }
             let wait = Duration::from_ms(command.wait_for_link_ms.min(MAX_LINK_WAIT_MS) as i64);
+            if wait.ns > 0
+                && let Some(reason) = self.link_down(LocoId(command.loco), now)
+            {
+                events.push(LiveEvent::Held {
+                    t: now,
+                    command: command.clone(),
+                    reason,
+                    wait_s: wait.as_secs_f64(),
+                });
+            }
             self.pending.push(PendingRequest {
                 connection,
                 command,

@@ -182,32 +182,22 @@ impl Scenario {
             loco_lines
                 .register(&l.id.to_string(), line)
                 .map_err(|d| source.error(&span, element.clone(), d.into()))?;
-            let checks = [
-                BadValue::within("length_mm", l.length_mm, plausible::VEHICLE_LENGTH_MM),
-                BadValue::positive_within(
-                    "max_speed_mm_per_s",
-                    l.max_speed_mm_per_s,
-                    plausible::SPEED_MM_PER_S,
-                ),
-                BadValue::positive_within(
-                    "max_accel_mm_per_s2",
-                    l.max_accel_mm_per_s2,
-                    plausible::ACCELERATION_MM_PER_S2,
-                ),
-                BadValue::positive_within(
-                    "service_decel_mm_per_s2",
-                    l.service_decel_mm_per_s2,
-                    plausible::ACCELERATION_MM_PER_S2,
-                ),
-                BadValue::within(
-                    "marker_height_mm",
-                    l.marker_height_mm,
-                    plausible::HEIGHT_ABOVE_RAIL_MM,
-                ),
-            ];
-            for check in checks {
-                check.map_err(|p| source.error(&span, element.clone(), p.into()))?;
-            }
+            let checked =
+                plausible::locomotive(l.length_mm, l.max_speed_mm_per_s, l.marker_height_mm)
+                    .and_then(|()| {
+                        for (field, value) in [
+                            ("max_accel_mm_per_s2", l.max_accel_mm_per_s2),
+                            ("service_decel_mm_per_s2", l.service_decel_mm_per_s2),
+                        ] {
+                            BadValue::positive_within(
+                                field,
+                                value,
+                                plausible::ACCELERATION_MM_PER_S2,
+                            )?;
+                        }
+                        Ok(())
+                    });
+            checked.map_err(|p| source.error(&span, element.clone(), p.into()))?;
             locos.push(LocoSpec {
                 id: LocoId(l.id),
                 name: l.name.unwrap_or_else(|| format!("loco-{}", l.id)),

@@ -225,6 +225,13 @@ fn run_lab_takes_an_order_from_the_control_port_and_dispatches_it_to_the_bridge(
     assert!(log.contains("loco 1: link up"), "{log}");
     assert!(log.contains("accepted as order 1"), "{log}");
     assert!(
+        log.contains(
+            "order for loco 2 from class-2-stop to class-lead-stop: held up to 1 s for the link \
+             (loco 2's link is down (never connected"
+        ),
+        "{log}"
+    );
+    assert!(
         log.contains("order for loco 2 from class-2-stop to class-lead-stop: refused: loco 2's link is down (never connected"),
         "{log}"
     );
