@@ -7,24 +7,9 @@
 )]
 
 use std::path::Path;
-use std::process::Output;
 
 use crate::common;
-use common::{stdout_json, yardmaster};
-
-/// A bad-input failure: exit status 2, one line on stderr, the expected words in it, no panic.
-fn assert_input_error(output: &Output, words: &str) {
-    let stderr = String::from_utf8_lossy(&output.stderr);
-    assert_eq!(output.status.code(), Some(2), "stderr: {stderr}");
-    assert!(stderr.starts_with("error: "), "{stderr}");
-    assert_eq!(
-        stderr.trim_end().lines().count(),
-        1,
-        "not one line: {stderr}"
-    );
-    assert!(stderr.contains(words), "{stderr:?} lacks {words:?}");
-    assert!(!stderr.contains("panicked"), "{stderr}");
-}
+use common::{assert_input_error, stdout_json, yardmaster};
 
 #[test]
 fn plan_check_reports_the_test_field() {
@@ -236,7 +221,7 @@ fn plan_render_writes_a_png() {
 fn bad_input_is_one_line_and_exit_status_2() {
     assert_input_error(
         &yardmaster(&["plan", "check", "no/such/plan.toml"]),
-        "cannot read no/such/plan.toml",
+        "error: cannot read no/such/plan.toml: No such file or directory (os error 2)\n",
     );
     assert_input_error(
         &yardmaster(&["plan", "project", "layout/tiny-straight.toml", "99999", "5"]),

@@ -12,33 +12,9 @@ use std::path::{Path, PathBuf};
 use std::process::Output;
 
 use crate::common;
-use common::{stdout_json, yardmaster};
+use common::{assert_input_error, scratch_dir, stderr, stdout_json, yardmaster};
 
 const OPENCV: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/opencv");
-
-fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("yardmaster-images-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
-
-fn stderr(output: &Output) -> String {
-    String::from_utf8_lossy(&output.stderr).into_owned()
-}
-
-/// Exit status 2, one line, `words` in it, no panic or abort.
-fn assert_refused(output: &Output, words: &str) {
-    let text = stderr(output);
-    assert_eq!(output.status.code(), Some(2), "{text}");
-    assert!(text.starts_with("error: "), "{text}");
-    assert_eq!(text.trim_end().lines().count(), 1, "not one line: {text}");
-    assert!(text.contains(words), "{text:?} lacks {words:?}");
-    assert!(
-        !text.contains("panicked") && !text.contains("memory allocation"),
-        "{text}"
-    );
-}
 
 /// The binary under a 1 GB address-space limit: an allocation for a 20000×20000 RGB image
 /// (1.2 GB) would abort it.
@@ -59,7 +35,7 @@ fn yardmaster_within_1_gb(args: &[&str]) -> Output {
 
 #[test]
 fn a_decompression_bomb_is_refused_in_bounded_memory() {
-    let dir = scratch("bomb");
+    let dir = scratch_dir("images-bomb");
     let bomb = dir.join("bomb.png");
     std::fs::write(
         &bomb,
@@ -70,7 +46,7 @@ fn a_decompression_bomb_is_refused_in_bounded_memory() {
     let claims = "the PNG header claims 20000×20000 px; an image read has at most 16384 px a side \
                   and 33554432 px in all";
     let stitch = yardmaster_within_1_gb(&["stitch", "homography", bomb, bomb]);
-    assert_refused(&stitch, &format!("cannot read the image {bomb}: {claims}"));
+    assert_input_error(&stitch, &format!("cannot read the image {bomb}: {claims}"));
     // A command over many images names it, leaves it out, and has nothing left.
     let calibrate = yardmaster_within_1_gb(&[
         "calibrate",
@@ -110,7 +86,7 @@ fn damaged_jpegs(dir: &Path) -> [PathBuf; 2] {
 
 #[test]
 fn damaged_jpegs_are_left_out_by_calibrate_and_refused_by_stitch() {
-    let dir = scratch("damaged");
+    let dir = scratch_dir("images-damaged");
     let damaged = damaged_jpegs(&dir);
     let out = dir.join("left.toml");
     let mut args: Vec<String> = [
@@ -165,7 +141,7 @@ fn damaged_jpegs_are_left_out_by_calibrate_and_refused_by_stitch() {
             path.to_str().unwrap(),
             &format!("{OPENCV}/left02.jpg"),
         ]);
-        assert_refused(
+        assert_input_error(
             &stitch,
             &format!(
                 "cannot read the image {}: damaged or unsupported JPEG: JPEG decoder: ",
@@ -189,7 +165,7 @@ fn damaged_jpegs_are_left_out_by_calibrate_and_refused_by_stitch() {
 
 #[test]
 fn images_are_read_by_content_whatever_their_names_in_every_format() {
-    let dir = scratch("content");
+    let dir = scratch_dir("images-content");
     let graf1 = image::open(format!("{OPENCV}/graf1.png")).unwrap();
     let graf3 = image::open(format!("{OPENCV}/graf3.png")).unwrap();
     // A PNG named .jpg.
@@ -214,7 +190,7 @@ fn images_are_read_by_content_whatever_their_names_in_every_format() {
     // Not an image at all, whatever its name.
     let text = dir.join("notes.png");
     std::fs::write(&text, "not an image\n").unwrap();
-    assert_refused(
+    assert_input_error(
         &yardmaster(&[
             "stitch",
             "homography",
@@ -231,7 +207,7 @@ fn unrelated_images_give_no_homography_unless_forced() {
     let a = format!("{OPENCV}/graf1.png");
     let b = format!("{OPENCV}/left01.jpg");
     let output = yardmaster(&["stitch", "homography", &a, &b]);
-    assert_refused(&output, &format!("{a} and {b}: no overlap homography: "));
+    assert_input_error(&output, &format!("{a} and {b}: no overlap homography: "));
     assert!(stderr(&output).contains("an overlap homography needs"));
     let forced = yardmaster(&["stitch", "homography", &a, &b, "--force", "--json"]);
     let json = stdout_json(&forced);

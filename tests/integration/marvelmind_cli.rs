@@ -9,10 +9,10 @@
     reason = "a test fails loudly on the first surprise"
 )]
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Output;
 
-use crate::common::yardmaster;
+use crate::common::{scratch_dir, stderr, yardmaster};
 use yardmaster::sim::marvelmind_lab::SIM_REGISTRATION;
 use yardmaster::ultrasonic::codec::decode_all;
 use yardmaster::ultrasonic::registration::Registration;
@@ -44,17 +44,6 @@ fn survey(n: usize, outlier: usize) -> String {
     text
 }
 
-fn scratch(tag: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("yardmaster-mm-{tag}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
-
-fn stderr(output: &Output) -> String {
-    String::from_utf8_lossy(&output.stderr).into_owned()
-}
-
 /// Exit status 2 and one line on stderr: `error: ` and exactly `message`.
 fn assert_refused(output: &Output, message: &str) {
     let stderr = stderr(output);
@@ -70,7 +59,7 @@ fn register(args: &[&str]) -> Output {
 
 #[test]
 fn an_outlier_is_left_out_and_listed_and_the_registration_written() {
-    let dir = scratch("outlier");
+    let dir = scratch_dir("mm-outlier");
     let csv = dir.join("pairs.csv");
     std::fs::write(&csv, survey(8, 4)).unwrap();
     let out = dir.join("marvelmind.toml");
@@ -116,7 +105,7 @@ fn an_outlier_is_left_out_and_listed_and_the_registration_written() {
 
 #[test]
 fn a_survey_the_gate_refuses_writes_nothing_unless_forced() {
-    let dir = scratch("gate");
+    let dir = scratch_dir("mm-gate");
     let csv = dir.join("pairs.csv");
     // Four pairs, one of them wrong: three inliers are too few to check the transform.
     std::fs::write(&csv, survey(4, 3)).unwrap();
@@ -164,7 +153,7 @@ fn a_survey_the_gate_refuses_writes_nothing_unless_forced() {
 
 #[test]
 fn pairs_beyond_the_room_are_refused_with_the_range() {
-    let dir = scratch("bounds");
+    let dir = scratch_dir("mm-bounds");
     let csv = dir.join("pairs.csv");
     // The case: one coordinate of −1e9.
     let text = survey(8, 99);
@@ -184,7 +173,7 @@ fn pairs_beyond_the_room_are_refused_with_the_range() {
 
 #[test]
 fn register_sim_prints_from_any_folder_and_writes_only_where_told() {
-    let dir = scratch("sim");
+    let dir = scratch_dir("mm-sim");
     let output = std::process::Command::new(env!("CARGO_BIN_EXE_yardmaster"))
         .args(["marvelmind", "register", "--sim"])
         .current_dir(&dir)
@@ -249,7 +238,7 @@ fn decode_refuses_a_device_and_streams_a_large_capture_as_it_decodes_the_whole()
         .cycle()
         .take(capture.len() * 400)
         .collect();
-    let dir = scratch("decode");
+    let dir = scratch_dir("mm-decode");
     let path = dir.join("large.bin");
     std::fs::write(&path, &large).unwrap();
     let output = yardmaster(&["marvelmind", "decode", path.to_str().unwrap(), "--json"]);

@@ -11,22 +11,13 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 
-use crate::common::{stdout_json, yardmaster};
+use crate::common::{scratch_dir, stderr, stdout_json, yardmaster};
 
 const DEFAULT: &str = include_str!("../../layout/scenarios/default.toml");
 
-/// A scratch folder of this test's own.
-fn scratch(name: &str) -> PathBuf {
-    let dir =
-        std::env::temp_dir().join(format!("yardmaster-run-end-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
-
 /// `text` written as a scenario file in a scratch folder of its own.
 fn scenario_file(name: &str, text: &str) -> PathBuf {
-    let path = scratch(name).join("scenario.toml");
+    let path = scratch_dir(&format!("run-end-{name}")).join("scenario.toml");
     std::fs::write(&path, text).unwrap();
     path
 }
@@ -41,10 +32,6 @@ fn run(scenario: &Path, extra: &[&str]) -> Output {
     ];
     args.extend_from_slice(extra);
     yardmaster(&args)
-}
-
-fn stderr(output: &Output) -> String {
-    String::from_utf8_lossy(&output.stderr).into_owned()
 }
 
 /// The default scenario cut to its first move (loco 1 into the dead-end), with loco 2 standing
@@ -101,7 +88,7 @@ fn a_kilometre_long_locomotive_is_refused_with_its_plausible_range() {
         "fast",
         &DEFAULT.replacen("speed_mm_per_s = 250.0", "speed_mm_per_s = 1e308", 1),
     );
-    let fast = self::stderr(&run(&path, &[]));
+    let fast = crate::common::stderr(&run(&path, &[]));
     assert!(
         fast.contains(
             "move 1 (loco 1): speed_mm_per_s = 1e308: must be more than 0 and at most 2000 mm/s"

@@ -81,3 +81,40 @@ pub fn stdout_json(output: &std::process::Output) -> serde_json::Value {
     );
     serde_json::from_slice(&output.stdout).unwrap_or_else(|e| panic!("not JSON: {e}"))
 }
+
+/// An empty scratch folder of the calling test's own, `name` telling it from the others'.
+#[allow(dead_code, reason = "not every test file uses every helper")]
+pub fn scratch_dir(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("yardmaster-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap_or_else(|e| panic!("cannot make {}: {e}", dir.display()));
+    dir
+}
+
+/// What a command printed on stderr.
+#[allow(dead_code, reason = "not every test file uses every helper")]
+pub fn stderr(output: &std::process::Output) -> String {
+    String::from_utf8_lossy(&output.stderr).into_owned()
+}
+
+/// A bad-input failure: exit status 2, one line on stderr starting `error: `, `words` in it, each
+/// cause said once, no panic and no aborted allocation.
+#[allow(dead_code, reason = "not every test file uses every helper")]
+pub fn assert_input_error(output: &std::process::Output, words: &str) {
+    let text = stderr(output);
+    assert_eq!(output.status.code(), Some(2), "stderr: {text}");
+    assert!(text.starts_with("error: "), "{text}");
+    assert_eq!(text.trim_end().lines().count(), 1, "not one line: {text}");
+    assert!(text.contains(words), "{text:?} lacks {words:?}");
+    assert!(
+        !text.contains("panicked") && !text.contains("memory allocation"),
+        "{text}"
+    );
+    let parts: Vec<&str> = text.trim_end().split(": ").collect();
+    for (i, part) in parts.iter().enumerate() {
+        assert!(
+            part.len() < 12 || !parts[i + 1..].contains(part),
+            "a cause said twice: {text}"
+        );
+    }
+}
