@@ -227,6 +227,15 @@ fn decode_refuses_a_device_and_streams_a_large_capture_as_it_decodes_the_whole()
         &yardmaster(&["marvelmind", "decode", "/dev/zero"]),
         "cannot read /dev/zero: not a regular file (a device)",
     );
+    let empty = scratch_dir("mm-empty").join("empty.bin");
+    std::fs::write(&empty, b"").unwrap();
+    assert_refused(
+        &yardmaster(&["marvelmind", "decode", empty.to_str().unwrap()]),
+        &format!(
+            "{}: the file is empty; a capture holds the serial stream's bytes",
+            empty.display()
+        ),
+    );
     let capture = std::fs::read(
         Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/marvelmind/hedge-stream-2016.bin"),
     )

@@ -80,7 +80,13 @@ pub fn run(args: DecodeArgs) -> Result<(), Failure> {
             .into());
         }
     };
-    if read.frames == 0 && read.bytes > 0 {
+    if read.bytes == 0 {
+        return Err(Failure::Input(anyhow!(
+            "{}: the file is empty; a capture holds the serial stream's bytes",
+            args.file.display()
+        )));
+    }
+    if read.frames == 0 {
         return Err(Failure::Input(anyhow!(
             "{}: no Marvelmind frame in {} bytes; is it a capture of the serial stream?",
             args.file.display(),
