@@ -265,21 +265,13 @@ pub fn flip_breaking_the_code_stream(jpeg: &[u8]) -> Vec<u8> {
 pub fn png_header_claiming(width_px: u32, height_px: u32) -> Vec<u8> {
     fn chunk(out: &mut Vec<u8>, kind: &[u8; 4], data: &[u8]) {
         out.extend_from_slice(&u32::try_from(data.len()).unwrap_or(0).to_be_bytes());
-        // CRC-32 (ISO-HDLC, PNG's) over the type and data, bit by bit.
-        let mut crc = !0_u32;
-        for &byte in kind.iter().chain(data) {
-            crc ^= u32::from(byte);
-            for _ in 0..8 {
-                crc = if crc & 1 == 1 {
-                    (crc >> 1) ^ 0xEDB8_8320
-                } else {
-                    crc >> 1
-                };
-            }
-        }
+        // PNG's CRC-32 (ISO-HDLC, as MCAP's) over the type and data.
+        let mut crc = crc32fast::Hasher::new();
+        crc.update(kind);
+        crc.update(data);
         out.extend_from_slice(kind);
         out.extend_from_slice(data);
-        out.extend_from_slice(&(!crc).to_be_bytes());
+        out.extend_from_slice(&crc.finalize().to_be_bytes());
     }
     let mut out = b"\x89PNG\r\n\x1a\n".to_vec();
     let mut ihdr = Vec::new();
