@@ -21,6 +21,7 @@ use std::path::{Path, PathBuf};
 use serde::Deserialize;
 use snow::resolvers::{CryptoResolver, DefaultResolver};
 use toml::Spanned;
+use zeroize::Zeroizing;
 
 use crate::ato::AtoConfig;
 use crate::protocol::LocoNumber;
@@ -268,7 +269,7 @@ pub fn read_key_file(path: &Path) -> Result<Psk, KeyFileError> {
             mode: mode & 0o7777,
         });
     }
-    let text = std::fs::read_to_string(path).map_err(read_error)?;
+    let text = Zeroizing::new(std::fs::read_to_string(path).map_err(read_error)?);
     Psk::from_hex(&text).map_err(|e| KeyFileError::Malformed {
         path: path.to_path_buf(),
         reason: e.to_string(),
@@ -280,10 +281,10 @@ pub fn new_key() -> Result<Psk, KeyFileError> {
     let mut rng = DefaultResolver
         .resolve_rng()
         .ok_or_else(|| KeyFileError::Entropy("snow was built without an RNG".to_owned()))?;
-    let mut bytes = [0u8; PSK_LEN];
-    rng.try_fill_bytes(&mut bytes)
+    let mut bytes = Zeroizing::new([0u8; PSK_LEN]);
+    rng.try_fill_bytes(bytes.as_mut_slice())
         .map_err(|e| KeyFileError::Entropy(e.to_string()))?;
-    Ok(Psk::from_bytes(bytes))
+    Ok(Psk::from_bytes(*bytes))
 }
 
 /// Writes a fresh key to `path` with mode 0600; an existing file is never overwritten.
@@ -299,7 +300,7 @@ pub fn write_new_key_file(path: &Path) -> Result<Psk, KeyFileError> {
         .mode(KEY_FILE_MODE)
         .open(path)
         .map_err(write_error)?;
-    writeln!(file, "{}", key.to_hex()).map_err(write_error)?;
+    writeln!(file, "{}", key.to_hex().as_str()).map_err(write_error)?;
     file.sync_all().map_err(write_error)?;
     Ok(key)
 }
@@ -829,7 +830,10 @@ mod tests {
         assert!(e.contains("character 0 is 'z'"), "{e}");
 
         let good = write_private("good.key", &format!("  {}\n\n", "0f".repeat(32)));
-        assert_eq!(read_key_file(&good).unwrap().to_hex(), "0f".repeat(32));
+        assert_eq!(
+            read_key_file(&good).unwrap().to_hex().as_str(),
+            "0f".repeat(32)
+        );
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -34,6 +34,7 @@ use snow::resolvers::{CryptoResolver, DefaultResolver};
 use snow::types::{Cipher, Dh, Hash, Random};
 use snow::{Builder, HandshakeState, StatelessTransportState};
 use thiserror::Error;
+use zeroize::{Zeroize, ZeroizeOnDrop, Zeroizing};
 
 /// The Noise protocol name of the link.
 pub const NOISE_PATTERN: &str = "Noise_NNpsk0_25519_ChaChaPoly_BLAKE2s";
@@ -61,9 +62,25 @@ const PSK_LOCATION: u8 = 0;
 
 /// A locomotive's 32-byte pre-shared key.
 ///
-/// Its `Debug` never shows the key.
+/// Its `Debug` never shows the key, and its bytes are overwritten with zeros when it is dropped
+/// (`zeroize`, whose writes the compiler may not optimise away), so a freed key does not linger in
+/// memory that is reused. Copies made while parsing or writing a key file are wiped the same way.
 #[derive(Clone, PartialEq, Eq)]
 pub struct Psk([u8; PSK_LEN]);
+
+impl Zeroize for Psk {
+    fn zeroize(&mut self) {
+        self.0.zeroize();
+    }
+}
+
+impl Drop for Psk {
+    fn drop(&mut self) {
+        self.zeroize();
+    }
+}
+
+impl ZeroizeOnDrop for Psk {}
 
 /// Why a key file's text is not a key.
 #[derive(Clone, Debug, PartialEq, Eq, Error)]
@@ -96,16 +113,21 @@ impl Psk {
                 expected: 2 * PSK_LEN,
             });
         }
-        let mut key = [0; PSK_LEN];
+        let mut key = Zeroizing::new([0; PSK_LEN]);
         for (byte, pair) in key.iter_mut().zip(digits.as_bytes().chunks_exact(2)) {
             *byte = (hex_value(pair[0]) << 4) | hex_value(pair[1]);
         }
-        Ok(Self(key))
+        Ok(Self(*key))
     }
 
-    /// The key as 64 lower-case hex digits, as in a key file.
-    pub fn to_hex(&self) -> String {
-        self.0.iter().map(|b| format!("{b:02x}")).collect()
+    /// The key as 64 lower-case hex digits, as in a key file; the text is wiped when dropped.
+    pub fn to_hex(&self) -> Zeroizing<String> {
+        let mut hex = Zeroizing::new(String::with_capacity(2 * PSK_LEN));
+        for byte in &self.0 {
+            hex.push(char::from(HEX_DIGITS[usize::from(byte >> 4)]));
+            hex.push(char::from(HEX_DIGITS[usize::from(byte & 0x0F)]));
+        }
+        hex
     }
 
     pub fn as_bytes(&self) -> &[u8; PSK_LEN] {
@@ -118,6 +140,9 @@ impl fmt::Debug for Psk {
         f.write_str("Psk(..)")
     }
 }
+
+/// The lower-case hex digits, by value.
+const HEX_DIGITS: &[u8; 16] = b"0123456789abcdef";
 
 /// The value of an ASCII hex digit (already checked to be one).
 fn hex_value(digit: u8) -> u8 {
@@ -457,8 +482,18 @@ mod tests {
         let key = Psk::from_hex(&format!("  {}\n", KEY_HEX.to_uppercase())).unwrap();
         assert_eq!(key.as_bytes()[0x1f], 0x1f);
         assert_eq!(key.as_bytes()[0x0a], 0x0a);
-        assert_eq!(key.to_hex(), KEY_HEX);
+        assert_eq!(key.to_hex().as_str(), KEY_HEX);
         assert_eq!(format!("{key:?}"), "Psk(..)");
+    }
+
+    #[test]
+    fn a_key_is_wiped_by_zeroize_and_on_drop() {
+        fn wiped_on_drop<T: ZeroizeOnDrop>() {}
+        wiped_on_drop::<Psk>();
+        let mut key = psk();
+        assert_ne!(key.as_bytes(), &[0; PSK_LEN]);
+        key.zeroize();
+        assert_eq!(key.as_bytes(), &[0; PSK_LEN]);
     }
 
     #[test]
