@@ -34,7 +34,9 @@ use crate::arduino::{MotorCommand, encode_line};
 use crate::clock::MonotonicClock;
 use crate::config::ArduinoConfig;
 use crate::serial::{PortOwner, PortSettings, Verdict, keep_port, sleep_unless_stopped};
-use crate::serve::log;
+use tracing::{error, info, warn};
+
+use crate::logging::LIFECYCLE;
 
 /// How long the shutdown keeps trying to deliver the emergency brake.
 pub const SHUTDOWN_BRAKE_DEADLINE: StdDuration = StdDuration::from_secs(2);
@@ -237,12 +239,12 @@ impl Drop for ArduinoSink {
         if self.closed {
             return;
         }
-        log(
-            "the Arduino link is dropped without a shutdown (the serve loop panicked?): emergency brake",
+        error!(
+            "the Arduino link is dropped without a shutdown (the serve loop panicked?): emergency brake"
         );
         match self.close(UNWIND_BRAKE_DEADLINE, Delivery::NoWait) {
-            Ok(_) => log("emergency brake delivered to the Arduino"),
-            Err(e) => log(&format!("EMERGENCY BRAKE FAILED: {e}")),
+            Ok(_) => info!(target: LIFECYCLE, "emergency brake delivered to the Arduino"),
+            Err(e) => error!("EMERGENCY BRAKE FAILED: {e}"),
         }
     }
 }
@@ -339,10 +341,10 @@ impl SerialShared {
                 });
             }
             if attempts == 1 {
-                log(&format!(
+                warn!(
                     "emergency brake not delivered yet ({reason}); retrying for up to {} ms",
                     deadline.as_millis()
-                ));
+                );
             }
             std::thread::sleep(BRAKE_RETRY);
         }

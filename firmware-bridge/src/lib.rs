@@ -18,7 +18,7 @@
 //! Marvelmind reader uses it too), [`arduino_link`] (the Arduino's port, and the emergency brake
 //! that ends every supervision), [`tcp`] (an endpoint over tokio TCP, a reconnecting client),
 //! [`serve`] (the binary's loop: TCP listener, the Arduino link, 100 Hz tick), [`tool`] (a session
-//! of an emergency-stop tool). The binary `loco-bridge` runs [`serve`].
+//! of an emergency-stop tool), [`logging`] (both binaries' `tracing` to stderr, `RUST_LOG`). The binary `loco-bridge` runs [`serve`].
 
 pub mod arduino;
 pub mod ato;
@@ -31,6 +31,7 @@ pub mod secure;
 pub mod arduino_link;
 pub mod clock;
 pub mod config;
+pub mod logging;
 pub mod serial;
 pub mod serve;
 pub mod tcp;

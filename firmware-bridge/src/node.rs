@@ -43,6 +43,23 @@ pub struct NodeCounters {
     pub arduino_bad_lines: u64,
 }
 
+impl std::fmt::Display for NodeCounters {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} sessions opened, {} failed handshakes, {} unauthenticated, {} replayed and {} \
+             malformed frames, {} messages refused, {} bad Arduino lines",
+            self.sessions_opened,
+            self.handshakes_failed,
+            self.unauthenticated,
+            self.replayed,
+            self.malformed,
+            self.refused,
+            self.arduino_bad_lines
+        )
+    }
+}
+
 struct Session {
     endpoint: LocoEndpoint,
     role: Option<PeerRole>,

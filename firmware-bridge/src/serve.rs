@@ -26,9 +26,11 @@ use tokio::net::{TcpListener, TcpStream};
 use tokio::sync::{mpsc, watch};
 use tokio::task::JoinHandle as TaskHandle;
 use tokio::time::MissedTickBehavior;
+use tracing::{error, info, warn};
 
 use crate::arduino_link::{ArduinoEvent, ArduinoLink, ArduinoSink, SHUTDOWN_BRAKE_DEADLINE};
 use crate::clock::MonotonicClock;
+use crate::logging::LIFECYCLE;
 use crate::node::{BridgeNode, NodeCounters, SessionId};
 use crate::protocol::LocoStatus;
 
@@ -105,10 +107,7 @@ impl Server {
         let local = listener
             .local_addr()
             .context("the listener has no local address")?;
-        log(&format!(
-            "locomotive {} listening on {local}",
-            self.node.loco()
-        ));
+        info!(target: LIFECYCLE, "locomotive {} listening on {local}", self.node.loco());
         let (mut arduino_events, arduino) = arduino.split();
         let (net_tx, mut net_rx) = mpsc::channel(NET_QUEUE);
         let mut ticker = tokio::time::interval(TICK_PERIOD);
@@ -124,14 +123,14 @@ impl Server {
                 accepted = listener.accept() => match accepted {
                     Ok((stream, peer)) => self.accept(stream, peer.to_string(), &net_tx),
                     Err(e) => {
-                        log(&format!("accept failed: {e}"));
+                        warn!("accept failed: {e}");
                         tokio::time::sleep(ACCEPT_BACKOFF).await;
                     }
                 },
             }
             self.flush();
         }
-        log("shutting down: emergency brake");
+        info!(target: LIFECYCLE, "shutting down: emergency brake");
         // Off the runtime: the brake is written and drained synchronously, retried until its
         // deadline. Dropped unfinished (this future cancelled, a panic), the sink brakes itself.
         let brake =
@@ -139,18 +138,19 @@ impl Server {
                 .await
                 .context("the Arduino link's shutdown did not finish")?;
         match &brake {
-            Ok(attempts) => log(&format!(
+            Ok(attempts) => info!(
+                target: LIFECYCLE,
                 "emergency brake delivered to the Arduino ({attempts} attempt{})",
                 if *attempts == 1 { "" } else { "s" }
-            )),
-            Err(e) => log(&format!("EMERGENCY BRAKE FAILED: {e}")),
+            ),
+            Err(e) => error!("EMERGENCY BRAKE FAILED: {e}"),
         }
         drop(arduino_events);
         let ids: Vec<SessionId> = self.connections.keys().copied().collect();
         for id in ids {
             self.close(id, "the bridge is shutting down");
         }
-        log("sessions closed");
+        info!(target: LIFECYCLE, "sessions closed");
         brake.map_err(anyhow::Error::from)?;
         Ok(self.node.counters())
     }
@@ -173,8 +173,10 @@ impl Server {
     fn arduino_event(&mut self, event: ArduinoEvent) {
         match event {
             ArduinoEvent::Bytes(bytes) => self.node.arduino_bytes(self.clock.now_ns(), &bytes),
-            ArduinoEvent::Connected { device } => log(&format!("Arduino connected on {device}")),
-            ArduinoEvent::Outage { reason } => log(&format!("Arduino lost: {reason}")),
+            ArduinoEvent::Connected { device } => {
+                info!(target: LIFECYCLE, "Arduino connected on {device}");
+            }
+            ArduinoEvent::Outage { reason } => warn!("Arduino lost: {reason}"),
         }
     }
 
@@ -193,9 +195,7 @@ impl Server {
 
     fn accept(&mut self, stream: TcpStream, peer: String, net: &mpsc::Sender<NetEvent>) {
         if self.connections.len() >= MAX_SESSIONS {
-            log(&format!(
-                "refused {peer}: {MAX_SESSIONS} sessions are open already"
-            ));
+            warn!("refused {peer}: {MAX_SESSIONS} sessions are open already");
             return;
         }
         // Small frames (acks, statuses) go out at once rather than waiting to fill a segment.
@@ -206,7 +206,7 @@ impl Server {
         let (output, output_rx) = mpsc::unbounded_channel();
         let reader = tokio::spawn(read_connection(id, read_half, net.clone()));
         tokio::spawn(write_connection(write_half, output_rx));
-        log(&format!("session {id} opened from {peer}"));
+        info!("session {id} opened from {peer}");
         self.connections.insert(
             id,
             Connection {
@@ -239,10 +239,7 @@ impl Server {
     fn close(&mut self, id: SessionId, why: &str) {
         self.node.close_session(id);
         if let Some(connection) = self.connections.remove(&id) {
-            log(&format!(
-                "session {id} from {} closed: {why}",
-                connection.peer
-            ));
+            info!("session {id} from {} closed: {why}", connection.peer);
         }
     }
 }
@@ -274,9 +271,4 @@ async fn write_connection(mut write: OwnedWriteHalf, mut output: mpsc::Unbounded
     }
     // Best effort: the peer may have gone already.
     let _ = write.shutdown().await;
-}
-
-/// One line on stderr.
-pub fn log(message: &str) {
-    eprintln!("loco-bridge: {message}");
 }

@@ -385,6 +385,7 @@ fn the_binary_brakes_on(signal: &str) {
     let child = Command::new(env!("CARGO_BIN_EXE_loco-bridge"))
         .arg("--config")
         .arg(folder.join("loco-bridge.toml"))
+        .env_remove("RUST_LOG")
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
@@ -403,6 +404,7 @@ fn the_binary_brakes_on(signal: &str) {
         output.status
     );
     assert!(log.contains("emergency brake delivered"), "{log}");
+    assert_logged_as_lines(&log);
     assert_braked_last(&arduino.lines_until_sync(), signal);
     std::fs::remove_dir_all(&folder).unwrap();
 }
@@ -415,4 +417,26 @@ fn the_binary_brakes_on_sigterm() {
 #[test]
 fn the_binary_brakes_on_sigint() {
     the_binary_brakes_on("INT");
+}
+
+/// The bridge's default log on a pipe: one line per event, each with its UTC time, level and
+/// target; the start-up and shut-down lines are there without `RUST_LOG`.
+fn assert_logged_as_lines(log: &str) {
+    for line in log.lines() {
+        let mut words = line.split_whitespace();
+        let (time, level) = (words.next().unwrap_or(""), words.next().unwrap_or(""));
+        assert!(
+            time.len() >= 20 && time.ends_with('Z') && time.as_bytes()[10] == b'T',
+            "not a UTC time: {line}"
+        );
+        assert!(["INFO", "WARN", "ERROR"].contains(&level), "{line}");
+        assert!(words.next().is_some_and(|t| t.ends_with(':')), "no target: {line}");
+    }
+    for lifecycle in ["listening on", "shutting down: emergency brake", "stopped; "] {
+        assert!(
+            log.lines()
+                .any(|l| l.contains(" INFO lifecycle: ") && l.contains(lifecycle)),
+            "no lifecycle line with {lifecycle:?}:\n{log}"
+        );
+    }
 }

@@ -11,13 +11,15 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, bail};
 use clap::{Parser, Subcommand};
 use tokio::net::TcpListener;
+use tracing::{info, warn};
 
 use firmware_bridge::arduino_link::ArduinoLink;
 use firmware_bridge::clock::MonotonicClock;
 use firmware_bridge::config::{BridgeConfig, read_key_file, write_new_key_file};
+use firmware_bridge::logging::{self, LIFECYCLE};
 use firmware_bridge::node::BridgeNode;
 use firmware_bridge::secure::Entropy;
-use firmware_bridge::serve::{Server, log};
+use firmware_bridge::serve::Server;
 
 #[derive(Debug, Parser)]
 #[command(
@@ -42,6 +44,7 @@ enum Command {
 
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
+    logging::init();
     match (cli.command, cli.config) {
         (Some(Command::Keygen { file }), _) => keygen(&file),
         (None, Some(config)) => serve(&config),
@@ -89,7 +92,7 @@ fn serve(config_path: &Path) -> anyhow::Result<()> {
         bail!("the serve loop panicked; the Arduino was told to brake as it unwound");
     };
     let counters = counters?;
-    log(&format!("stopped; {counters:?}"));
+    info!(target: LIFECYCLE, "stopped; {counters}");
     Ok(())
 }
 
@@ -103,19 +106,19 @@ async fn shutdown_signal() {
                 term.recv().await;
             }
             Err(e) => {
-                log(&format!("cannot watch SIGTERM: {e}"));
+                warn!("cannot watch SIGTERM: {e}");
                 std::future::pending::<()>().await;
             }
         }
     };
     let interrupt = async {
         if let Err(e) = tokio::signal::ctrl_c().await {
-            log(&format!("cannot watch Ctrl-C: {e}"));
+            warn!("cannot watch Ctrl-C: {e}");
             std::future::pending::<()>().await;
         }
     };
     tokio::select! {
-        () = terminate => log("SIGTERM"),
-        () = interrupt => log("Ctrl-C"),
+        () = terminate => info!(target: LIFECYCLE, "SIGTERM"),
+        () = interrupt => info!(target: LIFECYCLE, "Ctrl-C"),
     }
 }
