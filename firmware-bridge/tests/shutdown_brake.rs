@@ -430,9 +430,16 @@ fn assert_logged_as_lines(log: &str) {
             "not a UTC time: {line}"
         );
         assert!(["INFO", "WARN", "ERROR"].contains(&level), "{line}");
-        assert!(words.next().is_some_and(|t| t.ends_with(':')), "no target: {line}");
+        assert!(
+            words.next().is_some_and(|t| t.ends_with(':')),
+            "no target: {line}"
+        );
     }
-    for lifecycle in ["listening on", "shutting down: emergency brake", "stopped; "] {
+    for lifecycle in [
+        "listening on",
+        "shutting down: emergency brake",
+        "stopped; ",
+    ] {
         assert!(
             log.lines()
                 .any(|l| l.contains(" INFO lifecycle: ") && l.contains(lifecycle)),

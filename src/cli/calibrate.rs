@@ -8,6 +8,7 @@ use clap::{Args, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 use nalgebra::IsometryMatrix3;
 use serde_json::json;
+use tracing::warn;
 
 use crate::cli::{Failure, InputContext, load_plan};
 use yardmaster::io::files::{Overwrite, write_atomic};
@@ -355,7 +356,7 @@ fn find_boards(paths: &[PathBuf], size: BoardSize) -> Result<Boards, Failure> {
         let image = match read_gray_image(path) {
             Ok(image) => image,
             Err(error) => {
-                eprintln!("{error}; left out");
+                warn!("{error}; left out");
                 left_out.push(LeftOut {
                     image: name,
                     reason: error.to_string(),
@@ -385,7 +386,7 @@ fn find_boards(paths: &[PathBuf], size: BoardSize) -> Result<Boards, Failure> {
         match find_chessboard_corners(&image, size, &DetectOptions::default()) {
             Ok(corners_px) => views.push(Some(BoardView { name, corners_px })),
             Err(e) => {
-                eprintln!("{name}: no board found ({e}); left out");
+                warn!("{name}: no board found ({e}); left out");
                 left_out.push(LeftOut {
                     image: name,
                     reason: format!("no board found ({e})"),
@@ -420,7 +421,7 @@ fn pass_gate(what: &str, failures: &GateFailures, force: bool) -> Result<(), Fai
         return Ok(());
     }
     if force {
-        eprintln!("{what}: {failures}; written anyway (--force)");
+        warn!("{what}: {failures}; written anyway (--force)");
         return Ok(());
     }
     Err(Failure::Input(anyhow!(

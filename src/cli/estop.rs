@@ -1,4 +1,4 @@
-//! `yardmaster estop [--lab lab.toml] [--loco ID]`: stops locomotives on their own bridges.
+//! `yardmaster estop [--lab lab.toml] [--loco ID] [--json]`: stops locomotives on their own bridges.
 //!
 //! Independent of whether the controller runs: for each locomotive lab.toml names (or only
 //! `--loco`), a session of its own to the bridge — the Noise handshake with the locomotive's key, a
@@ -15,6 +15,7 @@ use std::time::Duration as StdDuration;
 
 use anyhow::{Context, anyhow};
 use clap::Args;
+use serde::Serialize;
 
 use crate::cli::{Failure, InputContext};
 use firmware_bridge::config::read_key_file;
@@ -37,6 +38,10 @@ pub struct EstopArgs {
     /// Stop only this locomotive (its id in lab.toml); all of them otherwise.
     #[arg(long)]
     loco: Option<u16>,
+    /// Print the outcomes as JSON (`{"locos": [{"loco", "name", "address", "stopped", "reason"}],
+    /// "stopped", "not_stopped"}`) instead of a line per locomotive; the exit status is the same.
+    #[arg(long)]
+    json: bool,
 }
 
 /// One locomotive's outcome.
@@ -45,6 +50,25 @@ struct Outcome {
     name: String,
     address: Option<SocketAddr>,
     result: Result<(), String>,
+}
+
+/// An outcome as `--json` prints it.
+#[derive(Serialize)]
+struct OutcomeJson<'a> {
+    loco: u16,
+    name: &'a str,
+    address: Option<String>,
+    stopped: bool,
+    /// Why it is not known to be stopped.
+    reason: Option<&'a str>,
+}
+
+/// What `--json` prints.
+#[derive(Serialize)]
+struct EstopJson<'a> {
+    locos: Vec<OutcomeJson<'a>>,
+    stopped: usize,
+    not_stopped: usize,
 }
 
 pub fn run(args: EstopArgs) -> Result<(), Failure> {
@@ -67,20 +91,20 @@ pub fn run(args: EstopArgs) -> Result<(), Failure> {
         .context("cannot start the tokio runtime")
         .map_err(Failure::Other)?;
     let outcomes = runtime.block_on(stop_all(targets));
-    let mut failed = 0;
-    for outcome in &outcomes {
-        let at = outcome
-            .address
-            .map_or_else(String::new, |a| format!(" at {a}"));
-        match &outcome.result {
-            Ok(()) => println!("loco {} ({}){at}: stopped", outcome.loco, outcome.name),
-            Err(e) => {
-                failed += 1;
-                println!(
-                    "loco {} ({}){at}: NOT STOPPED: {e}",
-                    outcome.loco, outcome.name
-                );
-            }
+    let failed = outcomes.iter().filter(|o| o.result.is_err()).count();
+    if args.json {
+        let report = EstopJson {
+            locos: outcomes.iter().map(OutcomeJson::from).collect(),
+            stopped: outcomes.len() - failed,
+            not_stopped: failed,
+        };
+        let text = serde_json::to_string_pretty(&report)
+            .context("cannot write the outcomes")
+            .map_err(Failure::Other)?;
+        println!("{text}");
+    } else {
+        for outcome in &outcomes {
+            println!("{}", describe(outcome));
         }
     }
     if failed == 0 {
@@ -90,6 +114,32 @@ pub fn run(args: EstopArgs) -> Result<(), Failure> {
             "{failed} of {} locomotives not confirmed stopped",
             outcomes.len()
         )))
+    }
+}
+
+impl<'a> From<&'a Outcome> for OutcomeJson<'a> {
+    fn from(outcome: &'a Outcome) -> Self {
+        Self {
+            loco: outcome.loco,
+            name: &outcome.name,
+            address: outcome.address.map(|a| a.to_string()),
+            stopped: outcome.result.is_ok(),
+            reason: outcome.result.as_ref().err().map(String::as_str),
+        }
+    }
+}
+
+/// One locomotive's line: `loco 1 (BR 80) at 10.0.0.21:7401: stopped`, or NOT STOPPED and why.
+fn describe(outcome: &Outcome) -> String {
+    let at = outcome
+        .address
+        .map_or_else(String::new, |a| format!(" at {a}"));
+    match &outcome.result {
+        Ok(()) => format!("loco {} ({}){at}: stopped", outcome.loco, outcome.name),
+        Err(e) => format!(
+            "loco {} ({}){at}: NOT STOPPED: {e}",
+            outcome.loco, outcome.name
+        ),
     }
 }
 

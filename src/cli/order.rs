@@ -19,6 +19,7 @@ use yardmaster::source::BadValue;
 use anyhow::anyhow;
 use clap::Args;
 use serde::Serialize;
+use tracing::warn;
 
 use crate::cli::run::load_scenario;
 use crate::cli::{Failure, InputContext, load_plan, route_edges};
@@ -207,7 +208,7 @@ fn send_waiting(
             Ok(reply) => return Ok(reply),
             Err(e) if e.kind() == std::io::ErrorKind::ConnectionRefused && left.ns > 0 => {
                 if !said_waiting {
-                    eprintln!("no controller on {control} yet; trying again for up to {wait_s} s");
+                    warn!("no controller on {control} yet; trying again for up to {wait_s} s");
                     said_waiting = true;
                 }
                 std::thread::sleep(RETRY_PERIOD);

@@ -21,6 +21,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, anyhow};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
+use tracing::warn;
 
 use crate::cli::{Failure, InputContext, load_plan};
 use yardmaster::io::files::{MAX_SCAN_FILE_BYTES, Overwrite, read_bytes, write_atomic};
@@ -136,7 +137,7 @@ pub fn run(args: ReplayArgs) -> Result<(), Failure> {
         let fit = judge.plan_fit();
         if fit.probably_wrong() {
             let warning = wrong_plan(path, &fit);
-            eprintln!("warning: {warning}");
+            warn!("{warning}");
             report.warnings.push(warning);
         }
     }

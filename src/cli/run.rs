@@ -14,6 +14,8 @@ use yardmaster::runtime::camera::{CameraMode, CameraOptions, DEFAULT_CAMERA_RATE
 use yardmaster::vision::calib::file as calibration_file;
 
 use crate::cli::{Failure, InputContext};
+use firmware_bridge::logging::LIFECYCLE;
+use tracing::{info, warn};
 use yardmaster::config::{DEFAULT_SCALE, plausible};
 use yardmaster::fusion::FusionConfig;
 use yardmaster::io::files::{FileError, Overwrite};
@@ -336,7 +338,8 @@ fn run_lab(
         Some(m) => format!("Marvelmind on {}", m.port.display()),
         None => "no Marvelmind system (the bridges run on their dead reckoning)".to_owned(),
     };
-    eprintln!(
+    info!(
+        target: LIFECYCLE,
         "{}: plan \"{}\", {} locomotives, {cameras}, {sensors}; orders on {} (`yardmaster order \
          --lab {}`); the live cameras are not wired yet",
         lab.name,
@@ -351,21 +354,19 @@ fn run_lab(
         Ok(file)
     }) {
         Ok(file) => {
-            eprintln!("recording to {}", file.display());
+            info!(target: LIFECYCLE, "recording to {}", file.display());
             Some(file)
         }
         Err(e) => {
-            eprintln!("cannot record the run ({e:#}); it goes on without a recording");
+            warn!("cannot record the run ({e:#}); it goes on without a recording");
             None
         }
     };
-    let finished = controller.run(until, &stop, &mut |event| {
-        eprintln!("{}", describe_live(event));
-    });
+    let finished = controller.run(until, &stop, &mut log_live);
     if let Some(file) = recording
         && finished
     {
-        eprintln!("recorded {}", file.display());
+        info!(target: LIFECYCLE, "recorded {}", file.display());
     }
     Ok(())
 }
@@ -394,6 +395,34 @@ fn live_recorder(
     Ok((file, recorder))
 }
 
+/// Logs what happened in the live run: what the operator must look into (a link lost, a refusal, an
+/// outage, a failed recording) as a warning; a link or the modem coming up as a start-up line
+/// ([`LIFECYCLE`], shown by default); the rest, orders taken and locomotives placed, as
+/// information (`RUST_LOG=info`).
+fn log_live(event: &LiveEvent) {
+    let line = describe_live(event);
+    match event {
+        LiveEvent::Disconnected { .. }
+        | LiveEvent::Refused { .. }
+        | LiveEvent::RecordingFailed { .. }
+        | LiveEvent::Marvelmind(
+            MarvelmindEvent::Outage { .. } | MarvelmindEvent::NoRealtimeClock { .. },
+        )
+        | LiveEvent::Order {
+            reply: OrderReply::Refused { .. },
+            ..
+        } => warn!("{line}"),
+        LiveEvent::Connected { .. }
+        | LiveEvent::Marvelmind(
+            MarvelmindEvent::Connected { .. } | MarvelmindEvent::ClockPlaced { .. },
+        ) => info!(target: LIFECYCLE, "{line}"),
+        LiveEvent::Placed { .. } | LiveEvent::Held { .. } | LiveEvent::Order { .. } => {
+            info!("{line}");
+        }
+    }
+}
+
+/// One line for a live event, its time on the run's clock first.
 fn describe_live(event: &LiveEvent) -> String {
     match event {
         LiveEvent::Connected { t, loco } => format!("{:8.2} s  {loco}: link up", t.as_secs_f64()),
@@ -413,7 +442,7 @@ fn describe_live(event: &LiveEvent) -> String {
             s_mm,
             facing,
         } => format!(
-            "{:8.2} s  {loco}: placed in fusion at {edge}@{s_mm:.0}, facing {facing:?}",
+            "{:8.2} s  {loco}: placed in fusion at {edge}@{s_mm:.0}, facing {facing}",
             t.as_secs_f64()
         ),
         LiveEvent::Marvelmind(event) => describe_marvelmind(event),

@@ -6,6 +6,7 @@ use anyhow::{Context, anyhow};
 use clap::{Args, Subcommand};
 use image::DynamicImage;
 use serde_json::json;
+use tracing::warn;
 
 use crate::cli::{Failure, InputContext};
 use yardmaster::io::files::{Overwrite, write_atomic};
@@ -123,7 +124,7 @@ fn homography(args: HomographyArgs) -> Result<(), Failure> {
                 "{failure} (--force prints it anyway)"
             )));
         }
-        eprintln!("{failure}; printed anyway (--force)");
+        warn!("{failure}; printed anyway (--force)");
     }
     let h = estimate.model;
     let rows: Vec<[f64; 3]> = (0..3).map(|r| [h[(r, 0)], h[(r, 1)], h[(r, 2)]]).collect();
@@ -270,7 +271,7 @@ fn check_order(
         args.b.display()
     );
     if args.force {
-        eprintln!("{message}; stitched as given (--force)");
+        warn!("{message}; stitched as given (--force)");
         return Ok(());
     }
     Err(Failure::Input(anyhow!(

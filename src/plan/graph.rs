@@ -97,6 +97,16 @@ pub enum Direction {
     Decreasing,
 }
 
+impl std::fmt::Display for Direction {
+    /// `increasing s` or `decreasing s`: the way along its edge, in the words of the plan's files.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Direction::Increasing => "increasing s",
+            Direction::Decreasing => "decreasing s",
+        })
+    }
+}
+
 impl Direction {
     pub fn reversed(self) -> Direction {
         match self {

@@ -2,6 +2,8 @@
 //! marvelmind-protocol.md). Fields hold the raw wire values, so `decode(encode(p)) == p` holds
 //! exactly; the methods convert to mm, ms and rad at this edge.
 
+use std::fmt;
+
 use serde::{Serialize, Serializer};
 
 /// Frame type of streaming data (`FF 47 …`).
@@ -214,6 +216,118 @@ pub enum Packet {
     Quality(Quality),
 }
 
+impl fmt::Display for SensorTime {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            SensorTime::HedgeMs(ms) => write!(f, "hedge time {ms} ms"),
+            SensorTime::UnixMs(ms) => write!(f, "Unix {ms} ms"),
+        }
+    }
+}
+
+/// One line in words, as `marvelmind decode` prints a packet that is not a position.
+impl fmt::Display for Packet {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        fn triple<T: fmt::Display>(v: &[T; 3]) -> String {
+            format!("({}, {}, {})", v[0], v[1], v[2])
+        }
+        fn beacons(
+            f: &mut fmt::Formatter<'_>,
+            unit: &str,
+            list: impl ExactSizeIterator<Item = (u8, [i32; 3])>,
+        ) -> fmt::Result {
+            if list.len() == 0 {
+                return f.write_str("beacons: none");
+            }
+            f.write_str("beacons:")?;
+            for (i, (address, xyz)) in list.enumerate() {
+                let sep = if i == 0 { " " } else { ", " };
+                write!(f, "{sep}{address} at {} {unit}", triple(&xyz))?;
+            }
+            Ok(())
+        }
+        match self {
+            Packet::PositionCm(p) => write!(
+                f,
+                "position of hedge {}: {} cm",
+                p.address,
+                triple(&[p.x_cm, p.y_cm, p.z_cm])
+            ),
+            Packet::PositionMm(p) => write!(
+                f,
+                "position of hedge {}: {} mm",
+                p.address,
+                triple(&[p.x_mm, p.y_mm, p.z_mm])
+            ),
+            Packet::PositionMmRealtime(p) => write!(
+                f,
+                "position of hedge {} at Unix {} ms: {} mm",
+                p.address,
+                p.unix_ms,
+                triple(&[p.x_mm, p.y_mm, p.z_mm])
+            ),
+            Packet::BeaconsCm(list) => beacons(
+                f,
+                "cm",
+                list.iter().map(|b| {
+                    (
+                        b.address,
+                        [i32::from(b.x_cm), i32::from(b.y_cm), i32::from(b.z_cm)],
+                    )
+                }),
+            ),
+            Packet::BeaconsMm(list) => beacons(
+                f,
+                "mm",
+                list.iter().map(|b| (b.address, [b.x_mm, b.y_mm, b.z_mm])),
+            ),
+            Packet::RawImu(imu) => write!(
+                f,
+                "raw IMU of hedge {} at {}: acceleration {}, gyroscope {}, compass {} (raw units)",
+                imu.address,
+                imu.timestamp,
+                triple(&imu.accel),
+                triple(&imu.gyro),
+                triple(&imu.compass)
+            ),
+            Packet::FusedImu(imu) => write!(
+                f,
+                "fused IMU of hedge {} at {}: {} mm, velocity {} mm/s",
+                imu.address,
+                imu.timestamp,
+                triple(&[imu.x_mm, imu.y_mm, imu.z_mm]),
+                triple(&imu.velocity_mm_per_s)
+            ),
+            Packet::RawDistances(d) => {
+                write!(f, "distances of hedge {} at {}:", d.hedge, d.timestamp)?;
+                let mut any = false;
+                for item in d.items.iter().filter(|i| i.beacon != 0) {
+                    let sep = if any { ", " } else { " " };
+                    any = true;
+                    if item.flags & 1 == 0 {
+                        write!(f, "{sep}beacon {} {} mm", item.beacon, item.distance_mm)?;
+                    } else {
+                        write!(f, "{sep}beacon {} not available", item.beacon)?;
+                    }
+                }
+                if any { Ok(()) } else { f.write_str(" none") }
+            }
+            Packet::Telemetry(t) => write!(
+                f,
+                "telemetry of {}: battery {} mV, RSSI {} dBm",
+                t.address, t.battery_mv, t.rssi_dbm
+            ),
+            Packet::Quality(q) => {
+                write!(f, "quality of {}: {} %", q.address, q.quality_percent)?;
+                match q.geofence_alarm {
+                    0 => Ok(()),
+                    zone => write!(f, ", geofence alarm in zone {zone}"),
+                }
+            }
+        }
+    }
+}
+
 /// A beacon list as a map `{"beacons": […]}`, which an internally tagged enum can tag.
 fn serialize_beacons<S: Serializer, T: Serialize>(beacons: &[T], s: S) -> Result<S::Ok, S::Error> {
     #[derive(Serialize)]
@@ -422,6 +536,32 @@ mod tests {
         assert_eq!(
             serde_json::to_string(&position_cm(1, 0, 0)).unwrap(),
             r#"{"type":"position_cm","timestamp":1,"x_cm":7,"y_cm":-16,"z_cm":156,"flags":0,"address":3,"orientation":0,"since_emission_ms":12}"#
+        );
+    }
+
+    #[test]
+    fn packets_are_said_in_words() {
+        assert_eq!(Packet::BeaconsCm(Vec::new()).to_string(), "beacons: none");
+        let beacons = Packet::BeaconsMm(vec![BeaconMm {
+            address: 4,
+            x_mm: 10,
+            y_mm: -20,
+            z_mm: 2500,
+            flags: 0,
+        }]);
+        assert_eq!(beacons.to_string(), "beacons: 4 at (10, -20, 2500) mm");
+        let quality = Packet::Quality(Quality {
+            address: 9,
+            quality_percent: 87,
+            geofence_alarm: 2,
+        });
+        assert_eq!(
+            quality.to_string(),
+            "quality of 9: 87 %, geofence alarm in zone 2"
+        );
+        assert_eq!(
+            position_cm(1, 0, 0).to_string(),
+            "position of hedge 3: (7, -16, 156) cm"
         );
     }
 }

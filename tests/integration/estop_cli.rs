@@ -62,8 +62,28 @@ fn estop_stops_the_running_bridge_and_reports_the_other() {
     assert_eq!(unknown.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&unknown.stderr).contains("names no locomotive 9"));
 
+    // As JSON: the same outcomes, and the same exit status.
+    let json = yardmaster(&["estop", "--lab", lab_arg, "--json"]);
+    assert_eq!(json.status.code(), Some(1), "{json:?}");
+    let report: serde_json::Value = serde_json::from_slice(&json.stdout).unwrap();
+    assert_eq!(report["stopped"], 1);
+    assert_eq!(report["not_stopped"], 1);
+    let locos = report["locos"].as_array().unwrap();
+    assert_eq!(locos[0]["loco"], 1);
+    assert_eq!(locos[0]["address"], address.to_string());
+    assert_eq!(locos[0]["stopped"], true);
+    assert_eq!(locos[0]["reason"], serde_json::Value::Null);
+    assert_eq!(locos[1]["stopped"], false);
+    assert!(
+        locos[1]["reason"]
+            .as_str()
+            .unwrap()
+            .starts_with("cannot connect"),
+        "{report}"
+    );
+
     let counters = bridge.stop();
-    assert_eq!(counters.sessions_opened, 2);
+    assert_eq!(counters.sessions_opened, 3);
     assert_eq!(counters.handshakes_failed, 0);
     std::fs::remove_dir_all(&dir).unwrap();
 }

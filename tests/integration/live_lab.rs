@@ -74,6 +74,8 @@ impl Controller {
     fn start(args: &[&str]) -> Self {
         let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_yardmaster"))
             .args(args)
+            // Every event: orders taken and placements are information, not shown by default.
+            .env("RUST_LOG", "info")
             .stderr(std::process::Stdio::piped())
             .spawn()
             .unwrap();
@@ -163,6 +165,7 @@ fn run_lab_takes_an_order_from_the_control_port_and_dispatches_it_to_the_bridge(
 
     let mut controller = std::process::Command::new(env!("CARGO_BIN_EXE_yardmaster"))
         .args(["run", "--lab", lab_arg, "--duration-s", "30"])
+        .env("RUST_LOG", "info")
         .stderr(std::process::Stdio::piped())
         .spawn()
         .unwrap();

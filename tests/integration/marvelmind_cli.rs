@@ -100,6 +100,21 @@ fn an_outlier_is_left_out_and_listed_and_the_registration_written() {
         &again,
         &format!("{} exists; --force replaces it", out.display()),
     );
+    // As JSON: the same fit, each pair's residual, nothing else on stderr.
+    let json = register(&[csv.to_str().unwrap(), "--json"]);
+    assert!(json.status.success(), "{}", stderr(&json));
+    assert_eq!(stderr(&json), "");
+    let report: serde_json::Value = serde_json::from_slice(&json.stdout).unwrap();
+    let printed: Registration = serde_json::from_value(report["registration"].clone()).unwrap();
+    assert_eq!(printed, saved);
+    let pairs = report["pairs"].as_array().unwrap();
+    assert_eq!(pairs.len(), 8);
+    assert_eq!(pairs[4]["pair"], "pair 5 (line 6)");
+    assert_eq!(pairs[4]["outlier"], true);
+    assert_eq!(pairs.iter().filter(|p| p["outlier"] == true).count(), 1);
+    assert_eq!(report["inliers"], 7);
+    assert_eq!(report["gate_refusal"], serde_json::Value::Null);
+    assert_eq!(report["written"], serde_json::Value::Null);
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
@@ -274,4 +289,69 @@ fn decode_refuses_a_device_and_streams_a_large_capture_as_it_decodes_the_whole()
     assert_eq!(totals["skipped_bytes"], counters.bytes_skipped);
     assert_eq!(totals["by_code"]["0x0001"], 142 * 400);
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// `marvelmind read --json` on a real pseudo-terminal: once the reader logs its connection, the
+/// real capture is written to the port; every frame comes out as a JSON line with its arrival
+/// time, then the counts, and the log on stderr is one line per event.
+#[test]
+fn read_json_prints_every_frame_of_a_live_port_then_the_counts() {
+    use std::io::{BufRead, BufReader, Write};
+    use std::process::{Command, Stdio};
+
+    use serialport::SerialPort as _;
+
+    const CAPTURE: &[u8] = include_bytes!("../data/marvelmind/hedge-stream-2016.bin");
+    let (mut master, slave) = serialport::TTYPort::pair().unwrap();
+    let port = slave.name().unwrap();
+    drop(slave);
+    let mut child = Command::new(env!("CARGO_BIN_EXE_yardmaster"))
+        .args([
+            "marvelmind",
+            "read",
+            "--port",
+            &port,
+            "--duration-s",
+            "3",
+            "--json",
+        ])
+        .env_remove("RUST_LOG")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut log = BufReader::new(child.stderr.take().unwrap());
+    let mut first = String::new();
+    log.read_line(&mut first).unwrap();
+    assert!(
+        first.contains(" INFO lifecycle: ") && first.contains(&format!("connected to {port}")),
+        "{first}"
+    );
+    master.write_all(CAPTURE).unwrap();
+    master.flush().unwrap();
+    let output = child.wait_with_output().unwrap();
+    let mut rest = String::new();
+    std::io::Read::read_to_string(&mut log, &mut rest).unwrap();
+    assert!(output.status.success(), "{first}{rest}");
+    assert_eq!(rest, "", "nothing but the connection is logged by default");
+
+    let stdout = String::from_utf8(output.stdout).unwrap();
+    let lines: Vec<serde_json::Value> = stdout
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let (frames, _) = decode_all(CAPTURE);
+    let (totals, printed) = lines.split_last().unwrap();
+    assert_eq!(printed.len(), frames.len());
+    for (line, frame) in printed.iter().zip(&frames) {
+        assert_eq!(line["offset"], frame.stream_offset);
+        assert!(line["t_arrival_s"].as_f64().unwrap() > 0.0, "{line}");
+        assert_eq!(
+            line.get("position").is_some(),
+            frame.packet.hedge_position().is_some()
+        );
+    }
+    assert_eq!(totals["frames"], frames.len());
+    assert_eq!(totals["crc_errors"], 0);
+    assert_eq!(totals["dropped_chunks"], 0);
 }

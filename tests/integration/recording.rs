@@ -722,7 +722,12 @@ fn replay_warns_of_a_plan_the_fixes_miss() {
             && warning.contains(" fixes lie more than 100 mm from its tracks (median "),
         "{warning}"
     );
-    assert_eq!(stderr, format!("warning: {warning}\n"));
+    // Logged once, as one warning line (off a terminal: time, level, target, message).
+    assert_eq!(stderr.lines().count(), 1, "{stderr}");
+    assert!(
+        stderr.contains(" WARN ") && stderr.trim_end().ends_with(warning),
+        "{stderr}"
+    );
     // Its own plan: no warning.
     let (code, stdout, stderr) = replayed(&path, &["--plan", "tiny-switch"]);
     assert_eq!(code, Some(0), "{stderr}");

@@ -11,7 +11,7 @@ use serde::Serialize;
 
 use crate::cli::Failure;
 use yardmaster::io::files::{FileError, open_regular};
-use yardmaster::ultrasonic::codec::{Counters, Decoder};
+use yardmaster::ultrasonic::codec::{Counters, Decoded, Decoder};
 
 #[derive(Debug, Args)]
 pub struct DecodeArgs {
@@ -22,8 +22,9 @@ pub struct DecodeArgs {
     json: bool,
 }
 
+/// The decoder's counts, the last line of `decode --json` and `read --json`.
 #[derive(Debug, Serialize)]
-struct Totals {
+pub(super) struct Totals {
     frames: u64,
     crc_errors: u64,
     skipped_bytes: u64,
@@ -33,7 +34,7 @@ struct Totals {
     by_code: BTreeMap<String, u64>,
 }
 
-fn totals(c: &Counters) -> Totals {
+pub(super) fn totals(c: &Counters) -> Totals {
     Totals {
         frames: c.frames(),
         crc_errors: c.crc_failures,
@@ -49,14 +50,31 @@ fn totals(c: &Counters) -> Totals {
     }
 }
 
+/// One frame of `decode --json` and `read --json`.
 #[derive(Debug, Serialize)]
-struct FrameOut<'a> {
-    offset: u64,
-    code: String,
-    #[serde(flatten)]
-    packet: &'a yardmaster::ultrasonic::packet::Packet,
+pub(super) struct FrameOut<'a> {
+    /// When the reader took the frame's last chunk from the port, on the command's clock (`read`).
     #[serde(skip_serializing_if = "Option::is_none")]
-    position: Option<yardmaster::ultrasonic::packet::HedgePosition>,
+    pub t_arrival_s: Option<f64>,
+    pub offset: u64,
+    pub code: String,
+    #[serde(flatten)]
+    pub packet: &'a yardmaster::ultrasonic::packet::Packet,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub position: Option<yardmaster::ultrasonic::packet::HedgePosition>,
+}
+
+impl<'a> FrameOut<'a> {
+    /// A decoded frame as printed; `t_arrival_s` only for a live port.
+    pub(super) fn new(frame: &'a Decoded, t_arrival_s: Option<f64>) -> Self {
+        Self {
+            t_arrival_s,
+            offset: frame.stream_offset,
+            code: format!("0x{:04X}", frame.packet.code()),
+            packet: &frame.packet,
+            position: frame.packet.hedge_position(),
+        }
+    }
 }
 
 pub fn run(args: DecodeArgs) -> Result<(), Failure> {
@@ -145,13 +163,11 @@ fn write_frames(out: &mut impl Write, decoder: &mut Decoder, json: bool) -> std:
     while let Some(frame) = decoder.next_frame() {
         let code = format!("0x{:04X}", frame.packet.code());
         if json {
-            let line = FrameOut {
-                offset: frame.stream_offset,
-                code,
-                packet: &frame.packet,
-                position: frame.packet.hedge_position(),
-            };
-            writeln!(out, "{}", serde_json::to_string(&line)?)?;
+            writeln!(
+                out,
+                "{}",
+                serde_json::to_string(&FrameOut::new(&frame, None))?
+            )?;
         } else {
             match frame.packet.hedge_position() {
                 Some(p) => writeln!(
@@ -165,7 +181,7 @@ fn write_frames(out: &mut impl Write, decoder: &mut Decoder, json: bool) -> std:
                     p.z_mm,
                     if p.fix_available { "" } else { "  (no fix)" }
                 )?,
-                None => writeln!(out, "{:>7} {code} {:?}", frame.stream_offset, frame.packet)?,
+                None => writeln!(out, "{:>7} {code} {}", frame.stream_offset, frame.packet)?,
             }
         }
     }

@@ -1,5 +1,5 @@
-//! `yardmaster marvelmind register PAIRS.csv [--kind similarity|rigid] [--out FILE] [--force]`, or
-//! `--sim` for the simulated lab.
+//! `yardmaster marvelmind register PAIRS.csv [--kind similarity|rigid] [--out FILE] [--force]
+//! [--json]`, or `--sim` for the simulated lab.
 //!
 //! The fit is robust (outliers are left out and listed) and gated: a registration whose inliers'
 //! RMS residual, number or share of the pairs is beyond the thresholds of
@@ -11,6 +11,8 @@ use std::path::PathBuf;
 
 use anyhow::anyhow;
 use clap::{Args, ValueEnum};
+use serde::Serialize;
+use tracing::warn;
 
 use crate::cli::{Failure, InputContext, read_input};
 use yardmaster::io::files::{Overwrite, write_atomic};
@@ -45,6 +47,31 @@ pub struct RegisterArgs {
     /// Write (or print) it although the quality gate refuses it, and over an existing --out.
     #[arg(long)]
     force: bool,
+    /// Print the fit as JSON: the registration, each pair's residual and whether it was left out,
+    /// the gate's refusal (with --force) and the file written, if any.
+    #[arg(long)]
+    json: bool,
+}
+
+/// What `--json` prints.
+#[derive(Serialize)]
+struct RegisterJson<'a> {
+    registration: &'a Registration,
+    pairs: Vec<PairJson>,
+    inliers: usize,
+    /// Why the quality gate refuses the fit, when --force wrote it anyway.
+    gate_refusal: Option<String>,
+    /// The file written (`--out`), else the registration is only here.
+    written: Option<String>,
+}
+
+/// One survey pair in `--json`.
+#[derive(Serialize)]
+struct PairJson {
+    /// "pair 5 (line 7)", as in the messages.
+    pair: String,
+    residual_mm: f64,
+    outlier: bool,
 }
 
 /// The survey's pairs and where each came from, for the messages.
@@ -99,20 +126,22 @@ pub fn run(args: RegisterArgs) -> Result<(), Failure> {
     let registration = Registration::fit(&pairs, kind)
         .map_err(|e| anyhow!("{}: {e}", survey.source()))
         .input()?;
-    for (i, r) in registration.residuals_mm.iter().enumerate() {
-        let outlier = if registration.outliers.contains(&i) {
-            "  outlier, left out"
-        } else {
-            ""
-        };
-        eprintln!("{}: residual {r:.2} mm{outlier}", survey.name(i));
+    if !args.json {
+        for (i, r) in registration.residuals_mm.iter().enumerate() {
+            let outlier = if registration.outliers.contains(&i) {
+                "  outlier, left out"
+            } else {
+                ""
+            };
+            eprintln!("{}: residual {r:.2} mm{outlier}", survey.name(i));
+        }
+        eprintln!(
+            "RMS {:.2} mm over {} inliers of {} pairs",
+            registration.rms_mm,
+            registration.inliers(),
+            pairs.len()
+        );
     }
-    eprintln!(
-        "RMS {:.2} mm over {} inliers of {} pairs",
-        registration.rms_mm,
-        registration.inliers(),
-        pairs.len()
-    );
     let outlier_names: Vec<String> = registration
         .outliers
         .iter()
@@ -138,10 +167,12 @@ pub fn run(args: RegisterArgs) -> Result<(), Failure> {
         .validate()
         .map_err(|e| anyhow!("{}: the fit is implausible: {e}{outliers}", survey.source()))
         .input()?;
+    let mut gate_refusal = None;
     match registration.gate() {
         Ok(()) => {}
         Err(refusal) if args.force => {
-            eprintln!("the quality gate refuses it ({refusal}); written anyway (--force)");
+            warn!("the quality gate refuses it ({refusal}); written anyway (--force)");
+            gate_refusal = Some(refusal.to_string());
         }
         Err(refusal) => {
             return Err(anyhow!(
@@ -152,16 +183,35 @@ pub fn run(args: RegisterArgs) -> Result<(), Failure> {
             .input();
         }
     }
-    if !outlier_names.is_empty() {
+    if !outlier_names.is_empty() && !args.json {
         eprintln!("left out as outliers: {}", outlier_names.join("; "));
     }
     let text = registration.to_toml_string();
-    match args.out {
-        Some(path) => {
-            write_atomic(&path, text.as_bytes(), Overwrite::when(args.force))?;
+    if let Some(path) = &args.out {
+        write_atomic(path, text.as_bytes(), Overwrite::when(args.force))?;
+        if !args.json {
             eprintln!("wrote {}", path.display());
         }
-        None => print!("{text}"),
+    }
+    if args.json {
+        let report = RegisterJson {
+            registration: &registration,
+            pairs: (registration.residuals_mm.iter().enumerate())
+                .map(|(i, &residual_mm)| PairJson {
+                    pair: survey.name(i),
+                    residual_mm,
+                    outlier: registration.outliers.contains(&i),
+                })
+                .collect(),
+            inliers: registration.inliers(),
+            gate_refusal,
+            written: args.out.as_ref().map(|p| p.display().to_string()),
+        };
+        let json = serde_json::to_string_pretty(&report)
+            .map_err(|e| Failure::Other(anyhow!("cannot write the fit: {e}")))?;
+        println!("{json}");
+    } else if args.out.is_none() {
+        print!("{text}");
     }
     Ok(())
 }

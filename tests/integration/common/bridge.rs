@@ -119,7 +119,7 @@ pub fn write_key(path: &Path, psk: &Psk) {
         .mode(0o600)
         .open(path)
         .unwrap();
-    writeln!(file, "{}", psk.to_hex()).unwrap();
+    writeln!(file, "{}", psk.to_hex().as_str()).unwrap();
 }
 
 /// Waits until `done` holds or [`PATIENCE`] runs out; whether it held.

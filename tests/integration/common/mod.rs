@@ -67,6 +67,8 @@ pub fn yardmaster(args: &[&str]) -> std::process::Output {
     std::process::Command::new(env!("CARGO_BIN_EXE_yardmaster"))
         .args(args)
         .current_dir(env!("CARGO_MANIFEST_DIR"))
+        // The default log, whatever the caller's environment says.
+        .env_remove("RUST_LOG")
         .output()
         .unwrap_or_else(|e| panic!("cannot run yardmaster: {e}"))
 }
