@@ -4,7 +4,8 @@
 //! - **Filter.** `RUST_LOG` takes `tracing-subscriber`'s directives (`info`,
 //!   `warn,yardmaster::runtime=debug`, …). Unset, it is [`DEFAULT_FILTER`]: warnings and errors, and
 //!   the start-up and shut-down lines, which are logged at `info` on the target [`LIFECYCLE`] (what
-//!   a process serves or records, where, and how it ended). A `RUST_LOG` that does not parse is
+//!   a process serves or records, where, and how it ended), and off a terminal the progress of long
+//!   work every few seconds ([`PROGRESS`]). A `RUST_LOG` that does not parse is
 //!   said once on stderr and the default is used, so a typo never silences the log.
 //! - **Format.** On a terminal: the level (in colour) and the message, the fields after it. Otherwise
 //!   (a file, a pipe, systemd's journal): one line per event with the UTC time, the level, the
@@ -21,8 +22,13 @@ use tracing_subscriber::EnvFilter;
 /// `tracing::info!(target: LIFECYCLE, "listening on {addr}")`.
 pub const LIFECYCLE: &str = "lifecycle";
 
-/// The filter when `RUST_LOG` is unset or empty: warnings, errors and the [`LIFECYCLE`] lines.
-pub const DEFAULT_FILTER: &str = "warn,lifecycle=info";
+/// The target of the progress lines of long work when stderr is not a terminal (where a progress
+/// bar shows it instead): a line every few seconds, shown unless `RUST_LOG` says otherwise.
+pub const PROGRESS: &str = "progress";
+
+/// The filter when `RUST_LOG` is unset or empty: warnings, errors, the [`LIFECYCLE`] lines and the
+/// [`PROGRESS`] lines.
+pub const DEFAULT_FILTER: &str = "warn,lifecycle=info,progress=info";
 
 /// Installs the stderr subscriber for the process; a second call does nothing.
 pub fn init() {
@@ -70,7 +76,7 @@ mod tests {
     fn unset_or_empty_gives_the_default() {
         for unset in [None, Some(""), Some("  ")] {
             let (filter, bad) = filter_from(unset);
-            assert_eq!(filter.to_string(), "lifecycle=info,warn");
+            assert_eq!(filter.to_string(), "progress=info,lifecycle=info,warn");
             assert_eq!(bad, None);
         }
     }
@@ -85,7 +91,7 @@ mod tests {
     #[test]
     fn a_bad_filter_falls_back_to_the_default_and_says_why() {
         let (filter, bad) = filter_from(Some("serve=loud"));
-        assert_eq!(filter.to_string(), "lifecycle=info,warn");
+        assert_eq!(filter.to_string(), "progress=info,lifecycle=info,warn");
         let bad = bad.unwrap();
         assert!(bad.starts_with("\"serve=loud\" is not a filter ("), "{bad}");
     }

@@ -5,11 +5,11 @@ use std::path::{Path, PathBuf};
 
 use anyhow::anyhow;
 use clap::{Args, Subcommand, ValueEnum};
-use indicatif::{ProgressBar, ProgressStyle};
 use nalgebra::IsometryMatrix3;
 use serde_json::json;
 use tracing::warn;
 
+use crate::cli::progress::{Progress, Unit};
 use crate::cli::{Failure, InputContext, load_plan};
 use yardmaster::io::files::{Overwrite, write_atomic};
 use yardmaster::io::image_files::read_gray_image;
@@ -90,11 +90,13 @@ pub struct ExportArgs {
 #[derive(Clone, Copy, Debug, ValueEnum)]
 enum Model {
     /// OpenCV's default: k1, k2, p1, p2, k3.
+    #[value(name = "brown_conrady", alias = "brown-conrady")]
     BrownConrady,
     /// OpenCV's CALIB_RATIONAL_MODEL: k1–k6, p1, p2.
     Rational,
-    /// OpenCV's fisheye (Kannala–Brandt): k1–k4.
-    Fisheye,
+    /// OpenCV's fisheye (cv::fisheye, Kannala–Brandt): k1–k4.
+    #[value(name = "kannala_brandt", alias = "fisheye")]
+    KannalaBrandt,
 }
 
 #[derive(Debug, Args)]
@@ -150,7 +152,7 @@ pub struct IntrinsicsArgs {
     /// The chessboard images (PNG, JPEG, PGM/PPM, BMP or TIFF, recognised by their content).
     #[arg(required = true)]
     images: Vec<PathBuf>,
-    #[arg(long, value_enum, default_value = "brown-conrady")]
+    #[arg(long, value_enum, default_value = "brown_conrady")]
     model: Model,
     /// The camera's id, which names its calibration file.
     #[arg(long, default_value = "camera")]
@@ -479,7 +481,7 @@ fn intrinsics(args: IntrinsicsArgs) -> Result<(), Failure> {
     let model = match args.model {
         Model::BrownConrady => DistortionModel::BrownConrady,
         Model::Rational => DistortionModel::Rational,
-        Model::Fisheye => DistortionModel::KannalaBrandt,
+        Model::KannalaBrandt => DistortionModel::KannalaBrandt,
     };
     let (calibration, outliers) = calibrate_intrinsics_without_outliers(
         &board,
@@ -854,12 +856,12 @@ fn sim(args: SimArgs) -> Result<(), Failure> {
         image_scale: args.image_scale,
         board: SIM_BOARD,
     };
-    let bar = ProgressBar::new(0);
-    bar.set_style(
-        ProgressStyle::with_template("{msg:48} [{bar:30}] {pos}/{len}")
-            .map_err(|e| Failure::Other(e.into()))?
-            .progress_chars("=> "),
+    let mut progress = Progress::new(
+        "calibrate sim",
+        Unit::Items("views"),
+        "{msg:48} [{bar:30}] {pos}/{len}",
     );
+    let (mut view_done, mut views_total) = (0, 0);
     let calibration = calibrate_simulated_lab(&world, &graph, &options, &mut |step| match step {
         SimCalibrationStep::View {
             camera,
@@ -867,23 +869,18 @@ fn sim(args: SimArgs) -> Result<(), Failure> {
             view,
             views,
         } => {
-            bar.set_length(*views as u64);
-            bar.set_position(*view as u64);
-            bar.set_message(format!("{camera}: {purpose}"));
+            (view_done, views_total) = (*view as u64, *views as u64);
+            progress.update(view_done, views_total, format!("{camera}: {purpose}"));
         }
         SimCalibrationStep::BoardNotFound { view, reason } => {
-            let line = format!("{view}: {reason}");
-            // A hidden bar (stderr not a terminal) drops println: say it plainly then.
-            if bar.is_hidden() {
-                eprintln!("{line}");
-            } else {
-                bar.println(line);
-            }
+            progress.warn(&format!("{view}: {reason}"));
         }
-        SimCalibrationStep::Fitting { what } => bar.set_message(what.clone()),
+        SimCalibrationStep::Fitting { what } => {
+            progress.update(view_done, views_total, what.clone());
+        }
     })
     .map_err(|e| Failure::Other(e.into()))?;
-    bar.finish_and_clear();
+    progress.finish();
     for camera in &calibration.cameras {
         write_camera_file(&args.out.join(camera.file_name()), camera, overwrite)?;
     }

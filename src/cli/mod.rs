@@ -10,6 +10,7 @@ mod estop;
 mod marvelmind;
 mod order;
 mod plan;
+mod progress;
 mod replay;
 mod run;
 mod stitch;

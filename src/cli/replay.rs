@@ -20,9 +20,9 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, anyhow};
 use clap::Args;
-use indicatif::{ProgressBar, ProgressStyle};
 use tracing::warn;
 
+use crate::cli::progress::{Progress, Unit};
 use crate::cli::{Failure, InputContext, load_plan};
 use yardmaster::io::files::{MAX_SCAN_FILE_BYTES, Overwrite, read_bytes, write_atomic};
 use yardmaster::io::recording::RecordingError;
@@ -76,23 +76,24 @@ pub fn run(args: ReplayArgs) -> Result<(), Failure> {
     let options = ReplayOptions {
         frames: !args.no_frames,
     };
-    // A progress bar on stderr while the replay runs (hidden when stderr is not a terminal).
-    let bar = ProgressBar::new(0);
-    bar.set_style(
-        ProgressStyle::with_template("{spinner} [{bar:30}] {bytes}/{total_bytes} · {msg}")
-            .unwrap_or_else(|_| ProgressStyle::default_bar())
-            .progress_chars("=> "),
+    // A bar on a terminal, else a line every few seconds.
+    let mut progress = Progress::new(
+        "replay",
+        Unit::Bytes,
+        "{spinner} [{bar:30}] {bytes}/{total_bytes} · {msg}",
     );
     let replay = replay_file_observed(&args.file, &options, &mut |p: ReplayProgress| {
-        bar.set_length(p.bytes_total);
-        bar.set_position(p.bytes_done);
-        bar.set_message(format!(
-            "{} messages, t = {:.1} s",
-            p.messages_done,
-            p.t.as_secs_f64()
-        ));
+        progress.update(
+            p.bytes_done,
+            p.bytes_total,
+            format!(
+                "{} messages, t = {:.1} s",
+                p.messages_done,
+                p.t.as_secs_f64()
+            ),
+        );
     });
-    bar.finish_and_clear();
+    progress.finish();
     // A file that cannot be opened names itself; anything found inside it is named by the file.
     let replay = replay
         .map_err(|e| match e {

@@ -8,11 +8,11 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::{Context, anyhow};
 use clap::Args;
-use indicatif::{ProgressBar, ProgressStyle};
 use yardmaster::runtime::calibration::CameraSetCalibration;
 use yardmaster::runtime::camera::{CameraMode, CameraOptions, DEFAULT_CAMERA_RATE_HZ};
 use yardmaster::vision::calib::file as calibration_file;
 
+use crate::cli::progress::{Progress, Unit};
 use crate::cli::{Failure, InputContext};
 use firmware_bridge::logging::LIFECYCLE;
 use tracing::{info, warn};
@@ -25,7 +25,9 @@ use yardmaster::orders::{PlanConfig, check_scenario};
 use yardmaster::runtime::live::{LiveController, LiveEvent, OrderReply};
 use yardmaster::runtime::live_sensors::MarvelmindEvent;
 use yardmaster::runtime::recording::{RecordOptions, RunRecorder, RunSources};
-use yardmaster::runtime::{Observer, RunError, RuntimeSnapshot, SimRunOptions, run_simulated};
+use yardmaster::runtime::{
+    Observer, RunError, RuntimeSnapshot, SetupStep, SimRunOptions, run_simulated,
+};
 use yardmaster::sim::marvelmind::Family;
 use yardmaster::sim::{Scenario, World, YardEvent};
 use yardmaster::source::BadValue;
@@ -213,7 +215,7 @@ pub fn run(args: RunArgs) -> Result<(), Failure> {
     };
     let mut options = options;
     options.stop = Some(stop_on_signal().map_err(Failure::Other)?);
-    let mut progress = Progress::new(resolved.locos.iter().map(|l| l.moves.len()).sum());
+    let mut progress = RunProgress::new(resolved.locos.iter().map(|l| l.moves.len()).sum());
     let outcome = run_simulated(
         Arc::clone(&graph),
         &resolved,
@@ -510,32 +512,46 @@ pub(super) fn load_scenario(arg: Option<&Path>) -> Result<(Scenario, Option<Path
     Ok((source.scenario, source.file))
 }
 
-/// The terminal progress bar (hidden when stderr is not a terminal).
-struct Progress {
-    bar: ProgressBar,
+/// The run's progress: the moves done and the run's time, after the set-up's steps.
+struct RunProgress {
+    progress: Progress,
+    moves: u64,
 }
 
-impl Progress {
+impl RunProgress {
     fn new(moves: usize) -> Self {
-        let bar = ProgressBar::new(moves as u64);
-        bar.set_style(
-            ProgressStyle::with_template("{spinner} [{bar:30}] {pos}/{len} moves · {msg}")
-                .unwrap_or_else(|_| ProgressStyle::default_bar())
-                .progress_chars("=> "),
-        );
-        Self { bar }
+        Self {
+            progress: Progress::new(
+                "run",
+                Unit::Items("moves"),
+                "{spinner} [{bar:30}] {pos}/{len} moves · {msg}",
+            ),
+            moves: moves as u64,
+        }
     }
 
     fn finish(&self) {
-        self.bar.finish_and_clear();
+        self.progress.finish();
     }
 }
 
-impl Observer for Progress {
+impl Observer for RunProgress {
+    fn setup(&mut self, step: &SetupStep) {
+        let of = if step.total > 1 {
+            format!(" {}/{}", step.done, step.total)
+        } else {
+            String::new()
+        };
+        self.progress
+            .update(0, self.moves, format!("{}{of}", step.what));
+    }
+
     fn snapshot(&mut self, snapshot: &RuntimeSnapshot) {
-        self.bar.set_position(snapshot.moves_completed as u64);
-        self.bar
-            .set_message(format!("t = {:.1} s", snapshot.t.as_secs_f64()));
+        self.progress.update(
+            snapshot.moves_completed as u64,
+            self.moves,
+            format!("t = {:.1} s", snapshot.t.as_secs_f64()),
+        );
     }
 
     fn event(&mut self, event: &YardEvent) {
@@ -546,7 +562,7 @@ impl Observer for Progress {
             ..
         } = event
         {
-            self.bar.println(format!(
+            self.progress.warn(&format!(
                 "loco {}: the move to {target} cannot be planned ({reason}); it stays where it is",
                 loco.0
             ));

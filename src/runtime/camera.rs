@@ -242,17 +242,21 @@ impl CameraRun {
         self.period
     }
 
-    /// The empty yard, for the backgrounds' training frames (before the run's time 0).
-    fn train(&mut self) {
+    /// The empty yard, for the backgrounds' training frames (before the run's time 0); `progress`
+    /// is told each frame time done of all of them. The first [`Self::step`] trains if this was
+    /// not called.
+    pub(super) fn train(&mut self, progress: &mut dyn FnMut(usize, usize)) {
         let training = self
             .channels
             .iter()
             .map(|c| c.pipeline.config().background.training_frames)
             .max()
             .unwrap_or(0);
+        let total = usize::try_from(training).unwrap_or(usize::MAX);
         for k in 0..training {
             let wall = MonotonicClock::start();
             self.frame(training_time(self.period, training, k), &[], &wall, false);
+            progress(usize::try_from(k).unwrap_or(usize::MAX) + 1, total);
         }
         self.trained = true;
     }
@@ -266,7 +270,7 @@ impl CameraRun {
         wall: &MonotonicClock,
     ) -> Vec<Measurement> {
         if !self.trained {
-            self.train();
+            self.train(&mut |_, _| {});
         }
         let first = self.measurements.len();
         while self.next_frame <= now {

@@ -39,8 +39,19 @@ pub struct RuntimeSnapshot {
 
 /// Something that watches a run: a progress bar, a GUI, a test.
 pub trait Observer {
+    /// A step of the set-up before the run's time 0 (the cameras' background training at 4K takes
+    /// seconds), so that a long start is not silent.
+    fn setup(&mut self, _step: &SetupStep) {}
     fn snapshot(&mut self, _snapshot: &RuntimeSnapshot) {}
     fn event(&mut self, _event: &YardEvent) {}
+}
+
+/// What the run is preparing, and how far it has got: `done` of `total`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct SetupStep {
+    pub what: &'static str,
+    pub done: usize,
+    pub total: usize,
 }
 
 /// An observer that watches nothing.

@@ -10,7 +10,7 @@ use super::closed_loop::{
     BridgeRefusal, ClosedLoop, ClosedLoopError, LinkCut, OrderRefusal, SimLinks,
 };
 use super::recording::{RecordOptions, RunRecorder, RunStep};
-use super::{Observer, RuntimeSnapshot, SNAPSHOT_PERIOD};
+use super::{Observer, RuntimeSnapshot, SNAPSHOT_PERIOD, SetupStep};
 use crate::fusion::run::FusionRun;
 use crate::fusion::{FusedState, FusionConfig};
 use crate::io::recording::RecordingError;
@@ -129,18 +129,28 @@ pub fn run_simulated(
         None
     };
     let mut camera = match &options.camera {
-        Some(camera_options) => Some(CameraRun::new(
-            &graph,
-            scenario,
-            world,
-            camera_options,
-            options.seed,
-        )?),
+        Some(camera_options) => {
+            observer.setup(&SetupStep {
+                what: "preparing the cameras",
+                done: 0,
+                total: 1,
+            });
+            let mut camera = CameraRun::new(&graph, scenario, world, camera_options, options.seed)?;
+            // Before the training: with every frame kept, the training frames are recorded too.
+            if let Some(record) = &options.record {
+                camera.keep_frames(record.frames_every);
+            }
+            camera.train(&mut |done, total| {
+                observer.setup(&SetupStep {
+                    what: "training the cameras' backgrounds on the empty yard",
+                    done,
+                    total,
+                });
+            });
+            Some(camera)
+        }
         None => None,
     };
-    if let (Some(c), Some(record)) = (camera.as_mut(), &options.record) {
-        c.keep_frames(record.frames_every);
-    }
     let mut fusion = FusionRun::new(
         Arc::clone(&graph),
         options.fusion,

@@ -223,3 +223,24 @@ fn recording_frames_without_mjpeg_frames_is_a_usage_error() {
     );
     assert!(!Path::new("/tmp/never.mcap").exists());
 }
+
+/// Off a terminal the progress bar is hidden, so a long run says how far it is on a plain line
+/// every five seconds of wall time, by default.
+#[test]
+fn a_run_off_a_terminal_says_its_progress_every_few_seconds() {
+    let output = yardmaster(&[
+        "run",
+        "--realtime",
+        "--no-camera",
+        "--duration-s",
+        "6",
+        "--json",
+    ]);
+    assert_eq!(output.status.code(), Some(0), "{}", stderr(&output));
+    let log = stderr(&output);
+    let line = log
+        .lines()
+        .find(|l| l.contains(" INFO progress: run: "))
+        .unwrap_or_else(|| panic!("no progress line in:\n{log}"));
+    assert!(line.contains(" moves · t = "), "{line}");
+}
