@@ -8,7 +8,19 @@ use crate::geom::YardPoint;
 use crate::time::Timestamp;
 
 /// A locomotive, by the number the lab gives it.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    PartialEq,
+    Eq,
+    PartialOrd,
+    Ord,
+    Hash,
+    Serialize,
+    Deserialize,
+    schemars::JsonSchema,
+)]
 #[serde(transparent)]
 pub struct LocoId(pub u16);
 
@@ -19,7 +31,19 @@ impl fmt::Display for LocoId {
 }
 
 /// The positioning systems of the lab.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    PartialEq,
+    Eq,
+    PartialOrd,
+    Ord,
+    Hash,
+    Serialize,
+    Deserialize,
+    schemars::JsonSchema,
+)]
 #[serde(rename_all = "snake_case")]
 pub enum SensorSystem {
     /// A ceiling camera.
@@ -41,7 +65,19 @@ impl SensorSystem {
 }
 
 /// One sensor: its system and which instance of it (camera 0 or 1, hedge address, …).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    PartialEq,
+    Eq,
+    PartialOrd,
+    Ord,
+    Hash,
+    Serialize,
+    Deserialize,
+    schemars::JsonSchema,
+)]
 pub struct SensorId {
     pub system: SensorSystem,
     pub instance: u8,
@@ -54,7 +90,7 @@ impl fmt::Display for SensorId {
 }
 
 /// A symmetric 2×2 covariance in the yard frame, mm².
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Cov2 {
     pub xx_mm2: f64,
     pub xy_mm2: f64,
@@ -83,7 +119,7 @@ impl Cov2 {
 }
 
 /// What a measurement says.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum MeasurementKind {
     /// A position fix in the yard frame.
@@ -94,7 +130,7 @@ pub enum MeasurementKind {
 }
 
 /// One measurement of one locomotive by one sensor.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Measurement {
     pub loco: LocoId,
     pub sensor: SensorId,

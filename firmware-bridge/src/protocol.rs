@@ -16,6 +16,7 @@ pub type LocoNumber = u16;
 
 /// One frame's content.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schemars", derive(schemars::JsonSchema))]
 pub struct Envelope<M> {
     pub version: u16,
     /// The sender's count of envelopes sent in this session, from 0.
@@ -35,6 +36,7 @@ impl<M> Envelope<M> {
 
 /// From the controller (or an emergency-stop tool) to the locomotive.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schemars", derive(schemars::JsonSchema))]
 pub enum ToLoco {
     /// The first message of every session: who is speaking. A new controller session takes over
     /// from an older one; tool sessions may only stop the locomotive.
@@ -55,6 +57,7 @@ pub enum ToLoco {
 
 /// Who opened a session to the locomotive.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schemars", derive(schemars::JsonSchema))]
 pub enum PeerRole {
     /// The yard's controller: orders, authority, positions, heartbeats.
     Controller,
@@ -64,6 +67,7 @@ pub enum PeerRole {
 
 /// From the locomotive to whoever holds the session.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schemars", derive(schemars::JsonSchema))]
 pub enum FromLoco {
     Status(LocoStatus),
     /// A message was taken: the envelope's sequence number.
@@ -79,6 +83,7 @@ pub enum FromLoco {
 
 /// A shunting order: the moves one locomotive makes, in order.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schemars", derive(schemars::JsonSchema))]
 pub struct Order {
     pub id: u32,
     pub loco: LocoNumber,
@@ -87,6 +92,7 @@ pub struct Order {
 
 /// What a move is for.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schemars", derive(schemars::JsonSchema))]
 pub enum MoveKind {
     /// Drive to a place and stop there.
     Drive,
@@ -102,6 +108,7 @@ pub enum MoveKind {
 
 /// Which end of the locomotive leads.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schemars", derive(schemars::JsonSchema))]
 pub enum Heading {
     FrontFirst,
     RearFirst,
@@ -109,6 +116,7 @@ pub enum Heading {
 
 /// One edge of a move's route, in the order driven.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schemars", derive(schemars::JsonSchema))]
 pub struct RouteStep {
     /// The edge's index in the track plan.
     pub edge: u32,
@@ -119,6 +127,7 @@ pub struct RouteStep {
 
 /// The position a switch on the route is set to.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schemars", derive(schemars::JsonSchema))]
 pub struct SwitchSetting {
     pub switch: u32,
     pub leg: Leg,
@@ -127,6 +136,7 @@ pub struct SwitchSetting {
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schemars", derive(schemars::JsonSchema))]
 pub enum Leg {
     Left,
     Straight,
@@ -135,6 +145,7 @@ pub enum Leg {
 
 /// A speed limit from `from_mm` on, until the next section's start (or the end of the route).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schemars", derive(schemars::JsonSchema))]
 pub struct SpeedSection {
     pub from_mm: f64,
     pub limit_mm_per_s: f64,
@@ -142,6 +153,7 @@ pub struct SpeedSection {
 
 /// A standing vehicle on the route: from `from_mm` to `from_mm + length_mm` along it.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schemars", derive(schemars::JsonSchema))]
 pub struct Obstacle {
     pub name: String,
     pub from_mm: f64,
@@ -150,6 +162,7 @@ pub struct Obstacle {
 
 /// One move of an order.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schemars", derive(schemars::JsonSchema))]
 pub struct Move {
     /// Index of the move in its order, from 0.
     pub index: u32,
@@ -168,6 +181,7 @@ pub struct Move {
 
 /// Why an order, authority or command was refused.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, thiserror::Error)]
+#[cfg_attr(feature = "schemars", derive(schemars::JsonSchema))]
 pub enum Refusal {
     #[error("protocol version {got}, this bridge speaks {expected}")]
     Version { got: u16, expected: u16 },
@@ -194,6 +208,7 @@ pub enum Refusal {
 
 /// The authority to run a move of the current order up to `eoa_mm` along its route.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schemars", derive(schemars::JsonSchema))]
 pub struct MovementAuthority {
     pub order: u32,
     pub move_index: u32,
@@ -203,6 +218,7 @@ pub struct MovementAuthority {
 
 /// The controller's estimate of where the locomotive is.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schemars", derive(schemars::JsonSchema))]
 pub struct PositionUpdate {
     pub order: u32,
     pub move_index: u32,
@@ -216,6 +232,7 @@ pub struct PositionUpdate {
 
 /// What the ATO controller is doing.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schemars", derive(schemars::JsonSchema))]
 pub enum AtoState {
     /// No order, or the order is done.
     Idle,
@@ -231,6 +248,7 @@ pub enum AtoState {
 
 /// Why the locomotive stopped on its own.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, thiserror::Error)]
+#[cfg_attr(feature = "schemars", derive(schemars::JsonSchema))]
 pub enum StopCause {
     #[error("an emergency stop")]
     EmergencyStop,
@@ -246,6 +264,7 @@ pub enum StopCause {
 
 /// Something wrong on board, reported in every status until cleared.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schemars", derive(schemars::JsonSchema))]
 pub enum Fault {
     /// The controller's position and dead reckoning differ by this much, mm.
     PositionDisagreement { difference_mm: f64 },
@@ -257,6 +276,7 @@ pub enum Fault {
 
 /// The locomotive's report, sent at the controller's rate.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schemars", derive(schemars::JsonSchema))]
 pub struct LocoStatus {
     pub loco: LocoNumber,
     /// Locomotive time, ns.

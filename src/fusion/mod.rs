@@ -125,7 +125,7 @@ impl Default for FusionConfig {
 }
 
 /// The probability of the locomotive being on one edge.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct BranchProb {
     pub edge: EdgeId,
     pub prob: f64,
@@ -134,7 +134,7 @@ pub struct BranchProb {
 /// One locomotive's fused state at one instant.
 ///
 /// Serialised (JSON in recordings), not deserialised: its edge ids index into the graph that made it.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct FusedState {
     pub t: Timestamp,
     pub loco: LocoId,

@@ -23,7 +23,7 @@ use crate::time::{Duration, Timestamp};
 pub const FUSION_PERIOD: Duration = Duration::from_ms(10);
 
 /// A switch position, by the name of the switch (recordings outlive the graph's ids).
-#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct SwitchSet {
     pub t: Timestamp,
     pub switch: String,

@@ -20,7 +20,7 @@ const MAX_REQUEST_LEN: usize = 4096;
 pub const MAX_LINK_WAIT_MS: u64 = 60_000;
 
 /// A shunting request, as `yardmaster order --lab` sends it.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct OrderCommand {
     pub loco: u16,
     pub from: String,
@@ -35,7 +35,7 @@ pub struct OrderCommand {
 }
 
 /// The controller's answer to an [`OrderCommand`].
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum OrderReply {
     /// Planned and locked: the dispatcher sends it as order `order`.

@@ -18,7 +18,7 @@ macro_rules! index_id {
         ///
         /// Only a `TrackGraph` hands these out (it is not `Deserialize`), so one always indexes
         /// into the graph that made it.
-        #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize)]
+        #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, schemars::JsonSchema)]
         #[serde(transparent)]
         pub struct $name(pub(crate) u32);
 
@@ -89,7 +89,19 @@ pub struct EdgeEnd {
 }
 
 /// Travel along an edge, with or against increasing s.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    PartialEq,
+    Eq,
+    PartialOrd,
+    Ord,
+    Hash,
+    Serialize,
+    Deserialize,
+    schemars::JsonSchema,
+)]
 pub enum Direction {
     #[serde(rename = "increasing")]
     Increasing,
@@ -129,7 +141,19 @@ pub struct TrackPos {
 }
 
 /// The position of a switch: the leg it is set to.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    PartialEq,
+    Eq,
+    PartialOrd,
+    Ord,
+    Hash,
+    Serialize,
+    Deserialize,
+    schemars::JsonSchema,
+)]
 #[serde(rename_all = "snake_case")]
 pub enum LegPosition {
     Left,

@@ -137,7 +137,7 @@ pub enum LiveError {
 }
 
 /// Something the live controller did, for its log and the recording.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum LiveEvent {
     Connected {

@@ -87,7 +87,7 @@ pub enum LiveSensorError {
 }
 
 /// What the Marvelmind stream did, for the controller's log and the recording.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum MarvelmindEvent {
     /// The port is open (the first time, or again after an outage).

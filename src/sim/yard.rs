@@ -82,7 +82,7 @@ impl TruthSample {
 
 /// A locomotive came to a stand at the end of a move, as the truth has it (the dispatcher keeps its
 /// own [`crate::orders::StopRecord`] from the bridge's word).
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct TrueStop {
     pub t: Timestamp,
     pub loco: LocoId,
@@ -98,7 +98,7 @@ pub struct TrueStop {
 }
 
 /// Something a locomotive did, reported as it happens.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, schemars::JsonSchema)]
 pub enum YardEvent {
     MoveStarted {
         t: Timestamp,

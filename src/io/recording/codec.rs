@@ -5,7 +5,10 @@
 use std::borrow::Cow;
 
 use foxglove::Encode;
-use foxglove::schemas::{CompressedImage, FrameTransform, PoseInFrame, Quaternion, Vector3};
+use foxglove::schemas::{
+    CameraCalibration, CompressedImage, FrameTransform, Log, PoseInFrame, Quaternion, SceneUpdate,
+    Vector3,
+};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion};
 use prost::Message as _;
 use prost_types::field_descriptor_proto::{Label, Type};
@@ -24,8 +27,6 @@ const PROTOBUF_ENCODING: &str = "protobuf";
 pub(super) const JSON_ENCODING: &str = "json";
 /// Schema encoding of the JSON channels.
 const JSON_SCHEMA_ENCODING: &str = "jsonschema";
-/// The JSON channels' schema: any object. Foxglove needs one; it infers the fields from the data.
-const JSON_OBJECT_SCHEMA: &[u8] = br#"{"type":"object"}"#;
 /// Protobuf package of the message types defined here.
 const PROTO_PACKAGE: &str = "yardmaster";
 /// Fully qualified name of the raw sensor bytes message.
@@ -38,9 +39,16 @@ pub(super) const MAX_TIME_NS: i64 = (u32::MAX as i64 + 1) * NS_PER_S - 1;
 pub(super) enum ChannelKind {
     Image,
     Raw,
-    Json { schema_name: String },
+    Json {
+        schema_name: String,
+    },
     Pose,
     Transform,
+    /// `foxglove.SceneUpdate`: the plan, the locomotives and the fixes drawn in 3-D.
+    Scene,
+    CameraCalibration,
+    /// `foxglove.Log`: the events as log lines.
+    Log,
 }
 
 /// A channel's schema as it is written.
@@ -59,6 +67,9 @@ impl ChannelKind {
             ChannelKind::Json { schema_name } => format!("JSON '{schema_name}'"),
             ChannelKind::Pose => "foxglove.PoseInFrame".to_owned(),
             ChannelKind::Transform => "foxglove.FrameTransform".to_owned(),
+            ChannelKind::Scene => "foxglove.SceneUpdate".to_owned(),
+            ChannelKind::CameraCalibration => "foxglove.CameraCalibration".to_owned(),
+            ChannelKind::Log => "foxglove.Log".to_owned(),
         }
     }
 
@@ -70,7 +81,7 @@ impl ChannelKind {
         }
     }
 
-    /// The channel's schema.
+    /// The schema of a protobuf channel (a JSON channel's is its messages' type's, [`json_schema`]).
     pub fn schema(&self) -> Result<SchemaRecord, RecordingError> {
         match self {
             ChannelKind::Image => foxglove_schema::<CompressedImage>("foxglove.CompressedImage"),
@@ -81,16 +92,22 @@ impl ChannelKind {
                 encoding: PROTOBUF_ENCODING,
                 data: Cow::Owned(raw_bytes_descriptor_set()),
             }),
-            ChannelKind::Json { schema_name } => Ok(SchemaRecord {
-                name: schema_name.clone(),
-                encoding: JSON_SCHEMA_ENCODING,
-                data: Cow::Borrowed(JSON_OBJECT_SCHEMA),
+            ChannelKind::Scene => foxglove_schema::<SceneUpdate>("foxglove.SceneUpdate"),
+            ChannelKind::CameraCalibration => {
+                foxglove_schema::<CameraCalibration>("foxglove.CameraCalibration")
+            }
+            ChannelKind::Log => foxglove_schema::<Log>("foxglove.Log"),
+            // The type of a JSON channel's messages gives its schema ([`json_schema`]); its kind
+            // alone does not.
+            ChannelKind::Json { .. } => Err(RecordingError::NoSchema {
+                type_name: "a JSON channel, without its message type",
             }),
         }
     }
 
     /// The kind of a channel read from a file, from its message encoding and schema name; `None`
-    /// for channels this module did not write (they are read as [`super::OtherMessage`]s).
+    /// for channels read as [`super::OtherMessage`]s: those this module did not write, and the
+    /// scene, camera calibration and log channels, which only Foxglove reads.
     pub fn classify(message_encoding: &str, schema_name: &str) -> Option<ChannelKind> {
         if message_encoding == JSON_ENCODING {
             return Some(ChannelKind::Json {
@@ -117,6 +134,173 @@ fn foxglove_schema<T: Encode>(type_name: &'static str) -> Result<SchemaRecord, R
         encoding: PROTOBUF_ENCODING,
         data: schema.data,
     })
+}
+
+/// The JSON Schema (draft 7) of `T` as it serialises, every subschema written in place: the
+/// schema record of a JSON channel, which Foxglove reads the fields from and a validator checks
+/// the messages against.
+pub(super) fn json_schema<T: schemars::JsonSchema + ?Sized>(schema_name: &str) -> SchemaRecord {
+    let generator = schemars::generate::SchemaSettings::draft07()
+        .with(|settings| {
+            settings.inline_subschemas = true;
+            settings.contract = schemars::generate::Contract::Serialize;
+        })
+        .into_generator();
+    let mut schema = generator.into_root_schema_for::<T>().to_value();
+    foxglove_readable(&mut schema);
+    SchemaRecord {
+        name: schema_name.to_owned(),
+        encoding: JSON_SCHEMA_ENCODING,
+        data: Cow::Owned(schema.to_string().into_bytes()),
+    }
+}
+
+/// Rewrites a JSON Schema, without changing what it admits, into the subset Foxglove's JSON
+/// Schema reader takes (it names a field's type from its `type` alone, refuses a `oneOf` but of
+/// numbers, a field without a `type` and arrays of arrays, and leaves out a field of several types):
+/// - a `oneOf` of strings (an enum of unit variants with doc comments) becomes one string `enum`;
+/// - a `oneOf` of an externally tagged enum's variants (each an object of its own single required
+///   key, or a distinct string) becomes an `anyOf` (the same, as they exclude each other) with
+///   the `type`s of the variants and, for the object variants, every variant's key among the
+///   `properties`, so Foxglove shows each variant's fields;
+/// - `anyOf [X, null]` (an `Option`) becomes X with `null` among its types;
+/// - an array of arrays is typed `["array", "boolean"]` and `not` boolean, which Foxglove leaves
+///   out as a field of several types while a validator still admits only the arrays.
+pub(super) fn foxglove_readable(schema: &mut serde_json::Value) {
+    use serde_json::{Value, json};
+    let Value::Object(node) = schema else {
+        return;
+    };
+    for key in ["oneOf", "anyOf"] {
+        if let Some(Value::Array(alternatives)) = node.get_mut(key) {
+            alternatives.iter_mut().for_each(foxglove_readable);
+        }
+    }
+    if let Some(Value::Object(properties)) = node.get_mut("properties") {
+        properties.values_mut().for_each(foxglove_readable);
+    }
+    for key in ["items", "additionalProperties"] {
+        if let Some(sub) = node.get_mut(key) {
+            foxglove_readable(sub);
+        }
+    }
+    let optional = match node.get("anyOf") {
+        Some(Value::Array(alternatives))
+            if !node.contains_key("type") && alternatives.len() == 2 =>
+        {
+            alternatives
+                .iter()
+                .position(|a| *a == json!({"type": "null"}))
+                .and_then(|null_at| match &alternatives[1 - null_at] {
+                    Value::Object(inner) => match inner.get("type") {
+                        Some(Value::String(_)) => Some(inner.clone()),
+                        _ => None,
+                    },
+                    _ => None,
+                })
+        }
+        _ => None,
+    };
+    if let Some(inner) = optional {
+        node.remove("anyOf");
+        let inner_type = inner.get("type").cloned().unwrap_or(Value::Null);
+        for (k, v) in inner {
+            node.entry(k).or_insert(v);
+        }
+        node.insert("type".to_owned(), json!([inner_type, "null"]));
+    }
+    if let Some(Value::Array(alternatives)) = node.get("oneOf").cloned() {
+        let strings: Option<Vec<Value>> = alternatives
+            .iter()
+            .map(|a| {
+                (a.get("type") == Some(&json!("string")))
+                    .then(|| a.get("const").cloned().map(|c| vec![c]))
+                    .flatten()
+                    .or_else(|| a.get("enum").and_then(Value::as_array).cloned())
+            })
+            .collect::<Option<Vec<Vec<Value>>>>()
+            .map(|v| v.into_iter().flatten().collect());
+        if let Some(values) = strings {
+            node.remove("oneOf");
+            node.insert("type".to_owned(), json!("string"));
+            node.insert("enum".to_owned(), Value::Array(values));
+        } else if let Some((types, properties)) = tagged_variants(&alternatives) {
+            node.remove("oneOf");
+            node.insert("anyOf".to_owned(), Value::Array(alternatives));
+            node.insert(
+                "type".to_owned(),
+                if types.len() == 1 {
+                    json!(types[0])
+                } else {
+                    json!(types)
+                },
+            );
+            if !properties.is_empty() {
+                node.insert("properties".to_owned(), Value::Object(properties));
+            }
+        }
+    }
+    let is_array = node.get("type") == Some(&json!("array"));
+    let items_are_arrays = node
+        .get("items")
+        .and_then(|items| items.get("type"))
+        .is_some_and(|t| *t == json!("array"));
+    if is_array && items_are_arrays {
+        node.insert("type".to_owned(), json!(["array", "boolean"]));
+        node.insert("not".to_owned(), json!({"type": "boolean"}));
+    }
+}
+
+/// The types (`"object"`, `"string"`, sorted) and the merged properties of an externally tagged
+/// enum's variants; `None` unless the variants exclude each other: each an object with exactly
+/// one property, required, and no others, or a string constant, all keys and constants distinct.
+fn tagged_variants(
+    alternatives: &[serde_json::Value],
+) -> Option<(
+    Vec<&'static str>,
+    serde_json::Map<String, serde_json::Value>,
+)> {
+    use serde_json::Value;
+    let mut properties = serde_json::Map::new();
+    let mut constants = Vec::new();
+    for alternative in alternatives {
+        match alternative.get("type")?.as_str()? {
+            "string" => {
+                let values = match (alternative.get("const"), alternative.get("enum")) {
+                    (Some(c), _) => vec![c.clone()],
+                    (None, Some(Value::Array(values))) => values.clone(),
+                    _ => return None,
+                };
+                for value in values {
+                    if constants.contains(&value) {
+                        return None;
+                    }
+                    constants.push(value);
+                }
+            }
+            "object" => {
+                let Some(Value::Object(own)) = alternative.get("properties") else {
+                    return None;
+                };
+                let (key, sub) = own.iter().next().filter(|_| own.len() == 1)?;
+                let closed = alternative.get("additionalProperties") == Some(&Value::Bool(false));
+                let required = alternative.get("required") == Some(&serde_json::json!([key]));
+                if !closed || !required || properties.contains_key(key) {
+                    return None;
+                }
+                properties.insert(key.clone(), sub.clone());
+            }
+            _ => return None,
+        }
+    }
+    let mut types = Vec::new();
+    if !properties.is_empty() {
+        types.push("object");
+    }
+    if !constants.is_empty() {
+        types.push("string");
+    }
+    Some((types, properties))
 }
 
 /// Raw sensor bytes as they arrived: `yardmaster.RawBytes { bytes data = 1; }`.

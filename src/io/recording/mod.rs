@@ -54,7 +54,7 @@ pub use recorded::{
     Damage, DamageReason, Entry, ImageMessage, JsonMessage, OtherMessage, PoseMessage, RawMessage,
     Recorded, RecordedAttachment, RecordedMetadata, Recording, TransformMessage,
 };
-pub use writer::{FLUSH_INTERVAL, Recorder};
+pub use writer::{FLUSH_INTERVAL, Recorder, foxglove_time};
 
 #[cfg(doc)]
 use crate::time::Timestamp;

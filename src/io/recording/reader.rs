@@ -639,6 +639,10 @@ fn decode_message(
         why,
     };
     Ok(match kind {
+        // Only Foxglove reads these; `ChannelKind::classify` leaves them to `OtherMessage`.
+        ChannelKind::Scene | ChannelKind::CameraCalibration | ChannelKind::Log => {
+            other_message(channel, t, data)
+        }
         ChannelKind::Image => {
             let image = CompressedImage::decode(data).map_err(|e| bad(e.to_string()))?;
             if image.format != JPEG_FORMAT {

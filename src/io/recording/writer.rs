@@ -5,13 +5,15 @@ use std::fs::File;
 use std::io::{BufWriter, Seek, Write};
 use std::path::Path;
 
-use foxglove::schemas::{CompressedImage, FrameTransform, Pose, PoseInFrame};
+use foxglove::schemas::{
+    CameraCalibration, CompressedImage, FrameTransform, Log, Pose, PoseInFrame, SceneUpdate,
+};
 use mcap::records::{MessageHeader, Metadata};
 use mcap::{Attachment, Compression, WriteOptions};
 use nalgebra::{Isometry3, UnitQuaternion};
 use serde::Serialize;
 
-use super::codec::{self, ChannelKind, JPEG_FORMAT, RawBytes};
+use super::codec::{self, ChannelKind, JPEG_FORMAT, RawBytes, SchemaRecord};
 use super::{HEADER_METADATA_NAME, RecordingError, RecordingHeader};
 use crate::io::files::{FileError, Overwrite};
 use crate::time::{Duration, Timestamp};
@@ -170,10 +172,11 @@ impl<W: Write + Seek> Recorder<W> {
     }
 
     /// Records any value that serializes to a JSON object, logged at `t_log`, on a channel whose
-    /// schema is named `schema_name` (e.g. `yardmaster.Measurement`).
+    /// schema is named `schema_name` (e.g. `yardmaster.Measurement`) and holds `T`'s JSON Schema
+    /// (written with the channel, when its first message is).
     ///
     /// Floats are written in their shortest exact form, so they read back bit for bit.
-    pub fn json<T: Serialize + ?Sized>(
+    pub fn json<T: Serialize + schemars::JsonSchema + ?Sized>(
         &mut self,
         topic: &str,
         schema_name: &str,
@@ -196,7 +199,11 @@ impl<W: Write + Seek> Recorder<W> {
                     topic: topic.to_owned(),
                 }),
             });
-        let written = encoded.and_then(|()| self.write_message(topic, kind, t_log, &data));
+        let written = encoded.and_then(|()| {
+            self.write_message(topic, kind, t_log, &data, || {
+                Ok(codec::json_schema::<T>(schema_name))
+            })
+        });
         self.scratch = data;
         written
     }
@@ -247,6 +254,48 @@ impl<W: Write + Seek> Recorder<W> {
             rotation: Some(codec::quaternion(&parent_from_child_mm.rotation)),
         };
         self.write_protobuf(topic, ChannelKind::Transform, t, &message)
+    }
+
+    /// Records a `foxglove.SceneUpdate` (entities drawn in Foxglove's 3-D panel; its geometry in
+    /// metres, as Foxglove expects), logged at `t`.
+    pub fn scene_update(
+        &mut self,
+        topic: &str,
+        t: Timestamp,
+        update: &SceneUpdate,
+    ) -> Result<(), RecordingError> {
+        self.write_protobuf(topic, ChannelKind::Scene, t, update)
+    }
+
+    /// Records a camera's intrinsics as a `foxglove.CameraCalibration`, logged at `t` (its
+    /// `frame_id` names the frame its images are in).
+    pub fn camera_calibration(
+        &mut self,
+        topic: &str,
+        t: Timestamp,
+        calibration: &CameraCalibration,
+    ) -> Result<(), RecordingError> {
+        self.write_protobuf(topic, ChannelKind::CameraCalibration, t, calibration)
+    }
+
+    /// Records a line of text as a `foxglove.Log` at `level` from `name`, logged at `t`.
+    pub fn log(
+        &mut self,
+        topic: &str,
+        t: Timestamp,
+        level: foxglove::schemas::log::Level,
+        name: &str,
+        text: &str,
+    ) -> Result<(), RecordingError> {
+        let message = Log {
+            timestamp: Some(codec::foxglove_time(t, || on_topic(topic))?),
+            level: level as i32,
+            message: text.to_owned(),
+            name: name.to_owned(),
+            file: String::new(),
+            line: 0,
+        };
+        self.write_protobuf(topic, ChannelKind::Log, t, &message)
     }
 
     /// Ends the current chunk and flushes the writer if [`FLUSH_INTERVAL`] has passed since the last
@@ -315,7 +364,10 @@ impl<W: Write + Seek> Recorder<W> {
                 topic: topic.to_owned(),
                 source,
             })
-            .and_then(|()| self.write_message(topic, kind, t, &data));
+            .and_then(|()| {
+                let schema_kind = kind.clone();
+                self.write_message(topic, kind, t, &data, move || schema_kind.schema())
+            });
         self.scratch = data;
         written
     }
@@ -326,9 +378,10 @@ impl<W: Write + Seek> Recorder<W> {
         kind: ChannelKind,
         t: Timestamp,
         data: &[u8],
+        schema: impl FnOnce() -> Result<SchemaRecord, RecordingError>,
     ) -> Result<(), RecordingError> {
         let t_ns = codec::log_time_ns(t, || on_topic(topic))?;
-        let (channel_id, sequence) = self.next_on_channel(topic, kind)?;
+        let (channel_id, sequence) = self.next_on_channel(topic, kind, schema)?;
         let header = MessageHeader {
             channel_id,
             sequence,
@@ -344,11 +397,12 @@ impl<W: Write + Seek> Recorder<W> {
     }
 
     /// The channel id of `topic` and the sequence number of its next message; opens the channel
-    /// (and writes its schema, if new) on first use.
+    /// (and writes its `schema`, if new) on first use.
     fn next_on_channel(
         &mut self,
         topic: &str,
         kind: ChannelKind,
+        schema: impl FnOnce() -> Result<SchemaRecord, RecordingError>,
     ) -> Result<(u16, u32), RecordingError> {
         if let Some(channel) = self.channels.get_mut(topic) {
             if channel.kind != kind {
@@ -363,7 +417,7 @@ impl<W: Write + Seek> Recorder<W> {
             channel.next_sequence = sequence.wrapping_add(1);
             return Ok((channel.id, sequence));
         }
-        let id = open_channel(&mut self.mcap, topic, &kind)?;
+        let id = open_channel(&mut self.mcap, topic, &kind, &schema()?)?;
         self.channels.insert(
             topic.to_owned(),
             OpenChannel {
@@ -381,8 +435,8 @@ fn open_channel<W: Write + Seek>(
     mcap: &mut mcap::Writer<W>,
     topic: &str,
     kind: &ChannelKind,
+    schema: &SchemaRecord,
 ) -> Result<u16, RecordingError> {
-    let schema = kind.schema()?;
     let write_error = |source| RecordingError::Write {
         what: format!("the channel of topic '{topic}'"),
         source,
@@ -393,6 +447,15 @@ fn open_channel<W: Write + Seek>(
         .map_err(write_error)?;
     mcap.add_channel(schema_id, topic, kind.message_encoding(), &BTreeMap::new())
         .map_err(write_error)
+}
+
+/// The Foxglove `timestamp` of `t`, for a message on `topic` built outside this module (e.g. a
+/// scene entity's); a time outside what Foxglove stores is an error naming the topic.
+pub fn foxglove_time(
+    topic: &str,
+    t: Timestamp,
+) -> Result<foxglove::schemas::Timestamp, RecordingError> {
+    codec::foxglove_time(t, || on_topic(topic))
 }
 
 fn on_topic(topic: &str) -> String {

@@ -35,15 +35,17 @@ use crate::geom::YardPoint;
 use crate::hardware::ByteChunk;
 use crate::io::files::Overwrite;
 use crate::io::lab_files::RecordingTexts;
-use crate::io::recording::{Recorder, RecordingError, RecordingHeader};
+use crate::io::recording::{Recorder, RecordingError, RecordingHeader, foxglove_time};
 use crate::measure::{LocoId, Measurement};
 use crate::plan::{Direction, TrackGraph, TrackPos};
 use crate::sim::marvelmind::Family;
 use crate::sim::marvelmind_lab::SIM_REGISTRATION;
+use crate::sim::scenario::Scenario;
 use crate::sim::{TruthSample, YardEvent};
 use crate::time::{Duration, Timestamp};
 
 mod replay;
+pub mod scene;
 
 pub use replay::{
     CameraSource, LIVE_MODE, Replay, ReplayError, ReplayOptions, ReplayProgress, ReplayReport,
@@ -182,7 +184,7 @@ pub struct RecordOptions {
 }
 
 /// Where fusion placed a locomotive at the start.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Placement {
     pub loco: LocoId,
     pub edge: String,
@@ -191,7 +193,7 @@ pub struct Placement {
 }
 
 /// Fusion's clock in a live run's recording.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 pub enum FusionClock {
     /// Fusion started at `t`: its ticks count from here.
     Started { t: Timestamp },
@@ -201,14 +203,14 @@ pub enum FusionClock {
 
 /// A link message as recorded: an object (a message without fields, such as `Resume`, serialises
 /// to a bare string, which a JSON channel does not take) naming its locomotive.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct LinkRecord<M> {
     pub loco: LocoId,
     pub message: M,
 }
 
 /// A ground-truth sample as recorded (by edge name: a recording outlives the graph's ids).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct RecordedTruth {
     pub t: Timestamp,
     pub loco: LocoId,
@@ -286,6 +288,8 @@ pub struct RunRecorder {
     /// The cameras' names in the calibration's order (a frame's camera index): its topics and
     /// frame ids.
     cameras: Vec<String>,
+    /// What Foxglove's 3-D panel shows ([`scene`]).
+    scene: scene::Scene,
 }
 
 impl RunRecorder {
@@ -313,6 +317,23 @@ impl RunRecorder {
                 (*text).to_owned(),
             ));
         }
+        // The scenario was read before the run started; one that does not parse here draws its
+        // locomotives at the default size.
+        let sizes = Scenario::parse(attachment::SCENARIO, &sources.scenario_toml)
+            .map(|scenario| {
+                scenario
+                    .locos
+                    .iter()
+                    .map(|l| {
+                        let size = scene::LocoSize {
+                            length_mm: l.length_mm,
+                            height_mm: l.marker_height_mm,
+                        };
+                        (l.id, size)
+                    })
+                    .collect()
+            })
+            .unwrap_or_default();
         Self::open(
             &options.path,
             options.overwrite,
@@ -320,11 +341,14 @@ impl RunRecorder {
             &attachments,
             settings,
             fusion,
+            sizes,
         )
     }
 
     /// Creates the file at `path` with the TOML `attachments` (name, text) and the metadata of
-    /// `settings` and the fusion settings.
+    /// `settings` and the fusion settings, then what Foxglove shows from the start (logged at 0):
+    /// the plan's scene, and each calibrated camera's pose in the yard and intrinsics (at the
+    /// scale its frames are delivered at, `settings`' camera scale).
     fn open(
         path: &Path,
         overwrite: Overwrite,
@@ -332,12 +356,22 @@ impl RunRecorder {
         attachments: &[(String, String)],
         mut settings: BTreeMap<String, String>,
         fusion: &FusionConfig,
+        sizes: BTreeMap<LocoId, scene::LocoSize>,
     ) -> Result<Self, RecordingError> {
         let header = RecordingHeader {
             library: format!("yardmaster {}", env!("CARGO_PKG_VERSION")),
             metadata: BTreeMap::new(),
         };
-        let cameras = camera_names(attachments);
+        let calibration = calibration_of(attachments);
+        let cameras = calibration
+            .as_ref()
+            .map(|c| c.cameras.iter().map(|c| c.camera_id.clone()).collect())
+            .unwrap_or_default();
+        let scale = settings
+            .get(camera_key::SCALE)
+            .and_then(|s| s.parse::<f64>().ok())
+            .filter(|s| s.is_finite() && *s > 0.0)
+            .unwrap_or(1.0);
         let mut recorder = Recorder::create(path, overwrite, header)?;
         for (name, text) in attachments {
             recorder.attach(name, TOML, text.as_bytes(), Timestamp::ZERO)?;
@@ -347,10 +381,29 @@ impl RunRecorder {
             serde_json::to_string(fusion).unwrap_or_default(),
         );
         recorder.metadata(RUN_METADATA, settings)?;
+        let scene = scene::Scene::new(sizes);
+        scene.write_plan(&mut recorder, &graph, Timestamp::ZERO)?;
+        for camera in calibration.iter().flat_map(|c| &c.cameras) {
+            let name = &camera.camera_id;
+            if let Some(plate_pose) = &camera.plate_pose {
+                recorder.frame_transform(
+                    &scene::camera_transform_topic(name),
+                    scene::YARD_FRAME,
+                    name,
+                    Timestamp::ZERO,
+                    &plate_pose.pose().yard_from_camera,
+                )?;
+            }
+            let topic = scene::camera_calibration_topic(name);
+            let stamp = foxglove_time(&topic, Timestamp::ZERO)?;
+            let intrinsics = scene::camera_calibration(&camera.camera.scaled(scale), name, stamp);
+            recorder.camera_calibration(&topic, Timestamp::ZERO, &intrinsics)?;
+        }
         Ok(Self {
             recorder,
             graph,
             cameras,
+            scene,
         })
     }
 
@@ -374,7 +427,7 @@ impl RunRecorder {
 
     /// Records one step of a run (see [`RunStep`]); its fusion clock mark and its events are logged
     /// at `t`, the step's end.
-    pub fn step<E: Serialize>(
+    pub fn step<E: Serialize + schemars::JsonSchema>(
         &mut self,
         t: Timestamp,
         step: &RunStep<E>,
@@ -406,6 +459,13 @@ impl RunRecorder {
         for state in &step.fused {
             self.fused(state)?;
         }
+        for tick in step.fused.chunk_by(|a, b| a.t == b.t) {
+            let states: Vec<&FusedState> = tick.iter().collect();
+            if let Some(first) = states.first() {
+                self.scene
+                    .write_locos(&mut self.recorder, &self.graph, first.t, &states)?;
+            }
+        }
         for sample in &step.truth {
             self.truth(sample)?;
         }
@@ -420,10 +480,31 @@ impl RunRecorder {
             .raw_bytes(topic::MARVELMIND_RAW, chunk.t_arrival, &chunk.bytes)
     }
 
-    /// A measurement on `topic` (one of [`topic`]'s measurement topics), at its arrival.
+    /// A measurement on `topic` (one of [`topic`]'s measurement topics), at its arrival; a fix
+    /// also as a sphere on its system's [`scene::fixes_topic`] and its lateral deviation on
+    /// [`scene::lateral_topic`].
     pub fn measurement(&mut self, topic: &str, m: &Measurement) -> Result<(), RecordingError> {
         self.recorder
-            .json(topic, "yardmaster.Measurement", m.t_arrival, m)
+            .json(topic, "yardmaster.Measurement", m.t_arrival, m)?;
+        let system = m.sensor.system;
+        let fixes = scene::fixes_topic(system);
+        let stamp = foxglove_time(&fixes, m.t_capture)?;
+        if let Some(entity) = scene::fix_entity(m, stamp) {
+            let update = foxglove::schemas::SceneUpdate {
+                deletions: Vec::new(),
+                entities: vec![entity],
+            };
+            self.recorder.scene_update(&fixes, m.t_arrival, &update)?;
+        }
+        if let Some(lateral) = scene::lateral_deviation(&self.graph, m) {
+            self.recorder.json(
+                &scene::lateral_topic(system),
+                "yardmaster.LateralDeviation",
+                m.t_arrival,
+                &lateral,
+            )?;
+        }
+        Ok(())
     }
 
     /// A camera frame as delivered, on its camera's topic by the calibration's name (its frame
@@ -485,9 +566,17 @@ impl RunRecorder {
             .json(topic::FUSION_CLOCK, "yardmaster.FusionClock", t, mark)
     }
 
+    /// A switch position fusion was told; when it changes the switch, the plan's scene again.
     pub fn switch(&mut self, set: &SwitchSet) -> Result<(), RecordingError> {
         self.recorder
-            .json(topic::SWITCH, "yardmaster.SwitchSet", set.t, set)
+            .json(topic::SWITCH, "yardmaster.SwitchSet", set.t, set)?;
+        if let Some(id) = self.graph.switch_named(&set.switch)
+            && self.scene.set_switch(id, set.position)
+        {
+            self.scene
+                .write_plan(&mut self.recorder, &self.graph, set.t)?;
+        }
+        Ok(())
     }
 
     pub fn fused(&mut self, state: &FusedState) -> Result<(), RecordingError> {
@@ -504,9 +593,21 @@ impl RunRecorder {
         )
     }
 
-    pub fn event<T: Serialize>(&mut self, t: Timestamp, event: &T) -> Result<(), RecordingError> {
+    /// An event, as JSON and as a `foxglove.Log` line ([`scene::event_text`]).
+    pub fn event<T: Serialize + schemars::JsonSchema>(
+        &mut self,
+        t: Timestamp,
+        event: &T,
+    ) -> Result<(), RecordingError> {
         self.recorder
-            .json(topic::EVENTS, "yardmaster.YardEvent", t, event)
+            .json(topic::EVENTS, "yardmaster.YardEvent", t, event)?;
+        self.recorder.log(
+            scene::LOG_TOPIC,
+            t,
+            foxglove::schemas::log::Level::Info,
+            "yardmaster",
+            &scene::event_text(event),
+        )
     }
 
     pub fn truth(&mut self, sample: &TruthSample) -> Result<(), RecordingError> {
@@ -586,13 +687,34 @@ impl RunRecorder {
             settings.insert("marvelmind_family".to_owned(), family.name().to_owned());
             settings.insert("marvelmind_port".to_owned(), m.port.display().to_string());
         }
-        Self::open(path, overwrite, graph, &attachments, settings, fusion)
+        let sizes = lab
+            .locos
+            .iter()
+            .map(|l| {
+                let size = scene::LocoSize {
+                    length_mm: l.length_mm,
+                    height_mm: l.marker_height_mm,
+                };
+                (l.id, size)
+            })
+            .collect();
+        Self::open(
+            path,
+            overwrite,
+            graph,
+            &attachments,
+            settings,
+            fusion,
+            sizes,
+        )
     }
 }
 
-/// The cameras' names in the order of the calibration among `attachments` (a frame's camera
-/// index); none when it is not there or does not load (then a run has no cameras either).
-fn camera_names(attachments: &[(String, String)]) -> Vec<String> {
+/// The cameras' calibration among `attachments`; `None` when it is not there or does not load
+/// (then a run has no cameras either).
+fn calibration_of(
+    attachments: &[(String, String)],
+) -> Option<super::calibration::CameraSetCalibration> {
     super::calibration::CameraSetCalibration::parse(|name| {
         let wanted = format!("{}{name}", attachment::CALIBRATION);
         Ok(attachments
@@ -600,14 +722,22 @@ fn camera_names(attachments: &[(String, String)]) -> Vec<String> {
             .find(|(n, _)| *n == wanted)
             .map(|(_, text)| text.clone()))
     })
-    .map(|calibration| {
-        calibration
-            .cameras
-            .into_iter()
-            .map(|camera| camera.camera_id)
-            .collect()
-    })
-    .unwrap_or_default()
+    .ok()
+}
+
+/// The cameras' names in the order of the calibration among `attachments` (a frame's camera
+/// index); none when it is not there or does not load.
+#[cfg(test)]
+fn camera_names(attachments: &[(String, String)]) -> Vec<String> {
+    calibration_of(attachments)
+        .map(|calibration| {
+            calibration
+                .cameras
+                .into_iter()
+                .map(|camera| camera.camera_id)
+                .collect()
+        })
+        .unwrap_or_default()
 }
 
 #[cfg(test)]
