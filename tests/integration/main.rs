@@ -22,6 +22,7 @@ mod closed_loop_tcp;
 mod damaged_images;
 mod determinism;
 mod estop_cli;
+mod foxglove_scene;
 mod fuzz_corpus;
 mod golden;
 mod layers;

@@ -2,9 +2,11 @@
 //!
 //! The [`Recorder`] writes the run's inputs and outputs as MCAP messages that Foxglove shows as they
 //! are: camera frames as `foxglove.CompressedImage`, locomotive poses as `foxglove.PoseInFrame`,
-//! camera poses as `foxglove.FrameTransform` (protobuf encodings and schemas from the `foxglove`
-//! crate's well-known types, in metres and quaternions as Foxglove expects), the sensors' raw bytes
-//! as they arrived, and any serde value as JSON with a `jsonschema` schema. The layout and
+//! camera poses as `foxglove.FrameTransform`, scenes as `foxglove.SceneUpdate`, cameras'
+//! intrinsics as `foxglove.CameraCalibration`, log lines as `foxglove.Log` (protobuf encodings and
+//! schemas from the `foxglove` crate's well-known types, in metres and quaternions as Foxglove
+//! expects), the sensors' raw bytes as they arrived, and any serde value as JSON with its type's
+//! JSON Schema (`schemars`, in the subset Foxglove's reader takes). The layout and
 //! calibration files go in as attachments, the run's settings as metadata. Each topic gets its
 //! channel when first written; a schema is written once however many channels use it.
 //!

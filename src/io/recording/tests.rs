@@ -19,7 +19,7 @@ const MAGIC_BYTES: usize = 8;
 const PREFIX_BYTES: usize = 9;
 
 /// A serde value with floats that only an exact round trip keeps.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 struct Sample {
     name: String,
     x_mm: f64,
@@ -289,7 +289,15 @@ fn file_is_valid_mcap_for_the_mcap_crate() {
         (encoding.as_str(), name.as_str(), schema_encoding.as_str()),
         ("json", "yardmaster.Sample", "jsonschema")
     );
-    assert_eq!(data, br#"{"type":"object"}"#);
+    // The JSON Schema of the recorded type: its fields, their types, all required.
+    let schema: serde_json::Value = serde_json::from_slice(&data).unwrap();
+    assert_eq!(schema["type"], "object");
+    assert_eq!(schema["properties"]["x_mm"]["type"], "number");
+    assert_eq!(schema["properties"]["values"]["items"]["type"], "number");
+    assert_eq!(
+        schema["required"],
+        serde_json::json!(["name", "x_mm", "values"])
+    );
 
     // The raw bytes schema is a valid descriptor set of a message with one bytes field.
     let (encoding, name, schema_encoding, data) = schema_of("/marvelmind/raw");
@@ -1078,4 +1086,136 @@ fn the_fuzz_corpus_holds_a_valid_recording_and_each_damage() {
             _ => panic!("{name}: {damage:?}"),
         }
     }
+}
+
+/// The schema of `T` as a JSON channel's schema record holds it.
+fn channel_schema<T: schemars::JsonSchema>() -> serde_json::Value {
+    serde_json::from_slice(&codec::json_schema::<T>("yardmaster.Test").data).unwrap()
+}
+
+/// A unit-only enum with doc comments: schemars writes a `oneOf` of constants, Foxglove takes only
+/// one string enum.
+#[derive(Serialize, schemars::JsonSchema)]
+#[serde(rename_all = "snake_case")]
+#[allow(dead_code, reason = "only the schema is looked at")]
+enum Documented {
+    /// The first.
+    First,
+    /// The second.
+    Second,
+}
+
+/// An externally tagged enum with fields, a unit variant among them.
+#[derive(Serialize, schemars::JsonSchema)]
+#[allow(dead_code, reason = "only the schema is looked at")]
+enum Tagged {
+    Moved { along_mm: f64 },
+    Stood(Standing),
+    Resumed,
+}
+
+#[derive(Serialize, schemars::JsonSchema)]
+struct Standing {
+    since_ns: i64,
+}
+
+#[derive(Serialize, schemars::JsonSchema)]
+struct Holder {
+    documented: Documented,
+    tagged: Tagged,
+    maybe_mm: Option<f64>,
+    maybe_standing: Option<Standing>,
+    cov: [[f64; 2]; 2],
+}
+
+#[test]
+fn a_json_channels_schema_is_its_types_in_what_foxglove_reads() {
+    let schema = channel_schema::<Holder>();
+    let text = schema.to_string();
+    assert!(
+        !text.contains("$ref") && !text.contains("\"oneOf\""),
+        "{text}"
+    );
+    assert_eq!(schema["type"], "object");
+    let fields = &schema["properties"];
+    assert_eq!(fields["documented"]["type"], "string");
+    assert_eq!(
+        fields["documented"]["enum"],
+        serde_json::json!(["first", "second"])
+    );
+    // The variants stay exact (anyOf of alternatives that exclude each other), and their keys
+    // are the fields Foxglove shows.
+    let tagged = &fields["tagged"];
+    assert_eq!(tagged["type"], serde_json::json!(["object", "string"]));
+    assert_eq!(tagged["anyOf"].as_array().unwrap().len(), 3);
+    assert_eq!(
+        tagged["properties"]["Moved"]["properties"]["along_mm"]["type"],
+        "number"
+    );
+    assert_eq!(
+        tagged["properties"]["Stood"]["properties"]["since_ns"]["type"],
+        "integer"
+    );
+    assert_eq!(
+        fields["maybe_mm"]["type"],
+        serde_json::json!(["number", "null"])
+    );
+    assert_eq!(
+        fields["maybe_standing"]["type"],
+        serde_json::json!(["object", "null"])
+    );
+    assert_eq!(
+        fields["maybe_standing"]["properties"]["since_ns"]["type"],
+        "integer"
+    );
+    // An array of arrays: several types (Foxglove leaves the field out), `not` keeping them to
+    // arrays.
+    assert_eq!(
+        fields["cov"]["type"],
+        serde_json::json!(["array", "boolean"])
+    );
+    assert_eq!(fields["cov"]["not"], serde_json::json!({"type": "boolean"}));
+    assert_eq!(fields["cov"]["items"]["items"]["type"], "number");
+}
+
+#[test]
+fn a_json_channel_holds_its_types_schema_and_a_protobuf_channel_its_descriptors() {
+    let mut recorder = Recorder::new(Cursor::new(Vec::new()), RecordingHeader::default()).unwrap();
+    recorder
+        .json(
+            "/holder/a",
+            "yardmaster.Standing",
+            t_ms(0),
+            &Standing { since_ns: 5 },
+        )
+        .unwrap();
+    recorder
+        .log(
+            "/log",
+            t_ms(1),
+            foxglove::schemas::log::Level::Info,
+            "test",
+            "hello",
+        )
+        .unwrap();
+    let bytes = recorder.finish().unwrap().into_inner();
+    let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+    let mut schemas: Vec<(String, String, Vec<u8>)> = summary
+        .channels
+        .values()
+        .map(|c| {
+            let s = c.schema.as_ref().unwrap();
+            (c.topic.clone(), s.encoding.clone(), s.data.to_vec())
+        })
+        .collect();
+    schemas.sort();
+    assert_eq!(schemas[0].0, "/holder/a");
+    assert_eq!(schemas[0].1, "jsonschema");
+    let schema: serde_json::Value = serde_json::from_slice(&schemas[0].2).unwrap();
+    assert_eq!(schema["properties"]["since_ns"]["type"], "integer");
+    assert_eq!(schema["required"], serde_json::json!(["since_ns"]));
+    assert_eq!(
+        (schemas[1].0.as_str(), schemas[1].1.as_str()),
+        ("/log", "protobuf")
+    );
 }
