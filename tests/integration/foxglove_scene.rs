@@ -7,7 +7,6 @@
 use std::collections::BTreeMap;
 
 use foxglove::schemas::{CameraCalibration, CompressedImage, FrameTransform, Log, SceneUpdate};
-use prost::Message as _;
 
 use crate::common;
 
