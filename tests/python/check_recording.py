@@ -178,10 +178,9 @@ def main():
         print(f"FAILED {failure}")
     if len(failures) > 50:
         print(f"... and {len(failures) - 50} more failures")
-    # Each message is a check, and so is each channel's schema and each required topic.
-    other_failures = len(failures) - failed_messages
+    # A check per message, and the failures of schemas and topics besides.
     passed = sum(counts.values()) - failed_messages
-    print(f"{passed} passed, {len(failures) - other_failures + other_failures} failed")
+    print(f"{passed} passed, {len(failures)} failed")
     return 1 if failures else 0
 
 
