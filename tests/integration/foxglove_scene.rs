@@ -4,6 +4,11 @@
 //! tests/python/check_recording.py checks the same file with the Python `mcap` and `jsonschema`
 //! packages in CI.
 
+#![allow(
+    clippy::unwrap_used,
+    reason = "a test fails loudly on the first surprise"
+)]
+
 use std::collections::BTreeMap;
 
 use foxglove::schemas::{CameraCalibration, CompressedImage, FrameTransform, Log, SceneUpdate};
@@ -22,7 +27,9 @@ struct Channel {
 /// Reads every channel of a finished recording with the `mcap` crate.
 fn channels(bytes: &[u8]) -> BTreeMap<String, Channel> {
     let mut out: BTreeMap<String, Channel> = BTreeMap::new();
-    let summary = mcap::Summary::read(bytes).unwrap().expect("a summary");
+    let summary = mcap::Summary::read(bytes)
+        .unwrap()
+        .unwrap_or_else(|| panic!("no summary"));
     for channel in summary.channels.values() {
         let schema = channel
             .schema
