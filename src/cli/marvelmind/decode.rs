@@ -12,6 +12,7 @@ use serde::Serialize;
 use crate::cli::Failure;
 use yardmaster::io::files::{FileError, open_regular};
 use yardmaster::ultrasonic::codec::{Counters, Decoder};
+use yardmaster::ultrasonic::packet::{Packet, SensorTime};
 
 #[derive(Debug, Args)]
 pub struct DecodeArgs {
@@ -165,11 +166,108 @@ fn write_frames(out: &mut impl Write, decoder: &mut Decoder, json: bool) -> std:
                     p.z_mm,
                     if p.fix_available { "" } else { "  (no fix)" }
                 )?,
-                None => writeln!(out, "{:>7} {code} {:?}", frame.stream_offset, frame.packet)?,
+                None => writeln!(
+                    out,
+                    "{:>7} {code} {}",
+                    frame.stream_offset,
+                    describe_packet(&frame.packet)
+                )?,
             }
         }
     }
     Ok(())
+}
+
+/// A packet that is not a hedge position, in words.
+fn describe_packet(packet: &Packet) -> String {
+    let beacons = |list: Vec<(u8, [f64; 3])>| {
+        if list.is_empty() {
+            return "no beacons".to_owned();
+        }
+        list.iter()
+            .map(|(address, [x, y, z])| format!("{address} at ({x:.0}, {y:.0}, {z:.0})"))
+            .collect::<Vec<_>>()
+            .join(", ")
+            + " mm"
+    };
+    let time = |t: &SensorTime| match t {
+        SensorTime::HedgeMs(ms) => format!("hedge time {ms} ms"),
+        SensorTime::UnixMs(ms) => format!("Unix time {ms} ms"),
+    };
+    match packet {
+        Packet::BeaconsCm(list) => format!(
+            "beacon positions: {}",
+            beacons(
+                list.iter()
+                    .map(|b| {
+                        let mm = |cm: i16| f64::from(cm) * 10.0;
+                        (b.address, [mm(b.x_cm), mm(b.y_cm), mm(b.z_cm)])
+                    })
+                    .collect()
+            )
+        ),
+        Packet::BeaconsMm(list) => format!(
+            "beacon positions: {}",
+            beacons(
+                list.iter()
+                    .map(|b| {
+                        let mm = f64::from;
+                        (b.address, [mm(b.x_mm), mm(b.y_mm), mm(b.z_mm)])
+                    })
+                    .collect()
+            )
+        ),
+        Packet::RawImu(p) => format!(
+            "raw IMU of hedge {}, {}: accel {:?} mg, gyro {:?} × 0.0175 °/s, compass {:?}",
+            p.address,
+            time(&p.timestamp),
+            p.accel,
+            p.gyro,
+            p.compass
+        ),
+        Packet::FusedImu(p) => format!(
+            "IMU-fused position of hedge {}, {}: x {} y {} z {} mm",
+            p.address,
+            time(&p.timestamp),
+            p.x_mm,
+            p.y_mm,
+            p.z_mm
+        ),
+        Packet::RawDistances(p) => {
+            let distances: Vec<String> = p
+                .items
+                .iter()
+                .filter(|item| item.beacon != 0)
+                .map(|item| format!("beacon {} {} mm", item.beacon, item.distance_mm))
+                .collect();
+            format!(
+                "distances of hedge {}, {}: {}",
+                p.hedge,
+                time(&p.timestamp),
+                if distances.is_empty() {
+                    "none".to_owned()
+                } else {
+                    distances.join(", ")
+                }
+            )
+        }
+        Packet::Telemetry(t) => format!(
+            "telemetry of hedge {}: battery {} mV, RSSI {} dBm",
+            t.address, t.battery_mv, t.rssi_dbm
+        ),
+        Packet::Quality(q) => format!(
+            "quality of hedge {}: {} %{}",
+            q.address,
+            q.quality_percent,
+            match q.geofence_alarm {
+                0 => String::new(),
+                zone => format!(", geofence alarm in zone {zone}"),
+            }
+        ),
+        Packet::PositionCm(_) | Packet::PositionMm(_) | Packet::PositionMmRealtime(_) => {
+            "hedge position".to_owned()
+        }
+    }
 }
 
 /// The totals line.
@@ -185,4 +283,38 @@ fn write_totals(out: &mut impl Write, counters: &Counters, json: bool) -> std::i
         )?;
     }
     out.flush()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use yardmaster::ultrasonic::packet::{BeaconCm, Telemetry};
+
+    #[test]
+    fn a_packet_that_is_no_position_is_said_in_words_not_its_debug_name() {
+        assert_eq!(
+            describe_packet(&Packet::BeaconsCm(Vec::new())),
+            "beacon positions: no beacons"
+        );
+        let beacon = BeaconCm {
+            address: 2,
+            x_cm: 150,
+            y_cm: -20,
+            z_cm: 250,
+            reserved: 0,
+        };
+        assert_eq!(
+            describe_packet(&Packet::BeaconsCm(vec![beacon])),
+            "beacon positions: 2 at (1500, -200, 2500) mm"
+        );
+        let telemetry = Packet::Telemetry(Telemetry {
+            battery_mv: 3900,
+            rssi_dbm: -60,
+            address: 11,
+        });
+        assert_eq!(
+            describe_packet(&telemetry),
+            "telemetry of hedge 11: battery 3900 mV, RSSI -60 dBm"
+        );
+    }
 }
