@@ -22,6 +22,7 @@ use anyhow::{Context, anyhow};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 
+use super::run::Column;
 use crate::cli::{Failure, InputContext, load_plan};
 use yardmaster::io::files::{MAX_SCAN_FILE_BYTES, Overwrite, read_bytes, write_atomic};
 use yardmaster::io::recording::RecordingError;
@@ -123,11 +124,13 @@ pub fn run(args: ReplayArgs) -> Result<(), Failure> {
     let truth = replay.truth_samples();
     let judge = ReplayJudge::new(
         ReplayedSystems {
+            graph: &replay.graph,
             fused: &replay.fused,
             marvelmind_fixes: &replay.marvelmind_fixes,
             camera_fixes: &replay.camera_fixes,
             truth: &truth,
             end: replay.end,
+            counts: &replay.counts,
         },
         &reference,
     );
@@ -141,7 +144,16 @@ pub fn run(args: ReplayArgs) -> Result<(), Failure> {
         }
     }
     if let Some(dir) = &args.report {
-        write_report(dir, &replay, &judge, &report, Overwrite::when(args.force))?;
+        // Without --plan or --scan the fused states are judged on the plan they were fused on.
+        let fused_on_reference = args.plan.is_none() && args.scan.is_none();
+        write_report(
+            dir,
+            &replay,
+            &judge,
+            &report,
+            fused_on_reference,
+            Overwrite::when(args.force),
+        )?;
         if !args.json {
             println!("wrote the report to {}", dir.display());
         }
@@ -256,6 +268,7 @@ fn write_report(
     replay: &Replay,
     judge: &ReplayJudge<'_>,
     report: &ReplayReport,
+    fused_on_reference: bool,
     overwrite: Overwrite,
 ) -> Result<(), Failure> {
     let run = replay.run_report(report);
@@ -263,6 +276,7 @@ fn write_report(
         graph: judge.reference().plan(),
         run: &run,
         systems: judge.plot_samples(),
+        fused_on_reference,
     })
     .context("cannot draw the report")
     .map_err(Failure::Other)?;
@@ -287,7 +301,7 @@ fn summary(report: &ReplayReport) -> String {
     let _ = writeln!(
         out,
         "  {} messages, {:.1} s of run in {:.2} s ({:.0}× real time)",
-        report.messages, report.span_s, report.wall_s, report.speed_x
+        report.messages, report.span_s, report.wall.duration_s, report.wall.speed_x
     );
     if let Some(damage) = &report.damage {
         let _ = writeln!(out, "  damaged: {damage}");
@@ -326,23 +340,36 @@ fn summary(report: &ReplayReport) -> String {
             );
         }
     }
-    let _ = writeln!(
-        out,
-        "  {:<12} {:>8} {:>9} {:>14} {:>14} {:>14}",
-        "system", "samples", "rate Hz", "along p95 mm", "lateral max", "stationary max"
-    );
     let cell = |v: Option<f64>| v.map_or_else(|| "–".to_owned(), |v| format!("{v:.2}"));
-    for (name, s) in &report.systems {
-        let _ = writeln!(
-            out,
-            "  {:<12} {:>8} {:>9} {:>14} {:>14} {:>14}",
-            name,
-            s.samples,
-            cell(s.rate_hz),
-            cell(s.along_track_mm.map(|p| p.p95)),
-            cell(s.lateral_mm.map(|l| l.max)),
-            cell(s.stationary_mm.map(|st| st.max)),
-        );
+    let rows: Vec<Vec<String>> = report
+        .systems
+        .iter()
+        .map(|(name, s)| {
+            vec![
+                name.to_string(),
+                s.samples.to_string(),
+                cell(s.rate_hz),
+                cell(s.along_track_mm.map(|p| p.p95)),
+                cell(s.lateral_mm.map(|l| l.max)),
+                cell(s.stationary_mm.map(|st| st.max)),
+                cell(s.latency_ms.map(|l| l.p95)),
+            ]
+        })
+        .collect();
+    let table = super::run::table(
+        &[
+            Column::left("system"),
+            Column::right("samples"),
+            Column::right("rate Hz"),
+            Column::right("along-track p95 mm"),
+            Column::right("lateral max mm"),
+            Column::right("stationary max mm"),
+            Column::right("latency p95 ms"),
+        ],
+        &rows,
+    );
+    for line in table.lines() {
+        let _ = writeln!(out, "  {line}");
     }
     out
 }

@@ -20,6 +20,7 @@ use yardmaster::io::files::{FileError, Overwrite};
 use yardmaster::io::lab_files::LabSource;
 use yardmaster::io::scenario_files::ScenarioSource;
 use yardmaster::orders::{PlanConfig, check_scenario};
+use yardmaster::plan::Direction;
 use yardmaster::runtime::live::{LiveController, LiveEvent, OrderReply};
 use yardmaster::runtime::live_sensors::MarvelmindEvent;
 use yardmaster::runtime::recording::{RecordOptions, RunRecorder, RunSources};
@@ -413,8 +414,12 @@ fn describe_live(event: &LiveEvent) -> String {
             s_mm,
             facing,
         } => format!(
-            "{:8.2} s  {loco}: placed in fusion at {edge}@{s_mm:.0}, facing {facing:?}",
-            t.as_secs_f64()
+            "{:8.2} s  {loco}: placed in fusion at {edge}@{s_mm:.0}, its front towards {} s",
+            t.as_secs_f64(),
+            match facing {
+                Direction::Increasing => "increasing",
+                Direction::Decreasing => "decreasing",
+            }
         ),
         LiveEvent::Marvelmind(event) => describe_marvelmind(event),
         LiveEvent::RecordingFailed { t, reason } => format!(
@@ -528,11 +533,6 @@ impl Observer for Progress {
 /// The human summary printed at the end of a run.
 fn summary_table(report: &RunReport, world: &World) -> String {
     let mut out = String::new();
-    let speedup = if report.wall_s > 0.0 {
-        report.sim_duration_s / report.wall_s
-    } else {
-        f64::INFINITY
-    };
     let _ = writeln!(
         out,
         "yardmaster run · scenario {} · plan {} · seed {} · scale 1:{}",
@@ -540,10 +540,10 @@ fn summary_table(report: &RunReport, world: &World) -> String {
     );
     let _ = writeln!(
         out,
-        "simulated {:.1} s in {:.2} s ({:.0}× real time) · {}/{} moves · {}",
+        "simulated {:.1} s in {:.2} s of wall time ({:.0}× real time) · {}/{} moves · {}",
         report.sim_duration_s,
-        report.wall_s,
-        speedup,
+        report.wall.duration_s,
+        report.wall.speed_x,
         report.moves_completed,
         report.moves_planned,
         report.ended_by.map_or(
@@ -557,44 +557,79 @@ fn summary_table(report: &RunReport, world: &World) -> String {
     );
     if !report.refusals.is_empty() {
         let _ = writeln!(out);
-        let _ = writeln!(out, "{:<9} {:<5} {:<11} reason", "t", "loco", "refused by");
-        for r in &report.refusals {
-            let _ = writeln!(
-                out,
-                "{:>7.1} s {:<5} {:<11} {}",
-                r.t_s, r.loco, r.by, r.reason
-            );
-        }
+        let rows: Vec<Vec<String>> = report
+            .refusals
+            .iter()
+            .map(|r| {
+                vec![
+                    format!("{:.1}", r.t_s),
+                    r.loco.to_string(),
+                    r.by.clone(),
+                    r.reason.clone(),
+                ]
+            })
+            .collect();
+        out.push_str(&table(
+            &[
+                Column::right("t s"),
+                Column::right("loco"),
+                Column::left("refused by"),
+                Column::left("reason"),
+            ],
+            &rows,
+        ));
     }
     let _ = writeln!(out);
-    let _ = writeln!(
-        out,
-        "{:<5} {:<10} {:>12} {:>11} {:>7} {:>22}",
-        "loco", "name", "distance", "full scale", "moves", "top speed"
-    );
-    for l in &report.locos {
-        let _ = writeln!(
-            out,
-            "{:<5} {:<10} {:>9.0} mm {:>9.1} m {:>7} {:>9.0} mm/s {:>4.1} km/h",
-            l.id,
-            l.name,
-            l.distance_mm,
-            l.distance_full_scale_m,
-            format!("{}/{}", l.moves_completed, l.moves_planned),
-            l.max_speed_mm_per_s,
-            l.max_speed_full_scale_km_per_h,
-        );
-    }
+    let rows: Vec<Vec<String>> = report
+        .locos
+        .iter()
+        .map(|l| {
+            vec![
+                l.id.to_string(),
+                l.name.clone(),
+                format!("{:.0}", l.distance_mm),
+                format!("{:.1}", l.distance_full_scale_m),
+                format!("{}/{}", l.moves_completed, l.moves_planned),
+                format!("{:.0}", l.max_speed_mm_per_s),
+                format!("{:.1}", l.max_speed_full_scale_km_per_h),
+            ]
+        })
+        .collect();
+    out.push_str(&table(
+        &[
+            Column::right("loco"),
+            Column::left("name"),
+            Column::right("distance mm"),
+            Column::right("full scale m"),
+            Column::right("moves done/planned"),
+            Column::right("top speed mm/s"),
+            Column::right("full scale km/h"),
+        ],
+        &rows,
+    ));
     if !report.stops.is_empty() {
         let _ = writeln!(out);
-        let _ = writeln!(out, "{:<5} {:<22} {:>12}", "loco", "stopped at", "error");
-        for s in &report.stops {
-            let _ = writeln!(
-                out,
-                "{:<5} {:<22} {:>+9.2} mm",
-                s.loco, s.target, s.error_mm
-            );
-        }
+        let rows: Vec<Vec<String>> = report
+            .stops
+            .iter()
+            .map(|s| {
+                vec![
+                    s.loco.to_string(),
+                    s.target.clone(),
+                    format!("{:+.2}", s.error_mm),
+                    format!("{:.1}", s.eoa_margin_mm),
+                ]
+            })
+            .collect();
+        out.push_str(&table(
+            &[
+                Column::right("loco"),
+                Column::left("stopped at"),
+                Column::right("error mm"),
+                Column::right("margin to EoA mm"),
+            ],
+            &rows,
+        ));
     }
     let _ = writeln!(out);
     if report.systems.is_empty() {
@@ -606,47 +641,151 @@ fn summary_table(report: &RunReport, world: &World) -> String {
         );
         return out;
     }
-    let figure = |v: Option<f64>| v.map_or_else(|| "n/a".to_owned(), |v| format!("{v:.1}"));
-    let _ = writeln!(
-        out,
-        "{:<11} {:>8} {:>7} {:>8}  {:<19} {:<19} {:<12}",
-        "system",
-        "samples",
-        "rate",
-        "gap",
-        "lateral max/rms/p95",
-        "along p50/p95/max",
-        "stationary"
-    );
+    let one = |v: Option<f64>| v.map_or_else(|| "–".to_owned(), |v| format!("{v:.1}"));
+    let three = |v: Option<[f64; 3]>| {
+        v.map_or_else(
+            || "–".to_owned(),
+            |[a, b, c]| format!("{a:.1} / {b:.1} / {c:.1}"),
+        )
+    };
+    let rows: Vec<Vec<String>> = report
+        .systems
+        .iter()
+        .map(|(name, s)| {
+            vec![
+                name.to_string(),
+                s.samples.to_string(),
+                one(s.rate_hz),
+                one(s.longest_gap_ms),
+                three(s.lateral_mm.map(|l| [l.max, l.rms, l.p95])),
+                three(s.along_track_mm.map(|a| [a.p50, a.p95, a.max])),
+                s.stationary_mm.map_or_else(
+                    || "–".to_owned(),
+                    |st| format!("{:.1} / {:.1}", st.max, st.rms),
+                ),
+                three(s.latency_ms.map(|l| [l.p50, l.p95, l.max])),
+            ]
+        })
+        .collect();
+    out.push_str(&table(
+        &[
+            Column::left("system"),
+            Column::right("samples"),
+            Column::right("rate Hz"),
+            Column::right("longest gap ms"),
+            Column::right("lateral max / RMS / p95 mm"),
+            Column::right("along-track p50 / p95 / max mm"),
+            Column::right("stationary max / RMS mm"),
+            Column::right("latency p50 / p95 / max ms"),
+        ],
+        &rows,
+    ));
     for (name, s) in &report.systems {
-        let lateral = s.lateral_mm.map_or("n/a".to_owned(), |l| {
-            format!("{:.1}/{:.1}/{:.1}", l.max, l.rms, l.p95)
-        });
-        let along = s.along_track_mm.map_or("n/a".to_owned(), |a| {
-            format!("{:.1}/{:.1}/{:.1}", a.p50, a.p95, a.max)
-        });
-        let stationary = s.stationary_mm.map_or("n/a".to_owned(), |st| {
-            format!("{:.1}/{:.1}", st.max, st.rms)
-        });
-        let _ = writeln!(
-            out,
-            "{:<11} {:>8} {:>4} Hz {:>5} ms  {:<19} {:<19} {:<12}",
-            name,
-            s.samples,
-            figure(s.rate_hz),
-            figure(s.longest_gap_ms),
-            lateral,
-            along,
-            stationary
-        );
         if let Some(rejected) = &s.rejected {
             let reasons: Vec<String> = rejected.iter().map(|(k, v)| format!("{k} {v}")).collect();
-            let _ = writeln!(out, "{:<11} rejected: {}", "", reasons.join(", "));
+            let _ = writeln!(out, "{name} refused: {}", reasons.join(", "));
         }
+    }
+    for (name, p) in &report.wall.camera_processing_ms {
+        let _ = writeln!(
+            out,
+            "{name} processing per frame (wall clock): p50 {:.1} / p95 {:.1} / max {:.1} ms",
+            p.p50, p.p95, p.max
+        );
     }
     let _ = writeln!(
         out,
-        "(mm at model scale; lateral against the plan's centreline, along-track against the truth)"
+        "(mm at model scale; lateral against the plan's centreline, along-track against the truth; \
+         latency from capture to fusion on the run's clock; docs/metrics.md defines each figure)"
     );
     out
+}
+
+/// A column of [`table`]: its heading, and whether its cells stand to the right.
+pub(super) struct Column {
+    heading: &'static str,
+    right: bool,
+}
+
+impl Column {
+    pub(super) fn left(heading: &'static str) -> Self {
+        Self {
+            heading,
+            right: false,
+        }
+    }
+
+    pub(super) fn right(heading: &'static str) -> Self {
+        Self {
+            heading,
+            right: true,
+        }
+    }
+}
+
+/// `rows` under `columns`, each column as wide as its widest cell or heading, two spaces apart,
+/// the last column not padded: aligned whatever the values.
+pub(super) fn table(columns: &[Column], rows: &[Vec<String>]) -> String {
+    let width = |i: usize| {
+        rows.iter()
+            .filter_map(|row| row.get(i))
+            .map(|cell| cell.chars().count())
+            .chain([columns[i].heading.chars().count()])
+            .max()
+            .unwrap_or(0)
+    };
+    let widths: Vec<usize> = (0..columns.len()).map(width).collect();
+    let line = |cells: Vec<&str>| {
+        let mut text = String::new();
+        for (i, (cell, column)) in cells.iter().zip(columns).enumerate() {
+            let pad = widths[i].saturating_sub(cell.chars().count());
+            let last = i + 1 == columns.len();
+            if i > 0 {
+                text.push_str("  ");
+            }
+            if column.right {
+                text.push_str(&" ".repeat(pad));
+                text.push_str(cell);
+            } else {
+                text.push_str(cell);
+                if !last {
+                    text.push_str(&" ".repeat(pad));
+                }
+            }
+        }
+        text.push('\n');
+        text
+    };
+    let mut out = line(columns.iter().map(|c| c.heading).collect());
+    for row in rows {
+        out.push_str(&line(row.iter().map(String::as_str).collect()));
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_table_stays_aligned_whatever_its_values() {
+        let rows = vec![
+            vec!["marvelmind".to_owned(), "1.0 / 2.0 / 3.0".to_owned()],
+            vec!["fused".to_owned(), "12345.6 / 7.0 / 123456.7".to_owned()],
+        ];
+        let text = table(
+            &[
+                Column::left("system"),
+                Column::right("lateral max / RMS / p95 mm"),
+            ],
+            &rows,
+        );
+        let lines: Vec<&str> = text.lines().collect();
+        assert_eq!(lines.len(), 3);
+        // Every line is as long as the widest cell makes it, the right column ending flush.
+        let ends: Vec<usize> = lines.iter().map(|l| l.chars().count()).collect();
+        assert!(ends.iter().all(|&n| n == ends[0]), "{text}");
+        assert!(lines[2].starts_with("fused       "), "{text}");
+        assert!(lines[1].ends_with("  1.0 / 2.0 / 3.0"), "{text}");
+    }
 }

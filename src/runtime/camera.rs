@@ -13,10 +13,10 @@
 //! stitched panorama of the plate plane (a virtual camera straight above, so no perspective
 //! correction); `both` runs both and reports the panorama's as `camera_stitched`.
 //!
-//! The latency of a fix is the pipeline's own time for its frame (decode, when frames go through
-//! JPEG, to position), measured on the wall clock: a simulated camera has no USB transfer. It is
-//! reported but never enters the virtual timeline, so everything else in the run stays
-//! reproducible.
+//! The pipeline's own time for each frame (decode, when frames go through JPEG, to position) is
+//! measured on the wall clock and reported apart, under the report's `wall`: it never enters the
+//! virtual timeline, so everything else in the run stays reproducible. A fix's latency is fusion's
+//! (capture to the first fused state that includes it, on the run's clock).
 
 use std::sync::Arc;
 
@@ -140,6 +140,8 @@ struct FrameOutcome {
     corrupt: bool,
     /// The frame as the camera delivered it (MJPEG runs).
     jpeg: Option<Vec<u8>>,
+    /// The wall time the pipeline took for the frame, when the frame went through it.
+    processing_ns: Option<i64>,
 }
 
 /// A frame kept for the recording: the JPEG as the camera delivered it.
@@ -167,6 +169,10 @@ pub(super) struct CameraRun {
     fixes: Vec<Fix>,
     stitched_fixes: Vec<Fix>,
     measurements: Vec<Measurement>,
+    /// The wall time each frame of the run took through its camera's pipeline, and each panorama
+    /// through the panorama's, ns.
+    processing_ns: Vec<i64>,
+    stitched_processing_ns: Vec<i64>,
     /// Where any camera last saw each locomotive.
     hints: Vec<LocoHint>,
     corrupt_frames: u64,
@@ -228,6 +234,8 @@ impl CameraRun {
             fixes: Vec::new(),
             stitched_fixes: Vec::new(),
             measurements: Vec::new(),
+            processing_ns: Vec::new(),
+            stitched_processing_ns: Vec::new(),
             hints: Vec::new(),
             corrupt_frames: 0,
             keep_every: 0,
@@ -343,13 +351,15 @@ impl CameraRun {
             if record {
                 self.fixes.extend(outcome.fixes);
                 self.measurements.extend(outcome.measurements);
+                self.processing_ns.extend(outcome.processing_ns);
             }
             images.push(image);
         }
         if let Some(panorama) = self.panorama.as_mut() {
-            let fixes = read_panorama(panorama, &images, t, wall);
+            let (fixes, processing_ns) = read_panorama(panorama, &images, t, wall);
             if record {
                 self.stitched_fixes.extend(fixes);
+                self.stitched_processing_ns.extend(processing_ns);
             }
         }
     }
@@ -376,6 +386,29 @@ impl CameraRun {
     /// Every camera's measurements, in frame order (per-camera mode).
     pub(super) fn measurements(&self) -> &[Measurement] {
         &self.measurements
+    }
+
+    /// Whether the cameras' fixes feed fusion: the per-camera pipelines' do, the panorama's not.
+    pub(super) fn feeds_fusion(&self) -> bool {
+        self.mode != CameraMode::Stitched
+    }
+
+    /// Each system's wall time per frame through its pipeline, ns, named as in
+    /// [`Self::reports`].
+    pub(super) fn processing_ns(&self) -> Vec<(PositioningSystem, &[i64])> {
+        match self.mode {
+            CameraMode::PerCamera => vec![(PositioningSystem::Camera, &self.processing_ns)],
+            CameraMode::Stitched => {
+                vec![(PositioningSystem::Camera, &self.stitched_processing_ns)]
+            }
+            CameraMode::Both => vec![
+                (PositioningSystem::Camera, &self.processing_ns),
+                (
+                    PositioningSystem::CameraStitched,
+                    &self.stitched_processing_ns,
+                ),
+            ],
+        }
     }
 }
 
@@ -410,6 +443,8 @@ pub(super) struct FrameReplay {
     /// Frames read, and frames whose JPEG did not decode.
     pub(super) frames: u64,
     pub(super) corrupt_frames: u64,
+    /// The wall time each frame took through its pipeline, ns.
+    pub(super) processing_ns: Vec<i64>,
 }
 
 impl FrameReplay {
@@ -440,6 +475,7 @@ impl FrameReplay {
             wall: MonotonicClock::start(),
             frames: 0,
             corrupt_frames: 0,
+            processing_ns: Vec::new(),
         })
     }
 
@@ -473,6 +509,7 @@ impl FrameReplay {
         for outcome in outcomes {
             self.frames += 1;
             self.corrupt_frames += u64::from(outcome.corrupt);
+            self.processing_ns.extend(outcome.processing_ns);
             note_sightings(&mut self.hints, &outcome.measurements);
             measurements.extend(outcome.measurements);
         }
@@ -650,7 +687,8 @@ fn read_frame(
         let start = stages.last;
         if per_camera {
             (outcome.fixes, outcome.measurements) =
-                run_pipeline(pipeline, &frame, t, hints, &mut stages, start);
+                run_pipeline(pipeline, &frame, t, hints, &mut stages);
+            outcome.processing_ns = Some((stages.last - start).ns);
         }
         frame
     };
@@ -682,25 +720,23 @@ fn read_jpeg(
     };
     if per_camera {
         (outcome.fixes, outcome.measurements) =
-            run_pipeline(pipeline, &image, t, hints, &mut stages, start);
+            run_pipeline(pipeline, &image, t, hints, &mut stages);
+        outcome.processing_ns = Some((stages.last - start).ns);
     }
     (outcome, Some(image))
 }
 
-/// The pipeline on one grey frame; each fix's output time is its capture time plus the wall time
-/// the frame took from `start`.
+/// The pipeline on one grey frame captured at `t`, its stages lapped on `stages`.
 fn run_pipeline(
     pipeline: &mut CameraPipeline,
     frame: &GrayImage,
     t: Timestamp,
     hints: &[LocoHint],
     stages: &mut WallStages<'_>,
-    start: Timestamp,
 ) -> (Vec<Fix>, Vec<Measurement>) {
     let Ok(detections) = pipeline.process(frame, t, hints, stages) else {
         return (Vec::new(), Vec::new());
     };
-    let took = stages.last - start;
     let fixes = detections
         .fixes
         .iter()
@@ -708,24 +744,24 @@ fn run_pipeline(
             loco: fix.loco,
             t,
             xy: fix.xy,
-            t_output: Some(t + took),
         })
         .collect();
     (fixes, pipeline.measurements(&detections))
 }
 
-/// The panorama of both frames through the panorama's pipeline.
+/// The panorama of both frames through the panorama's pipeline: its fixes, and the wall time it
+/// took from the frames (stitching included), if it went through.
 fn read_panorama(
     panorama: &mut Panorama,
     images: &[Option<GrayImage>],
     t: Timestamp,
     wall: &MonotonicClock,
-) -> Vec<Fix> {
+) -> (Vec<Fix>, Option<i64>) {
     let other = 1 - panorama.reference.min(1);
     let (Some(Some(reference)), Some(Some(other))) =
         (images.get(panorama.reference), images.get(other))
     else {
-        return Vec::new();
+        return (Vec::new(), None);
     };
     let mut stages = WallStages {
         wall,
@@ -737,14 +773,15 @@ fn read_panorama(
         .table
         .stitch_gray8(reference.as_raw(), other.as_raw())
     else {
-        return Vec::new();
+        return (Vec::new(), None);
     };
     let grid = panorama.table.grid();
     let Some(image) = GrayImage::from_raw(grid.width_px, grid.height_px, pixels) else {
-        return Vec::new();
+        return (Vec::new(), None);
     };
     stages.lap(Stage::Decode);
-    run_pipeline(&mut panorama.pipeline, &image, t, &[], &mut stages, start).0
+    let (fixes, _) = run_pipeline(&mut panorama.pipeline, &image, t, &[], &mut stages);
+    (fixes, Some((stages.last - start).ns))
 }
 
 /// The panorama of the plate in yard-aligned pixels at the cameras' resolution on the plate, and

@@ -301,8 +301,16 @@ pub fn run_simulated(
         report.systems.insert(PositioningSystem::Marvelmind, system);
     }
     if let Some(c) = &camera {
-        for (name, system) in c.reports(&judged) {
+        for (name, mut system) in c.reports(&judged) {
+            // Only the per-camera fixes feed fusion; the panorama's are judged on their own.
+            if name == PositioningSystem::Camera && c.feeds_fusion() {
+                system.latency_ms =
+                    metrics::latency_ms(fusion.latency_pairs(SensorSystem::Camera)).percentiles;
+            }
             report.systems.insert(name, system);
+        }
+        for (name, per_frame_ns) in c.processing_ns() {
+            report.wall.add_camera_processing(name, per_frame_ns);
         }
     }
     let (fused, fused_figures) = fused_report(

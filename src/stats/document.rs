@@ -1,8 +1,8 @@
 //! The comparison report of a run as files: `report.md`, `report.json` and PNG plots, returned as
 //! bytes (writing them is the caller's business).
 //!
-//! The report sets each positioning system's figures ([`RunReport::systems`], docs/lab.md
-//! § Metrics) beside the seed's (docs/lab.md § "Seed results to beat", from the seed paper
+//! The report sets each positioning system's figures ([`RunReport::systems`], docs/metrics.md)
+//! beside the seed's (docs/metrics.md § "The seed's figures", from the seed paper
 //! scaled-ato-camera-positioning), in the seed's table shape: stationary, dynamic lateral max,
 //! consistency, rate, latency. The plots follow the seed's Figs. 7 and 8:
 //!
@@ -30,10 +30,12 @@ use serde::Serialize;
 use super::PositioningSystem;
 use super::metrics::percentile;
 use super::plot::{
-    FONT_FAMILY, MARGIN_MM, PlotError, draw_error, register_bundled_font, render_plan_png,
+    FONT_FAMILY, MARGIN_MM, PlotError, draw_error, draw_plan_legend, legend_height_px, plan_map,
+    register_bundled_font,
 };
 use super::report::{RunReport, SystemReport, full_scale_m};
 use crate::geom::YardPoint;
+use crate::measure::LocoId;
 use crate::plan::TrackGraph;
 
 /// Width of every picture: enough to read a 45 mm gauge on the 6 m plan, small enough that a
@@ -45,26 +47,25 @@ pub const LATERAL_SCALE_MAX_MM: f64 = 60.0;
 /// Scale the seed converts its model figures with (1:32).
 pub const SEED_SCALE: f64 = 32.0;
 
-/// Where the seed figures and the metric definitions are copied from.
-const SEED_SOURCE: &str = "docs/lab.md § Seed results to beat (model scale), from the seed paper \
+/// Where the seed figures and the metric definitions are written down, in the repository.
+const SEED_SOURCE: &str = "docs/metrics.md § The seed's figures, from the seed paper \
                            scaled-ato-camera-positioning (§ 3 Results, Figs. 7 and 8)";
-const DEFINITIONS_SOURCE: &str = "docs/lab.md § Metrics (the definitions every report uses; \
-                                  `../shared/docs/lab.md` in the team's notes)";
+const DEFINITIONS_SOURCE: &str = "docs/metrics.md";
 
-/// docs/lab.md § Metrics, copied word for word (keep in step with the notes).
-const LAB_METRIC_DEFINITIONS: &str = "\
-- **Stationary deviation**: for each stationary window of at least 100 samples, the distance of each
-  sample from the window's mean position; report max and RMS (mm).
-- **Lateral deviation**: each moving sample is projected orthogonally onto the reference track plan; the
-  signed distance to the centreline is its lateral deviation. Report max |d|, RMS, p95 (mm).
-- **Consistency**: over repeated journeys along the same route, bin the along-track position in 20 mm
-  bins; in each bin take each run's mean lateral deviation; consistency is the largest spread
-  (max − min across runs) over all bins (mm). With a single run it is \"n/a\".
-- **Rate**: valid samples per second after pre-filtering, and the longest gap (ms).
-- **Latency**: from sensor capture time to the fused state that includes it (ms; median, p95, max).
-- With ground truth (simulation, or a reference system): along-track error (median, p95, max), 2-D
-  error, correct-track rate after each switch, stopping error at the end of authority.
-- Every figure states the scale, the run, the seed and the number of samples behind it.";
+/// The figures in a sentence each, for the reader of report.md; docs/metrics.md has them whole.
+const METRIC_SUMMARY: &str = "\
+- **Stationary deviation**: each sample's distance from the mean of its window of at least 100
+  samples while the locomotive stands; max and RMS.
+- **Lateral deviation**: each moving sample's signed distance from the reference centreline; max |d|,
+  RMS, p95 of |d|.
+- **Consistency**: over repeated journeys of one route, the largest spread across journeys of the
+  mean lateral deviation in 20 mm along-track bins; \"–\" with a single journey.
+- **Rate**: samples per second after the system's own filter; the longest gap.
+- **Latency**: capture to the first fused state that includes it, on the run's clock (for fused: each
+  output's age); p50 / p95 / max.
+- **Along-track error**: the offset from the true position along the direction of travel (needs a
+  truth); **correct track after switches**: the share of facing switches after which the fused
+  state is on the leg taken.";
 
 /// Shown where a figure does not apply (`None`), as in the seed's table.
 const MISSING: &str = "–";
@@ -151,6 +152,10 @@ pub struct ReportInput<'a> {
     pub run: &'a RunReport,
     /// The samples to plot, one entry per system, each system once.
     pub systems: Vec<SystemSamples>,
+    /// Whether the lateral reference is the plan fusion ran on: then the fused states lie on it
+    /// by construction, their lateral deviation is zero, and the fused system gets no lateral plot
+    /// and no lateral histogram.
+    pub fused_on_reference: bool,
 }
 
 /// One positioning system's samples over the run.
@@ -164,10 +169,13 @@ pub struct SystemSamples {
 /// One sample of a system, set against the reference and (where there is one) the truth.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct PlotSample {
+    /// The locomotive the sample is of: each has a lateral plot of its own.
+    pub loco: LocoId,
     pub xy: YardPoint,
     /// Signed distance to the reference centreline (plan or scan).
     pub lateral_mm: f64,
-    /// Distance along the route or track, the x of the lateral plot (the caller's choice).
+    /// The distance the locomotive had run since the run's start (the truth's odometer) when the
+    /// sample was taken, the x of its lateral plot.
     pub along_track_mm: f64,
     /// Along-track error against ground truth; `None` without truth.
     pub error_mm: Option<f64>,
@@ -221,9 +229,8 @@ pub struct SeedRow {
     pub latency_ms: SeedFigure,
 }
 
-/// The seed's results (docs/lab.md § Seed results to beat). The Marvelmind latency is the
-/// product's published figure, which docs/lab.md § Positioning systems quotes; the seed measured
-/// none.
+/// The seed's results (docs/metrics.md § The seed's figures). The Marvelmind latency is the
+/// product's published figure; the seed measured none.
 pub const SEED_ROWS: [SeedRow; 2] = [
     SeedRow {
         system: "Marvelmind",
@@ -311,19 +318,32 @@ pub fn report_files(input: &ReportInput) -> Result<Vec<ReportFile>, DocumentErro
             name: plan_file_name(system.system.name()),
             bytes: plan_png(input.graph, input.run, system)?,
         });
-        files.push(ReportFile {
-            name: lateral_file_name(system.system.name()),
-            bytes: lateral_png(system)?,
-        });
+        if has_lateral_plot(input, system.system) {
+            files.push(ReportFile {
+                name: lateral_file_name(system.system.name()),
+                bytes: lateral_png(system)?,
+            });
+        }
     }
     files.push(ReportFile {
         name: HISTOGRAMS_FILE.into(),
-        bytes: histograms_png(&input.systems)?,
+        bytes: histograms_png(&input.systems, input.fused_on_reference)?,
     });
     Ok(files)
 }
 
 const HISTOGRAMS_FILE: &str = "histograms.png";
+
+/// Whether `system` gets a lateral plot: not the fused system on its own plan, where its lateral
+/// deviation is zero by construction.
+fn has_lateral_plot(input: &ReportInput, system: PositioningSystem) -> bool {
+    !(system == PositioningSystem::Fused && input.fused_on_reference)
+}
+
+/// What report.md says in place of the fused system's lateral plot and histogram.
+const FUSED_ON_PLAN: &str = "fused: no lateral plot and no lateral histogram: fusion's states lie \
+                             on the plan's centrelines by construction (it estimates a position \
+                             along the track), so their lateral deviation from the plan is zero.";
 
 fn plan_file_name(system: &str) -> String {
     format!("plan-{system}.png")
@@ -390,7 +410,7 @@ fn report_markdown(input: &ReportInput) -> String {
     push_comparison_table(&mut md, run);
     push_detail_table(&mut md, run);
     push_definitions(&mut md);
-    push_plots(&mut md, &input.systems);
+    push_plots(&mut md, input);
     push_stops(&mut md, run);
     push_refusals(&mut md, run);
     md
@@ -553,16 +573,14 @@ fn push_detail_table(md: &mut String, run: &RunReport) {
 
 fn push_definitions(md: &mut String) {
     md.push_str("## Definitions\n\n");
-    md.push_str(&format!("From {DEFINITIONS_SOURCE}:\n\n"));
-    for line in LAB_METRIC_DEFINITIONS.lines() {
-        md.push_str("> ");
-        md.push_str(line);
-        md.push('\n');
-    }
-    md.push('\n');
+    md.push_str(METRIC_SUMMARY);
+    md.push_str(&format!(
+        "\n\nEach figure is defined in full in {DEFINITIONS_SOURCE} in the yardmaster repository.\n\n"
+    ));
 }
 
-fn push_plots(md: &mut String, systems: &[SystemSamples]) {
+fn push_plots(md: &mut String, input: &ReportInput) {
+    let systems = &input.systems;
     md.push_str("## Plots\n\n");
     md.push_str(&format!(
         "Moving samples coloured by |lateral deviation| from 0 to {LATERAL_SCALE_MAX_MM:.0} mm \
@@ -580,11 +598,21 @@ fn push_plots(md: &mut String, systems: &[SystemSamples]) {
             system.samples.len()
         ));
         md.push_str(&format!(
-            "![{0} on the plan]({1})\n\n![{0} lateral deviation]({2})\n\n",
+            "![{} on the plan]({})\n\n",
             system.system.name(),
             plan_file_name(system.system.name()),
-            lateral_file_name(system.system.name())
         ));
+        if has_lateral_plot(input, system.system) {
+            md.push_str(&format!(
+                "Lateral deviation per locomotive against the distance it had run since the \
+                 run's start (the truth's odometer).\n\n![{} lateral deviation]({})\n\n",
+                system.system.name(),
+                lateral_file_name(system.system.name())
+            ));
+        } else {
+            md.push_str(FUSED_ON_PLAN);
+            md.push_str("\n\n");
+        }
     }
     md.push_str(&format!(
         "### Distributions\n\n![error histograms]({HISTOGRAMS_FILE})\n\n"
@@ -718,8 +746,8 @@ fn plan_png(
     run: &RunReport,
     system: &SystemSamples,
 ) -> Result<Vec<u8>, DocumentError> {
-    let plan = image::load_from_memory(&render_plan_png(graph, IMAGE_WIDTH_PX)?)?.to_rgb8();
-    let (plan_width_px, plan_height_px) = plan.dimensions();
+    let map = plan_map(graph, IMAGE_WIDTH_PX)?;
+    let (plan_width_px, plan_height_px) = (map.width_px, map.height_px);
     let (x_range, y_range) = plan_frame(graph).ok_or(PlotError::Size {
         width_px: IMAGE_WIDTH_PX,
         height_px: 0,
@@ -733,11 +761,12 @@ fn plan_png(
             actual_px: (plan_width_px, plan_height_px),
         });
     }
-    let height_px = PLAN_TITLE_STRIP_PX + plan_height_px + COLOUR_BAR_STRIP_PX;
+    let legend_px = legend_height_px(&map.left_out, plan_width_px);
+    let height_px = PLAN_TITLE_STRIP_PX + plan_height_px + COLOUR_BAR_STRIP_PX + legend_px;
     let row_bytes = plan_width_px as usize * 3;
     let mut rgb = vec![u8::MAX; row_bytes * height_px as usize];
     let plan_start = row_bytes * PLAN_TITLE_STRIP_PX as usize;
-    rgb[plan_start..plan_start + plan.as_raw().len()].copy_from_slice(plan.as_raw());
+    rgb[plan_start..plan_start + map.rgb.len()].copy_from_slice(&map.rgb);
     let moving = moving_samples_by_deviation(&system.samples);
     {
         let root =
@@ -774,6 +803,14 @@ fn plan_png(
             (plan_width_px, COLOUR_BAR_STRIP_PX),
         );
         draw_colour_bar(&bar_area)?;
+        let legend_area = root.clone().shrink(
+            (
+                0,
+                PLAN_TITLE_STRIP_PX + plan_height_px + COLOUR_BAR_STRIP_PX,
+            ),
+            (plan_width_px, legend_px),
+        );
+        draw_plan_legend(&legend_area, map.px_per_mm, &map.left_out)?;
         root.present().map_err(draw_error)?;
     }
     Ok(encode_png(&rgb, plan_width_px, height_px)?)
@@ -855,8 +892,35 @@ fn rounded_up(value: f64, step: f64, floor: f64) -> f64 {
     }
 }
 
+/// `lateral-<system>.png`: one panel per locomotive, its moving samples' signed lateral deviation
+/// against the distance it had run, with the seed's maxima as reference lines.
 fn lateral_png(system: &SystemSamples) -> Result<Vec<u8>, PlotError> {
-    let moving = moving_samples_by_deviation(&system.samples);
+    register_bundled_font();
+    let mut by_loco: BTreeMap<LocoId, Vec<PlotSample>> = BTreeMap::new();
+    for sample in moving_samples_by_deviation(&system.samples) {
+        by_loco.entry(sample.loco).or_default().push(sample);
+    }
+    let panels = by_loco.len().max(1) as u32;
+    let (width_px, height_px) = (IMAGE_WIDTH_PX, LATERAL_PLOT_HEIGHT_PX * panels);
+    let mut rgb = vec![u8::MAX; width_px as usize * height_px as usize * 3];
+    {
+        let root = BitMapBackend::with_buffer(&mut rgb, (width_px, height_px)).into_drawing_area();
+        let areas = root.split_evenly((panels as usize, 1));
+        for (area, (loco, moving)) in areas.iter().zip(&by_loco) {
+            draw_lateral_panel(area, system.system, *loco, moving)?;
+        }
+        root.present().map_err(draw_error)?;
+    }
+    encode_png(&rgb, width_px, height_px)
+}
+
+/// One locomotive's panel of [`lateral_png`].
+fn draw_lateral_panel(
+    area: &DrawingArea<BitMapBackend<'_>, Shift>,
+    system: PositioningSystem,
+    loco: LocoId,
+    moving: &[PlotSample],
+) -> Result<(), PlotError> {
     let s_m: Vec<f64> = moving
         .iter()
         .map(|s| s.along_track_mm / MM_PER_M)
@@ -875,61 +939,59 @@ fn lateral_png(system: &SystemSamples) -> Result<Vec<u8>, PlotError> {
         .map(|s| s.lateral_mm.abs())
         .fold(0.0, f64::max);
     let half_range_mm = rounded_up(max_abs_mm, LATERAL_RANGE_STEP_MM, LATERAL_SCALE_MAX_MM);
-    let (width_px, height_px) = (IMAGE_WIDTH_PX, LATERAL_PLOT_HEIGHT_PX);
-    let mut rgb = vec![u8::MAX; width_px as usize * height_px as usize * 3];
-    {
-        let root = BitMapBackend::with_buffer(&mut rgb, (width_px, height_px)).into_drawing_area();
-        let mut chart = ChartBuilder::on(&root)
-            .caption(
-                format!(
-                    "{}: lateral deviation of {} moving samples",
-                    system.system.display_name(),
-                    moving.len()
-                ),
-                text_style(TITLE_FONT_PX, &BLACK),
-            )
-            .margin(CHART_MARGIN_PX)
-            .x_label_area_size(X_LABEL_AREA_PX)
-            .y_label_area_size(Y_LABEL_AREA_PX)
-            .build_cartesian_2d(s_lo_m..s_hi_m, -half_range_mm..half_range_mm)
-            .map_err(draw_error)?;
-        chart
-            .configure_mesh()
-            .x_desc("along-track position (m)")
-            .y_desc("lateral deviation (mm)")
-            .label_style(text_style(LABEL_FONT_PX, &BLACK))
-            .axis_desc_style(text_style(AXIS_DESC_FONT_PX, &BLACK))
-            .draw()
-            .map_err(draw_error)?;
-        for (max_mm, seed_system) in SEED_LATERAL_MAXIMA_MM {
-            for sign in [1.0, -1.0] {
-                chart
-                    .draw_series(LineSeries::new(
-                        [(s_lo_m, sign * max_mm), (s_hi_m, sign * max_mm)],
-                        SEED_LINE.stroke_width(1),
-                    ))
-                    .map_err(draw_error)?;
-            }
+    let mut chart = ChartBuilder::on(area)
+        .caption(
+            format!(
+                "{}, loco {}: lateral deviation of {} moving samples",
+                system.display_name(),
+                loco.0,
+                moving.len()
+            ),
+            text_style(TITLE_FONT_PX, &BLACK),
+        )
+        .margin(CHART_MARGIN_PX)
+        .x_label_area_size(X_LABEL_AREA_PX)
+        .y_label_area_size(Y_LABEL_AREA_PX)
+        .build_cartesian_2d(s_lo_m..s_hi_m, -half_range_mm..half_range_mm)
+        .map_err(draw_error)?;
+    chart
+        .configure_mesh()
+        .x_desc(format!(
+            "distance loco {} had run since the run's start, by the truth's odometer (m)",
+            loco.0
+        ))
+        .y_desc("lateral deviation (mm)")
+        .label_style(text_style(LABEL_FONT_PX, &BLACK))
+        .axis_desc_style(text_style(AXIS_DESC_FONT_PX, &BLACK))
+        .draw()
+        .map_err(draw_error)?;
+    for (max_mm, seed_system) in SEED_LATERAL_MAXIMA_MM {
+        for sign in [1.0, -1.0] {
             chart
-                .draw_series(std::iter::once(Text::new(
-                    format!("seed {seed_system} max {max_mm:.0} mm"),
-                    (s_lo_m, max_mm),
-                    text_style(LABEL_FONT_PX, &SEED_LINE),
-                )))
+                .draw_series(LineSeries::new(
+                    [(s_lo_m, sign * max_mm), (s_hi_m, sign * max_mm)],
+                    SEED_LINE.stroke_width(1),
+                ))
                 .map_err(draw_error)?;
         }
         chart
-            .draw_series(moving.iter().map(|s| {
-                Circle::new(
-                    (s.along_track_mm / MM_PER_M, s.lateral_mm),
-                    LATERAL_DOT_RADIUS_PX,
-                    deviation_colour(s.lateral_mm.abs()).filled(),
-                )
-            }))
+            .draw_series(std::iter::once(Text::new(
+                format!("seed {seed_system} max {max_mm:.0} mm"),
+                (s_lo_m, max_mm),
+                text_style(LABEL_FONT_PX, &SEED_LINE),
+            )))
             .map_err(draw_error)?;
-        root.present().map_err(draw_error)?;
     }
-    encode_png(&rgb, width_px, height_px)
+    chart
+        .draw_series(moving.iter().map(|s| {
+            Circle::new(
+                (s.along_track_mm / MM_PER_M, s.lateral_mm),
+                LATERAL_DOT_RADIUS_PX,
+                deviation_colour(s.lateral_mm.abs()).filled(),
+            )
+        }))
+        .map_err(draw_error)?;
+    Ok(())
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -967,7 +1029,12 @@ struct HistogramPanel<'a> {
     series: Vec<(PositioningSystem, RGBColor, Vec<f64>)>,
 }
 
-fn histograms_png(systems: &[SystemSamples]) -> Result<Vec<u8>, PlotError> {
+/// `histograms.png`: along-track error and lateral deviation, each system a bar series (not the
+/// fused system's lateral deviation when `fused_on_reference`: it is zero by construction).
+fn histograms_png(
+    systems: &[SystemSamples],
+    fused_on_reference: bool,
+) -> Result<Vec<u8>, PlotError> {
     let coloured = || {
         systems
             .iter()
@@ -987,6 +1054,7 @@ fn histograms_png(systems: &[SystemSamples]) -> Result<Vec<u8>, PlotError> {
         .filter(|(_, _, values): &(_, _, Vec<f64>)| !values.is_empty())
         .collect();
     let laterals: Vec<(PositioningSystem, RGBColor, Vec<f64>)> = coloured()
+        .filter(|(system, _)| !(fused_on_reference && system.system == PositioningSystem::Fused))
         .map(|(system, colour)| {
             let values = moving_samples_by_deviation(&system.samples)
                 .iter()
@@ -1015,7 +1083,11 @@ fn histograms_png(systems: &[SystemSamples]) -> Result<Vec<u8>, PlotError> {
             series: errors,
         },
         HistogramPanel {
-            title: "lateral deviation of moving samples".into(),
+            title: if fused_on_reference {
+                "lateral deviation of moving samples (not fused: zero on its own plan)".into()
+            } else {
+                "lateral deviation of moving samples".into()
+            },
             x_desc: "lateral deviation (mm); end bins hold the values beyond",
             empty_note: "no moving samples",
             half_range_mm: LATERAL_SCALE_MAX_MM,
@@ -1122,7 +1194,7 @@ mod tests {
     use crate::plan::builtin_layout;
     use crate::stats::metrics::Percentiles;
     use crate::stats::report::{
-        LateralFigures, LocoReport, RefusalReport, StationaryFigures, StopReport,
+        LateralFigures, LocoReport, RefusalReport, StationaryFigures, StopReport, WallFigures,
     };
 
     const LAYOUT: &str = "tiny-loop";
@@ -1184,7 +1256,7 @@ mod tests {
             layout: LAYOUT.into(),
             scale: 32.0,
             sim_duration_s: 100.0,
-            wall_s: 3.5,
+            wall: WallFigures::new(3.5, 100.0),
             finished: true,
             ended_by: None,
             moves_planned: 2,
@@ -1240,6 +1312,8 @@ mod tests {
             for (s_mm, pose) in edge.geometry.sample(50.0) {
                 let index = samples.len();
                 samples.push(PlotSample {
+                    // Two locomotives, taking turns.
+                    loco: LocoId(1 + u16::from(index % 2 == 1)),
                     xy: pose.at,
                     lateral_mm: lateral_of(index),
                     along_track_mm: along_mm + s_mm,
@@ -1296,6 +1370,7 @@ mod tests {
             graph: &graph,
             run: &run,
             systems: three_systems(&graph),
+            fused_on_reference: false,
         };
         let names: Vec<String> = report_files(&input)
             .unwrap()
@@ -1319,6 +1394,48 @@ mod tests {
     }
 
     #[test]
+    fn the_fused_system_on_its_own_plan_has_no_lateral_plot_and_says_why() {
+        let graph = graph();
+        let run = hand_made_run();
+        let files = report_files(&ReportInput {
+            graph: &graph,
+            run: &run,
+            systems: three_systems(&graph),
+            fused_on_reference: true,
+        })
+        .unwrap();
+        assert!(files.iter().all(|f| f.name != "lateral-fused.png"));
+        assert!(files.iter().any(|f| f.name == "lateral-camera.png"));
+        let md = markdown(&files);
+        assert!(md.contains(FUSED_ON_PLAN), "{md}");
+        assert!(!md.contains("](lateral-fused.png)"));
+        assert!(md.contains("against the distance it had run since the run's start"));
+    }
+
+    #[test]
+    fn a_lateral_plot_has_a_panel_per_locomotive() {
+        let graph = graph();
+        let one = SystemSamples {
+            system: PositioningSystem::Marvelmind,
+            samples: samples_along_the_plan(&graph, |_| 5.0)
+                .into_iter()
+                .filter(|s| s.loco == LocoId(1))
+                .collect(),
+        };
+        let both = SystemSamples {
+            system: PositioningSystem::Marvelmind,
+            samples: samples_along_the_plan(&graph, |_| 5.0),
+        };
+        let height = |system: &SystemSamples| {
+            image::load_from_memory(&lateral_png(system).unwrap())
+                .unwrap()
+                .height()
+        };
+        assert_eq!(height(&one), LATERAL_PLOT_HEIGHT_PX);
+        assert_eq!(height(&both), 2 * LATERAL_PLOT_HEIGHT_PX);
+    }
+
+    #[test]
     fn the_plan_png_shows_the_plan_and_the_scale_extremes_at_the_samples() {
         let graph = graph();
         let run = hand_made_run();
@@ -1329,14 +1446,14 @@ mod tests {
         };
         let png = plan_png(&graph, &run, &system).unwrap();
         let image = image::load_from_memory(&png).unwrap().to_rgb8();
-        let plan = image::load_from_memory(&render_plan_png(&graph, IMAGE_WIDTH_PX).unwrap())
-            .unwrap()
-            .to_rgb8();
+        let map = plan_map(&graph, IMAGE_WIDTH_PX).unwrap();
+        let legend_px = legend_height_px(&map.left_out, IMAGE_WIDTH_PX);
+        let plan = image::RgbImage::from_raw(map.width_px, map.height_px, map.rgb).unwrap();
         assert_eq!(
             image.dimensions(),
             (
                 IMAGE_WIDTH_PX,
-                PLAN_TITLE_STRIP_PX + plan.height() + COLOUR_BAR_STRIP_PX
+                PLAN_TITLE_STRIP_PX + plan.height() + COLOUR_BAR_STRIP_PX + legend_px
             )
         );
         // The plan lies under the title strip: a pixel the dots leave alone is the plan's.
@@ -1394,14 +1511,16 @@ mod tests {
             graph: &graph,
             run: &run,
             systems,
+            fused_on_reference: false,
         })
         .unwrap();
         let lateral = image::load_from_memory(&file(&files, "lateral-camera.png").bytes)
             .unwrap()
             .to_rgb8();
+        // A panel for each of the samples' two locomotives.
         assert_eq!(
             lateral.dimensions(),
-            (IMAGE_WIDTH_PX, LATERAL_PLOT_HEIGHT_PX)
+            (IMAGE_WIDTH_PX, 2 * LATERAL_PLOT_HEIGHT_PX)
         );
         let low = rgb(deviation_colour(0.0));
         assert!(lateral.pixels().filter(|p| p.0 == low).count() > 100);
@@ -1431,6 +1550,7 @@ mod tests {
             graph: &graph,
             run: &run,
             systems: three_systems(&graph),
+            fused_on_reference: false,
         })
         .unwrap();
         let md = markdown(&files);
@@ -1464,8 +1584,8 @@ mod tests {
             "| Marvelmind | 12.5 / 30.0 mm | 10.0 / 35.5 / 60.2 mm | 130 ms | – | jump 12 | – |"
         ));
         assert!(md.contains("| fused | 2.0 / 5.0 mm | – | 10 ms | 97.5 % | – | – |"));
-        assert!(md.contains("> - **Consistency**: over repeated journeys along the same route"));
-        assert!(md.contains("From docs/lab.md § Metrics"));
+        assert!(md.contains("- **Consistency**: over repeated journeys of one route"));
+        assert!(md.contains("defined in full in docs/metrics.md"));
         assert!(md.contains("![marvelmind on the plan](plan-marvelmind.png)"));
         assert!(md.contains("![fused lateral deviation](lateral-fused.png)"));
         assert!(md.contains("![error histograms](histograms.png)"));
@@ -1500,6 +1620,7 @@ mod tests {
             graph: &graph,
             run: &run,
             systems,
+            fused_on_reference: false,
         })
         .unwrap();
         let md = markdown(&files);
@@ -1522,6 +1643,7 @@ mod tests {
             graph: &graph,
             run: &run,
             systems,
+            fused_on_reference: false,
         })
         .unwrap();
         let names: Vec<&str> = files.iter().map(|f| f.name.as_str()).collect();
@@ -1544,6 +1666,7 @@ mod tests {
                 samples(PositioningSystem::Camera),
                 samples(PositioningSystem::Camera),
             ],
+            fused_on_reference: false,
         };
         assert!(matches!(
             report_files(&input),

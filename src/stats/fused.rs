@@ -35,7 +35,14 @@ pub fn fused_report(
     series.latency_pairs = output_ages(outputs);
     series.runs = journey_runs(graph, &index, journeys, &fixes);
     let mut report = SystemReport::from_series(&series, 0, end.t_ns);
-    let figures = figures(outputs, counts, graph, truth);
+    let figures = fused_figures(outputs, counts, graph, truth);
+    add_fused_figures(&mut report, &figures);
+    (report, figures)
+}
+
+/// Adds what `systems.fused` holds beside a system's figures: the shares on the true edge and
+/// after the facing switches, the refusals by reason and each sensor's mean NIS.
+pub fn add_fused_figures(report: &mut SystemReport, figures: &FusedFigures) {
     report.correct_edge = figures.correct_edge;
     report.correct_after_switches = figures.correct_after_switches;
     report.rejected = Some(rejections(&figures.counts));
@@ -48,7 +55,6 @@ pub fn fused_report(
             .map(|(name, t)| (name.clone(), t.nis_sum / t.accepted as f64))
             .collect(),
     );
-    (report, figures)
 }
 
 /// The measurements fusion refused or gated, by reason.
@@ -70,7 +76,9 @@ fn rejections(counts: &FusionCounts) -> BTreeMap<String, u64> {
     out
 }
 
-fn figures(
+/// The fused `outputs` judged against the `truth` (in time order; the shares are `None` without
+/// it), with fusion's `counts`.
+pub fn fused_figures(
     outputs: &[FusedState],
     counts: FusionCounts,
     graph: &TrackGraph,
@@ -162,7 +170,6 @@ pub fn fused_fixes(outputs: &[FusedState]) -> Vec<Fix> {
             loco: s.loco,
             t: s.t,
             xy: s.xy,
-            t_output: None,
         })
         .collect()
 }

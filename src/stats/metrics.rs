@@ -1,4 +1,4 @@
-//! The metrics every report uses (docs/lab.md § "Metrics"), as pure functions.
+//! The metrics every report uses (docs/metrics.md), as pure functions.
 //!
 //! - **Percentiles**: linear interpolation between closest ranks, as numpy's default: on `n` sorted
 //!   values the q-quantile sits at rank `q·(n−1)`, interpolated between its two neighbours.

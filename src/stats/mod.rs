@@ -1,4 +1,4 @@
-//! Comparison statistics (docs/lab.md § Metrics), run reports and plots (pure).
+//! Comparison statistics (docs/metrics.md), run reports and plots (pure).
 
 pub mod document;
 pub mod fused;

@@ -6,16 +6,19 @@ use std::collections::BTreeMap;
 
 use super::PositioningSystem;
 use super::document::{PlotSample, SystemSamples};
-use super::fused::{fused_fixes, output_ages};
+use super::fused::{add_fused_figures, fused_figures, fused_fixes, output_ages};
+use super::metrics;
 use super::report::{SystemReport, SystemSeries};
-use super::series::{Fix, StandingRuns, TruthIndex, fix_series, fixes_of};
-use crate::fusion::FusedState;
+use super::sensor::{camera_rejected, marvelmind_rejected};
+use super::series::{Fix, Journey, StandingRuns, TruthIndex, fix_series, fixes_of, journey_runs};
+use crate::fusion::{FusedState, FusionCounts};
 use crate::geom::{Vec2, YardPoint};
-use crate::measure::{LocoId, Measurement};
+use crate::measure::{LocoId, Measurement, SensorSystem};
 use crate::plan::TrackGraph;
 use crate::plan::scan::{ScanFit, ScanReference};
 use crate::sim::TruthSample;
 use crate::time::Timestamp;
+use crate::ultrasonic::prefilter::Rejections;
 
 /// What a sample's lateral deviation is measured against.
 pub enum LateralReference {
@@ -50,14 +53,35 @@ impl LateralReference {
 /// What a replay gave, as the figures read it.
 #[derive(Clone, Copy, Debug)]
 pub struct ReplayedSystems<'a> {
+    /// The recording's own plan, on which the fused states and the truth name their edges.
+    pub graph: &'a TrackGraph,
     /// The replay's fused states, in tick order.
     pub fused: &'a [FusedState],
     pub marvelmind_fixes: &'a [Measurement],
     pub camera_fixes: &'a [Measurement],
-    /// The recorded ground truth (none for a live run's recording).
+    /// The recorded ground truth (none for a live run's recording), on [`Self::graph`].
     pub truth: &'a [TruthSample],
     /// The recording's span on the run clock.
     pub end: Timestamp,
+    /// What the replay counted beside the fixes.
+    pub counts: &'a ReplayedCounts,
+}
+
+/// What a replay counts beside the fixes, for the figures a run reports beside them.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct ReplayedCounts {
+    /// The replay's fusion's tallies.
+    pub fusion: FusionCounts,
+    /// Per sensor system, (capture, first fused state that includes it) on the run's clock.
+    pub latency_pairs: BTreeMap<SensorSystem, Vec<(i64, i64)>>,
+    /// The Marvelmind pre-filter's refusals, when the replay decoded the bytes.
+    pub marvelmind_rejections: Option<Rejections>,
+    /// Camera frames that did not decode, when the frames went through the detection again.
+    pub corrupt_frames: Option<u64>,
+    /// Camera frames missing from the recorded frame times, when every frame was recorded.
+    pub dropped_frames: Option<u64>,
+    /// The moves from one stopping point to the next, from the recorded events.
+    pub journeys: Vec<Journey>,
 }
 
 /// The systems' fixes of a replay set against a reference and the recorded truth.
@@ -86,23 +110,53 @@ impl<'a> ReplayJudge<'a> {
         }
     }
 
-    /// Every system's figures over the recording; the fused system's latency is its outputs' age.
+    /// Every system's figures over the recording, field for field those of a run: the sensors'
+    /// latency to fusion and the fused system's outputs' age, the refusals, the fused system's
+    /// shares and NIS, the cameras' corrupt and dropped frames.
     pub fn figures(&self) -> BTreeMap<PositioningSystem, SystemReport> {
+        let counts = self.replayed.counts;
+        let latency = |system: SensorSystem| {
+            counts
+                .latency_pairs
+                .get(&system)
+                .and_then(|pairs| metrics::latency_ms(pairs).percentiles)
+        };
         self.systems
             .iter()
             .map(|(system, fixes)| {
                 let mut series = if self.locos.is_empty() {
                     series_without_truth(self.reference, self.replayed.fused, fixes)
                 } else {
-                    let mut series =
-                        fix_series(self.reference.plan(), &self.index, &self.locos, fixes);
+                    let plan = self.reference.plan();
+                    let mut series = fix_series(plan, &self.index, &self.locos, fixes);
                     relateral(&mut series, self.reference, &self.index, fixes);
+                    series.runs = journey_runs(plan, &self.index, &counts.journeys, fixes);
                     series
                 };
                 if *system == PositioningSystem::Fused {
                     series.latency_pairs = output_ages(self.replayed.fused);
                 }
-                let report = SystemReport::from_series(&series, 0, self.replayed.end.t_ns);
+                let mut report = SystemReport::from_series(&series, 0, self.replayed.end.t_ns);
+                match system {
+                    PositioningSystem::Fused => {
+                        let figures = fused_figures(
+                            self.replayed.fused,
+                            counts.fusion.clone(),
+                            self.replayed.graph,
+                            self.replayed.truth,
+                        );
+                        add_fused_figures(&mut report, &figures);
+                    }
+                    PositioningSystem::Marvelmind => {
+                        report.latency_ms = latency(SensorSystem::Marvelmind);
+                        report.rejected = counts.marvelmind_rejections.map(marvelmind_rejected);
+                    }
+                    PositioningSystem::Camera | PositioningSystem::CameraStitched => {
+                        report.latency_ms = latency(SensorSystem::Camera);
+                        report.rejected = camera_rejected(counts.corrupt_frames);
+                        report.dropped_frames = counts.dropped_frames;
+                    }
+                }
                 (*system, report)
             })
             .collect()
@@ -120,6 +174,7 @@ impl<'a> ReplayJudge<'a> {
                     .filter_map(|f| {
                         let at = self.index.at(f.loco, f.t)?;
                         Some(PlotSample {
+                            loco: f.loco,
                             xy: f.xy,
                             lateral_mm: self.reference.lateral_mm(f.xy)?,
                             along_track_mm: at.odometer_mm,

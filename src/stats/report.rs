@@ -18,7 +18,9 @@ pub struct RunReport {
     /// Full-scale length = model length × scale.
     pub scale: f64,
     pub sim_duration_s: f64,
-    pub wall_s: f64,
+    /// Everything measured on the wall clock, the one part of the report that differs between two
+    /// runs of the same seed.
+    pub wall: WallFigures,
     /// Whether every move ran to its end before the run stopped.
     pub finished: bool,
     /// What ended the run (`null` for a replay, which ends with its recording).
@@ -35,6 +37,43 @@ pub struct RunReport {
     pub stops: Vec<StopReport>,
     /// Orders and messages refused, in the order they happened.
     pub refusals: Vec<RefusalReport>,
+}
+
+/// What a run or a replay measured on the wall clock: how long it took and how long the cameras'
+/// pipelines took per frame. Everything else in a report is on the run's own clock.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct WallFigures {
+    /// Wall-clock time the run (or the replay) took, s.
+    pub duration_s: f64,
+    /// Run-clock time covered per wall-clock second (0 when no wall time passed).
+    pub speed_x: f64,
+    /// Per camera system, its pipeline's time per frame, from the frame (its JPEG, in an MJPEG run)
+    /// to the positions; empty when no frame went through a pipeline.
+    pub camera_processing_ms: BTreeMap<PositioningSystem, Percentiles>,
+}
+
+impl WallFigures {
+    /// The wall figures of a run or replay that covered `span_s` of the run's clock in
+    /// `duration_s` of the wall's, with no camera processing time (yet).
+    pub fn new(duration_s: f64, span_s: f64) -> Self {
+        Self {
+            duration_s,
+            speed_x: if duration_s > 0.0 {
+                span_s / duration_s
+            } else {
+                0.0
+            },
+            camera_processing_ms: BTreeMap::new(),
+        }
+    }
+
+    /// Adds `system`'s processing times per frame, ns; nothing when there are none.
+    pub fn add_camera_processing(&mut self, system: PositioningSystem, per_frame_ns: &[i64]) {
+        let ms: Vec<f64> = per_frame_ns.iter().map(|&ns| ns as f64 / 1e6).collect();
+        if let Some(p) = metrics::percentiles(&ms) {
+            self.camera_processing_ms.insert(system, p);
+        }
+    }
 }
 
 /// What ended a run.
@@ -108,7 +147,9 @@ pub struct RefusalReport {
     pub reason: String,
 }
 
-/// One positioning system's figures (docs/lab.md § Metrics); `None` where a figure does not apply.
+/// One positioning system's figures (docs/metrics.md); `None` where a figure does not apply or
+/// could not be measured. Every field is written, `null` when `None`, so that every system's
+/// object has the same keys in a run's report and in a replay's.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct SystemReport {
     pub samples: usize,
@@ -122,18 +163,18 @@ pub struct SystemReport {
     /// Samples the system's pre-filter refused, by reason; `None` for a system without one.
     pub rejected: Option<BTreeMap<String, u64>>,
     /// Frames lost between capture and the pipeline (a camera system only).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(default)]
     pub dropped_frames: Option<u64>,
     /// Share of the fused outputs on the edge the locomotive truly is on (`fused` only).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(default)]
     pub correct_edge: Option<f64>,
     /// Share of the facing switches passed after which the fused state was on the leg taken,
     /// judged 150 mm past the switch (`fused` only).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(default)]
     pub correct_after_switches: Option<f64>,
     /// Mean normalised innovation squared of each sensor's accepted measurements (`fused` only):
     /// about 2 for a fix, 1 for a speed, when the noise models are right.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(default)]
     pub nis_mean: Option<BTreeMap<String, f64>>,
 }
 
@@ -164,7 +205,7 @@ pub struct SystemSeries {
     pub stationary_windows: Vec<Vec<[f64; 2]>>,
     /// Repeated journeys along one route, for consistency.
     pub runs: Vec<Vec<RunSample>>,
-    /// (capture, output) times for latency.
+    /// (capture, first fused state that includes it) times for latency, on the run's clock.
     pub latency_pairs: Vec<(i64, i64)>,
 }
 
@@ -229,6 +270,7 @@ pub struct SimulatedRun<'a> {
     pub end: Timestamp,
     /// What stopped it.
     pub ended_by: RunEnd,
+    /// Wall-clock time the run took, s.
     pub wall_s: f64,
 }
 
@@ -278,7 +320,7 @@ impl RunReport {
             layout: run.layout.to_owned(),
             scale: run.scale,
             sim_duration_s: run.end.as_secs_f64(),
-            wall_s: run.wall_s,
+            wall: WallFigures::new(run.wall_s, run.end.as_secs_f64()),
             finished: run.ended_by == RunEnd::Finished,
             ended_by: Some(run.ended_by),
             moves_planned: run.scenario.locos.iter().map(|l| l.moves.len()).sum(),

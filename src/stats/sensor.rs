@@ -53,13 +53,24 @@ pub fn marvelmind_report(
     rejections: Rejections,
 ) -> SystemReport {
     let mut report = judged.report(&fixes_of(fixes));
-    report.rejected = Some(named([
+    report.rejected = Some(marvelmind_rejected(rejections));
+    report
+}
+
+/// `systems.marvelmind.rejected`: the fixes the pre-filter refused, by reason.
+pub fn marvelmind_rejected(rejections: Rejections) -> BTreeMap<String, u64> {
+    named([
         ("no_fix", rejections.no_fix),
         ("outside_plate", rejections.outside_plate),
         ("jump", rejections.jump),
         ("out_of_order", rejections.out_of_order),
-    ]));
-    report
+    ])
+}
+
+/// `systems.camera.rejected`: the frames that did not decode (MJPEG frames only: `None` for a run
+/// without JPEG frames).
+pub fn camera_rejected(corrupt_frames: Option<u64>) -> Option<BTreeMap<String, u64>> {
+    corrupt_frames.map(|n| named([("corrupt_frame", n)]))
 }
 
 /// `systems.camera` or `systems.camera_stitched`: the `fixes` in time order, no frame dropped, and
@@ -73,7 +84,7 @@ pub fn camera_report(
     sorted.sort_by_key(|f| (f.t, f.loco));
     let mut report = judged.report(&sorted);
     report.dropped_frames = Some(0);
-    report.rejected = corrupt_frames.map(|n| named([("corrupt_frame", n)]));
+    report.rejected = camera_rejected(corrupt_frames);
     report
 }
 

@@ -18,8 +18,6 @@ pub struct Fix {
     /// Capture time on the run's clock.
     pub t: Timestamp,
     pub xy: YardPoint,
-    /// When the fix reached the fused state (latency); `None` until fusion exists.
-    pub t_output: Option<Timestamp>,
 }
 
 /// The true state of a locomotive between samples, interpolated.
@@ -79,7 +77,8 @@ impl TruthIndex {
 
 /// The series of `fixes` (in time order) against the plan and the truth: lateral deviation of moving
 /// fixes from the nearest centreline, along-track error against the truth, stationary windows (runs
-/// of fixes while the locomotive truly stands), capture times and latencies.
+/// of fixes while the locomotive truly stands) and capture times; the latencies are fusion's to
+/// give.
 /// Every locomotive of `locos` gets a stream, so one that never got a fix shows as a gap.
 pub fn fix_series(
     graph: &TrackGraph,
@@ -92,9 +91,6 @@ pub fn fix_series(
     let mut streams: BTreeMap<LocoId, Vec<i64>> = locos.iter().map(|&l| (l, Vec::new())).collect();
     for fix in fixes {
         streams.entry(fix.loco).or_default().push(fix.t.t_ns);
-        if let Some(t_output) = fix.t_output {
-            series.latency_pairs.push((fix.t.t_ns, t_output.t_ns));
-        }
         let Some(at) = truth.at(fix.loco, fix.t) else {
             continue;
         };
@@ -116,7 +112,7 @@ pub fn fix_series(
 }
 
 /// Each locomotive's runs of standing fixes, each ended by its moving again: the stationary
-/// windows (docs/lab.md § Stationary deviation) of those long enough to judge.
+/// windows (docs/metrics.md, stationary deviation) of those long enough to judge.
 #[derive(Clone, Debug, Default)]
 pub struct StandingRuns {
     open: BTreeMap<LocoId, Vec<[f64; 2]>>,
@@ -164,7 +160,6 @@ pub fn fixes_of(measurements: &[Measurement]) -> Vec<Fix> {
                 loco: m.loco,
                 t: m.t_capture,
                 xy,
-                t_output: None,
             }),
             MeasurementKind::Odometry { .. } => None,
         })
@@ -182,39 +177,76 @@ pub struct Journey {
     pub end: Timestamp,
 }
 
-/// The run's journeys from its events: each move from its start to its stop, keyed by where it
-/// came from and where it went.
-pub fn journeys(events: &[YardEvent]) -> Vec<Journey> {
-    let mut started: BTreeMap<LocoId, (Timestamp, String)> = BTreeMap::new();
-    let mut last_target: BTreeMap<LocoId, String> = BTreeMap::new();
-    let mut journeys = Vec::new();
-    for event in events {
+/// A move's start or end, as the run's events (or a recording's) tell it: what the journeys are
+/// made of.
+#[derive(Clone, Debug, PartialEq)]
+pub enum JourneyMark {
+    Started {
+        t: Timestamp,
+        loco: LocoId,
+        target: String,
+    },
+    Stopped {
+        t: Timestamp,
+        loco: LocoId,
+    },
+}
+
+impl JourneyMark {
+    /// The mark of a yard event, if it starts or ends a move.
+    pub fn of_event(event: &YardEvent) -> Option<Self> {
         match event {
             YardEvent::MoveStarted {
                 t, loco, target, ..
-            } => {
-                started.insert(*loco, (*t, target.clone()));
+            } => Some(Self::Started {
+                t: *t,
+                loco: *loco,
+                target: target.clone(),
+            }),
+            YardEvent::Stopped(stop) => Some(Self::Stopped {
+                t: stop.t,
+                loco: stop.loco,
+            }),
+            _ => None,
+        }
+    }
+}
+
+/// The run's journeys from its events: each move from its start to its stop, keyed by where it
+/// came from and where it went.
+pub fn journeys(events: &[YardEvent]) -> Vec<Journey> {
+    journeys_of(events.iter().filter_map(JourneyMark::of_event))
+}
+
+/// The journeys of `marks`, in the order they happened (see [`journeys`]).
+pub fn journeys_of(marks: impl IntoIterator<Item = JourneyMark>) -> Vec<Journey> {
+    let mut started: BTreeMap<LocoId, (Timestamp, String)> = BTreeMap::new();
+    let mut last_target: BTreeMap<LocoId, String> = BTreeMap::new();
+    let mut journeys = Vec::new();
+    for mark in marks {
+        match mark {
+            JourneyMark::Started { t, loco, target } => {
+                started.insert(loco, (t, target));
             }
-            YardEvent::Stopped(stop) => {
-                if let Some((start, target)) = started.remove(&stop.loco) {
+            JourneyMark::Stopped { t, loco } => {
+                if let Some((start, target)) = started.remove(&loco) {
                     let from = last_target
-                        .insert(stop.loco, target.clone())
+                        .insert(loco, target.clone())
                         .unwrap_or_else(|| "start".to_owned());
                     journeys.push(Journey {
-                        loco: stop.loco,
+                        loco,
                         key: format!("{from} → {target}"),
                         start,
-                        end: stop.t,
+                        end: t,
                     });
                 }
             }
-            _ => {}
         }
     }
     journeys
 }
 
-/// The fixes of the most repeated route's journeys (docs/lab.md § Consistency), one run per
+/// The fixes of the most repeated route's journeys (docs/metrics.md, consistency), one run per
 /// journey: each moving fix's distance along the journey (the true odometer since its start) and its
 /// lateral deviation from the plan. Empty when no route was journeyed twice.
 pub fn journey_runs(

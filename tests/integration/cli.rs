@@ -36,7 +36,7 @@ fn run_json_runs_the_default_scenario_to_the_end() {
         "scenario",
         "scale",
         "sim_duration_s",
-        "wall_s",
+        "wall",
         "locos",
         "systems",
         "stops",

@@ -11,11 +11,11 @@
 use crate::common;
 
 use yardmaster::plan::builtin_layout;
-use yardmaster::stats::report::RunReport;
+use yardmaster::stats::report::{RunReport, WallFigures};
 
 fn report(name: &str, seed: u64) -> RunReport {
     let mut report = common::run_builtin(name, seed).report;
-    report.wall_s = 0.0; // the one figure that is not reproducible
+    report.wall = WallFigures::default(); // the one part that is not reproducible
     report
 }
 

@@ -31,6 +31,7 @@ mod marvelmind_cli;
 mod marvelmind_sim;
 mod plan_errors;
 mod recording;
+mod report_json;
 mod run_end;
 mod serial_pty;
 mod test_field;

@@ -56,9 +56,11 @@ use super::{
     camera_key, topic,
 };
 use crate::config::DEFAULT_SCALE;
+use crate::measure::SensorSystem;
 use crate::stats::PositioningSystem;
-use crate::stats::replay::ReplayJudge;
-use crate::stats::report::{RunReport, SystemReport};
+use crate::stats::replay::{ReplayJudge, ReplayedCounts};
+use crate::stats::report::{RunReport, SystemReport, WallFigures};
+use crate::stats::series::{JourneyMark, journeys_of};
 
 /// Why a recording's frames cannot go through the detection again, when they cannot.
 fn frames_unreplayable(settings: &BTreeMap<String, String>) -> Option<String> {
@@ -385,6 +387,11 @@ pub struct Replay {
     /// Where a damaged recording stopped.
     pub damage: Option<Damage>,
     pub settings: BTreeMap<String, String>,
+    /// What the replay counted beside the fixes (fusion's tallies and latencies, the refusals,
+    /// the frames, the journeys), for the figures.
+    pub counts: ReplayedCounts,
+    /// The wall time each recorded frame took through its camera's pipeline again, ns.
+    pub camera_processing_ns: Vec<i64>,
 }
 
 /// A fused state as the run recorded it, for the comparison.
@@ -433,6 +440,8 @@ impl Replay {
             end: Timestamp::ZERO,
             damage: None,
             settings,
+            counts: ReplayedCounts::default(),
+            camera_processing_ns: Vec::new(),
         }
     }
 
@@ -461,21 +470,28 @@ impl Replay {
         }
     }
 
-    /// The recorded ground truth on the recording's plan (the direction of travel and the
-    /// acceleration are not recorded; the figures do not use them); a sample on an edge the plan
-    /// lacks is left out.
+    /// The recorded ground truth on the recording's plan; a sample on an edge the plan lacks is
+    /// left out. The direction of travel along the edge is the heading of travel's (recorded)
+    /// against the edge's at the position; the acceleration is not recorded, and the figures do
+    /// not use it.
     pub fn truth_samples(&self) -> Vec<TruthSample> {
         self.truth
             .iter()
             .filter_map(|t| {
+                let pos = TrackPos {
+                    edge: self.graph.edge_named(&t.edge)?,
+                    s_mm: t.s_mm,
+                };
+                let along_edge_rad = self.graph.pose_at(pos).heading_rad;
                 Some(TruthSample {
                     t: t.t,
                     loco: t.loco,
-                    pos: TrackPos {
-                        edge: self.graph.edge_named(&t.edge)?,
-                        s_mm: t.s_mm,
+                    pos,
+                    travel: if (t.heading_rad - along_edge_rad).cos() >= 0.0 {
+                        Direction::Increasing
+                    } else {
+                        Direction::Decreasing
                     },
-                    travel: Direction::Increasing,
                     speed_mm_per_s: t.speed_mm_per_s,
                     accel_mm_per_s2: 0.0,
                     xy: t.xy,
@@ -601,6 +617,8 @@ fn replay_source(
     let mut fusion: Option<FusionRun> = None;
     let mut odometry = StatusOdometry::new();
     let mut recorded_camera_fixes = Vec::new();
+    let mut journey_marks = Vec::new();
+    let marvelmind_on = settings.get("marvelmind").map(String::as_str) == Some("true");
     let mut replay = Replay::started(&graph, settings);
     replay.moves_planned = resolved.locos.iter().map(|l| l.moves.len()).sum();
     while let Some(message) = replay.next(source, progress) {
@@ -644,6 +662,7 @@ fn replay_source(
             Input::Truth(json) => replay.truth.push(parse(&json)?),
             Input::Event(json) => {
                 replay.moves_completed += usize::from(json.value.get("Stopped").is_some());
+                journey_marks.extend(journey_mark(&json.value));
             }
             Input::Link(json) => {
                 if let Some(m) = link_odometry(&json, &mut odometry, StatusTime::Bridge)? {
@@ -662,6 +681,11 @@ fn replay_source(
             replay.camera_fixes.push(m);
             started(&mut fusion, &graph, config, &placements).measurement(m);
         }
+    }
+    if let Detection::Frames(frames) = &mut cameras {
+        replay.counts.corrupt_frames = Some(frames.detection.corrupt_frames);
+        replay.counts.dropped_frames = Some(frames.dropped());
+        replay.camera_processing_ns = std::mem::take(&mut frames.detection.processing_ns);
     }
     replay.camera = match cameras {
         Detection::Frames(frames) => CameraSource::Frames {
@@ -693,8 +717,44 @@ fn replay_source(
     let fusion = started(&mut fusion, &graph, config, &placements);
     fusion.advance_to(last_tick);
     replay.fused = fusion.outputs().to_vec();
+    keep_latencies(&mut replay.counts, fusion);
+    replay.counts.fusion = fusion.counts();
+    replay.counts.marvelmind_rejections = marvelmind_on.then(|| pipeline.counts().rejections);
+    replay.counts.journeys = journeys_of(journey_marks);
     compare(&mut replay);
     Ok(replay)
+}
+
+/// Keeps `fusion`'s sensors' latency pairs so far (before a live replay's fusion forgets them).
+fn keep_latencies(counts: &mut ReplayedCounts, fusion: &FusionRun) {
+    for system in [SensorSystem::Marvelmind, SensorSystem::Camera] {
+        let pairs = fusion.latency_pairs(system);
+        if !pairs.is_empty() {
+            counts
+                .latency_pairs
+                .entry(system)
+                .or_default()
+                .extend_from_slice(pairs);
+        }
+    }
+}
+
+/// A recorded yard event as the start or end of a move, if it is one (a live run's events are
+/// not).
+fn journey_mark(value: &serde_json::Value) -> Option<JourneyMark> {
+    #[derive(Deserialize)]
+    struct Mark {
+        t: Timestamp,
+        loco: LocoId,
+        #[serde(default)]
+        target: String,
+    }
+    if let Some(started) = value.get("MoveStarted") {
+        let Mark { t, loco, target } = Mark::deserialize(started).ok()?;
+        return Some(JourneyMark::Started { t, loco, target });
+    }
+    let Mark { t, loco, .. } = Mark::deserialize(value.get("Stopped")?).ok()?;
+    Some(JourneyMark::Stopped { t, loco })
 }
 
 /// The `mode` setting of a live run's recording.
@@ -813,6 +873,7 @@ fn replay_live(
                     fusion_time = t;
                     let fusion = live_fusion(&mut fusion, &json.topic)?;
                     replay.fused.extend_from_slice(fusion.advance_to(t));
+                    keep_latencies(&mut replay.counts, fusion);
                     fusion.forget_history();
                 }
             },
@@ -840,6 +901,9 @@ fn replay_live(
         }
     }
     replay.read_all(source, progress);
+    if let Some(fusion) = &fusion {
+        replay.counts.fusion = fusion.counts();
+    }
     compare(&mut replay);
     Ok(replay)
 }
@@ -971,6 +1035,7 @@ fn frame_detection(
         training_frames,
         trained: 0,
         pending: None,
+        delivered: BTreeMap::new(),
     }))
 }
 
@@ -985,6 +1050,8 @@ struct FrameGroups {
     /// Training frame times read so far.
     trained: u32,
     pending: Option<PendingFrames>,
+    /// Per camera index, its first and last delivered frame's times and how many it delivered.
+    delivered: BTreeMap<usize, (Timestamp, Timestamp, u64)>,
 }
 
 /// One frame time's frames, as far as they have been read.
@@ -1041,7 +1108,27 @@ impl FrameGroups {
             self.detection.frame_time(t, &jpegs);
             return Vec::new();
         }
+        for (camera, _) in &jpegs {
+            let (_, last, count) = self
+                .delivered
+                .entry(*camera)
+                .or_insert((pending.t, pending.t, 0));
+            *last = pending.t;
+            *count += 1;
+        }
         self.detection.frame_time(pending.t, &jpegs)
+    }
+
+    /// The frame times between each camera's first and last delivered frame, a period apart,
+    /// that the recording holds no frame of that camera for.
+    fn dropped(&self) -> u64 {
+        self.delivered
+            .values()
+            .map(|&(first, last, count)| {
+                let times = ((last - first).ns as f64 / self.period.ns as f64).round() as u64 + 1;
+                times.saturating_sub(count)
+            })
+            .sum()
     }
 }
 
@@ -1099,17 +1186,17 @@ pub struct ReplayReport {
     pub camera: CameraSource,
     /// The recording's span on the run clock, s.
     pub span_s: f64,
-    pub wall_s: f64,
-    /// Span over wall time.
-    pub speed_x: f64,
+    /// What the replay measured on the wall clock: its duration, its speed, and the cameras'
+    /// processing time per frame when the frames went through the detection again.
+    pub wall: WallFigures,
     pub systems: BTreeMap<PositioningSystem, SystemReport>,
     /// What the replay warns of, one sentence each (e.g. a `--plan` most fixes miss).
     pub warnings: Vec<String>,
 }
 
 impl Replay {
-    /// The report of this replay of `file`, which took `wall_s`, with the systems' figures as
-    /// `judge` finds them.
+    /// The report of this replay of `file`, which took `wall_s` on the wall clock, with the
+    /// systems' figures as `judge` finds them.
     pub fn report(&self, file: &Path, judge: &ReplayJudge<'_>, wall_s: f64) -> ReplayReport {
         let span_s = self.end.as_secs_f64();
         let first_mismatch_t_s = self.first_mismatch.and_then(|i| {
@@ -1119,6 +1206,10 @@ impl Replay {
                 .or_else(|| self.recorded_fused.get(i)?.t)
                 .map(Timestamp::as_secs_f64)
         });
+        let mut wall = WallFigures::new(wall_s, span_s);
+        if let CameraSource::Frames { .. } = self.camera {
+            wall.add_camera_processing(PositioningSystem::Camera, &self.camera_processing_ns);
+        }
         ReplayReport {
             file: file.display().to_string(),
             messages: self.messages,
@@ -1130,8 +1221,7 @@ impl Replay {
             first_mismatch_t_s,
             camera: self.camera.clone(),
             span_s,
-            wall_s,
-            speed_x: if wall_s > 0.0 { span_s / wall_s } else { 0.0 },
+            wall,
             systems: judge.figures(),
             warnings: Vec::new(),
         }
@@ -1150,7 +1240,7 @@ impl Replay {
             layout: self.graph.name().to_owned(),
             scale: DEFAULT_SCALE,
             sim_duration_s: report.span_s,
-            wall_s: report.wall_s,
+            wall: report.wall.clone(),
             finished: self.damage.is_none(),
             ended_by: None,
             moves_planned: self.moves_planned,
