@@ -106,6 +106,18 @@ pub enum MoveKind {
     Hump,
 }
 
+impl std::fmt::Display for MoveKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            MoveKind::Drive => "drive",
+            MoveKind::Couple => "couple",
+            MoveKind::Push => "push",
+            MoveKind::Uncouple => "uncouple",
+            MoveKind::Hump => "hump",
+        })
+    }
+}
+
 /// Which end of the locomotive leads.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[cfg_attr(feature = "schemars", derive(schemars::JsonSchema))]
@@ -244,6 +256,18 @@ pub enum AtoState {
     Arrived,
     /// Braking or standing after a fail-safe reaction.
     Stopping(StopCause),
+}
+
+impl std::fmt::Display for AtoState {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            AtoState::Idle => f.write_str("idle"),
+            AtoState::WaitingForAuthority => f.write_str("waiting for movement authority"),
+            AtoState::Driving => f.write_str("driving"),
+            AtoState::Arrived => f.write_str("arrived"),
+            AtoState::Stopping(cause) => write!(f, "stopping after {cause}"),
+        }
+    }
 }
 
 /// Why the locomotive stopped on its own.

@@ -252,7 +252,7 @@ fn scenario_wagons(
 
 fn describe(graph: &TrackGraph, m: &PlannedMove) -> MoveOut {
     MoveOut {
-        kind: format!("{:?}", m.kind).to_lowercase(),
+        kind: m.kind.to_string(),
         heading: match m.heading {
             firmware_bridge::protocol::Heading::FrontFirst => "front first".to_owned(),
             firmware_bridge::protocol::Heading::RearFirst => "rear first".to_owned(),

@@ -402,7 +402,7 @@ fn live_recorder(
 /// ([`LIFECYCLE`], shown by default); the rest, orders taken and locomotives placed, as
 /// information (`RUST_LOG=info`).
 fn log_live(event: &LiveEvent) {
-    let line = describe_live(event);
+    let line = event.to_string();
     match event {
         LiveEvent::Disconnected { .. }
         | LiveEvent::Refused { .. }
@@ -421,88 +421,6 @@ fn log_live(event: &LiveEvent) {
         LiveEvent::Placed { .. } | LiveEvent::Held { .. } | LiveEvent::Order { .. } => {
             info!("{line}");
         }
-    }
-}
-
-/// One line for a live event, its time on the run's clock first.
-fn describe_live(event: &LiveEvent) -> String {
-    match event {
-        LiveEvent::Connected { t, loco } => format!("{:8.2} s  {loco}: link up", t.as_secs_f64()),
-        LiveEvent::Disconnected { t, loco, reason } => {
-            format!("{:8.2} s  {loco}: link down ({reason})", t.as_secs_f64())
-        }
-        LiveEvent::Refused { t, loco, reason } => {
-            format!(
-                "{:8.2} s  {loco}: the bridge refused: {reason}",
-                t.as_secs_f64()
-            )
-        }
-        LiveEvent::Placed {
-            t,
-            loco,
-            edge,
-            s_mm,
-            facing,
-        } => format!(
-            "{:8.2} s  {loco}: placed in fusion at {edge}@{s_mm:.0}, its front towards {facing}",
-            t.as_secs_f64()
-        ),
-        LiveEvent::Marvelmind(event) => describe_marvelmind(event),
-        LiveEvent::RecordingFailed { t, reason } => format!(
-            "{:8.2} s  the recording failed ({reason}); the run goes on without it",
-            t.as_secs_f64()
-        ),
-        LiveEvent::Held {
-            t,
-            command,
-            reason,
-            wait_s,
-        } => format!(
-            "{:8.2} s  order for loco {} from {} to {}: held up to {wait_s:.0} s for the link \
-             ({reason})",
-            t.as_secs_f64(),
-            command.loco,
-            command.from,
-            command.to,
-        ),
-        LiveEvent::Order { t, command, reply } => format!(
-            "{:8.2} s  order for loco {} from {} to {}: {}",
-            t.as_secs_f64(),
-            command.loco,
-            command.from,
-            command.to,
-            match reply {
-                OrderReply::Accepted { order, moves } =>
-                    format!("accepted as order {order} ({moves} moves)"),
-                OrderReply::Refused { reason } => format!("refused: {reason}"),
-            }
-        ),
-    }
-}
-
-fn describe_marvelmind(event: &MarvelmindEvent) -> String {
-    match event {
-        MarvelmindEvent::Connected { t, device } => {
-            format!(
-                "{:8.2} s  Marvelmind: connected to {device}",
-                t.as_secs_f64()
-            )
-        }
-        MarvelmindEvent::Outage { t, reason } => format!(
-            "{:8.2} s  Marvelmind: outage ({reason}); the reader keeps trying",
-            t.as_secs_f64()
-        ),
-        MarvelmindEvent::ClockPlaced {
-            t,
-            run_start_unix_ms,
-        } => format!(
-            "{:8.2} s  Marvelmind: the modem's clock placed (run start at Unix {run_start_unix_ms} ms)",
-            t.as_secs_f64()
-        ),
-        MarvelmindEvent::NoRealtimeClock { t } => format!(
-            "{:8.2} s  Marvelmind: no real-time timestamps in the stream; is lab.toml's family right?",
-            t.as_secs_f64()
-        ),
     }
 }
 

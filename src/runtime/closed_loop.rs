@@ -337,7 +337,7 @@ impl Controller {
                             status.order.unwrap_or_default()
                         ),
                         AtoState::Stopping(cause) => format!("its bridge stopped it: {cause}"),
-                        state => format!("its bridge stands {state:?} with moves left"),
+                        state => format!("its bridge stands {state} with moves left"),
                     },
                     (None, None) => "its bridge has not reported".to_owned(),
                 };

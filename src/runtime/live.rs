@@ -183,6 +183,70 @@ pub enum LiveEvent {
     },
 }
 
+/// One line for a live event, its time on the run's clock first: the log's and the recording's.
+impl std::fmt::Display for LiveEvent {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let event = self;
+        let line = {
+            match event {
+                LiveEvent::Connected { t, loco } => {
+                    format!("{:8.2} s  {loco}: link up", t.as_secs_f64())
+                }
+                LiveEvent::Disconnected { t, loco, reason } => {
+                    format!("{:8.2} s  {loco}: link down ({reason})", t.as_secs_f64())
+                }
+                LiveEvent::Refused { t, loco, reason } => {
+                    format!(
+                        "{:8.2} s  {loco}: the bridge refused: {reason}",
+                        t.as_secs_f64()
+                    )
+                }
+                LiveEvent::Placed {
+                    t,
+                    loco,
+                    edge,
+                    s_mm,
+                    facing,
+                } => format!(
+                    "{:8.2} s  {loco}: placed in fusion at {edge}@{s_mm:.0}, its front towards {facing}",
+                    t.as_secs_f64()
+                ),
+                LiveEvent::Marvelmind(event) => event.to_string(),
+                LiveEvent::RecordingFailed { t, reason } => format!(
+                    "{:8.2} s  the recording failed ({reason}); the run goes on without it",
+                    t.as_secs_f64()
+                ),
+                LiveEvent::Held {
+                    t,
+                    command,
+                    reason,
+                    wait_s,
+                } => format!(
+                    "{:8.2} s  order for loco {} from {} to {}: held up to {wait_s:.0} s for the link \
+                     ({reason})",
+                    t.as_secs_f64(),
+                    command.loco,
+                    command.from,
+                    command.to,
+                ),
+                LiveEvent::Order { t, command, reply } => format!(
+                    "{:8.2} s  order for loco {} from {} to {}: {}",
+                    t.as_secs_f64(),
+                    command.loco,
+                    command.from,
+                    command.to,
+                    match reply {
+                        OrderReply::Accepted { order, moves } =>
+                            format!("accepted as order {order} ({moves} moves)"),
+                        OrderReply::Refused { reason } => format!("refused: {reason}"),
+                    }
+                ),
+            }
+        };
+        f.write_str(&line)
+    }
+}
+
 /// The live controller.
 pub struct LiveController {
     graph: Arc<TrackGraph>,

@@ -104,6 +104,39 @@ pub enum MarvelmindEvent {
     NoRealtimeClock { t: Timestamp },
 }
 
+/// One line for a Marvelmind event, its time on the run's clock first.
+impl std::fmt::Display for MarvelmindEvent {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let event = self;
+        let line = {
+            match event {
+                MarvelmindEvent::Connected { t, device } => {
+                    format!(
+                        "{:8.2} s  Marvelmind: connected to {device}",
+                        t.as_secs_f64()
+                    )
+                }
+                MarvelmindEvent::Outage { t, reason } => format!(
+                    "{:8.2} s  Marvelmind: outage ({reason}); the reader keeps trying",
+                    t.as_secs_f64()
+                ),
+                MarvelmindEvent::ClockPlaced {
+                    t,
+                    run_start_unix_ms,
+                } => format!(
+                    "{:8.2} s  Marvelmind: the modem's clock placed (run start at Unix {run_start_unix_ms} ms)",
+                    t.as_secs_f64()
+                ),
+                MarvelmindEvent::NoRealtimeClock { t } => format!(
+                    "{:8.2} s  Marvelmind: no real-time timestamps in the stream; is lab.toml's family right?",
+                    t.as_secs_f64()
+                ),
+            }
+        };
+        f.write_str(&line)
+    }
+}
+
 /// The pipeline's parts, all but the sensor clock, which a real-time stream sets itself.
 #[derive(Clone, Debug)]
 struct PipelineParts {

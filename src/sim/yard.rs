@@ -125,6 +125,44 @@ pub enum YardEvent {
     },
 }
 
+/// One line in words, its time on the run's clock first: the recording's `foxglove.Log` text.
+impl std::fmt::Display for YardEvent {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            YardEvent::MoveStarted {
+                t,
+                loco,
+                move_index,
+                target,
+                length_mm,
+            } => write!(
+                f,
+                "{t}: {loco} starts move {move_index} to {target} ({length_mm:.0} mm)"
+            ),
+            YardEvent::Stopped(stop) => write!(
+                f,
+                "{}: {} stands at {} (move {}), {:+.1} mm from the stopping point, {:.0} mm \
+                 short of its end of authority",
+                stop.t, stop.loco, stop.target, stop.move_index, stop.error_mm, stop.eoa_margin_mm
+            ),
+            YardEvent::Stuck {
+                t,
+                loco,
+                move_index,
+                target,
+                reason,
+            } => write!(
+                f,
+                "{t}: {loco}: move {move_index} to {target} cannot be planned ({reason}); it \
+                 stays where it is"
+            ),
+            YardEvent::FailSafe { t, loco, state } => {
+                write!(f, "{t}: {loco}: its bridge is {state}")
+            }
+        }
+    }
+}
+
 /// A move the track is set for: the route a locomotive follows when its bridge runs that move.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ExpectedMove {

@@ -238,7 +238,8 @@ fn a_recording_shows_the_plan_the_locomotives_the_fixes_and_the_cameras() {
     let log = decoded::<Log>(topic("/yard/log"));
     assert_eq!(log.len(), topic("/yard/events").messages.len());
     assert!(
-        log[0].1.message.starts_with("MoveStarted: "),
+        log[0].1.message.starts_with("0.")
+            && log[0].1.message.contains(" s: loco 1 starts move 0 to "),
         "{}",
         log[0].1.message
     );

@@ -427,7 +427,7 @@ impl RunRecorder {
 
     /// Records one step of a run (see [`RunStep`]); its fusion clock mark and its events are logged
     /// at `t`, the step's end.
-    pub fn step<E: Serialize + schemars::JsonSchema>(
+    pub fn step<E: Serialize + schemars::JsonSchema + std::fmt::Display>(
         &mut self,
         t: Timestamp,
         step: &RunStep<E>,
@@ -593,8 +593,8 @@ impl RunRecorder {
         )
     }
 
-    /// An event, as JSON and as a `foxglove.Log` line ([`scene::event_text`]).
-    pub fn event<T: Serialize + schemars::JsonSchema>(
+    /// An event, as JSON and as a `foxglove.Log` line (the event in words).
+    pub fn event<T: Serialize + schemars::JsonSchema + std::fmt::Display>(
         &mut self,
         t: Timestamp,
         event: &T,
@@ -606,7 +606,7 @@ impl RunRecorder {
             t,
             foxglove::schemas::log::Level::Info,
             "yardmaster",
-            &scene::event_text(event),
+            &event.to_string(),
         )
     }
 

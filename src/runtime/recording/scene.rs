@@ -417,43 +417,6 @@ pub fn camera_calibration(
     }
 }
 
-/// An event as one log line: its kind, then its fields as `name value`, from its JSON (an
-/// externally tagged enum's variant is its kind), e.g. `MoveStarted: t 110000000, loco 1, …`.
-pub fn event_text<T: Serialize>(event: &T) -> String {
-    fn value_text(value: &serde_json::Value) -> String {
-        match value {
-            serde_json::Value::String(s) => s.clone(),
-            serde_json::Value::Object(fields) => fields_text(fields),
-            other => other.to_string(),
-        }
-    }
-    fn fields_text(fields: &serde_json::Map<String, serde_json::Value>) -> String {
-        fields
-            .iter()
-            .map(|(name, value)| match value {
-                serde_json::Value::Object(inner) => format!("{name} {{{}}}", fields_text(inner)),
-                _ => format!("{name} {}", value_text(value)),
-            })
-            .collect::<Vec<_>>()
-            .join(", ")
-    }
-    match serde_json::to_value(event) {
-        Ok(serde_json::Value::Object(fields)) if fields.len() == 1 => {
-            let (kind, body) = fields
-                .iter()
-                .next()
-                .map_or((String::new(), None), |(k, v)| (k.clone(), Some(v)));
-            match body {
-                Some(serde_json::Value::Object(inner)) => format!("{kind}: {}", fields_text(inner)),
-                Some(other) => format!("{kind}: {}", value_text(other)),
-                None => kind,
-            }
-        }
-        Ok(value) => value_text(&value),
-        Err(error) => format!("(the event does not serialize: {error})"),
-    }
-}
-
 /// The recorder's 3-D view of a run: the plan with its switches as last set, the locomotives'
 /// sizes.
 pub(super) struct Scene {
@@ -543,21 +506,5 @@ mod tests {
             "{major} {minor}"
         );
         assert!((angle - std::f64::consts::FRAC_PI_4).abs() < 1e-12);
-    }
-
-    #[derive(Serialize)]
-    enum Event {
-        MoveStarted { loco: u16, target: String },
-        Plain(u32),
-    }
-
-    #[test]
-    fn an_event_reads_as_its_kind_and_fields() {
-        let started = Event::MoveStarted {
-            loco: 1,
-            target: "hump-1".to_owned(),
-        };
-        assert_eq!(event_text(&started), "MoveStarted: loco 1, target hump-1");
-        assert_eq!(event_text(&Event::Plain(3)), "Plain: 3");
     }
 }
