@@ -24,7 +24,7 @@ use yardmaster::vision::detect::blobs::{Mask, components};
 use yardmaster::vision::detect::pipeline::NoStageClock;
 use yardmaster::vision::detect::position::{BodyBox, locate_body};
 use yardmaster::vision::jpeg::encode::encode_mjpeg;
-use yardmaster::vision::jpeg::{DecodeScale, GrayDecoder};
+use yardmaster::vision::jpeg::{DecodeScale, DecoderKind, GrayDecoder};
 
 fn stages(c: &mut Criterion) {
     let (_, text) = BUILTIN_SCENARIOS
@@ -61,19 +61,22 @@ fn stages(c: &mut Criterion) {
         .collect();
     let rgb = camera.renderer.render_rgb(t, 99, &bodies, &wagons);
     let jpeg = encode_mjpeg(&rgb, 85).unwrap();
-    let mut decoder = GrayDecoder::new().unwrap();
-    let frame = decoder.decode(&jpeg, DecodeScale::Full).unwrap();
+    let frame = camera.decoder.decode(&jpeg, DecodeScale::Full).unwrap();
 
     let mut group = c.benchmark_group("camera_stages_4k");
     group.sample_size(20);
-    group.bench_function("decode_gray", |b| {
-        let mut out = frame.clone();
-        b.iter(|| {
-            decoder
-                .decode_into(black_box(&jpeg), DecodeScale::Full, &mut out)
-                .unwrap()
+    // Every decoder this build has (turbojpeg with `--features turbojpeg`), on the same frame.
+    for kind in DecoderKind::built() {
+        let mut decoder = GrayDecoder::new(kind).unwrap();
+        group.bench_function(format!("decode_gray_{kind}"), |b| {
+            let mut out = frame.clone();
+            b.iter(|| {
+                decoder
+                    .decode_into(black_box(&jpeg), DecodeScale::Full, &mut out)
+                    .unwrap()
+            });
         });
-    });
+    }
     group.bench_function("foreground_coarse", |b| {
         b.iter(|| {
             background.apply(black_box(&frame), &[]).unwrap();

@@ -1,5 +1,6 @@
 //! `yardmaster bench camera [--frames N] [--res 4k|1080p|540p] [--json] [--write-frames DIR]
-//! [--realtime] [--rates 30,25,20,15] [--seconds S]`
+//! [--realtime] [--rates 30,25,20,15] [--seconds S] [--decode-scale full|half|quarter]
+//! [--decoder zune|turbojpeg]`
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -17,7 +18,7 @@ use yardmaster::sim::{BUILTIN_SCENARIOS, BUILTIN_WORLDS, Scenario, World};
 use yardmaster::stats::metrics::percentile;
 use yardmaster::time::MonotonicClock;
 use yardmaster::vision::detect::pipeline::Stage;
-use yardmaster::vision::jpeg::DecodeScale;
+use yardmaster::vision::jpeg::{DecodeScale, DecoderKind};
 
 use crate::cli::{Failure, InputContext};
 
@@ -51,12 +52,46 @@ pub struct CameraArgs {
     /// Seconds per rate with --realtime.
     #[arg(long, default_value_t = 10.0)]
     seconds: f64,
-    /// Decode the frames at this fraction of their size (the pipeline then reads them there).
+    /// Decode the frames at this fraction of their size (the pipeline then reads them there). The
+    /// turbojpeg decoder scales in its inverse DCT; zune decodes the full frame and averages each
+    /// 2×2 or 4×4 block (close to the scaled DCT's image, at the full decode's cost).
     #[arg(long, value_enum, default_value_t = DecodeArg::Full)]
     decode_scale: DecodeArg,
+    /// The library that decodes the MJPEG frames: zune (pure Rust, every build) or turbojpeg
+    /// (libjpeg-turbo; only in a build with `--features turbojpeg`, refused otherwise). The JSON's
+    /// `decode_ms_by_decoder` times the decode alone with every decoder the build has.
+    #[arg(long, value_enum, default_value_t = DecoderArg::Zune)]
+    decoder: DecoderArg,
     /// Seed of the rendered frames.
     #[arg(long, default_value_t = 1)]
     seed: u64,
+}
+
+/// The MJPEG decoder on the command line (`bench camera --decoder`, `run --camera-decoder`).
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+pub(crate) enum DecoderArg {
+    /// zune-jpeg, pure Rust: in every build.
+    Zune,
+    /// libjpeg-turbo: only in a build with the `turbojpeg` feature.
+    Turbojpeg,
+}
+
+impl DecoderArg {
+    /// The decoder, or the input error (exit status 2) of one this build lacks.
+    pub(crate) fn kind(self, flag: &str) -> Result<DecoderKind, Failure> {
+        let kind = match self {
+            DecoderArg::Zune => DecoderKind::Zune,
+            DecoderArg::Turbojpeg => DecoderKind::TurboJpeg,
+        };
+        if kind.is_built() {
+            Ok(kind)
+        } else {
+            Err(Failure::Input(anyhow!(
+                "{flag} {kind}: this build has no {kind} decoder; build with `cargo build \
+                 --release --features {kind}` (which needs cmake and nasm) or use {flag} zune"
+            )))
+        }
+    }
 }
 
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]
@@ -125,11 +160,15 @@ struct P50P95Max {
 
 #[derive(Serialize)]
 struct CameraBenchJson {
+    /// The decoder of `decode_ms`, the pipeline and the real-time runs.
+    decoder: &'static str,
     frames: usize,
     width_px: u32,
     height_px: u32,
     jpeg_bytes: P50,
     decode_ms: P50,
+    /// The decode alone of the same frames by every decoder this build has, by name.
+    decode_ms_by_decoder: std::collections::BTreeMap<&'static str, P50>,
     pipeline_ms: P50P95,
     stages_ms: std::collections::BTreeMap<String, P50P95>,
     /// Pipeline over decode alone (the issue's bound: 1.3).
@@ -192,6 +231,7 @@ fn camera(args: CameraArgs) -> Result<(), Failure> {
     let resolved = scenario
         .resolve(&graph)
         .map_err(|e| Failure::Other(e.into()))?;
+    let decoder = args.decoder.kind("--decoder")?;
 
     let bar = ProgressBar::new(0).with_style(
         ProgressStyle::with_template("rendering frames {bar:30} {pos}/{len} {elapsed}")
@@ -204,6 +244,7 @@ fn camera(args: CameraArgs) -> Result<(), Failure> {
         &BenchRender {
             scale: args.res.scale(),
             decode: args.decode_scale.scale(),
+            decoder,
             frames: args.frames,
             seed: args.seed,
         },
@@ -217,7 +258,7 @@ fn camera(args: CameraArgs) -> Result<(), Failure> {
     if let Some(dir) = &args.write_frames {
         write_frames(&set, dir)?;
     }
-    let report = measure(&mut set, &args)?;
+    let report = measure(&mut set, &args, decoder)?;
     if args.json {
         let json = serde_json::to_string(&report)
             .context("cannot write JSON")
@@ -229,7 +270,11 @@ fn camera(args: CameraArgs) -> Result<(), Failure> {
     Ok(())
 }
 
-fn measure(set: &mut BenchSet, args: &CameraArgs) -> Result<CameraBenchJson, Failure> {
+fn measure(
+    set: &mut BenchSet,
+    args: &CameraArgs,
+    decoder: DecoderKind,
+) -> Result<CameraBenchJson, Failure> {
     let clock = MonotonicClock::start();
     let (Some(camera), Some(frames)) = (
         set.cameras.get_mut(camera_bench::BENCH_CAMERA),
@@ -238,11 +283,19 @@ fn measure(set: &mut BenchSet, args: &CameraArgs) -> Result<CameraBenchJson, Fai
         return Err(Failure::Other(anyhow!("the simulated lab has no camera")));
     };
     let decode_scale = set.decode;
-    let decode: Vec<f64> = bench_decode(frames, decode_scale, &clock)
-        .map_err(|e| Failure::Other(e.into()))?
-        .into_iter()
-        .map(|ns| ns as f64)
-        .collect();
+    let mut decode_ms_by_decoder = std::collections::BTreeMap::new();
+    let mut decode = Vec::new();
+    for kind in DecoderKind::built() {
+        let ns: Vec<f64> = bench_decode(frames, decode_scale, kind, &clock)
+            .map_err(|e| Failure::Other(e.into()))?
+            .into_iter()
+            .map(|ns| ns as f64)
+            .collect();
+        decode_ms_by_decoder.insert(kind.name(), P50 { p50: ms(&ns, 50.0) });
+        if kind == decoder {
+            decode = ns;
+        }
+    }
     let timings: Vec<FrameTiming> = bench_pipeline(camera, frames, decode_scale, &clock)
         .map_err(|e| Failure::Other(e.into()))?;
     let pipeline: Vec<f64> = timings.iter().map(|t| t.pipeline_ns() as f64).collect();
@@ -261,6 +314,7 @@ fn measure(set: &mut BenchSet, args: &CameraArgs) -> Result<CameraBenchJson, Fai
     let intrinsics = &camera.pipeline.config().model.intrinsics;
     let (width_px, height_px) = (intrinsics.width_px, intrinsics.height_px);
     let mut report = CameraBenchJson {
+        decoder: decoder.name(),
         frames: timings.len(),
         width_px,
         height_px,
@@ -270,6 +324,7 @@ fn measure(set: &mut BenchSet, args: &CameraArgs) -> Result<CameraBenchJson, Fai
         decode_ms: P50 {
             p50: ms(&decode, 50.0),
         },
+        decode_ms_by_decoder,
         pipeline_ms: P50P95 {
             p50: ms(&pipeline, 50.0),
             p95: ms(&pipeline, 95.0),
@@ -357,13 +412,19 @@ fn write(dir: &std::path::Path, index: usize, jpeg: &[u8]) -> Result<(), Failure
 
 fn print_table(report: &CameraBenchJson) {
     println!(
-        "{} frames {}x{} MJPEG ({:.0} kB), one thread",
+        "{} frames {}x{} MJPEG ({:.0} kB), one thread, decoded by {}",
         report.frames,
         report.width_px,
         report.height_px,
-        report.jpeg_bytes.p50 / 1e3
+        report.jpeg_bytes.p50 / 1e3,
+        report.decoder
     );
     println!("  decode alone   p50 {:8.2} ms", report.decode_ms.p50);
+    if report.decode_ms_by_decoder.len() > 1 {
+        for (name, figures) in &report.decode_ms_by_decoder {
+            println!("    {name:11}  p50 {:8.2} ms", figures.p50);
+        }
+    }
     println!(
         "  pipeline       p50 {:8.2} ms   p95 {:8.2} ms   ({:.2} x decode)",
         report.pipeline_ms.p50, report.pipeline_ms.p95, report.pipeline_over_decode

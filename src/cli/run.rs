@@ -13,6 +13,7 @@ use yardmaster::runtime::calibration::CameraSetCalibration;
 use yardmaster::runtime::camera::{CameraMode, CameraOptions, DEFAULT_CAMERA_RATE_HZ};
 use yardmaster::vision::calib::file as calibration_file;
 
+use crate::cli::bench::DecoderArg;
 use crate::cli::{Failure, InputContext};
 use yardmaster::config::{DEFAULT_SCALE, plausible};
 use yardmaster::fusion::FusionConfig;
@@ -76,6 +77,11 @@ pub struct RunArgs {
     /// Send every rendered frame through MJPEG encoding and decoding, as a webcam delivers it.
     #[arg(long)]
     camera_mjpeg: bool,
+    /// With --camera-mjpeg, the library that decodes the frames: zune (pure Rust, every build) or
+    /// turbojpeg (only in a build with `--features turbojpeg`, refused otherwise). A replay decodes
+    /// with zune.
+    #[arg(long, value_enum, default_value_t = DecoderArg::Zune, requires = "camera_mjpeg")]
+    camera_decoder: DecoderArg,
     /// Fusion ignores the interlocking's switch positions: every leg of a switch is equally likely
     /// until the sensors tell them apart.
     #[arg(long)]
@@ -195,6 +201,7 @@ pub fn run(args: RunArgs) -> Result<(), Failure> {
             scale: args.camera_res.scale(),
             rate_hz: args.camera_rate_hz,
             mjpeg: args.camera_mjpeg,
+            decoder: args.camera_decoder.kind("--camera-decoder")?,
         }),
         link_cut: None,
         record: args.record.clone().map(|path| RecordOptions {

@@ -81,6 +81,8 @@ pub struct CameraOptions {
     pub rate_hz: f64,
     /// Send every frame through MJPEG encoding and decoding, as a webcam delivers it.
     pub mjpeg: bool,
+    /// The library that decodes the MJPEG frames, one decoder per camera.
+    pub decoder: jpeg::DecoderKind,
 }
 
 impl Default for CameraOptions {
@@ -90,6 +92,7 @@ impl Default for CameraOptions {
             scale: DEFAULT_CAMERA_SCALE,
             rate_hz: DEFAULT_CAMERA_RATE_HZ,
             mjpeg: false,
+            decoder: jpeg::DecoderKind::default(),
         }
     }
 }
@@ -116,12 +119,15 @@ pub enum CameraSetupError {
     BadRate(f64),
     #[error("camera scale {0}: must be in (0, 1]")]
     BadScale(f64),
+    #[error("MJPEG decoder: {0}")]
+    Decoder(#[from] jpeg::JpegError),
 }
 
-/// One simulated camera: its true renderer and its calibrated pipeline.
+/// One simulated camera: its true renderer, its calibrated pipeline and its MJPEG decoder.
 pub struct SimCamera {
     pub renderer: YardFrameRenderer,
     pub pipeline: CameraPipeline,
+    pub decoder: jpeg::GrayDecoder,
 }
 
 /// The panorama pipeline of the stitched mode.
@@ -200,7 +206,10 @@ impl CameraRun {
         if !(options.rate_hz > 0.0 && options.rate_hz <= 100.0) {
             return Err(CameraSetupError::BadRate(options.rate_hz));
         }
-        let (channels, wagons) = sim_cameras(graph, scenario, world, options.scale, seed)?;
+        let (mut channels, wagons) = sim_cameras(graph, scenario, world, options.scale, seed)?;
+        for channel in &mut channels {
+            channel.decoder = jpeg::GrayDecoder::new(options.decoder)?;
+        }
         let calibration = CameraSetCalibration::builtin_sim()?;
         let locos = pipeline_locos(graph, scenario);
         let obstacles = known_obstacles(&wagons);
@@ -312,7 +321,7 @@ impl CameraRun {
                             frame,
                             t,
                             hints,
-                            mjpeg,
+                            mjpeg.then_some(&mut channel.decoder),
                             per_camera,
                             wall,
                         )
@@ -404,7 +413,8 @@ fn note_sightings(hints: &mut Vec<LocoHint>, measurements: &[Measurement]) {
 /// pipelines, built from the recorded calibration, fed the same JPEGs in the same order with the
 /// same hints, give the run's measurements bit for bit.
 pub(super) struct FrameReplay {
-    pipelines: Vec<CameraPipeline>,
+    /// Per camera its pipeline and its decoder (the default one).
+    readers: Vec<(CameraPipeline, jpeg::GrayDecoder)>,
     hints: Vec<LocoHint>,
     wall: MonotonicClock,
     /// Frames read, and frames whose JPEG did not decode.
@@ -426,16 +436,21 @@ impl FrameReplay {
         }
         let locos = pipeline_locos(graph, scenario);
         let obstacles = known_obstacles(&scenario_wagons(graph, scenario));
-        let pipelines = calibration
+        let readers = calibration
             .cameras
             .iter()
             .enumerate()
             .map(|(index, calibrated)| {
-                calibrated_pipeline(graph, index, calibrated, scale, &locos, &obstacles)
+                let pipeline =
+                    calibrated_pipeline(graph, index, calibrated, scale, &locos, &obstacles)?;
+                Ok((
+                    pipeline,
+                    jpeg::GrayDecoder::new(jpeg::DecoderKind::default())?,
+                ))
             })
-            .collect::<Result<_, _>>()?;
+            .collect::<Result<_, CameraSetupError>>()?;
         Ok(Self {
-            pipelines,
+            readers,
             hints: Vec::new(),
             wall: MonotonicClock::start(),
             frames: 0,
@@ -454,16 +469,18 @@ impl FrameReplay {
         let hints = self.hints.clone();
         let wall = &self.wall;
         let outcomes: Vec<FrameOutcome> = std::thread::scope(|scope| {
-            let handles: Vec<_> = self
-                .pipelines
-                .iter_mut()
-                .enumerate()
-                .filter_map(|(camera, pipeline)| {
-                    let (_, jpeg) = jpegs.iter().find(|(c, _)| *c == camera)?;
-                    let hints = &hints;
-                    Some(scope.spawn(move || read_jpeg(pipeline, jpeg, t, hints, true, wall).0))
-                })
-                .collect();
+            let handles: Vec<_> =
+                self.readers
+                    .iter_mut()
+                    .enumerate()
+                    .filter_map(|(camera, (pipeline, decoder))| {
+                        let (_, jpeg) = jpegs.iter().find(|(c, _)| *c == camera)?;
+                        let hints = &hints;
+                        Some(scope.spawn(move || {
+                            read_jpeg(pipeline, decoder, jpeg, t, hints, true, wall).0
+                        }))
+                    })
+                    .collect();
             handles
                 .into_iter()
                 .map(|h| h.join().unwrap_or_default())
@@ -523,7 +540,8 @@ fn known_obstacles(wagons: &[WagonBody]) -> Vec<KnownWagon> {
 }
 
 /// Every camera of the simulated lab at `scale` of 4K: the world's true camera to render, the
-/// compiled-in calibration (calibration/sim/) to read; and the wagons they see.
+/// compiled-in calibration (calibration/sim/) to read, the default MJPEG decoder (replace
+/// [`SimCamera::decoder`] for another); and the wagons they see.
 ///
 /// # Errors
 ///
@@ -557,7 +575,11 @@ pub fn sim_cameras(
             .ok_or_else(|| CameraSetupError::UnknownCamera(calibrated.camera_id.clone()))?;
         let renderer = YardFrameRenderer::new(truth, scale, &plate, frame_options)?;
         let pipeline = calibrated_pipeline(graph, index, calibrated, scale, &locos, &obstacles)?;
-        channels.push(SimCamera { renderer, pipeline });
+        channels.push(SimCamera {
+            renderer,
+            pipeline,
+            decoder: jpeg::GrayDecoder::new(jpeg::DecoderKind::default())?,
+        });
     }
     Ok((channels, wagons))
 }
@@ -622,23 +644,24 @@ impl StageClock for WallStages<'_> {
     }
 }
 
-/// One camera's frame through (MJPEG and) its pipeline. Returns the grey frame for the panorama.
+/// One camera's frame through (with `mjpeg`'s decoder: MJPEG encoding and decoding, and) its
+/// pipeline. Returns the grey frame for the panorama.
 fn read_frame(
     pipeline: &mut CameraPipeline,
     frame: GrayImage,
     t: Timestamp,
     hints: &[LocoHint],
-    mjpeg: bool,
+    mjpeg: Option<&mut jpeg::GrayDecoder>,
     per_camera: bool,
     wall: &MonotonicClock,
 ) -> (FrameOutcome, Option<GrayImage>) {
     let mut outcome = FrameOutcome::default();
-    let frame = if mjpeg {
+    let frame = if let Some(decoder) = mjpeg {
         let Ok(bytes) = crate::vision::jpeg::encode::encode_mjpeg(&frame, MJPEG_QUALITY) else {
             outcome.corrupt = true;
             return (outcome, None);
         };
-        let (mut outcome, image) = read_jpeg(pipeline, &bytes, t, hints, per_camera, wall);
+        let (mut outcome, image) = read_jpeg(pipeline, decoder, &bytes, t, hints, per_camera, wall);
         outcome.jpeg = Some(bytes);
         return (outcome, image);
     } else {
@@ -658,9 +681,11 @@ fn read_frame(
 }
 
 /// One camera's JPEG frame decoded and (`per_camera`) through its pipeline. Returns the grey frame
-/// for the panorama; a frame that does not decode is counted corrupt.
+/// for the panorama; a frame that does not decode (damaged, or arithmetic-coded for zune-jpeg) is
+/// counted corrupt.
 fn read_jpeg(
     pipeline: &mut CameraPipeline,
+    decoder: &mut jpeg::GrayDecoder,
     bytes: &[u8],
     t: Timestamp,
     hints: &[LocoHint],
@@ -674,7 +699,7 @@ fn read_jpeg(
         ns: [0; Stage::ALL.len()],
     };
     let start = stages.last;
-    let decoded = jpeg::decode_gray(bytes, jpeg::DecodeScale::Full);
+    let decoded = decoder.decode(bytes, jpeg::DecodeScale::Full);
     stages.lap(Stage::Decode);
     let Ok(image) = decoded else {
         outcome.corrupt = true;
@@ -888,5 +913,47 @@ fn camera_sensor(index: usize) -> SensorId {
     SensorId {
         system: SensorSystem::Camera,
         instance: u8::try_from(index).unwrap_or(u8::MAX),
+    }
+}
+
+#[cfg(test)]
+#[allow(
+    clippy::unwrap_used,
+    reason = "a test fails loudly on the first surprise"
+)]
+mod tests {
+    use super::*;
+
+    /// A replay's cameras at an eighth of 4K (480×270), as `run --camera-res 270p` records them.
+    fn frame_replay() -> FrameReplay {
+        let (name, text) = crate::sim::BUILTIN_SCENARIOS
+            .iter()
+            .find(|(n, _)| *n == "default")
+            .unwrap();
+        let scenario = crate::sim::Scenario::parse(name, text).unwrap();
+        let graph = Arc::new(
+            crate::plan::builtin_layout(&scenario.layout)
+                .unwrap()
+                .unwrap(),
+        );
+        let resolved = scenario.resolve(&graph).unwrap();
+        let calibration = CameraSetCalibration::builtin_sim().unwrap();
+        FrameReplay::new(&graph, &resolved, &calibration, 0.125).unwrap()
+    }
+
+    #[test]
+    fn a_damaged_or_arithmetic_coded_frame_is_counted_corrupt() {
+        let frame = GrayImage::from_fn(480, 270, |x, y| image::Luma([((x + y) % 200) as u8]));
+        let good = jpeg::encode::encode_mjpeg(&frame, MJPEG_QUALITY).unwrap();
+        let sof0 = good.windows(2).position(|w| w == [0xFF, 0xC0]).unwrap();
+        let mut arithmetic = good.clone();
+        arithmetic[sof0 + 1] = 0xC9;
+        assert!(jpeg::segments::read_header(&arithmetic).unwrap().arithmetic);
+        let cut = &good[..good.len() / 2];
+        let mut replay = frame_replay();
+        replay.frame_time(Timestamp::ZERO, &[(0, &good), (1, &good)]);
+        assert_eq!((replay.frames, replay.corrupt_frames), (2, 0));
+        replay.frame_time(Timestamp::from_ms(40), &[(0, &arithmetic), (1, cut)]);
+        assert_eq!((replay.frames, replay.corrupt_frames), (4, 2));
     }
 }

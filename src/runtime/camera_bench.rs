@@ -23,7 +23,7 @@ use crate::sim::{ResolvedScenario, TruthSample, World};
 use crate::time::{Clock, Duration, MonotonicClock, Timestamp};
 use crate::vision::detect::pipeline::{CameraPipeline, Stage, StageClock};
 use crate::vision::jpeg::encode::encode_mjpeg;
-use crate::vision::jpeg::{DecodeScale, JpegError, decode_gray};
+use crate::vision::jpeg::{DecodeScale, DecoderKind, GrayDecoder, JpegError};
 
 /// The webcam's rate the frames are rendered at.
 const BENCH_FRAME_RATE_HZ: f64 = 30.0;
@@ -68,6 +68,8 @@ pub struct BenchRender {
     pub scale: f64,
     /// How the pipelines decode the frames.
     pub decode: DecodeScale,
+    /// The library that decodes them.
+    pub decoder: DecoderKind,
     /// Frames timed per camera.
     pub frames: usize,
     pub seed: u64,
@@ -97,11 +99,15 @@ pub fn render_bench_set(
     let BenchRender {
         scale,
         decode,
+        decoder,
         frames,
         seed,
     } = *what;
-    let (renderers, wagons) = sim_cameras(graph, scenario, world, scale, seed)?;
-    let cameras = match decode {
+    let (mut renderers, wagons) = sim_cameras(graph, scenario, world, scale, seed)?;
+    for camera in &mut renderers {
+        camera.decoder = GrayDecoder::new(decoder)?;
+    }
+    let mut cameras = match decode {
         DecodeScale::Full => None,
         reduced => Some(
             sim_cameras(
@@ -131,7 +137,7 @@ pub fn render_bench_set(
         truth_at.push((t, yard.truth_now()));
     }
     let mut sets = Vec::with_capacity(renderers.len());
-    for camera in &renderers {
+    for camera in &mut renderers {
         // The background trains on the empty yard's frames through the same MJPEG encoding and
         // decoding as the timed frames, at the resolution its pipeline reads.
         let mut training = Vec::with_capacity(training_frames);
@@ -141,7 +147,7 @@ pub fn render_bench_set(
             let rgb = camera.renderer.render_rgb(t, k as u64, &[], &wagons);
             let jpeg = encode_mjpeg(&rgb, BENCH_JPEG_QUALITY)
                 .map_err(|e| BenchError::Encode(e.to_string()))?;
-            training.push(decode_gray(&jpeg, decode)?);
+            training.push(camera.decoder.decode(&jpeg, decode)?);
             training_jpegs.push(Arc::from(jpeg));
             done += 1;
             progress(done, total);
@@ -175,6 +181,9 @@ pub fn render_bench_set(
             jpegs,
             t: times,
         });
+    }
+    for camera in cameras.iter_mut().flatten() {
+        camera.decoder = GrayDecoder::new(decoder)?;
     }
     Ok(BenchSet {
         cameras: cameras.unwrap_or(renderers),
@@ -213,7 +222,7 @@ impl StageClock for Laps<'_> {
     }
 }
 
-/// One MJPEG frame through decode and the pipeline, timed.
+/// One MJPEG frame through decode (by the camera's decoder) and the pipeline, timed.
 ///
 /// # Errors
 ///
@@ -221,6 +230,7 @@ impl StageClock for Laps<'_> {
 /// the wrong size.
 pub fn read_timed(
     pipeline: &mut CameraPipeline,
+    decoder: &mut GrayDecoder,
     jpeg: &[u8],
     t: Timestamp,
     scale: DecodeScale,
@@ -228,7 +238,7 @@ pub fn read_timed(
 ) -> Result<FrameTiming, BenchError> {
     let mut timing = FrameTiming::default();
     let start = clock.now();
-    let frame = decode_gray(jpeg, scale)?;
+    let frame = decoder.decode(jpeg, scale)?;
     let mut laps = Laps {
         clock,
         last: start,
@@ -260,29 +270,44 @@ pub fn bench_pipeline(
         .jpegs
         .iter()
         .zip(&frames.t)
-        .map(|(jpeg, &t)| read_timed(&mut camera.pipeline, jpeg, t, decode, clock))
+        .map(|(jpeg, &t)| {
+            read_timed(
+                &mut camera.pipeline,
+                &mut camera.decoder,
+                jpeg,
+                t,
+                decode,
+                clock,
+            )
+        })
         .collect()
 }
 
-/// The decode alone of every frame, ns.
+/// The decode alone of every frame by one decoder of `kind` into one image, ns.
 ///
 /// # Errors
 ///
-/// [`BenchError::Decode`] for a frame that does not decode.
+/// [`BenchError::Decode`] for a decoder this build lacks or a frame that does not decode.
 pub fn bench_decode(
     frames: &BenchFrames,
     decode: DecodeScale,
+    kind: DecoderKind,
     clock: &MonotonicClock,
 ) -> Result<Vec<i64>, BenchError> {
+    let mut decoder = GrayDecoder::new(kind)?;
+    let mut out = GrayImage::new(0, 0);
     frames
         .jpegs
         .iter()
         .map(|jpeg| {
+            let header = crate::vision::jpeg::segments::read_header(jpeg)?;
+            let (width_px, height_px) = header.scaled_size_px(decode);
+            if out.dimensions() != (width_px, height_px) {
+                out = GrayImage::new(width_px, height_px);
+            }
             let start = clock.now();
-            let frame = decode_gray(jpeg, decode)?;
-            let took = (clock.now() - start).ns;
-            drop(frame);
-            Ok(took)
+            decoder.decode_into(jpeg, decode, &mut out)?;
+            Ok((clock.now() - start).ns)
         })
         .collect()
 }
@@ -367,7 +392,7 @@ pub fn bench_realtime(
                     let mut latency_ms = Vec::new();
                     let mut untimed = crate::vision::detect::pipeline::NoStageClock;
                     while let Some((t_capture, jpeg)) = queue.pop(done) {
-                        if let Ok(frame) = decode_gray(&jpeg, decode)
+                        if let Ok(frame) = camera.decoder.decode(&jpeg, decode)
                             && camera
                                 .pipeline
                                 .process(&frame, t_capture, &[], &mut untimed)

@@ -16,13 +16,12 @@
 //! # Damage
 //!
 //! A truncated or corrupt image is an error, never an image with a grey or black hole. JPEGs are
-//! decoded by libjpeg-turbo through [`jpeg`], the camera frames' decoder, whose warnings ("Premature
-//! end of JPEG file", "Corrupt JPEG data: …") are errors: the same decision that counts a replayed
-//! frame as corrupt. A JPEG carries no checksum, so this refuses the damage that breaks the
-//! entropy-coded stream (a cut, a flipped bit that throws the Huffman decoding out of step, which
-//! a lenient decoder would end in grey); a flipped bit that only changes one coefficient's value
-//! decodes to a valid, slightly different image, which no decoder can tell from the original. On
-//! the test card a third of all single-bit flips in the entropy-coded data break the stream. The PNG decoder refuses a chunk whose CRC does not match and data that ends
+//! decoded through [`jpeg`], the camera frames' decoder (zune-jpeg in strict mode), for which a cut
+//! or a code stream out of step is an error: the same decision that counts a replayed frame as
+//! corrupt. A JPEG carries no checksum, so this refuses the damage that breaks the entropy-coded
+//! stream (a cut, a flipped bit that throws the Huffman decoding out of step, which a lenient
+//! decoder would end in grey); a flipped bit that only changes one coefficient's value decodes to a
+//! valid, slightly different image, which no decoder can tell from the original. The PNG decoder refuses a chunk whose CRC does not match and data that ends
 //! early; the PNM, BMP and TIFF decoders refuse data that ends before the pixels the header
 //! promises.
 

@@ -25,27 +25,47 @@
 //!
 //! # Decoding
 //!
-//! TurboJPEG 3 (libjpeg-turbo, through the `turbojpeg` crate), chosen by measurement:
-//! on a 3840×2160 4:2:2 webcam-like frame at quality 80, greyscale decoding on one thread took
-//! 20.7 ms against zune-jpeg's 30.3 ms (1.43×; 1.5× at quality 85 and at 4:2:0). Greyscale
-//! output from a YCbCr frame still entropy-decodes the chroma blocks (the Huffman stream must be
-//! followed to stay in step) but skips their inverse DCT, upsampling and colour conversion. The
-//! scaled decodes of [`DecodeScale`] use libjpeg's reduced-size inverse DCTs (each 8×8 block's
-//! spectrum inverted at 4×4, 2×2 or 1×1), so a scaled image is close to a box average of the full
-//! one and costs about 0.7 of a full decode: the entropy decoding, which scaling cannot skip,
-//! dominates.
+//! Two decoders behind one [`GrayDecoder`], chosen per camera by [`DecoderKind`]:
 //!
-//! Decoder warnings (libjpeg's "Corrupt JPEG data: …", "Premature end of JPEG file") are errors
-//! here: a frame that a USB transfer cut short is dropped, not handed on half grey.
+//! - **zune-jpeg** ([`DecoderKind::Zune`], the default and the only one in a default build): pure
+//!   Rust, so the project builds with nothing but the Rust toolchain. It decodes straight to luma
+//!   (a YCbCr frame's chroma blocks are entropy-decoded, as the Huffman stream must be followed to
+//!   stay in step, but not inverse-transformed, upsampled or colour-converted), in strict mode, so
+//!   a frame that a USB transfer cut short or whose code stream a flipped bit broke is an error,
+//!   not an image filled grey. It has no reduced-size inverse DCTs: a [`DecodeScale`] below full
+//!   is a full decode (into a buffer the decoder keeps) and a box average over each
+//!   `divisor × divisor` block ([`box_downsample`]), the image the scaled DCTs approximate. It
+//!   takes Huffman-coded frames only: an arithmetic-coded one is [`JpegError::Arithmetic`], which
+//!   the camera pipeline counts as a corrupt frame.
+//! - **TurboJPEG 3** (libjpeg-turbo through the `turbojpeg` crate; [`DecoderKind::TurboJpeg`],
+//!   only in a build with the `turbojpeg` cargo feature, whose build needs cmake and nasm): SIMD
+//!   Huffman and IDCT code, arithmetic decoding, and libjpeg's reduced-size inverse DCTs (each 8×8
+//!   block's spectrum inverted at 4×4, 2×2 or 1×1), so a scaled image costs about 0.7 of a full
+//!   decode (the entropy decoding, which scaling cannot skip, dominates). Its warnings ("Corrupt
+//!   JPEG data: …", "Premature end of JPEG file") are errors, as zune-jpeg's strict mode is.
+//!
+//! The default was chosen by measurement and by what it costs to build: on the 3840×2160 4:4:4
+//! frames of `bench camera --res 4k` (quality 85, one thread) zune-jpeg decodes to grey in
+//! 39.6 ms at the median against libjpeg-turbo's 25.2 ms (1.57×; earlier, on a 4:2:2 webcam-like
+//! frame at quality 80, 30.3 against 20.7 ms). The gap is the decode alone; the frame's whole
+//! pipeline is several times the decode, and a default build that needs no C toolchain, cmake or
+//! nasm is worth it; a lab that needs the speed or the scaled decodes builds with the feature. The
+//! two decoders' full-size grey images of the same frame differ by at most a few grey levels (their
+//! inverse DCTs round differently).
 
 pub mod encode;
 pub mod huffman;
 pub mod segments;
+#[cfg(feature = "turbojpeg")]
+mod turbo;
+mod zune;
 
 #[cfg(test)]
 mod tests;
 
 use image::{GrayImage, RgbImage};
+
+pub use zune::box_downsample;
 
 use crate::vision::jpeg::huffman::insert_standard_tables;
 use crate::vision::jpeg::segments::{HeaderScan, scan_header};
@@ -55,9 +75,10 @@ use crate::vision::jpeg::segments::{HeaderScan, scan_header};
 /// allocate gigabytes.
 pub const MAX_FRAME_PIXELS: u64 = 1 << 25;
 
-/// Most scans a progressive frame may have: libjpeg-turbo's advice against the progressive-scan
-/// denial of service (its `djpeg -maxscans` and TurboJPEG's `TJPARAM_SCANLIMIT` documentation).
-/// Webcams send baseline frames with one scan; a progressive photograph has about ten.
+/// Most scans a progressive frame may have, for either decoder: libjpeg-turbo's advice against the
+/// progressive-scan denial of service (its `djpeg -maxscans` and TurboJPEG's `TJPARAM_SCANLIMIT`
+/// documentation). Webcams send baseline frames with one scan; a progressive photograph has about
+/// ten.
 const MAX_PROGRESSIVE_SCANS: u32 = 500;
 
 /// The byte that starts every marker, and the fill byte that may repeat before it (§ B.1.1.2).
@@ -230,12 +251,82 @@ pub enum JpegError {
         /// The output image's height.
         out_height_px: u32,
     },
-    /// The decoder (TurboJPEG) failed or warned, e.g. on corrupt or cut entropy-coded data.
-    #[error("JPEG decoder: {message}")]
+    /// The decoder failed (zune-jpeg in strict mode) or warned (TurboJPEG), e.g. on corrupt or cut
+    /// entropy-coded data.
+    #[error("JPEG decoder: {message} ({decoder})")]
     Decoder {
-        /// TurboJPEG's message.
+        /// The decoder that failed.
+        decoder: DecoderKind,
+        /// Its message.
         message: String,
     },
+    /// An arithmetic-coded frame (SOF9, SOF10) given to a decoder that reads Huffman-coded ones
+    /// only (zune-jpeg).
+    #[error(
+        "arithmetic-coded JPEG: the {decoder} decoder reads Huffman-coded frames only (the turbojpeg decoder of a build with the `turbojpeg` feature reads both)"
+    )]
+    Arithmetic {
+        /// The decoder that refused it.
+        decoder: DecoderKind,
+    },
+    /// A decoder this build does not have.
+    #[error(
+        "the {decoder} decoder is not in this build: build with `--features {decoder}` (which needs cmake and nasm)"
+    )]
+    NotBuilt {
+        /// The decoder asked for.
+        decoder: DecoderKind,
+    },
+}
+
+/// Which library decodes the frames (see the module documentation for how they differ).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+pub enum DecoderKind {
+    /// zune-jpeg: pure Rust, in every build; reduced scales are a full decode and a box average;
+    /// Huffman-coded frames only.
+    #[default]
+    Zune,
+    /// libjpeg-turbo through TurboJPEG: only in a build with the `turbojpeg` feature; faster, with
+    /// reduced-size inverse DCTs and arithmetic decoding.
+    TurboJpeg,
+}
+
+impl DecoderKind {
+    /// Every decoder, whether built or not, the default first.
+    pub const ALL: [DecoderKind; 2] = [Self::Zune, Self::TurboJpeg];
+
+    /// The decoder's name on the command line: `zune`, `turbojpeg` (also the cargo feature's).
+    pub const fn name(self) -> &'static str {
+        match self {
+            Self::Zune => "zune",
+            Self::TurboJpeg => "turbojpeg",
+        }
+    }
+
+    /// Whether this build has the decoder: zune always, turbojpeg with the `turbojpeg` feature.
+    pub const fn is_built(self) -> bool {
+        match self {
+            Self::Zune => true,
+            Self::TurboJpeg => cfg!(feature = "turbojpeg"),
+        }
+    }
+
+    /// The decoders this build has, the default first.
+    pub fn built() -> Vec<DecoderKind> {
+        Self::ALL.into_iter().filter(|k| k.is_built()).collect()
+    }
+
+    /// Whether a reduced [`DecodeScale`] is decoded at that size (libjpeg's scaled inverse DCTs)
+    /// rather than at full size and box-averaged ([`box_downsample`]).
+    pub const fn scales_in_the_dct(self) -> bool {
+        matches!(self, Self::TurboJpeg)
+    }
+}
+
+impl std::fmt::Display for DecoderKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
 }
 
 /// One component of a frame: its id and sampling factors (§ B.2.2).
@@ -274,7 +365,8 @@ impl JpegHeader {
     }
 }
 
-/// The sizes a frame can be decoded at: TurboJPEG's reduced-size inverse DCTs.
+/// The sizes a frame can be decoded at: TurboJPEG's reduced-size inverse DCTs, or (zune-jpeg) a
+/// full decode box-averaged to the same size.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum DecodeScale {
     /// Every pixel.
@@ -305,67 +397,98 @@ impl DecodeScale {
     pub const fn scaled_px(self, full_px: u32) -> u32 {
         full_px.div_ceil(self.divisor())
     }
-
-    /// TurboJPEG's scaling factor.
-    fn factor(self) -> turbojpeg::ScalingFactor {
-        match self {
-            Self::Full => turbojpeg::ScalingFactor::ONE,
-            Self::Half => turbojpeg::ScalingFactor::ONE_HALF,
-            Self::Quarter => turbojpeg::ScalingFactor::ONE_QUARTER,
-            Self::Eighth => turbojpeg::ScalingFactor::ONE_EIGHTH,
-        }
-    }
 }
 
-/// Decodes a frame to greyscale at `scale`, inserting the standard Huffman tables when it has none.
-/// For a stream of frames, [`GrayDecoder`] saves the decoder's set-up and the output allocation.
+/// Decodes a frame to greyscale at `scale` with the default decoder ([`DecoderKind::Zune`]),
+/// inserting the standard Huffman tables when it has none. For a stream of frames, [`GrayDecoder`]
+/// saves the set-up and the buffers.
 pub fn decode_gray(jpeg: &[u8], scale: DecodeScale) -> Result<GrayImage, JpegError> {
-    GrayDecoder::new()?.decode(jpeg, scale)
+    GrayDecoder::new(DecoderKind::default())?.decode(jpeg, scale)
 }
 
-/// A greyscale decoder for a stream of frames: one TurboJPEG decompressor and one buffer for frames
-/// that need their Huffman tables inserted, both reused from frame to frame. It is `Send`, so a
-/// camera's thread may own it.
+/// A greyscale decoder for a stream of frames, one per camera: the decoder's state (TurboJPEG's
+/// decompressor; zune-jpeg's options), the buffer for frames that need their Huffman tables
+/// inserted and (zune-jpeg) the full-size frame a reduced scale is averaged from, all reused from
+/// frame to frame. It is `Send`, so a camera's thread may own it.
 pub struct GrayDecoder {
-    decompressor: turbojpeg::Decompressor,
+    backend: Backend,
     /// The last frame that lacked Huffman tables, with them inserted.
     with_tables: Vec<u8>,
+    /// zune-jpeg's full-size decode of the last frame decoded at a reduced scale.
+    full_size: Vec<u8>,
+}
+
+/// The library behind a [`GrayDecoder`].
+enum Backend {
+    Zune,
+    #[cfg(feature = "turbojpeg")]
+    Turbo(turbojpeg::Decompressor),
 }
 
 impl std::fmt::Debug for GrayDecoder {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("GrayDecoder")
+            .field("kind", &self.kind())
             .field("with_tables_capacity", &self.with_tables.capacity())
+            .field("full_size_capacity", &self.full_size.capacity())
             .finish_non_exhaustive()
     }
 }
 
 impl GrayDecoder {
-    /// A decoder; fails only when TurboJPEG cannot allocate its state.
-    pub fn new() -> Result<Self, JpegError> {
-        let mut decompressor = turbojpeg::Decompressor::new().map_err(decoder_error)?;
-        decompressor
-            .set_scan_limit(MAX_PROGRESSIVE_SCANS)
-            .map_err(decoder_error)?;
+    /// A decoder of `kind`.
+    ///
+    /// # Errors
+    ///
+    /// [`JpegError::NotBuilt`] for a decoder this build lacks; [`JpegError::Decoder`] when
+    /// TurboJPEG cannot allocate its state.
+    pub fn new(kind: DecoderKind) -> Result<Self, JpegError> {
+        let backend = match kind {
+            DecoderKind::Zune => Backend::Zune,
+            #[cfg(feature = "turbojpeg")]
+            DecoderKind::TurboJpeg => Backend::Turbo(turbo::decompressor()?),
+            #[cfg(not(feature = "turbojpeg"))]
+            DecoderKind::TurboJpeg => return Err(JpegError::NotBuilt { decoder: kind }),
+        };
         Ok(Self {
-            decompressor,
+            backend,
             with_tables: Vec::new(),
+            full_size: Vec::new(),
         })
     }
 
+    /// Which library decodes.
+    pub fn kind(&self) -> DecoderKind {
+        match self.backend {
+            Backend::Zune => DecoderKind::Zune,
+            #[cfg(feature = "turbojpeg")]
+            Backend::Turbo(_) => DecoderKind::TurboJpeg,
+        }
+    }
+
     /// Decodes a frame to a new greyscale image at `scale`.
+    ///
+    /// # Errors
+    ///
+    /// [`JpegError`]: a damaged or unsupported header, a frame beyond [`MAX_FRAME_PIXELS`], the
+    /// decoder's error on the entropy-coded data.
     pub fn decode(&mut self, jpeg: &[u8], scale: DecodeScale) -> Result<GrayImage, JpegError> {
         let scan = scan_header(jpeg)?;
         check_frame_size(&scan.header)?;
         let (width_px, height_px) = scan.header.scaled_size_px(scale);
         let mut out = GrayImage::new(width_px, height_px);
-        self.decompress(jpeg, &scan, scale, &mut out)?;
+        self.decompress_gray(jpeg, &scan, scale, &mut out)?;
         Ok(out)
     }
 
     /// Decodes a frame into `out`, which must have the frame's size at `scale`
-    /// ([`JpegHeader::scaled_size_px`]); it is overwritten whole. No allocation once the
-    /// table buffer has grown to the frame size.
+    /// ([`JpegHeader::scaled_size_px`]); it is overwritten whole. The decoder's own buffers are
+    /// reused, so TurboJPEG allocates nothing once they have grown to the frame size; zune-jpeg
+    /// allocates its per-frame working rows inside the library.
+    ///
+    /// # Errors
+    ///
+    /// As [`Self::decode`], and [`JpegError::WrongDimensions`] for an `out` of another size.
     pub fn decode_into(
         &mut self,
         jpeg: &[u8],
@@ -385,104 +508,81 @@ impl GrayDecoder {
                 out_height_px,
             });
         }
-        self.decompress(jpeg, &scan, scale, out)
+        self.decompress_gray(jpeg, &scan, scale, out)
     }
 
     /// Decodes into `out`, already of the frame's size at `scale`.
-    fn decompress(
+    fn decompress_gray(
         &mut self,
         jpeg: &[u8],
         scan: &HeaderScan,
         scale: DecodeScale,
         out: &mut GrayImage,
     ) -> Result<(), JpegError> {
-        let (width_px, height_px) = out.dimensions();
-        let pixels: &mut [u8] = out;
-        self.decompress_pixels(
-            jpeg,
-            scan,
-            scale,
-            Output {
-                pixels,
-                width_px,
-                height_px,
-                format: turbojpeg::PixelFormat::GRAY,
-            },
-        )
-    }
-
-    /// Decodes into `out.pixels`, of the frame's size at `scale` in `out.format`.
-    fn decompress_pixels(
-        &mut self,
-        jpeg: &[u8],
-        scan: &HeaderScan,
-        scale: DecodeScale,
-        out: Output<'_>,
-    ) -> Result<(), JpegError> {
         let data = if scan.needs_standard_tables() {
             insert_standard_tables(jpeg, scan.frame_start, &mut self.with_tables);
-            &self.with_tables
+            &self.with_tables[..]
         } else {
             jpeg
         };
-        let Output {
-            pixels,
-            width_px,
-            height_px,
-            format,
-        } = out;
-        let too_large = || JpegError::TooLarge {
-            width_px,
-            height_px,
-            max_pixels: MAX_FRAME_PIXELS,
-        };
-        let width = usize::try_from(width_px).map_err(|_| too_large())?;
-        let height = usize::try_from(height_px).map_err(|_| too_large())?;
-        self.decompressor
-            .set_scaling_factor(scale.factor())
-            .map_err(decoder_error)?;
-        let image = turbojpeg::Image {
-            pixels,
-            width,
-            pitch: width * format.size(),
-            height,
-            format,
-        };
-        self.decompressor
-            .decompress(data, image)
-            .map_err(decoder_error)
+        match &mut self.backend {
+            Backend::Zune => {
+                if scale == DecodeScale::Full {
+                    return zune::decode(data, &scan.header, zune::Colour::Gray, out);
+                }
+                let (width_px, height_px) = (scan.header.width_px, scan.header.height_px);
+                let full_len = usize::try_from(u64::from(width_px) * u64::from(height_px))
+                    .map_err(|_| JpegError::TooLarge {
+                        width_px,
+                        height_px,
+                        max_pixels: MAX_FRAME_PIXELS,
+                    })?;
+                self.full_size.resize(full_len, 0);
+                zune::decode(data, &scan.header, zune::Colour::Gray, &mut self.full_size)?;
+                box_downsample(&self.full_size, width_px, height_px, scale, out);
+                Ok(())
+            }
+            #[cfg(feature = "turbojpeg")]
+            Backend::Turbo(decompressor) => {
+                let (width_px, height_px) = out.dimensions();
+                let pixels: &mut [u8] = out;
+                turbo::decode(
+                    decompressor,
+                    data,
+                    scale,
+                    turbo::Output {
+                        pixels,
+                        width_px,
+                        height_px,
+                        format: turbojpeg::PixelFormat::GRAY,
+                    },
+                )
+            }
+        }
     }
 }
 
-/// Where a decode writes: interleaved pixels of `format`, `width_px × height_px` of them.
-struct Output<'a> {
-    pixels: &'a mut [u8],
-    width_px: u32,
-    height_px: u32,
-    format: turbojpeg::PixelFormat,
-}
-
-/// Decodes a JPEG to 8-bit RGB at full size (a colour still image, such as a frame given to
-/// `stitch panorama`), with the checks of [`decode_gray`]: the size bound before any allocation,
-/// and the decoder's warnings (corrupt or cut entropy-coded data) as errors.
+/// Decodes a JPEG to 8-bit RGB at full size with the default decoder (a colour still image, such
+/// as a frame given to `stitch panorama`), with the checks of [`decode_gray`]: the size bound
+/// before any allocation, and corrupt or cut entropy-coded data as an error.
+///
+/// # Errors
+///
+/// As [`GrayDecoder::decode`].
 pub fn decode_rgb(jpeg: &[u8]) -> Result<RgbImage, JpegError> {
-    let mut decoder = GrayDecoder::new()?;
     let scan = scan_header(jpeg)?;
     check_frame_size(&scan.header)?;
-    let (width_px, height_px) = (scan.header.width_px, scan.header.height_px);
-    let mut out = RgbImage::new(width_px, height_px);
-    let pixels: &mut [u8] = &mut out;
-    decoder.decompress_pixels(
-        jpeg,
-        &scan,
-        DecodeScale::Full,
-        Output {
-            pixels,
-            width_px,
-            height_px,
-            format: turbojpeg::PixelFormat::RGB,
-        },
-    )?;
+    let completed;
+    let data = if scan.needs_standard_tables() {
+        let mut with_tables = Vec::new();
+        insert_standard_tables(jpeg, scan.frame_start, &mut with_tables);
+        completed = with_tables;
+        &completed[..]
+    } else {
+        jpeg
+    };
+    let mut out = RgbImage::new(scan.header.width_px, scan.header.height_px);
+    zune::decode(data, &scan.header, zune::Colour::Rgb, &mut out)?;
     Ok(out)
 }
 
@@ -497,10 +597,4 @@ fn check_frame_size(header: &JpegHeader) -> Result<(), JpegError> {
         });
     }
     Ok(())
-}
-
-fn decoder_error(error: turbojpeg::Error) -> JpegError {
-    JpegError::Decoder {
-        message: error.to_string(),
-    }
 }

@@ -37,40 +37,75 @@ fn scene_rgb(width_px: u32, height_px: u32, phase: u32) -> Vec<u8> {
     rgb
 }
 
-/// How a test frame is coded.
+/// How a test frame is coded: by the pure-Rust `jpeg-encoder` (baseline or progressive, the
+/// standard Huffman tables, any chroma subsampling; no arithmetic coding).
 #[derive(Clone, Copy)]
 struct Coding {
-    subsamp: turbojpeg::Subsamp,
+    /// Chroma subsampling; `None` for a greyscale (one-component) frame.
+    sampling: Option<jpeg_encoder::SamplingFactor>,
     progressive: bool,
-    arithmetic: bool,
 }
 
 const BASELINE_422: Coding = Coding {
-    subsamp: turbojpeg::Subsamp::Sub2x1,
+    sampling: Some(jpeg_encoder::SamplingFactor::R_4_2_2),
     progressive: false,
-    arithmetic: false,
 };
+
+/// The subsamplings the tests code frames with: 4:2:2 (the webcams'), 4:2:0, 4:4:4 and grey.
+const SAMPLINGS: [Option<jpeg_encoder::SamplingFactor>; 4] = [
+    Some(jpeg_encoder::SamplingFactor::R_4_2_2),
+    Some(jpeg_encoder::SamplingFactor::R_4_2_0),
+    Some(jpeg_encoder::SamplingFactor::R_4_4_4),
+    None,
+];
+
+/// JPEG quality of the test frames.
+const QUALITY: u8 = 85;
 
 fn encode_with(coding: Coding, width_px: u32, height_px: u32, phase: u32) -> Vec<u8> {
     let rgb = scene_rgb(width_px, height_px, phase);
-    let mut compressor = turbojpeg::Compressor::new().unwrap();
-    compressor.set_quality(85).unwrap();
-    compressor.set_subsamp(coding.subsamp).unwrap();
-    compressor.set_optimize(false).unwrap();
-    compressor.set_progressive(coding.progressive).unwrap();
-    compressor.set_arithmetic(coding.arithmetic).unwrap();
-    let image = turbojpeg::Image {
-        pixels: &rgb[..],
-        width: width_px as usize,
-        pitch: 3 * width_px as usize,
-        height: height_px as usize,
-        format: turbojpeg::PixelFormat::RGB,
+    let mut jpeg = Vec::new();
+    let mut encoder = jpeg_encoder::Encoder::new(&mut jpeg, QUALITY);
+    encoder.set_progressive(coding.progressive);
+    let (data, color_type) = match coding.sampling {
+        Some(sampling) => {
+            encoder.set_sampling_factor(sampling);
+            (rgb, jpeg_encoder::ColorType::Rgb)
+        }
+        None => (
+            rgb.chunks_exact(3).map(|p| p[1]).collect(),
+            jpeg_encoder::ColorType::Luma,
+        ),
     };
-    compressor.compress_to_vec(image).unwrap()
+    encoder
+        .encode(
+            &data,
+            u16::try_from(width_px).unwrap(),
+            u16::try_from(height_px).unwrap(),
+            color_type,
+        )
+        .unwrap();
+    jpeg
 }
 
 fn encode(coding: Coding) -> Vec<u8> {
     encode_with(coding, WIDTH_PX, HEIGHT_PX, 0)
+}
+
+/// `jpeg` decoded by a new decoder of `kind`.
+fn decode_by(kind: DecoderKind, jpeg: &[u8], scale: DecodeScale) -> Result<GrayImage, JpegError> {
+    GrayDecoder::new(kind).unwrap().decode(jpeg, scale)
+}
+
+/// The frame with its frame header's marker replaced by `code` (SOF9: arithmetic coding).
+fn with_frame_marker(jpeg: &[u8], code: u8) -> Vec<u8> {
+    let scan = scan_header(jpeg).unwrap();
+    let mut walk = SegmentWalk::new(jpeg).unwrap();
+    walk.pos = scan.frame_start;
+    let segment = walk.next_segment().unwrap();
+    let mut edited = jpeg.to_vec();
+    edited[segment.marker_offset + 1] = code;
+    edited
 }
 
 /// The frame without its DHT segments, as a webcam sends it; also their payloads in order.
@@ -167,26 +202,21 @@ fn the_standard_dht_segment_holds_the_tables_of_annex_k3() {
 }
 
 #[test]
-fn the_standard_tables_are_the_ones_libjpeg_turbo_encodes_with() {
+fn the_standard_tables_are_the_ones_the_test_encoder_codes_with() {
     let (_, tables) = strip_tables(&encode(BASELINE_422));
     assert_eq!(tables, STANDARD_DHT_SEGMENT[4..]);
 }
 
 #[test]
 fn a_frame_stripped_of_its_tables_decodes_identically_once_they_are_restored() {
-    for subsamp in [
-        turbojpeg::Subsamp::Sub2x1,
-        turbojpeg::Subsamp::Sub2x2,
-        turbojpeg::Subsamp::None,
-        turbojpeg::Subsamp::Gray,
-    ] {
+    for sampling in SAMPLINGS {
         let original = encode(Coding {
-            subsamp,
+            sampling,
             ..BASELINE_422
         });
         let (stripped, _) = strip_tables(&original);
         assert!(has_huffman_tables(&original).unwrap());
-        assert!(!has_huffman_tables(&stripped).unwrap(), "{subsamp:?}");
+        assert!(!has_huffman_tables(&stripped).unwrap(), "{sampling:?}");
         assert!(matches!(
             with_default_huffman_tables(&original).unwrap(),
             Cow::Borrowed(_)
@@ -203,9 +233,18 @@ fn a_frame_stripped_of_its_tables_decodes_identically_once_they_are_restored() {
         assert_eq!(restored[at + STANDARD_DHT_SEGMENT_LEN..], stripped[at..]);
         assert!(has_huffman_tables(&restored).unwrap());
 
-        let expected = decode_gray(&original, DecodeScale::Full).unwrap();
-        assert_eq!(decode_gray(&restored, DecodeScale::Full).unwrap(), expected);
-        assert_eq!(decode_gray(&stripped, DecodeScale::Full).unwrap(), expected);
+        for kind in DecoderKind::built() {
+            let expected = decode_by(kind, &original, DecodeScale::Full).unwrap();
+            assert_eq!(
+                decode_by(kind, &restored, DecodeScale::Full).unwrap(),
+                expected
+            );
+            assert_eq!(
+                decode_by(kind, &stripped, DecodeScale::Full).unwrap(),
+                expected,
+                "{kind} {sampling:?}"
+            );
+        }
     }
 }
 
@@ -250,112 +289,163 @@ fn read_header_gives_size_sampling_and_coding() {
         JpegHeader {
             width_px: WIDTH_PX,
             height_px: HEIGHT_PX,
-            components: vec![component(1, 2, 1), component(2, 1, 1), component(3, 1, 1)],
+            components: vec![component(0, 2, 1), component(1, 1, 1), component(2, 1, 1)],
             progressive: false,
             arithmetic: false,
         }
     );
     let header_420 = read_header(&encode(Coding {
-        subsamp: turbojpeg::Subsamp::Sub2x2,
+        sampling: Some(jpeg_encoder::SamplingFactor::R_4_2_0),
         ..BASELINE_422
     }))
     .unwrap();
-    assert_eq!(header_420.components[0], component(1, 2, 2));
+    assert_eq!(header_420.components[0], component(0, 2, 2));
     let gray = read_header(&encode(Coding {
-        subsamp: turbojpeg::Subsamp::Gray,
+        sampling: None,
         ..BASELINE_422
     }))
     .unwrap();
-    assert_eq!(gray.components, vec![component(1, 1, 1)]);
+    assert_eq!(gray.components, vec![component(0, 1, 1)]);
     let progressive = read_header(&encode(Coding {
         progressive: true,
         ..BASELINE_422
     }))
     .unwrap();
     assert!(progressive.progressive && !progressive.arithmetic);
+    let arithmetic = read_header(&with_frame_marker(&encode(BASELINE_422), 0xC9)).unwrap();
+    assert!(arithmetic.arithmetic && !arithmetic.progressive);
 }
 
 #[test]
-fn an_arithmetic_coded_frame_needs_no_huffman_tables() {
-    let jpeg = encode(Coding {
-        arithmetic: true,
-        ..BASELINE_422
-    });
-    assert!(read_header(&jpeg).unwrap().arithmetic);
-    assert!(!has_huffman_tables(&jpeg).unwrap());
-    assert!(matches!(
-        with_default_huffman_tables(&jpeg).unwrap(),
-        Cow::Borrowed(_)
-    ));
-    let baseline = decode_gray(&encode(BASELINE_422), DecodeScale::Full).unwrap();
-    // The same quantised coefficients, coded otherwise: the same pixels.
-    assert_eq!(decode_gray(&jpeg, DecodeScale::Full).unwrap(), baseline);
+fn a_progressive_frame_decodes_to_the_baseline_frames_pixels() {
+    // The same quantised coefficients, sent in several scans: the same pixels.
+    for sampling in SAMPLINGS {
+        let baseline = encode(Coding {
+            sampling,
+            progressive: false,
+        });
+        let progressive = encode(Coding {
+            sampling,
+            progressive: true,
+        });
+        for kind in DecoderKind::built() {
+            assert_eq!(
+                decode_by(kind, &progressive, DecodeScale::Full).unwrap(),
+                decode_by(kind, &baseline, DecodeScale::Full).unwrap(),
+                "{kind} {sampling:?}"
+            );
+        }
+    }
+}
+
+#[test]
+fn zune_refuses_an_arithmetic_coded_frame_with_its_own_error() {
+    let arithmetic = with_frame_marker(&encode(BASELINE_422), 0xC9);
+    let refused = JpegError::Arithmetic {
+        decoder: DecoderKind::Zune,
+    };
+    assert_eq!(
+        decode_gray(&arithmetic, DecodeScale::Full),
+        Err(refused.clone())
+    );
+    assert_eq!(
+        decode_gray(&arithmetic, DecodeScale::Half),
+        Err(refused.clone())
+    );
+    assert_eq!(decode_rgb(&arithmetic).map(|_| ()), Err(refused.clone()));
+    assert_eq!(
+        refused.to_string(),
+        "arithmetic-coded JPEG: the zune decoder reads Huffman-coded frames only (the turbojpeg \
+         decoder of a build with the `turbojpeg` feature reads both)"
+    );
 }
 
 #[test]
 fn each_scale_decodes_to_the_rounded_up_size() {
     let jpeg = encode(BASELINE_422);
     let expected = [(70, 45), (35, 23), (18, 12), (9, 6)];
-    for (scale, size) in DecodeScale::ALL.into_iter().zip(expected) {
-        assert_eq!(read_header(&jpeg).unwrap().scaled_size_px(scale), size);
+    for kind in DecoderKind::built() {
+        for (scale, size) in DecodeScale::ALL.into_iter().zip(expected) {
+            assert_eq!(read_header(&jpeg).unwrap().scaled_size_px(scale), size);
+            assert_eq!(
+                decode_by(kind, &jpeg, scale).unwrap().dimensions(),
+                size,
+                "{kind} {scale:?}"
+            );
+        }
+    }
+}
+
+#[test]
+fn zune_decodes_a_reduced_scale_as_the_box_average_of_the_full_frame() {
+    let jpeg = encode(BASELINE_422);
+    let full = decode_gray(&jpeg, DecodeScale::Full).unwrap();
+    for scale in [DecodeScale::Half, DecodeScale::Quarter, DecodeScale::Eighth] {
+        let (width_px, height_px) = read_header(&jpeg).unwrap().scaled_size_px(scale);
+        let mut expected = GrayImage::new(width_px, height_px);
+        box_downsample(&full, WIDTH_PX, HEIGHT_PX, scale, &mut expected);
+        assert_eq!(decode_gray(&jpeg, scale).unwrap(), expected, "{scale:?}");
+    }
+}
+
+#[test]
+fn box_downsample_averages_each_block_and_the_cut_ones_at_the_edges() {
+    // 5×3 px at half scale: 3×2 px; the last column and the last row average what they have.
+    #[rustfmt::skip]
+    let full = [
+        10, 20,  30, 40,  50,
+        30, 40,  50, 60,  70,
+         0, 255, 1,  2,   9,
+    ];
+    let mut out = GrayImage::new(3, 2);
+    box_downsample(&full, 5, 3, DecodeScale::Half, &mut out);
+    // (10+20+30+40)/4 = 25; (30+40+50+60)/4 = 45; (50+70)/2 = 60; (0+255)/2 = 127.5 → 128;
+    // (1+2)/2 = 1.5 → 2; 9.
+    assert_eq!(out.into_raw(), [25, 45, 60, 128, 2, 9]);
+    // A uniform frame stays uniform at every scale.
+    let uniform = [77; 11 * 7];
+    for scale in DecodeScale::ALL {
+        let mut out = GrayImage::new(scale.scaled_px(11), scale.scaled_px(7));
+        box_downsample(&uniform, 11, 7, scale, &mut out);
+        assert!(out.iter().all(|&p| p == 77), "{scale:?}");
+    }
+}
+
+#[test]
+fn a_gray_decoder_decodes_frame_after_frame_into_one_image() {
+    for kind in DecoderKind::built() {
+        let mut decoder = GrayDecoder::new(kind).unwrap();
+        assert_eq!(decoder.kind(), kind);
+        let mut out = GrayImage::new(WIDTH_PX, HEIGHT_PX);
+        for phase in [0, 5, 11] {
+            let with_tables = encode_with(BASELINE_422, WIDTH_PX, HEIGHT_PX, phase);
+            let (without_tables, _) = strip_tables(&with_tables);
+            let expected = decode_by(kind, &with_tables, DecodeScale::Full).unwrap();
+            for frame in [&with_tables, &without_tables] {
+                out.fill(0);
+                decoder
+                    .decode_into(frame, DecodeScale::Full, &mut out)
+                    .unwrap();
+                assert_eq!(out, expected, "{kind} phase {phase}");
+            }
+        }
+        let mut quarter = GrayImage::new(18, 12);
+        decoder
+            .decode_into(&encode(BASELINE_422), DecodeScale::Quarter, &mut quarter)
+            .unwrap();
         assert_eq!(
-            decode_gray(&jpeg, scale).unwrap().dimensions(),
-            size,
-            "{scale:?}"
+            quarter,
+            decode_by(kind, &encode(BASELINE_422), DecodeScale::Quarter).unwrap()
         );
     }
 }
 
 #[test]
-fn a_half_scale_decode_is_close_to_the_box_average_of_the_full_one() {
-    let jpeg = encode_with(BASELINE_422, 64, 48, 0);
-    let full = decode_gray(&jpeg, DecodeScale::Full).unwrap();
-    let half = decode_gray(&jpeg, DecodeScale::Half).unwrap();
-    let mut abs_diff_sum = 0.0;
-    for (x, y, pixel) in half.enumerate_pixels() {
-        let sum: u32 = [(0, 0), (1, 0), (0, 1), (1, 1)]
-            .iter()
-            .map(|&(dx, dy)| u32::from(full.get_pixel(2 * x + dx, 2 * y + dy)[0]))
-            .sum();
-        abs_diff_sum += (f64::from(sum) / 4.0 - f64::from(pixel[0])).abs();
-    }
-    let mean_abs_diff_gray = abs_diff_sum / f64::from(half.width() * half.height());
-    assert!(mean_abs_diff_gray < 1.0, "{mean_abs_diff_gray}");
-}
-
-#[test]
-fn a_gray_decoder_decodes_frame_after_frame_into_one_image() {
-    let mut decoder = GrayDecoder::new().unwrap();
-    let mut out = GrayImage::new(WIDTH_PX, HEIGHT_PX);
-    for phase in [0, 5, 11] {
-        let with_tables = encode_with(BASELINE_422, WIDTH_PX, HEIGHT_PX, phase);
-        let (without_tables, _) = strip_tables(&with_tables);
-        let expected = decode_gray(&with_tables, DecodeScale::Full).unwrap();
-        for frame in [&with_tables, &without_tables] {
-            out.fill(0);
-            decoder
-                .decode_into(frame, DecodeScale::Full, &mut out)
-                .unwrap();
-            assert_eq!(out, expected, "phase {phase}");
-        }
-    }
-    let mut quarter = GrayImage::new(18, 12);
-    decoder
-        .decode_into(&encode(BASELINE_422), DecodeScale::Quarter, &mut quarter)
-        .unwrap();
-    assert_eq!(
-        quarter,
-        decode_gray(&encode(BASELINE_422), DecodeScale::Quarter).unwrap()
-    );
-}
-
-#[test]
 fn decode_into_an_image_of_another_size_is_refused() {
     let mut out = GrayImage::new(WIDTH_PX, HEIGHT_PX);
-    let result =
-        GrayDecoder::new()
-            .unwrap()
-            .decode_into(&encode(BASELINE_422), DecodeScale::Half, &mut out);
+    let result = GrayDecoder::new(DecoderKind::default())
+        .unwrap()
+        .decode_into(&encode(BASELINE_422), DecodeScale::Half, &mut out);
     assert_eq!(
         result,
         Err(JpegError::WrongDimensions {
@@ -365,6 +455,42 @@ fn decode_into_an_image_of_another_size_is_refused() {
             out_width_px: WIDTH_PX,
             out_height_px: HEIGHT_PX,
         })
+    );
+}
+
+#[test]
+fn a_colour_frame_decodes_to_rgb_close_to_the_scene() {
+    let jpeg = encode(Coding {
+        sampling: Some(jpeg_encoder::SamplingFactor::R_4_4_4),
+        ..BASELINE_422
+    });
+    let rgb = decode_rgb(&jpeg).unwrap();
+    assert_eq!(rgb.dimensions(), (WIDTH_PX, HEIGHT_PX));
+    let scene = scene_rgb(WIDTH_PX, HEIGHT_PX, 0);
+    let mean_abs_diff = rgb
+        .iter()
+        .zip(&scene)
+        .map(|(a, b)| f64::from(a.abs_diff(*b)))
+        .sum::<f64>()
+        / scene.len() as f64;
+    assert!(mean_abs_diff < 8.0, "{mean_abs_diff}");
+}
+
+#[cfg(not(feature = "turbojpeg"))]
+#[test]
+fn the_turbojpeg_decoder_is_refused_by_a_build_without_the_feature() {
+    assert_eq!(DecoderKind::built(), [DecoderKind::Zune]);
+    let refused = GrayDecoder::new(DecoderKind::TurboJpeg).unwrap_err();
+    assert_eq!(
+        refused,
+        JpegError::NotBuilt {
+            decoder: DecoderKind::TurboJpeg
+        }
+    );
+    assert_eq!(
+        refused.to_string(),
+        "the turbojpeg decoder is not in this build: build with `--features turbojpeg` (which \
+         needs cmake and nasm)"
     );
 }
 
@@ -420,13 +546,33 @@ fn every_cut_of_the_header_is_a_truncation_within_the_data() {
 
 #[test]
 fn a_cut_in_the_entropy_coded_data_is_a_decoder_error() {
-    let jpeg = encode(BASELINE_422);
-    let cut = &jpeg[..jpeg.len() * 2 / 3];
-    assert!(read_header(cut).is_ok());
-    assert!(matches!(
-        decode_gray(cut, DecodeScale::Full),
-        Err(JpegError::Decoder { .. })
-    ));
+    for coding in [
+        BASELINE_422,
+        Coding {
+            progressive: true,
+            ..BASELINE_422
+        },
+    ] {
+        let jpeg = encode(coding);
+        let mut walk = SegmentWalk::new(&jpeg).unwrap();
+        while walk.next_segment().unwrap().marker != marker::SOS {}
+        let data_start = walk.pos;
+        for kind in DecoderKind::built() {
+            // From a tenth of the way into the entropy-coded data to nine tenths.
+            for tenth in 1..10 {
+                let cut = &jpeg[..data_start + (jpeg.len() - data_start) * tenth / 10];
+                assert!(read_header(cut).is_ok());
+                assert!(
+                    matches!(
+                        decode_by(kind, cut, DecodeScale::Full),
+                        Err(JpegError::Decoder { decoder, .. }) if decoder == kind
+                    ),
+                    "{kind} progressive {}: cut at {tenth}/10 decodes",
+                    coding.progressive
+                );
+            }
+        }
+    }
 }
 
 #[test]
@@ -540,11 +686,11 @@ fn frame_headers_out_of_range_are_refused_with_their_offset() {
             length: 17
         })
     );
-    // Component 1 (Y) at 5×1.
+    // Component 0 (Y) at 5×1.
     assert_eq!(
         read_header(&with_frame_bytes(&jpeg, 7, &[0x51])),
         bad(FrameHeaderProblem::Sampling {
-            component_id: 1,
+            component_id: 0,
             h: 5,
             v: 1
         })
@@ -556,12 +702,142 @@ fn a_frame_too_large_to_decode_is_refused_before_allocating() {
     let huge = with_frame_bytes(&encode(BASELINE_422), 1, &[0xFF, 0xFF, 0xFF, 0xFF]);
     let header = read_header(&huge).unwrap();
     assert_eq!((header.width_px, header.height_px), (65535, 65535));
-    assert_eq!(
-        decode_gray(&huge, DecodeScale::Eighth),
-        Err(JpegError::TooLarge {
-            width_px: 65535,
-            height_px: 65535,
-            max_pixels: MAX_FRAME_PIXELS
-        })
-    );
+    for kind in DecoderKind::built() {
+        assert_eq!(
+            decode_by(kind, &huge, DecodeScale::Eighth),
+            Err(JpegError::TooLarge {
+                width_px: 65535,
+                height_px: 65535,
+                max_pixels: MAX_FRAME_PIXELS
+            })
+        );
+    }
+}
+
+/// The cases that need libjpeg-turbo: its encoder (arithmetic coding) and its decoder beside
+/// zune-jpeg's.
+#[cfg(feature = "turbojpeg")]
+mod turbojpeg_cases {
+    use super::*;
+
+    /// The largest and the mean absolute difference of two images of one size, grey levels.
+    fn abs_diff(a: &GrayImage, b: &GrayImage) -> (u8, f64) {
+        assert_eq!(a.dimensions(), b.dimensions());
+        let diffs: Vec<u8> = a
+            .iter()
+            .zip(b.iter())
+            .map(|(p, q)| p.abs_diff(*q))
+            .collect();
+        let max = diffs.iter().copied().max().unwrap_or(0);
+        let mean = diffs.iter().map(|&d| f64::from(d)).sum::<f64>() / diffs.len().max(1) as f64;
+        (max, mean)
+    }
+
+    /// A frame coded by libjpeg-turbo's encoder.
+    fn turbo_encode(
+        subsamp: turbojpeg::Subsamp,
+        arithmetic: bool,
+        width_px: u32,
+        height_px: u32,
+    ) -> Vec<u8> {
+        let rgb = scene_rgb(width_px, height_px, 0);
+        let mut compressor = turbojpeg::Compressor::new().unwrap();
+        compressor.set_quality(i32::from(QUALITY)).unwrap();
+        compressor.set_subsamp(subsamp).unwrap();
+        compressor.set_optimize(false).unwrap();
+        compressor.set_arithmetic(arithmetic).unwrap();
+        let image = turbojpeg::Image {
+            pixels: &rgb[..],
+            width: width_px as usize,
+            pitch: 3 * width_px as usize,
+            height: height_px as usize,
+            format: turbojpeg::PixelFormat::RGB,
+        };
+        compressor.compress_to_vec(image).unwrap()
+    }
+
+    #[test]
+    fn the_standard_tables_are_the_ones_libjpeg_turbo_encodes_with() {
+        let jpeg = turbo_encode(turbojpeg::Subsamp::Sub2x1, false, WIDTH_PX, HEIGHT_PX);
+        let (_, tables) = strip_tables(&jpeg);
+        assert_eq!(tables, STANDARD_DHT_SEGMENT[4..]);
+    }
+
+    #[test]
+    fn an_arithmetic_coded_frame_needs_no_huffman_tables_and_only_turbojpeg_decodes_it() {
+        let jpeg = turbo_encode(turbojpeg::Subsamp::Sub2x1, true, WIDTH_PX, HEIGHT_PX);
+        assert!(read_header(&jpeg).unwrap().arithmetic);
+        assert!(!has_huffman_tables(&jpeg).unwrap());
+        assert!(matches!(
+            with_default_huffman_tables(&jpeg).unwrap(),
+            Cow::Borrowed(_)
+        ));
+        let baseline = turbo_encode(turbojpeg::Subsamp::Sub2x1, false, WIDTH_PX, HEIGHT_PX);
+        // The same quantised coefficients, coded otherwise: the same pixels.
+        assert_eq!(
+            decode_by(DecoderKind::TurboJpeg, &jpeg, DecodeScale::Full).unwrap(),
+            decode_by(DecoderKind::TurboJpeg, &baseline, DecodeScale::Full).unwrap()
+        );
+        assert_eq!(
+            decode_by(DecoderKind::Zune, &jpeg, DecodeScale::Full),
+            Err(JpegError::Arithmetic {
+                decoder: DecoderKind::Zune
+            })
+        );
+    }
+
+    #[test]
+    fn zune_and_turbojpeg_decode_the_same_frame_to_within_a_few_grey_levels() {
+        let mut frames = Vec::new();
+        for subsamp in [
+            turbojpeg::Subsamp::Sub2x1,
+            turbojpeg::Subsamp::Sub2x2,
+            turbojpeg::Subsamp::None,
+            turbojpeg::Subsamp::Gray,
+        ] {
+            frames.push((
+                format!("libjpeg-turbo {subsamp:?}"),
+                turbo_encode(subsamp, false, 320, 181),
+            ));
+        }
+        for sampling in SAMPLINGS {
+            for progressive in [false, true] {
+                frames.push((
+                    format!("jpeg-encoder {sampling:?} progressive {progressive}"),
+                    encode_with(
+                        Coding {
+                            sampling,
+                            progressive,
+                        },
+                        320,
+                        181,
+                        3,
+                    ),
+                ));
+            }
+        }
+        for (name, jpeg) in &frames {
+            let zune = decode_by(DecoderKind::Zune, jpeg, DecodeScale::Full).unwrap();
+            let turbo = decode_by(DecoderKind::TurboJpeg, jpeg, DecodeScale::Full).unwrap();
+            let (max, mean) = abs_diff(&zune, &turbo);
+            assert!(max <= MAX_DECODER_DIFF_GRAY, "{name}: max {max}");
+            assert!(mean <= MEAN_DECODER_DIFF_GRAY, "{name}: mean {mean}");
+        }
+    }
+
+    /// Bounds of the difference between the two decoders' full-size grey images: their integer
+    /// inverse DCTs round differently.
+    const MAX_DECODER_DIFF_GRAY: u8 = 2;
+    const MEAN_DECODER_DIFF_GRAY: f64 = 0.25;
+
+    #[test]
+    fn a_turbojpeg_half_scale_decode_is_close_to_zunes_box_average() {
+        let jpeg = encode_with(BASELINE_422, 64, 48, 0);
+        for scale in [DecodeScale::Half, DecodeScale::Quarter] {
+            let turbo = decode_by(DecoderKind::TurboJpeg, &jpeg, scale).unwrap();
+            let zune = decode_by(DecoderKind::Zune, &jpeg, scale).unwrap();
+            let (_, mean) = abs_diff(&turbo, &zune);
+            assert!(mean < 1.0, "{scale:?}: {mean}");
+        }
+    }
 }
