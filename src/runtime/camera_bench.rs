@@ -3,8 +3,10 @@
 //!
 //! The frames are the default scenario's first seconds through each ceiling camera's true lens,
 //! rendered in colour and encoded as a webcam's MJPEG; the background trains on the empty yard
-//! first (not timed). [`bench_pipeline`] runs one camera's frames on one thread and times each
-//! stage with the monotonic clock. [`bench_realtime`] plays both cameras' frames at a rate, each
+//! first (not timed). Each camera decodes with its own decoder of the [`BenchRender::decoder`]
+//! kind; [`bench_decode`] times the decode alone with a decoder of any kind on the same frames.
+//! [`bench_pipeline`] runs one camera's frames on one thread and times each stage with the
+//! monotonic clock. [`bench_realtime`] plays both cameras' frames at a rate, each
 //! through a bounded queue that keeps the newest frames and counts what it drops (as the capture
 //! thread of a real camera does), with one pipeline thread per camera; the latency is from a
 //! frame's capture stamp to its position.

@@ -44,14 +44,19 @@
 //!   decode (the entropy decoding, which scaling cannot skip, dominates). Its warnings ("Corrupt
 //!   JPEG data: …", "Premature end of JPEG file") are errors, as zune-jpeg's strict mode is.
 //!
-//! The default was chosen by measurement and by what it costs to build: on the 3840×2160 4:4:4
-//! frames of `bench camera --res 4k` (quality 85, one thread) zune-jpeg decodes to grey in
-//! 39.6 ms at the median against libjpeg-turbo's 25.2 ms (1.57×; earlier, on a 4:2:2 webcam-like
-//! frame at quality 80, 30.3 against 20.7 ms). The gap is the decode alone; the frame's whole
-//! pipeline is several times the decode, and a default build that needs no C toolchain, cmake or
-//! nasm is worth it; a lab that needs the speed or the scaled decodes builds with the feature. The
-//! two decoders' full-size grey images of the same frame differ by at most a few grey levels (their
-//! inverse DCTs round differently).
+//! The default was chosen by measurement and by what it costs to build. On the 3840×2160 4:4:4
+//! frames of `bench camera --res 4k --json` (quality 85, one thread, the same frames for both, on
+//! a 2-core machine shared with other builds) zune-jpeg decoded to grey in 29.5 ms at the median
+//! against libjpeg-turbo's 18.1 ms (1.63×) in one run and 27.9 against 25.2 ms (1.11×) in the next
+//! (`decode_ms_by_decoder`); earlier, on a 4:2:2 webcam-like frame at quality 80, 30.3 against
+//! 20.7 ms (1.46×). The decode is most of a frame's pipeline (the detection adds about 5 ms), so
+//! in real time both cameras keep up at 15 Hz and neither at 20 Hz with either decoder (zune-jpeg
+//! dropped 5 of 300 frames at 15 Hz in that run, libjpeg-turbo none). A default build that needs
+//! no cmake or nasm is worth that; a lab that needs the speed or the scaled decodes builds with the
+//! feature. The
+//! two decoders' full-size grey images of the same frame differ by at most 2 grey levels, 0.25 on
+//! average, on the tests' frames of every subsampling (their integer inverse DCTs round
+//! differently).
 
 pub mod encode;
 pub mod huffman;
@@ -314,12 +319,6 @@ impl DecoderKind {
     /// The decoders this build has, the default first.
     pub fn built() -> Vec<DecoderKind> {
         Self::ALL.into_iter().filter(|k| k.is_built()).collect()
-    }
-
-    /// Whether a reduced [`DecodeScale`] is decoded at that size (libjpeg's scaled inverse DCTs)
-    /// rather than at full size and box-averaged ([`box_downsample`]).
-    pub const fn scales_in_the_dct(self) -> bool {
-        matches!(self, Self::TurboJpeg)
     }
 }
 
