@@ -7,7 +7,6 @@ use std::sync::Arc;
 
 use anyhow::{Context, anyhow};
 use clap::{Args, Subcommand};
-use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 use yardmaster::plan::builtin_layout;
 use yardmaster::runtime::camera_bench::{
@@ -20,6 +19,7 @@ use yardmaster::time::MonotonicClock;
 use yardmaster::vision::detect::pipeline::Stage;
 use yardmaster::vision::jpeg::{DecodeScale, DecoderKind};
 
+use crate::cli::progress::{Progress, Unit};
 use crate::cli::{Failure, InputContext};
 
 #[derive(Debug, Subcommand)]
@@ -233,9 +233,10 @@ fn camera(args: CameraArgs) -> Result<(), Failure> {
         .map_err(|e| Failure::Other(e.into()))?;
     let decoder = args.decoder.kind("--decoder")?;
 
-    let bar = ProgressBar::new(0).with_style(
-        ProgressStyle::with_template("rendering frames {bar:30} {pos}/{len} {elapsed}")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    let mut progress = Progress::new(
+        "bench camera",
+        Unit::Items("frames rendered"),
+        "rendering frames {bar:30} {pos}/{len} {elapsed}",
     );
     let mut set = render_bench_set(
         &graph,
@@ -248,13 +249,10 @@ fn camera(args: CameraArgs) -> Result<(), Failure> {
             frames: args.frames,
             seed: args.seed,
         },
-        &mut |done, total| {
-            bar.set_length(total as u64);
-            bar.set_position(done as u64);
-        },
+        &mut |done, total| progress.update(done as u64, total as u64, String::new()),
     )
     .map_err(|e| Failure::Other(e.into()))?;
-    bar.finish_and_clear();
+    progress.finish();
     if let Some(dir) = &args.write_frames {
         write_frames(&set, dir)?;
     }
