@@ -72,11 +72,22 @@ pub fn filter_from(rust_log: Option<&str>) -> (EnvFilter, Option<String>) {
 mod tests {
     use super::*;
 
+    /// A filter's directives, sorted: its `Display` order is not fixed.
+    fn directives(filter: &EnvFilter) -> Vec<String> {
+        directives_of(&filter.to_string())
+    }
+
+    fn directives_of(text: &str) -> Vec<String> {
+        let mut all: Vec<String> = text.split(',').map(str::to_owned).collect();
+        all.sort();
+        all
+    }
+
     #[test]
     fn unset_or_empty_gives_the_default() {
         for unset in [None, Some(""), Some("  ")] {
             let (filter, bad) = filter_from(unset);
-            assert_eq!(filter.to_string(), "progress=info,lifecycle=info,warn");
+            assert_eq!(directives(&filter), directives_of(DEFAULT_FILTER));
             assert_eq!(bad, None);
         }
     }
@@ -84,14 +95,17 @@ mod tests {
     #[test]
     fn directives_are_taken_as_given() {
         let (filter, bad) = filter_from(Some("debug,firmware_bridge::serve=trace"));
-        assert_eq!(filter.to_string(), "firmware_bridge::serve=trace,debug");
+        assert_eq!(
+            directives(&filter),
+            ["debug", "firmware_bridge::serve=trace"]
+        );
         assert_eq!(bad, None);
     }
 
     #[test]
     fn a_bad_filter_falls_back_to_the_default_and_says_why() {
         let (filter, bad) = filter_from(Some("serve=loud"));
-        assert_eq!(filter.to_string(), "progress=info,lifecycle=info,warn");
+        assert_eq!(directives(&filter), directives_of(DEFAULT_FILTER));
         let bad = bad.unwrap();
         assert!(bad.starts_with("\"serve=loud\" is not a filter ("), "{bad}");
     }
