@@ -26,9 +26,6 @@ pub struct Progress {
     task: &'static str,
     unit: Unit,
     plain: Option<PlainLines>,
-    position: u64,
-    length: u64,
-    message: String,
 }
 
 /// When the next plain line is due.
@@ -55,24 +52,14 @@ impl Progress {
             task,
             unit,
             plain,
-            position: 0,
-            length: 0,
-            message: String::new(),
         }
     }
 
     /// `position` of `length` done, and what is being done now.
     pub fn update(&mut self, position: u64, length: u64, message: String) {
-        if length != self.length {
-            self.bar.set_length(length);
-        }
-        if position != self.position {
-            self.bar.set_position(position);
-        }
-        if message != self.message {
-            self.bar.set_message(message.clone());
-        }
-        (self.position, self.length, self.message) = (position, length, message);
+        self.bar.set_length(length);
+        self.bar.set_position(position);
+        self.bar.set_message(message);
         self.plain_line_if_due();
     }
 
@@ -100,14 +87,16 @@ impl Progress {
 
     /// The plain line at `now_s` seconds since the start: `run: 3/6 moves · t = 42.1 s (10 s)`.
     fn plain_line(&self, now_s: f64) -> String {
+        let (position, length) = (self.bar.position(), self.bar.length().unwrap_or(0));
         let done = match self.unit {
-            Unit::Items(name) => format!("{}/{} {name}", self.position, self.length),
-            Unit::Bytes => format!("{:.1}/{:.1} MiB", mib(self.position), mib(self.length)),
+            Unit::Items(name) => format!("{position}/{length} {name}"),
+            Unit::Bytes => format!("{:.1}/{:.1} MiB", mib(position), mib(length)),
         };
-        let message = if self.message.is_empty() {
+        let message = self.bar.message();
+        let message = if message.is_empty() {
             String::new()
         } else {
-            format!(" · {}", self.message)
+            format!(" · {message}")
         };
         format!("{}: {done}{message} ({now_s:.0} s)", self.task)
     }
