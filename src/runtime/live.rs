@@ -186,9 +186,8 @@ pub enum LiveEvent {
 /// One line for a live event, its time on the run's clock first: the log's and the recording's.
 impl std::fmt::Display for LiveEvent {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        let event = self;
         let line = {
-            match event {
+            match self {
                 LiveEvent::Connected { t, loco } => {
                     format!("{:8.2} s  {loco}: link up", t.as_secs_f64())
                 }

@@ -107,9 +107,8 @@ pub enum MarvelmindEvent {
 /// One line for a Marvelmind event, its time on the run's clock first.
 impl std::fmt::Display for MarvelmindEvent {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        let event = self;
         let line = {
-            match event {
+            match self {
                 MarvelmindEvent::Connected { t, device } => {
                     format!(
                         "{:8.2} s  Marvelmind: connected to {device}",
