@@ -8,6 +8,7 @@ pub mod fit;
 pub mod fusion;
 pub mod fuzzing;
 pub mod geom;
+pub mod gui;
 pub mod hardware;
 pub mod io;
 pub mod measure;

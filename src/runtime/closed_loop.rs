@@ -29,6 +29,7 @@ use crate::orders::{
     pulling_reach, scenario_request, standing_after, standing_units,
 };
 use crate::plan::{Direction, TrackGraph, TrackPos};
+use crate::runtime::snapshot::{ControlledLoco, ControllerView, LinkState, SnapshotDetail};
 use crate::sim::{
     CONTROL_PERIOD, ExpectedMove, ResolvedMove, ResolvedScenario, SimYard, TruthSample, YardEvent,
     sim_link_key,
@@ -37,6 +38,10 @@ use crate::time::{Duration, Timestamp};
 
 /// How often the controller talks to the bridges (20 Hz).
 pub const LINK_PERIOD: Duration = Duration::from_ms(50);
+
+/// A bridge not heard for longer than this shows its link as down (the bridge itself stops after
+/// 300 ms without its controller).
+pub const LINK_SILENCE: Duration = Duration::from_ms(500);
 
 /// A message a bridge refused, as the run reports it.
 #[derive(Clone, Debug, PartialEq)]
@@ -74,6 +79,7 @@ pub enum LinkMessage {
 /// A locomotive as the controller sees it.
 struct Controlled {
     id: LocoId,
+    name: String,
     length_mm: f64,
     link: SessionLink<Box<dyn LinkTransport + Send>>,
     /// The scenario's moves not yet ordered.
@@ -91,6 +97,9 @@ struct Controlled {
     /// The latest position fix, and whether it has gone to the bridge.
     fix: Option<PositionFix>,
     fix_sent: bool,
+    /// When its bridge was last heard, and the longest it went unheard.
+    heard: Option<Timestamp>,
+    longest_silence: Duration,
 }
 
 /// A position fix of a locomotive, as the controller last had it.
@@ -160,6 +169,7 @@ impl Controller {
             let entropy = Entropy::Seeded(seed ^ 0x636F_6E74 ^ u64::from(id.0));
             locos.push(Controlled {
                 id,
+                name: l.spec.name.clone(),
                 length_mm: l.spec.length_mm,
                 link: SessionLink::open(id, &sim_link_key(seed, id), entropy, links(id))?,
                 pending: l.moves.iter().cloned().collect(),
@@ -171,6 +181,8 @@ impl Controller {
                 refused: None,
                 fix: None,
                 fix_sent: false,
+                heard: None,
+                longest_silence: Duration::ZERO,
             });
         }
         let wagons = scenario.wagons.iter().map(ParkedWagon::from).collect();
@@ -219,6 +231,10 @@ impl Controller {
         let mut exchange = Exchange::default();
         for loco in &mut self.locos {
             for message in loco.link.poll() {
+                if let Some(heard) = loco.heard {
+                    loco.longest_silence = loco.longest_silence.max(now - heard);
+                }
+                loco.heard = Some(now);
                 if let Some(log) = self.link_log.as_mut() {
                     log.push(LinkMessage::Received {
                         t: now,
@@ -353,6 +369,33 @@ impl Controller {
 
     pub fn dispatcher(&self) -> &Dispatcher {
         &self.dispatcher
+    }
+
+    /// The switches, locks, locomotives and wagons of a snapshot's detail at `now`.
+    pub fn detail(&self, now: Timestamp, detail: &mut SnapshotDetail) {
+        let view = ControllerView {
+            graph: &self.graph,
+            dispatcher: &self.dispatcher,
+            wagons: &self.wagons,
+        };
+        view.detail(
+            self.locos.iter().map(|l| ControlledLoco {
+                loco: l.id,
+                name: &l.name,
+                length_mm: l.length_mm,
+                status: l.status.as_ref(),
+                link: match l.heard {
+                    None => LinkState::Connecting,
+                    Some(heard) if now - heard > LINK_SILENCE => LinkState::Down,
+                    Some(_) => LinkState::Up,
+                },
+                round_trip: None,
+                longest_silence: l.heard.map_or(l.longest_silence, |heard| {
+                    l.longest_silence.max(now - heard)
+                }),
+            }),
+            detail,
+        );
     }
 
     pub fn bridge_refusals(&self) -> &[BridgeRefusal] {

@@ -13,29 +13,17 @@ pub mod live;
 pub mod live_sensors;
 pub mod recording;
 mod simulated;
+pub mod snapshot;
 
 pub use closed_loop::{ClosedLoop, ClosedLoopError, LinkCut, SimLinks};
 pub use simulated::{RunError, SimRun, SimRunOptions, run_simulated};
+pub use snapshot::{RuntimeSnapshot, SnapshotDetail};
 
-use crate::sim::{TruthSample, YardEvent};
-use crate::time::{Duration, Timestamp};
+use crate::sim::YardEvent;
+use crate::time::Duration;
 
 /// How often observers are shown the runtime's state.
 pub const SNAPSHOT_PERIOD: Duration = Duration::from_ms(100);
-
-/// The runtime's state at one instant, as observers see it.
-#[derive(Clone, Debug, PartialEq)]
-pub struct RuntimeSnapshot {
-    pub t: Timestamp,
-    /// The run stops here at the latest.
-    pub end: Timestamp,
-    pub moves_total: usize,
-    pub moves_completed: usize,
-    /// Ground truth of every locomotive (simulation only), sorted by id.
-    pub truth: Vec<TruthSample>,
-    /// The latest status each locomotive's bridge reported, sorted by id.
-    pub bridges: Vec<firmware_bridge::protocol::LocoStatus>,
-}
 
 /// Something that watches a run: a progress bar, a GUI, a test.
 pub trait Observer {
@@ -43,6 +31,11 @@ pub trait Observer {
     /// seconds), so that a long start is not silent.
     fn setup(&mut self, _step: &SetupStep) {}
     fn snapshot(&mut self, _snapshot: &RuntimeSnapshot) {}
+    /// Whether the snapshots should carry the yard in full ([`SnapshotDetail`]), as a GUI needs;
+    /// building it costs a little at every snapshot, so only an observer that shows it asks.
+    fn wants_detail(&self) -> bool {
+        false
+    }
     fn event(&mut self, _event: &YardEvent) {}
 }
 

@@ -10,6 +10,7 @@ use super::closed_loop::{
     BridgeRefusal, ClosedLoop, ClosedLoopError, LinkCut, OrderRefusal, SimLinks,
 };
 use super::recording::{RecordOptions, RunRecorder, RunStep};
+use super::snapshot::{FixMark, SnapshotDetail};
 use super::{Observer, RuntimeSnapshot, SNAPSHOT_PERIOD, SetupStep};
 use crate::fusion::run::FusionRun;
 use crate::fusion::{FusedState, FusionConfig};
@@ -179,6 +180,8 @@ pub fn run_simulated(
     };
     let mut moves_completed = 0;
     let mut stalled = None;
+    let wants_detail = observer.wants_detail();
+    let mut latest_fused: BTreeMap<LocoId, FusedState> = BTreeMap::new();
     while clock.now() < end && !sim.is_finished() && !stopped() && stalled.is_none() {
         let next = (clock.now() + SNAPSHOT_PERIOD).min(end);
         if options.realtime {
@@ -218,6 +221,21 @@ pub fn run_simulated(
             // same seed and flags give the same bytes.
             r.flush_if_due(next)?;
         }
+        let detail = wants_detail.then(|| {
+            let mut detail = SnapshotDetail {
+                fixes: step.measurements().filter_map(FixMark::of).collect(),
+                events: step.events.iter().map(|e| (e.t(), e.to_string())).collect(),
+                recording: options
+                    .record
+                    .as_ref()
+                    .map(|r| r.path.display().to_string()),
+                ..SnapshotDetail::default()
+            };
+            latest_fused.extend(newest.iter().map(|(l, s)| (*l, s.clone())));
+            detail.fused = latest_fused.values().cloned().collect();
+            sim.controller().detail(next, &mut detail);
+            Arc::new(detail)
+        });
         let new_events = step.events;
         for state in newest.values() {
             sim.observe_fused(state);
@@ -237,6 +255,7 @@ pub fn run_simulated(
             moves_completed,
             truth: sim.truth_now(),
             bridges: sim.controller().statuses(),
+            detail,
         });
         stalled = sim.stalled();
     }

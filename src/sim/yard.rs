@@ -125,6 +125,18 @@ pub enum YardEvent {
     },
 }
 
+impl YardEvent {
+    /// When it happened, on the run's clock.
+    pub fn t(&self) -> Timestamp {
+        match self {
+            YardEvent::MoveStarted { t, .. }
+            | YardEvent::Stuck { t, .. }
+            | YardEvent::FailSafe { t, .. } => *t,
+            YardEvent::Stopped(stop) => stop.t,
+        }
+    }
+}
+
 /// One line in words, its time on the run's clock first: the recording's `foxglove.Log` text.
 impl std::fmt::Display for YardEvent {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
