@@ -3,28 +3,25 @@
 //! Independent of whether the controller runs: for each locomotive lab.toml names (or only
 //! `--loco`), a session of its own to the bridge — the Noise handshake with the locomotive's key, a
 //! tool's hello, [`ToLoco::EmergencyStop`] — and the bridge's acknowledgement, all locomotives at
-//! once, each within [`ESTOP_TIMEOUT`]. A locomotive counts as stopped only once its bridge has
+//! once, each within [`ESTOP_TIMEOUT`] (`yardmaster::io::estop`, which the GUI's stop button in the
+//! lab uses too). A locomotive counts as stopped only once its bridge has
 //! acknowledged; every other outcome (no link in lab.toml, an unreadable key, no connection, a
 //! refusal, the timeout) is printed with its reason and makes the command fail.
 //!
 //! [`ToLoco::EmergencyStop`]: firmware_bridge::protocol::ToLoco::EmergencyStop
+//! [`ESTOP_TIMEOUT`]: yardmaster::io::estop::ESTOP_TIMEOUT
 
-use std::net::SocketAddr;
 use std::path::PathBuf;
-use std::time::Duration as StdDuration;
 
 use anyhow::{Context, anyhow};
 use clap::Args;
 use serde::Serialize;
 
 use crate::cli::{Failure, InputContext};
-use firmware_bridge::config::read_key_file;
-use firmware_bridge::tool::emergency_stop;
-use yardmaster::config::{LocoConfig, LocoLink};
+use yardmaster::config::LocoConfig;
+use yardmaster::io::estop::{EstopOutcome as Outcome, stop_all};
 use yardmaster::io::lab_files::read_lab;
 
-/// How long one locomotive's bridge has to acknowledge, connection and handshake included.
-pub const ESTOP_TIMEOUT: StdDuration = StdDuration::from_secs(2);
 /// The session's name in the bridge's log.
 const TOOL_NAME: &str = "yardmaster estop";
 /// The reason the bridge records.
@@ -42,14 +39,6 @@ pub struct EstopArgs {
     /// "stopped", "not_stopped"}`) instead of a line per locomotive; the exit status is the same.
     #[arg(long)]
     json: bool,
-}
-
-/// One locomotive's outcome.
-struct Outcome {
-    loco: u16,
-    name: String,
-    address: Option<SocketAddr>,
-    result: Result<(), String>,
 }
 
 /// An outcome as `--json` prints it.
@@ -90,7 +79,7 @@ pub fn run(args: EstopArgs) -> Result<(), Failure> {
         .build()
         .context("cannot start the tokio runtime")
         .map_err(Failure::Other)?;
-    let outcomes = runtime.block_on(stop_all(targets));
+    let outcomes = runtime.block_on(stop_all(targets, TOOL_NAME, REASON, &mut |_| {}));
     let failed = outcomes.iter().filter(|o| o.result.is_err()).count();
     if args.json {
         let report = EstopJson {
@@ -140,44 +129,5 @@ fn describe(outcome: &Outcome) -> String {
             "loco {} ({}){at}: NOT STOPPED: {e}",
             outcome.loco, outcome.name
         ),
-    }
-}
-
-/// Stops every locomotive at once; the outcomes in the order given.
-async fn stop_all(locos: Vec<LocoConfig>) -> Vec<Outcome> {
-    let tasks: Vec<_> = locos
-        .into_iter()
-        .map(|loco| {
-            let task = tokio::spawn(stop_one(loco.link.clone()));
-            (loco, task)
-        })
-        .collect();
-    let mut outcomes = Vec::with_capacity(tasks.len());
-    for (loco, task) in tasks {
-        let result = task
-            .await
-            // A task only fails by panicking; its locomotive is then not known to be stopped.
-            .unwrap_or_else(|e| Err(format!("the stop task failed: {e}")));
-        outcomes.push(Outcome {
-            loco: loco.id.0,
-            name: loco.name,
-            address: loco.link.map(|l| l.address),
-            result,
-        });
-    }
-    outcomes
-}
-
-/// One locomotive's emergency stop, acknowledged within [`ESTOP_TIMEOUT`].
-async fn stop_one(link: Option<LocoLink>) -> Result<(), String> {
-    let link = link.ok_or("lab.toml gives it no address and key_file")?;
-    let psk = read_key_file(&link.key_file).map_err(|e| e.to_string())?;
-    let stop = emergency_stop(link.address, &psk, TOOL_NAME, REASON);
-    match tokio::time::timeout(ESTOP_TIMEOUT, stop).await {
-        Ok(result) => result.map_err(|e| e.to_string()),
-        Err(_) => Err(format!(
-            "no acknowledgement within {} ms",
-            ESTOP_TIMEOUT.as_millis()
-        )),
     }
 }

@@ -7,6 +7,7 @@
 mod bench;
 mod calibrate;
 mod estop;
+mod gui;
 mod marvelmind;
 mod order;
 mod plan;
@@ -76,6 +77,7 @@ enum Command {
     Order(order::OrderArgs),
     /// Emergency-stop the locomotives on their own bridges, whether the controller runs or not.
     Estop(estop::EstopArgs),
+    Gui(gui::GuiArgs),
 }
 
 /// Why a command failed.
@@ -127,6 +129,7 @@ pub fn run(cli: Cli) -> Result<(), Failure> {
         Command::Bench { command } => bench::run(command),
         Command::Order(args) => order::run(args),
         Command::Estop(args) => estop::run(args),
+        Command::Gui(args) => gui::run(args),
     }
 }
 

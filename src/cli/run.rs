@@ -23,6 +23,7 @@ use yardmaster::io::files::{FileError, Overwrite};
 use yardmaster::io::lab_files::LabSource;
 use yardmaster::io::scenario_files::ScenarioSource;
 use yardmaster::orders::{PlanConfig, check_scenario};
+use yardmaster::plan::TrackGraph;
 use yardmaster::runtime::live::{LiveController, LiveEvent, OrderReply};
 use yardmaster::runtime::live_sensors::MarvelmindEvent;
 use yardmaster::runtime::recording::{RecordOptions, RunRecorder, RunSources};
@@ -30,13 +31,13 @@ use yardmaster::runtime::{
     Observer, RunError, RuntimeSnapshot, SetupStep, SimRunOptions, run_simulated,
 };
 use yardmaster::sim::marvelmind::Family;
-use yardmaster::sim::{Scenario, World, YardEvent};
+use yardmaster::sim::{ResolvedScenario, Scenario, World, YardEvent};
 use yardmaster::source::BadValue;
 use yardmaster::stats::report::{RunEnd, RunReport};
 use yardmaster::time::Duration;
 
 /// The seed of a run when none is given.
-const DEFAULT_SEED: u64 = 1;
+pub(super) const DEFAULT_SEED: u64 = 1;
 
 #[derive(Debug, Args)]
 pub struct RunArgs {
@@ -113,7 +114,7 @@ enum CameraModeArg {
 
 /// Frame sizes of the cameras' 3840×2160 sensor.
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]
-enum CameraResArg {
+pub(super) enum CameraResArg {
     /// 3840×2160, full size.
     #[value(name = "4k")]
     R4k,
@@ -129,7 +130,7 @@ enum CameraResArg {
 }
 
 impl CameraResArg {
-    fn scale(self) -> f64 {
+    pub(super) fn scale(self) -> f64 {
         match self {
             CameraResArg::R4k => 1.0,
             CameraResArg::R1080p => 0.5,
@@ -168,23 +169,21 @@ pub fn run(args: RunArgs) -> Result<(), Failure> {
             Overwrite::when(args.force),
         );
     }
-    let source = ScenarioSource::load(args.scenario.as_deref()).input()?;
-    let (graph, layout_toml) = source.plan().input()?;
-    let graph = Arc::new(graph);
-    let (mut world, world_toml) = source.world().input()?;
-    let ScenarioSource {
+    let Simulated {
+        graph,
+        layout_toml,
+        mut world,
+        world_toml,
         scenario,
-        toml: scenario_toml,
-        ..
-    } = source;
+        scenario_toml,
+        resolved,
+    } = Simulated::load(args.scenario.as_deref())?;
     if let Some(family) = args.marvelmind_family {
         world.marvelmind.emulator.family = match family {
             FamilyArg::Realtime => Family::Realtime,
             FamilyArg::Old => Family::Old,
         };
     }
-    let resolved = scenario.resolve(&graph).input()?;
-    check_scenario(&graph, &resolved, &PlanConfig::default()).input()?;
     let options = SimRunOptions {
         seed: args.seed,
         duration_s: args.duration_s,
@@ -219,6 +218,7 @@ pub fn run(args: RunArgs) -> Result<(), Failure> {
             frames_every: args.record_frames_every.unwrap_or(1),
         }),
         stop: None,
+        operated: false,
     };
     let mut options = options;
     options.stop = Some(stop_on_signal().map_err(Failure::Other)?);
@@ -262,8 +262,45 @@ pub fn run(args: RunArgs) -> Result<(), Failure> {
     }
 }
 
+/// A simulated yard's files, read and checked: its plan, world and scenario, resolved on the plan.
+pub(super) struct Simulated {
+    pub graph: Arc<TrackGraph>,
+    pub layout_toml: String,
+    pub world: World,
+    pub world_toml: String,
+    pub scenario: Scenario,
+    pub scenario_toml: String,
+    pub resolved: ResolvedScenario,
+}
+
+impl Simulated {
+    /// The scenario at `path`, or the built-in default one.
+    pub fn load(path: Option<&Path>) -> Result<Self, Failure> {
+        let source = ScenarioSource::load(path).input()?;
+        let (graph, layout_toml) = source.plan().input()?;
+        let graph = Arc::new(graph);
+        let (world, world_toml) = source.world().input()?;
+        let ScenarioSource {
+            scenario,
+            toml: scenario_toml,
+            ..
+        } = source;
+        let resolved = scenario.resolve(&graph).input()?;
+        check_scenario(&graph, &resolved, &PlanConfig::default()).input()?;
+        Ok(Self {
+            graph,
+            layout_toml,
+            world,
+            world_toml,
+            scenario,
+            scenario_toml,
+            resolved,
+        })
+    }
+}
+
 /// A flag set when the process gets SIGINT (Ctrl-C) or SIGTERM, watched by a thread of its own.
-fn stop_on_signal() -> anyhow::Result<Arc<AtomicBool>> {
+pub(super) fn stop_on_signal() -> anyhow::Result<Arc<AtomicBool>> {
     let stop = Arc::new(AtomicBool::new(false));
     let flag = Arc::clone(&stop);
     let runtime = tokio::runtime::Builder::new_current_thread()

@@ -117,6 +117,19 @@ impl YardmasterApp {
         self.error.as_deref()
     }
 
+    /// Shows `error` above the yard (the live controller could not start; the map and the
+    /// emergency stop still work).
+    pub fn set_error(&mut self, error: String) {
+        self.error = Some(error);
+    }
+
+    /// Calls `wake` whenever the runtime publishes a snapshot (the window's repaint).
+    pub fn on_snapshot(&self, wake: impl Fn() + Send + 'static) {
+        if let Some(link) = &self.link {
+            link.snapshots.on_publish(wake);
+        }
+    }
+
     fn send(&mut self, command: GuiCommand) {
         if command == GuiCommand::EmergencyStop {
             self.state.estop_pressed();
@@ -150,7 +163,12 @@ impl YardmasterApp {
             commands.push(GuiCommand::EmergencyStop);
         }
         egui::Panel::top("top").show(ui, |ui| self.top_bar(ui, &mut commands));
-        if let Some(error) = &self.error {
+        if let (Some(error), Some(_)) = (&self.error, &self.graph) {
+            egui::Panel::top("error").show(ui, |ui| {
+                ui.label(RichText::new(error).color(palette::ESTOP).strong());
+            });
+        }
+        if let (Some(error), None) = (&self.error, &self.graph) {
             egui::CentralPanel::default().show(ui, |ui| {
                 ui.heading("yardmaster could not start");
                 ui.label(RichText::new(error).color(palette::ESTOP));

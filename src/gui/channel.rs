@@ -4,7 +4,7 @@
 use std::sync::mpsc::{Receiver, SyncSender, TryRecvError, TrySendError, sync_channel};
 use std::sync::{Arc, Mutex, PoisonError};
 
-use crate::runtime::RuntimeSnapshot;
+use crate::runtime::{Observer, RuntimeSnapshot};
 
 use super::{GuiCommand, GuiReply};
 
@@ -115,9 +115,45 @@ impl RuntimeLink {
 
     /// Sends `reply`, dropping it when the GUI is not reading (it then cannot show it anyway).
     pub fn reply(&self, reply: GuiReply) {
-        match self.replies.try_send(reply) {
+        self.replier().send(reply);
+    }
+
+    /// A sender of replies for another thread (the lab's emergency stop answers on its own).
+    pub fn replier(&self) -> Replier {
+        Replier(self.replies.clone())
+    }
+}
+
+/// Sends replies to the GUI from any thread.
+#[derive(Clone)]
+pub struct Replier(SyncSender<GuiReply>);
+
+impl Replier {
+    /// Sends `reply`, dropping it when the GUI is not reading (it then cannot show it anyway).
+    pub fn send(&self, reply: GuiReply) {
+        match self.0.try_send(reply) {
             Ok(()) | Err(TrySendError::Full(_) | TrySendError::Disconnected(_)) => {}
         }
+    }
+}
+
+/// A run watched by the GUI: every snapshot with the yard in full, the operator's commands in,
+/// the answers out.
+impl Observer for RuntimeLink {
+    fn snapshot(&mut self, snapshot: &RuntimeSnapshot) {
+        self.snapshots.publish(Arc::new(snapshot.clone()));
+    }
+
+    fn wants_detail(&self) -> bool {
+        true
+    }
+
+    fn commands(&mut self) -> Vec<GuiCommand> {
+        RuntimeLink::commands(self).unwrap_or_default()
+    }
+
+    fn answer(&mut self, reply: GuiReply) {
+        self.reply(reply);
     }
 }
 

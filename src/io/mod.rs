@@ -3,6 +3,7 @@
 
 pub mod camera;
 pub mod control_port;
+pub mod estop;
 pub mod files;
 pub mod frames_dir;
 pub mod image_files;

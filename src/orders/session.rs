@@ -72,15 +72,18 @@ impl<T: LinkTransport> SessionLink<T> {
         self.endpoint.counters()
     }
 
-    /// Sends `message` (queued until the session is up).
-    pub fn send(&mut self, message: ToLoco) {
-        if self.is_up() && self.hello_sent {
+    /// Sends `message` (queued until the session is up); the sequence number its acknowledgement
+    /// will carry when it went out now.
+    pub fn send(&mut self, message: ToLoco) -> Option<u32> {
+        let seq = if self.is_up() && self.hello_sent {
             // A message the endpoint refuses (the session just closed) is lost with the session.
-            let _ = self.endpoint.send(message);
+            self.endpoint.send(message).ok()
         } else {
             self.waiting.push(message);
-        }
+            None
+        };
         self.flush();
+        seq
     }
 
     /// Reads what arrived: the locomotive's messages, in order.

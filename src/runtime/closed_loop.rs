@@ -14,21 +14,25 @@ use std::collections::VecDeque;
 use std::sync::Arc;
 
 use firmware_bridge::ato::STANDSTILL_MM_PER_S;
-use firmware_bridge::protocol::{AtoState, FromLoco, LocoStatus, PositionUpdate, Refusal, ToLoco};
+use firmware_bridge::protocol::{
+    AtoState, FromLoco, LocoStatus, MoveKind, PositionUpdate, Refusal, ToLoco,
+};
 use firmware_bridge::secure::Entropy;
 
 use crate::fusion::FusedState;
 use crate::fusion::odometry::StatusOdometry;
 use crate::geom::YardPoint;
 use crate::hardware::{CutSwitch, CuttableLink, LinkTransport, MemoryLink};
+use crate::io::control_port::{OrderCommand, OrderReply};
 use crate::io::tcp_transport::TcpTransport;
 use crate::measure::{Cov2, LocoId, Measurement, MeasurementKind};
 use crate::orders::session::{SessionError, SessionLink};
 use crate::orders::{
-    DispatchError, Dispatcher, ParkedWagon, PlanConfig, PlannedMove, PlannedOrder, plan_move,
-    pulling_reach, scenario_request, standing_after, standing_units,
+    DispatchError, Dispatcher, MoveRequest, ParkedWagon, PlanConfig, PlannedMove, PlannedOrder,
+    plan_move, pulling_reach, scenario_request, standing_after, standing_units,
 };
 use crate::plan::{Direction, TrackGraph, TrackPos};
+use crate::runtime::control::{GuiCommand, GuiReply, MovePreview, OrderPreview};
 use crate::runtime::snapshot::{ControlledLoco, ControllerView, LinkState, SnapshotDetail};
 use crate::sim::{
     CONTROL_PERIOD, ExpectedMove, ResolvedMove, ResolvedScenario, SimYard, TruthSample, YardEvent,
@@ -97,6 +101,8 @@ struct Controlled {
     /// The latest position fix, and whether it has gone to the bridge.
     fix: Option<PositionFix>,
     fix_sent: bool,
+    /// The emergency stop sent and not yet answered: its sequence number and when it went.
+    estop_sent: Option<(u32, Timestamp)>,
     /// When its bridge was last heard, and the longest it went unheard.
     heard: Option<Timestamp>,
     longest_silence: Duration,
@@ -136,6 +142,10 @@ pub struct Controller {
     odometry: Vec<Measurement>,
     /// The link messages not yet taken, when they are logged.
     link_log: Option<Vec<LinkMessage>>,
+    /// The operator's commands not yet taken (they are taken at the next exchange).
+    commands: Vec<GuiCommand>,
+    /// The answers to the operator's commands, not yet taken.
+    replies: Vec<GuiReply>,
 }
 
 /// What one exchange with the bridges produced for the rest of the run.
@@ -181,6 +191,7 @@ impl Controller {
                 refused: None,
                 fix: None,
                 fix_sent: false,
+                estop_sent: None,
                 heard: None,
                 longest_silence: Duration::ZERO,
             });
@@ -197,6 +208,8 @@ impl Controller {
             status_odometry: StatusOdometry::new(),
             odometry: Vec::new(),
             link_log: None,
+            commands: Vec::new(),
+            replies: Vec::new(),
         })
     }
 
@@ -248,14 +261,30 @@ impl Controller {
                             .push(self.status_odometry.received(loco.id, &status, now));
                         loco.status = Some(status);
                     }
-                    FromLoco::Refused { reason, .. } => self.bridge_refusals.push(BridgeRefusal {
-                        t: now,
-                        loco: loco.id,
-                        reason,
-                    }),
-                    FromLoco::Ack { .. } => {}
+                    FromLoco::Refused { seq, reason } => {
+                        if let Some((_, sent)) = loco.estop_sent.take_if(|(s, _)| *s == seq) {
+                            self.replies.push(estop_reply(
+                                loco,
+                                now - sent,
+                                Err(reason.to_string()),
+                            ));
+                        }
+                        self.bridge_refusals.push(BridgeRefusal {
+                            t: now,
+                            loco: loco.id,
+                            reason,
+                        });
+                    }
+                    FromLoco::Ack { seq } => {
+                        if let Some((_, sent)) = loco.estop_sent.take_if(|(s, _)| *s == seq) {
+                            self.replies.push(estop_reply(loco, now - sent, Ok(())));
+                        }
+                    }
                 }
             }
+        }
+        for command in std::mem::take(&mut self.commands) {
+            self.operate(command, now, &mut exchange);
         }
         for i in 0..self.locos.len() {
             self.order_next(i, now, &mut exchange);
@@ -296,6 +325,165 @@ impl Controller {
             });
         }
         loco.link.send(message);
+    }
+
+    /// Takes one of the operator's commands; it is carried out at the next exchange.
+    pub fn command(&mut self, command: GuiCommand) {
+        self.commands.push(command);
+    }
+
+    /// The answers to the operator's commands since the last call.
+    pub fn take_replies(&mut self) -> Vec<GuiReply> {
+        std::mem::take(&mut self.replies)
+    }
+
+    /// Carries out one of the operator's commands at `now`.
+    fn operate(&mut self, command: GuiCommand, now: Timestamp, exchange: &mut Exchange) {
+        match command {
+            GuiCommand::Preview(command) => {
+                let preview = self.operator_move(&command).map(|(i, planned)| {
+                    let conflict = planned
+                        .units
+                        .iter()
+                        .find_map(|u| {
+                            self.dispatcher
+                                .interlocking()
+                                .check(self.locos[i].id, u)
+                                .err()
+                        })
+                        .map(|c| c.to_string());
+                    OrderPreview {
+                        loco: self.locos[i].id,
+                        moves: vec![move_preview(&self.graph, &planned)],
+                        conflict,
+                    }
+                });
+                self.replies.push(GuiReply::Preview { command, preview });
+            }
+            GuiCommand::Dispatch(command) => {
+                let reply = self.dispatch_operator(&command, exchange);
+                self.replies.push(GuiReply::Order { command, reply });
+            }
+            GuiCommand::Cancel(loco) => self.replies.push(GuiReply::Cancelled {
+                loco,
+                outcome: Err(
+                    "cancelling an order under way is not supported yet: stop the \
+                              yard with the emergency stop"
+                        .to_owned(),
+                ),
+            }),
+            GuiCommand::EmergencyStop => {
+                for i in 0..self.locos.len() {
+                    let seq = self.locos[i].link.send(ToLoco::EmergencyStop {
+                        reason: OPERATOR_STOP.to_owned(),
+                    });
+                    let loco = &mut self.locos[i];
+                    match seq {
+                        Some(seq) => loco.estop_sent = Some((seq, now)),
+                        None => self.replies.push(estop_reply(
+                            loco,
+                            Duration::ZERO,
+                            Err("its link is not up: the stop goes out when it is".to_owned()),
+                        )),
+                    }
+                }
+            }
+            GuiCommand::Release => {
+                for i in 0..self.locos.len() {
+                    self.send(i, now, ToLoco::Resume);
+                }
+                self.replies.push(GuiReply::Released);
+            }
+            GuiCommand::Seek(_) | GuiCommand::Speed(_) | GuiCommand::Step => {}
+        }
+    }
+
+    /// An operator's order planned as one move from where the locomotive stands (or from the
+    /// place the command names); the locomotive's index and the move.
+    fn operator_move(&self, command: &OrderCommand) -> Result<(usize, PlannedMove), String> {
+        let Some(i) = self.locos.iter().position(|l| l.id.0 == command.loco) else {
+            return Err(format!("there is no loco {} in this yard", command.loco));
+        };
+        let loco = &self.locos[i];
+        let (mut from, mut facing) = (loco.standing, loco.facing);
+        if let Some((_, last)) = &loco.current
+            && let Some(status) = &loco.status
+            && status.state == AtoState::Arrived
+        {
+            (from, facing) = standing_after(&self.graph, last, status.along_mm);
+        }
+        if !command.from.is_empty() {
+            from = self
+                .graph
+                .locate(&command.from)
+                .map_err(|e| e.to_string())?
+                .pos;
+        }
+        let to = self.graph.locate(&command.to).map_err(|e| e.to_string())?;
+        let request = MoveRequest {
+            from,
+            to: to.pos,
+            target: command.to.clone(),
+            facing: Some(facing),
+            kind: if command.couple {
+                MoveKind::Couple
+            } else {
+                MoveKind::Drive
+            },
+            reach: pulling_reach(loco.length_mm, 0.0),
+            speed_mm_per_s: command.speed_mm_per_s,
+            dwell: Duration::ZERO,
+        };
+        plan_move(&self.graph, &request, &self.wagons, &self.plan_config)
+            .map(|planned| (i, planned))
+            .map_err(|e| e.to_string())
+    }
+
+    /// Plans and dispatches an operator's order; the locomotive's scenario moves not yet ordered
+    /// are dropped (it is under the operator's orders from now on).
+    fn dispatch_operator(&mut self, command: &OrderCommand, exchange: &mut Exchange) -> OrderReply {
+        let (i, planned) = match self.operator_move(command) {
+            Ok(planned) => planned,
+            Err(reason) => return OrderReply::Refused { reason },
+        };
+        let loco = &mut self.locos[i];
+        let order = PlannedOrder {
+            loco: loco.id,
+            moves: vec![planned.clone()],
+        };
+        match self.dispatcher.request(order) {
+            Ok(id) => {
+                if let Some((_, last)) = &loco.current
+                    && let Some(status) = &loco.status
+                {
+                    (loco.standing, loco.facing) =
+                        standing_after(&self.graph, last, status.along_mm);
+                }
+                exchange.expected.push((
+                    loco.id,
+                    ExpectedMove {
+                        order: id,
+                        move_index: 0,
+                        run_index: loco.ordered,
+                        route: planned.route.clone(),
+                        heading: planned.heading,
+                        stop_mm: planned.stop_mm,
+                        target: planned.target.clone(),
+                    },
+                ));
+                loco.pending.clear();
+                loco.ordered += 1;
+                loco.current = Some((id, planned));
+                loco.refused = None;
+                OrderReply::Accepted {
+                    order: id,
+                    moves: 1,
+                }
+            }
+            Err(e) => OrderReply::Refused {
+                reason: e.to_string(),
+            },
+        }
     }
 
     /// A position fix of a locomotive (its two hedges combined, or a camera's fix): the newest
@@ -477,6 +665,47 @@ impl Controller {
                 }
             }
         }
+    }
+}
+
+/// The reason an operator's emergency stop gives the bridges.
+const OPERATOR_STOP: &str = "the operator's emergency stop";
+
+/// A locomotive's answer to the operator's emergency stop.
+fn estop_reply(loco: &Controlled, after: Duration, outcome: Result<(), String>) -> GuiReply {
+    GuiReply::Estop {
+        loco: loco.id,
+        name: loco.name.clone(),
+        outcome,
+        after_ms: after.as_secs_f64() * 1e3,
+    }
+}
+
+/// A planned move as the order form previews it.
+pub fn move_preview(graph: &TrackGraph, planned: &PlannedMove) -> MovePreview {
+    let length = planned.route.length_mm;
+    let count = (length / 50.0).ceil().max(1.0) as usize;
+    MovePreview {
+        target: planned.target.clone(),
+        length_mm: planned.stop_mm,
+        path: (0..=count)
+            .map(|k| {
+                planned
+                    .route
+                    .pos_at(graph, length * k as f64 / count as f64)
+                    .pos
+            })
+            .collect(),
+        switches: planned
+            .switches
+            .iter()
+            .map(|s| (graph.switch(s.switch).name.clone(), s.leg))
+            .collect(),
+        speed_profile: planned
+            .speed_profile
+            .iter()
+            .map(|s| (s.from_mm, s.limit_mm_per_s))
+            .collect(),
     }
 }
 

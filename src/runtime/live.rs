@@ -43,6 +43,7 @@ use super::closed_loop::{LINK_PERIOD, LinkMessage, PositionFix, position_update}
 use super::live_sensors::{LiveSensorError, LiveSensors, MarvelmindEvent, SensorStep};
 use super::recording::{FusionClock, RunRecorder, RunStep, topic};
 use crate::config::LabConfig;
+use crate::fusion::FusedState;
 use crate::fusion::FusionConfig;
 use crate::fusion::odometry::StatusOdometry;
 use crate::io::control_port::{ControlPort, ControlRequest, MAX_LINK_WAIT_MS};
@@ -54,6 +55,12 @@ use crate::orders::{
     Dispatcher, OrderRequest, Origin, PlanConfig, PlannedMove, PlannedOrder, plan_order,
 };
 use crate::plan::{Direction, TrackGraph, TrackPos};
+use crate::runtime::closed_loop::move_preview;
+use crate::runtime::control::{GuiCommand, GuiReply, OrderPreview};
+use crate::runtime::snapshot::{
+    ControlledLoco, ControllerView, FixMark, LinkState, RuntimeSnapshot, SnapshotDetail,
+};
+use crate::runtime::{Observer, SNAPSHOT_PERIOD};
 use crate::time::{Clock, Duration, MonotonicClock, Timestamp};
 
 /// A fused state whose newest measurement is older than this is not sent to the bridge: without
@@ -265,6 +272,14 @@ pub struct LiveController {
     /// The statuses' odometry, from the orders sent and the statuses received.
     odometry: StatusOdometry,
     recorder: Option<RunRecorder>,
+    /// What the snapshot shows of the sensors: the newest fused state of each locomotive, and the
+    /// fixes since the last snapshot (kept only when an observer wants the detail).
+    newest_fused: BTreeMap<LocoId, FusedState>,
+    new_fixes: Vec<FixMark>,
+    keep_detail: bool,
+    new_lines: Vec<(Timestamp, String)>,
+    /// The recording's file, as the GUI names it.
+    recording_name: Option<String>,
 }
 
 impl LiveController {
@@ -319,12 +334,18 @@ impl LiveController {
             placed: BTreeSet::new(),
             odometry: StatusOdometry::new(),
             recorder: None,
+            newest_fused: BTreeMap::new(),
+            new_fixes: Vec::new(),
+            keep_detail: false,
+            new_lines: Vec::new(),
+            recording_name: None,
         })
     }
 
     /// Records the run with `recorder` from now on, starting with when fusion started (a replay
     /// starts its own there).
     pub fn record(&mut self, mut recorder: RunRecorder) -> Result<(), RecordingError> {
+        self.recording_name = Some(recorder.file_name().to_owned());
         let start = FusionClock::Started {
             t: self.sensors.fusion_started(),
         };
@@ -354,6 +375,11 @@ impl LiveController {
                 std::thread::sleep(std::time::Duration::from_nanos(ahead.ns.unsigned_abs()));
             }
         }
+        self.finish(log)
+    }
+
+    /// Finishes the recording; whether there was one and it was written to its end.
+    fn finish(&mut self, log: &mut dyn FnMut(&LiveEvent)) -> bool {
         let Some(recorder) = self.recorder.take() else {
             return false;
         };
@@ -432,6 +458,12 @@ impl LiveController {
         let mut messages = self.dispatcher.step(now, &statuses);
         let sensed = self.sensors.step(now, self.dispatcher.interlocking());
         events.extend(sensed.events.iter().cloned().map(LiveEvent::Marvelmind));
+        if self.keep_detail {
+            self.newest_fused
+                .extend(sensed.fused.iter().map(|s| (s.loco, s.clone())));
+            self.new_fixes
+                .extend(sensed.fixes.iter().filter_map(FixMark::of));
+        }
         messages.extend(self.position_updates(&sensed));
         for link in &self.links {
             messages.push((link.loco(), ToLoco::Heartbeat { t_ns: now.t_ns }));
@@ -444,7 +476,158 @@ impl LiveController {
             }
         }
         self.record_exchange(now, sensed, &messages, &mut events);
+        if self.keep_detail {
+            self.new_lines
+                .extend(events.iter().map(|e| (now, e.to_string())));
+        }
         events
+    }
+
+    /// Runs like [`Self::run`], showing `observer` a snapshot with the yard in full every
+    /// [`SNAPSHOT_PERIOD`] and carrying out its commands (orders and their previews; an emergency
+    /// stop goes to the bridges on sessions of its own, not through the controller).
+    pub fn run_observed(
+        &mut self,
+        until: Option<Duration>,
+        stop: &AtomicBool,
+        log: &mut dyn FnMut(&LiveEvent),
+        observer: &mut dyn Observer,
+    ) -> bool {
+        self.keep_detail = observer.wants_detail();
+        let end = until.map(|d| Timestamp::ZERO + d);
+        let mut next = self.clock.now();
+        let mut next_snapshot = next;
+        while end.is_none_or(|e| self.clock.now() < e) && !stop.load(Ordering::Relaxed) {
+            for command in observer.commands() {
+                if let Some(reply) = self.operate(command) {
+                    observer.answer(reply);
+                }
+            }
+            for event in self.exchange() {
+                log(&event);
+            }
+            let now = self.clock.now();
+            if now >= next_snapshot {
+                observer.snapshot(&self.snapshot(now, end));
+                next_snapshot = next_snapshot + SNAPSHOT_PERIOD;
+            }
+            next = next + LINK_PERIOD;
+            let ahead = next - self.clock.now();
+            if ahead.ns > 0 {
+                std::thread::sleep(std::time::Duration::from_nanos(ahead.ns.unsigned_abs()));
+            }
+        }
+        self.finish(log)
+    }
+
+    /// Carries out an operator's order or preview at once; other commands are not the
+    /// controller's.
+    pub fn operate(&mut self, command: GuiCommand) -> Option<GuiReply> {
+        let now = self.clock.now();
+        match command {
+            GuiCommand::Preview(command) => {
+                let preview = self.plan(&command).map(|order| {
+                    let interlocking = self.dispatcher.interlocking();
+                    let conflict = order
+                        .moves
+                        .first()
+                        .and_then(|mv| {
+                            mv.units
+                                .iter()
+                                .find_map(|u| interlocking.check(order.loco, u).err())
+                        })
+                        .map(|c| c.to_string());
+                    OrderPreview {
+                        loco: order.loco,
+                        moves: order
+                            .moves
+                            .iter()
+                            .map(|mv| move_preview(&self.graph, mv))
+                            .collect(),
+                        conflict,
+                    }
+                });
+                Some(GuiReply::Preview { command, preview })
+            }
+            GuiCommand::Dispatch(command) => {
+                let reply = self.take(&command, now);
+                let mut events = Vec::new();
+                if matches!(reply, OrderReply::Accepted { .. }) {
+                    self.place_on_first_order(LocoId(command.loco), now, &mut events);
+                }
+                events.push(LiveEvent::Order {
+                    t: now,
+                    command: command.clone(),
+                    reply: reply.clone(),
+                });
+                if self.keep_detail {
+                    self.new_lines
+                        .extend(events.iter().map(|e| (now, e.to_string())));
+                }
+                Some(GuiReply::Order { command, reply })
+            }
+            GuiCommand::Cancel(loco) => Some(GuiReply::Cancelled {
+                loco,
+                outcome: Err(
+                    "cancelling an order under way is not supported yet: stop the \
+                              yard with the emergency stop"
+                        .to_owned(),
+                ),
+            }),
+            GuiCommand::EmergencyStop
+            | GuiCommand::Release
+            | GuiCommand::Seek(_)
+            | GuiCommand::Speed(_)
+            | GuiCommand::Step => None,
+        }
+    }
+
+    /// The controller's state at `now` with the yard in full, taking the fixes and log lines
+    /// gathered since the last one.
+    pub fn snapshot(&mut self, now: Timestamp, end: Option<Timestamp>) -> RuntimeSnapshot {
+        let mut detail = SnapshotDetail {
+            fused: self.newest_fused.values().cloned().collect(),
+            fixes: std::mem::take(&mut self.new_fixes),
+            events: std::mem::take(&mut self.new_lines),
+            recording: self.recorder.as_ref().and(self.recording_name.clone()),
+            ..SnapshotDetail::default()
+        };
+        let view = ControllerView {
+            graph: &self.graph,
+            dispatcher: &self.dispatcher,
+            wagons: &[],
+        };
+        view.detail(
+            self.lab.locos.iter().map(|l| {
+                let health = self.link_health.get(&l.id);
+                ControlledLoco {
+                    loco: l.id,
+                    name: &l.name,
+                    length_mm: l.length_mm,
+                    status: self.statuses.get(&l.id),
+                    link: match health {
+                        None => LinkState::Connecting,
+                        Some(h) if h.down_reason(l.id, now).is_none() => LinkState::Up,
+                        Some(h) if h.last_heard.is_none() => LinkState::Connecting,
+                        Some(_) => LinkState::Down,
+                    },
+                    round_trip: None,
+                    longest_silence: health
+                        .and_then(|h| h.last_heard)
+                        .map_or(Duration::ZERO, |heard| now - heard),
+                }
+            }),
+            &mut detail,
+        );
+        RuntimeSnapshot {
+            t: now,
+            end: end.unwrap_or(now),
+            moves_total: 0,
+            moves_completed: self.dispatcher.stops().len(),
+            truth: Vec::new(),
+            bridges: self.statuses.values().cloned().collect(),
+            detail: Some(Arc::new(detail)),
+        }
     }
 
     /// Answers a request on its connection, places the locomotive if it was accepted, logs it.

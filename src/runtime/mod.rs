@@ -9,6 +9,7 @@ pub mod calibration;
 pub mod camera;
 pub mod camera_bench;
 pub mod closed_loop;
+pub mod control;
 pub mod live;
 pub mod live_sensors;
 pub mod recording;
@@ -37,6 +38,13 @@ pub trait Observer {
         false
     }
     fn event(&mut self, _event: &YardEvent) {}
+    /// The operator's commands since the last call (a GUI's orders, emergency stop, …); a run
+    /// takes them at each step.
+    fn commands(&mut self) -> Vec<control::GuiCommand> {
+        Vec::new()
+    }
+    /// The run's answer to one of [`Self::commands`].
+    fn answer(&mut self, _reply: control::GuiReply) {}
 }
 
 /// What the run is preparing, and how far it has got: `done` of `total`.

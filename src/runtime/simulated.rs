@@ -52,6 +52,9 @@ pub struct SimRunOptions {
     pub record: Option<RecordOptions>,
     /// Set (by a signal handler) to end the run early; the recording is finished properly.
     pub stop: Option<Arc<AtomicBool>>,
+    /// An operator gives orders (the GUI): the run goes on when the scenario's moves are done or
+    /// the yard stands still, until `stop` or the duration.
+    pub operated: bool,
 }
 
 /// Why a simulated run could not start.
@@ -182,13 +185,20 @@ pub fn run_simulated(
     let mut stalled = None;
     let wants_detail = observer.wants_detail();
     let mut latest_fused: BTreeMap<LocoId, FusedState> = BTreeMap::new();
-    while clock.now() < end && !sim.is_finished() && !stopped() && stalled.is_none() {
+    let finished = |sim: &ClosedLoop| !options.operated && sim.is_finished();
+    while clock.now() < end && !finished(&sim) && !stopped() && stalled.is_none() {
         let next = (clock.now() + SNAPSHOT_PERIOD).min(end);
         if options.realtime {
             pace(&wall, next);
         }
+        for command in observer.commands() {
+            sim.controller_mut().command(command);
+        }
         let first_new = truth.len();
         let new_events = sim.advance_to(next, &mut truth);
+        for reply in sim.controller_mut().take_replies() {
+            observer.answer(reply);
+        }
         let mut step = RunStep::default();
         if let Some(m) = marvelmind.as_mut() {
             step.marvelmind_fixes = m.step(&truth[first_new..], next);
@@ -257,7 +267,9 @@ pub fn run_simulated(
             bridges: sim.controller().statuses(),
             detail,
         });
-        stalled = sim.stalled();
+        if !options.operated {
+            stalled = sim.stalled();
+        }
     }
     let stuck = events.iter().any(|e| matches!(e, YardEvent::Stuck { .. }));
     let ended_by = if stalled.is_some() || (sim.is_finished() && stuck) {

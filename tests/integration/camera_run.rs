@@ -72,6 +72,7 @@ fn accuracy_run() -> &'static SimRun {
             fusion: yardmaster::fusion::FusionConfig::default(),
             record: None,
             stop: None,
+            operated: false,
         };
         yardmaster::runtime::run_simulated(
             Arc::clone(&s.graph),
@@ -404,6 +405,7 @@ fn the_stitched_mode_reports_beside_the_per_camera_mode() {
         fusion: yardmaster::fusion::FusionConfig::default(),
         record: None,
         stop: None,
+        operated: false,
     };
     let run = yardmaster::runtime::run_simulated(
         Arc::clone(&s.graph),

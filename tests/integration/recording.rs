@@ -75,6 +75,7 @@ fn recorded_run(
             frames_every,
         }),
         stop: None,
+        operated: false,
     };
     run_simulated(graph, &resolved, &world, &options, &mut Unobserved).unwrap()
 }

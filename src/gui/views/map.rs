@@ -27,7 +27,7 @@ const CHI2_95_2D: f64 = 5.991;
 pub struct PlanDrawing {
     /// Every edge's centre line.
     pub edges: Vec<(EdgeId, Vec<YardPoint>)>,
-    /// The room's corners, for the fit.
+    /// The plate.s corners, for the fit.
     pub bounds: (YardPoint, YardPoint),
 }
 

@@ -290,6 +290,8 @@ pub struct RunRecorder {
     cameras: Vec<String>,
     /// What Foxglove's 3-D panel shows ([`scene`]).
     scene: scene::Scene,
+    /// The file written, as the user named it.
+    file_name: String,
 }
 
 impl RunRecorder {
@@ -404,7 +406,13 @@ impl RunRecorder {
             graph,
             cameras,
             scene,
+            file_name: path.display().to_string(),
         })
+    }
+
+    /// The file written, as the user named it.
+    pub fn file_name(&self) -> &str {
+        &self.file_name
     }
 
     pub fn placements(

@@ -51,6 +51,7 @@ pub fn run_builtin_full(
         fusion: yardmaster::fusion::FusionConfig::default(),
         record: None,
         stop: None,
+        operated: false,
     };
     let (_, world_text) = BUILTIN_WORLDS
         .iter()

@@ -1,0 +1,506 @@
+//! `yardmaster gui [--scenario FILE | --lab lab.toml | --replay FILE.mcap]`: the operator's window.
+//!
+//! The backend runs on threads of its own exactly as headless — the simulated yard in real time, the
+//! live controller, or a recording's player — and the window reads its snapshots and sends it
+//! commands (`yardmaster::gui`). In the lab, the emergency stop does not go through the controller:
+//! a router thread takes it off the window's commands and stops every bridge on sessions of its own
+//! (`yardmaster::io::estop`, as `yardmaster estop` does), so it works while the controller is busy
+//! or could not start. A file that cannot be read is shown in the window (and said on the terminal);
+//! the command then exits 2 once the window is closed.
+//!
+//! `--screenshot OUT.png --screenshot-after-s S` writes one screenshot of the window after S seconds
+//! and exits (for the docs and the rendered check in CI); `--frame-stats` prints the UI's frame
+//! times at the end.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
+use std::sync::{Arc, Mutex, PoisonError};
+use std::thread::JoinHandle;
+
+use anyhow::{Context, anyhow};
+use clap::Args;
+use tracing::warn;
+
+use crate::cli::run::{CameraResArg, DEFAULT_SEED, Simulated, stop_on_signal};
+use crate::cli::{Failure, InputContext};
+use yardmaster::config::DEFAULT_SCALE;
+use yardmaster::fusion::FusionConfig;
+use yardmaster::gui::app::CentralView;
+use yardmaster::gui::channel::{CHANNEL_BOUND, Replier, RuntimeLink, SnapshotSlot};
+use yardmaster::gui::{GuiCommand, GuiReply, GuiSource, YardmasterApp, gui_link};
+use yardmaster::io::estop::stop_all;
+use yardmaster::io::files::{Overwrite, write_atomic};
+use yardmaster::io::lab_files::LabSource;
+use yardmaster::measure::LocoId;
+use yardmaster::runtime::camera::{CameraMode, CameraOptions, DEFAULT_CAMERA_RATE_HZ};
+use yardmaster::runtime::live::LiveController;
+use yardmaster::runtime::{Observer, RuntimeSnapshot, SimRunOptions, run_simulated};
+use yardmaster::time::{Clock, MonotonicClock};
+use yardmaster::vision::jpeg::DecoderKind;
+
+/// The window's size when it opens (the 1280×800 at least).
+const WINDOW_SIZE: [f32; 2] = [1440.0, 900.0];
+/// The emergency stop's session name in the bridges' logs, and the reason they record.
+const ESTOP_TOOL: &str = "yardmaster gui";
+const ESTOP_REASON: &str = "the operator's emergency stop (yardmaster gui)";
+
+#[derive(Debug, Args)]
+pub struct GuiArgs {
+    /// A simulated yard's scenario (the built-in default one without it).
+    #[arg(long, conflicts_with_all = ["lab", "replay"])]
+    scenario: Option<PathBuf>,
+    /// The live lab, as `run --lab` runs it.
+    #[arg(long, conflicts_with = "replay")]
+    lab: Option<PathBuf>,
+    /// A recording, with a timeline.
+    #[arg(long, value_name = "FILE.mcap")]
+    replay: Option<PathBuf>,
+    /// The simulated yard's seed.
+    #[arg(long, default_value_t = DEFAULT_SEED)]
+    seed: u64,
+    /// The simulated ceiling cameras' frame size.
+    #[arg(long, value_enum, default_value_t = CameraResArg::R540p)]
+    camera_res: CameraResArg,
+    /// Run the simulated yard without its ceiling cameras.
+    #[arg(long)]
+    no_camera: bool,
+    /// Write one screenshot of the window to this PNG file, then exit.
+    #[arg(long, value_name = "OUT.png")]
+    screenshot: Option<PathBuf>,
+    /// When to take the screenshot, seconds after the window opened.
+    #[arg(long, default_value_t = 5.0, requires = "screenshot")]
+    screenshot_after_s: f64,
+    /// The view in the middle of the window when it opens.
+    #[arg(long, value_enum, default_value_t = ViewArg::Map)]
+    view: ViewArg,
+    /// Print the UI's frame times (egui's, CPU per frame) when the window closes.
+    #[arg(long)]
+    frame_stats: bool,
+}
+
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+enum ViewArg {
+    Map,
+    Cameras,
+    Comparison,
+}
+
+pub fn run(args: GuiArgs) -> Result<(), Failure> {
+    if args.screenshot.is_some()
+        && !(args.screenshot_after_s.is_finite()
+            && (0.0..=3600.0).contains(&args.screenshot_after_s))
+    {
+        return Err(Failure::Input(anyhow!(
+            "--screenshot-after-s {}: must be between 0 and 3600",
+            args.screenshot_after_s
+        )));
+    }
+    let stop = stop_on_signal().map_err(Failure::Other)?;
+    let backend = start_backend(&args, &stop);
+    let (mut app, threads, input_error) = match backend {
+        Ok(Backend {
+            app,
+            threads,
+            error,
+        }) => (app, threads, error),
+        Err((source, failure)) => {
+            let message = format!("{:#}", failure.error());
+            eprintln!("error: {message}");
+            (
+                YardmasterApp::failed(source, message),
+                Vec::new(),
+                Some(failure),
+            )
+        }
+    };
+    app.ui.central = match args.view {
+        ViewArg::Map => CentralView::Map,
+        ViewArg::Cameras => CentralView::Cameras,
+        ViewArg::Comparison => CentralView::Comparison,
+    };
+    let shell = Shell {
+        app,
+        screenshot: args.screenshot.clone().map(|path| PendingShot {
+            path,
+            after_s: args.screenshot_after_s,
+            requested: false,
+        }),
+        shot_result: Arc::new(Mutex::new(None)),
+        frame_times_ms: Arc::new(Mutex::new(Vec::new())),
+        stop: Arc::clone(&stop),
+        wake_set: false,
+    };
+    let shot_result = Arc::clone(&shell.shot_result);
+    let frame_times = Arc::clone(&shell.frame_times_ms);
+    let options = eframe::NativeOptions {
+        viewport: egui::ViewportBuilder::default()
+            .with_inner_size(WINDOW_SIZE)
+            .with_min_inner_size([1280.0, 800.0])
+            .with_title("yardmaster"),
+        renderer: eframe::Renderer::Glow,
+        ..eframe::NativeOptions::default()
+    };
+    let outcome = eframe::run_native("yardmaster", options, Box::new(|_| Ok(Box::new(shell))));
+    stop.store(true, Ordering::Relaxed);
+    for thread in threads {
+        // A backend thread that panicked has said so on stderr; the window is closed anyway.
+        let _ = thread.join();
+    }
+    outcome
+        .map_err(|e| anyhow!("cannot open the window: {e}"))
+        .map_err(Failure::Other)?;
+    if args.frame_stats {
+        let times = frame_times.lock().unwrap_or_else(PoisonError::into_inner);
+        println!("{}", frame_stats(&times));
+    }
+    if let Some(result) = shot_result
+        .lock()
+        .unwrap_or_else(PoisonError::into_inner)
+        .take()
+    {
+        result.map_err(Failure::Other)?;
+    } else if let Some(path) = &args.screenshot {
+        return Err(Failure::Other(anyhow!(
+            "the window closed before the screenshot for {} was taken",
+            path.display()
+        )));
+    }
+    match input_error {
+        Some(failure) => Err(failure),
+        None => Ok(()),
+    }
+}
+
+/// The UI frame times' summary line: count, median, p95 and the longest, ms.
+fn frame_stats(times_ms: &[f32]) -> String {
+    let mut sorted = times_ms.to_vec();
+    sorted.sort_by(f32::total_cmp);
+    let at = |q: f64| {
+        sorted
+            .get(((sorted.len() as f64 - 1.0) * q).round() as usize)
+            .copied()
+            .unwrap_or(f32::NAN)
+    };
+    format!(
+        "UI frame time over {} frames: median {:.2} ms, p95 {:.2} ms, max {:.2} ms",
+        sorted.len(),
+        at(0.5),
+        at(0.95),
+        at(1.0)
+    )
+}
+
+/// What runs behind the window.
+struct Backend {
+    app: YardmasterApp,
+    threads: Vec<JoinHandle<()>>,
+    /// A file that could not be read, shown in the window; the exit status once it is closed.
+    error: Option<Failure>,
+}
+
+fn start_backend(args: &GuiArgs, stop: &Arc<AtomicBool>) -> Result<Backend, (GuiSource, Failure)> {
+    if let Some(lab) = &args.lab {
+        return start_lab(lab, stop);
+    }
+    if let Some(recording) = &args.replay {
+        let source = GuiSource::Replay {
+            recording: recording.display().to_string(),
+        };
+        return Err((
+            source,
+            Failure::Input(anyhow!("replay in the GUI is not wired yet")),
+        ));
+    }
+    start_simulated(args, stop)
+}
+
+/// The simulated yard in real time on a thread of its own, the window as its observer.
+fn start_simulated(
+    args: &GuiArgs,
+    stop: &Arc<AtomicBool>,
+) -> Result<Backend, (GuiSource, Failure)> {
+    let mut source = GuiSource::Simulated {
+        scenario: args
+            .scenario
+            .as_ref()
+            .map_or_else(|| "default".to_owned(), |p| p.display().to_string()),
+    };
+    let simulated = Simulated::load(args.scenario.as_deref()).map_err(|f| (source.clone(), f))?;
+    source = GuiSource::Simulated {
+        scenario: simulated.scenario.name.clone(),
+    };
+    let options = SimRunOptions {
+        seed: args.seed,
+        duration_s: None,
+        realtime: true,
+        scale: DEFAULT_SCALE,
+        scenario_name: simulated.scenario.name.clone(),
+        marvelmind: true,
+        camera: (!args.no_camera).then_some(CameraOptions {
+            mode: CameraMode::PerCamera,
+            scale: args.camera_res.scale(),
+            rate_hz: DEFAULT_CAMERA_RATE_HZ,
+            mjpeg: false,
+            decoder: DecoderKind::Zune,
+        }),
+        link_cut: None,
+        fusion: FusionConfig::default(),
+        record: None,
+        stop: Some(Arc::clone(stop)),
+        operated: true,
+    };
+    let (gui, mut runtime) = gui_link();
+    let graph = Arc::clone(&simulated.graph);
+    let thread = std::thread::Builder::new()
+        .name("simulated yard".to_owned())
+        .spawn(move || {
+            if let Err(e) = run_simulated(
+                Arc::clone(&simulated.graph),
+                &simulated.resolved,
+                &simulated.world,
+                &options,
+                &mut runtime,
+            ) {
+                warn!("the simulated yard stopped: {e}");
+            }
+        })
+        .context("cannot start the simulated yard")
+        .map_err(|e| (source.clone(), Failure::Other(e)))?;
+    Ok(Backend {
+        app: YardmasterApp::new(source, graph, gui),
+        threads: vec![thread],
+        error: None,
+    })
+}
+
+/// The live controller on a thread of its own, and the router that takes the emergency stop off
+/// the window's commands.
+fn start_lab(path: &Path, stop: &Arc<AtomicBool>) -> Result<Backend, (GuiSource, Failure)> {
+    let source = GuiSource::Lab {
+        lab: path.display().to_string(),
+    };
+    let lab = LabSource::load(path)
+        .input()
+        .map_err(|f| (source.clone(), f))?;
+    let (gui, runtime) = gui_link();
+    let (to_controller, controller_commands) = sync_channel(CHANNEL_BOUND);
+    let mut threads = Vec::new();
+    let mut error = None;
+    match LiveController::start(&lab.lab, Arc::clone(&lab.graph), FusionConfig::default()) {
+        Ok(mut controller) => {
+            let mut observer = ControllerObserver {
+                snapshots: runtime.snapshots.clone(),
+                commands: controller_commands,
+                replies: runtime.replier(),
+            };
+            let stop = Arc::clone(stop);
+            let thread = std::thread::Builder::new()
+                .name("live controller".to_owned())
+                .spawn(move || {
+                    controller.run_observed(
+                        None,
+                        &stop,
+                        &mut |event| {
+                            tracing::info!("{event}");
+                        },
+                        &mut observer,
+                    );
+                })
+                .context("cannot start the live controller")
+                .map_err(|e| (source.clone(), Failure::Other(e)))?;
+            threads.push(thread);
+        }
+        // The window still shows the plan and the emergency stop still works.
+        Err(e) => {
+            let failure = Failure::Input(anyhow!("the live controller cannot start: {e}"));
+            eprintln!("error: {:#}", failure.error());
+            error = Some(failure);
+        }
+    }
+    let locos = lab.lab.locos.clone();
+    let stop = Arc::clone(stop);
+    let router = std::thread::Builder::new()
+        .name("gui commands".to_owned())
+        .spawn(move || route_lab_commands(&runtime, &to_controller, locos, &stop))
+        .context("cannot start the command router")
+        .map_err(|e| (source.clone(), Failure::Other(e)))?;
+    threads.push(router);
+    let mut app = YardmasterApp::new(source, Arc::clone(&lab.graph), gui);
+    if let Some(failure) = &error {
+        app.set_error(format!("{:#}", failure.error()));
+    }
+    Ok(Backend {
+        app,
+        threads,
+        error,
+    })
+}
+
+/// The window's commands in the lab: the emergency stop to every bridge on sessions of its own
+/// (answered per locomotive as each acknowledges), the rest to the controller; until the window
+/// closes.
+fn route_lab_commands(
+    runtime: &RuntimeLink,
+    controller: &SyncSender<GuiCommand>,
+    locos: Vec<yardmaster::config::LocoConfig>,
+    stop: &AtomicBool,
+) {
+    while !stop.load(Ordering::Relaxed) {
+        let Some(commands) = runtime.commands() else {
+            return;
+        };
+        for command in commands {
+            match command {
+                GuiCommand::EmergencyStop => {
+                    let replier = runtime.replier();
+                    let locos = locos.clone();
+                    let spawned = std::thread::Builder::new()
+                        .name("emergency stop".to_owned())
+                        .spawn(move || emergency_stop(locos, &replier));
+                    if let Err(e) = spawned {
+                        warn!("cannot start the emergency stop: {e}");
+                    }
+                }
+                command => {
+                    if controller.try_send(command).is_err() {
+                        warn!("the live controller is not taking commands");
+                    }
+                }
+            }
+        }
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+}
+
+/// Stops every locomotive on its own session, each answer sent to the window as it comes.
+fn emergency_stop(locos: Vec<yardmaster::config::LocoConfig>, replier: &Replier) {
+    let clock = MonotonicClock::start();
+    let runtime = match tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+    {
+        Ok(runtime) => runtime,
+        Err(e) => {
+            for loco in &locos {
+                replier.send(GuiReply::Estop {
+                    loco: loco.id,
+                    name: loco.name.clone(),
+                    outcome: Err(format!("cannot start the stop: {e}")),
+                    after_ms: 0.0,
+                });
+            }
+            return;
+        }
+    };
+    runtime.block_on(stop_all(locos, ESTOP_TOOL, ESTOP_REASON, &mut |outcome| {
+        replier.send(GuiReply::Estop {
+            loco: LocoId(outcome.loco),
+            name: outcome.name.clone(),
+            outcome: outcome.result.clone(),
+            after_ms: clock.now().as_secs_f64() * 1e3,
+        });
+    }));
+}
+
+/// The live controller's observer: snapshots to the window, the commands the router passed on.
+struct ControllerObserver {
+    snapshots: SnapshotSlot,
+    commands: Receiver<GuiCommand>,
+    replies: Replier,
+}
+
+impl Observer for ControllerObserver {
+    fn snapshot(&mut self, snapshot: &RuntimeSnapshot) {
+        self.snapshots.publish(Arc::new(snapshot.clone()));
+    }
+
+    fn wants_detail(&self) -> bool {
+        true
+    }
+
+    fn commands(&mut self) -> Vec<GuiCommand> {
+        self.commands.try_iter().collect()
+    }
+
+    fn answer(&mut self, reply: GuiReply) {
+        self.replies.send(reply);
+    }
+}
+
+/// A screenshot asked for on the command line.
+struct PendingShot {
+    path: PathBuf,
+    after_s: f64,
+    requested: bool,
+}
+
+/// The window around the app: repaints, the screenshot, the frame times.
+struct Shell {
+    app: YardmasterApp,
+    screenshot: Option<PendingShot>,
+    /// The screenshot's outcome, once written.
+    shot_result: Arc<Mutex<Option<anyhow::Result<()>>>>,
+    /// egui's CPU time of each frame, ms.
+    frame_times_ms: Arc<Mutex<Vec<f32>>>,
+    stop: Arc<AtomicBool>,
+    wake_set: bool,
+}
+
+impl eframe::App for Shell {
+    fn ui(&mut self, ui: &mut egui::Ui, frame: &mut eframe::Frame) {
+        let shell = self;
+        let ctx = ui.ctx().clone();
+        if !shell.wake_set {
+            shell.app.on_snapshot({
+                let ctx = ctx.clone();
+                move || ctx.request_repaint()
+            });
+            shell.wake_set = true;
+        }
+        if let Some(cpu) = frame.info().cpu_usage {
+            shell
+                .frame_times_ms
+                .lock()
+                .unwrap_or_else(PoisonError::into_inner)
+                .push(cpu * 1e3);
+        }
+        shell.app.frame(ui);
+        if shell.stop.load(Ordering::Relaxed) {
+            ctx.send_viewport_cmd(egui::ViewportCommand::Close);
+        }
+        if let Some(shot) = &mut shell.screenshot
+            && !shot.requested
+            && ui.input(|i| i.time) >= shot.after_s
+        {
+            shot.requested = true;
+            let path = shot.path.clone();
+            let result = Arc::clone(&shell.shot_result);
+            let close = ctx.clone();
+            ctx.request_screenshot(move |image| {
+                let written = write_png(&path, &image);
+                *result.lock().unwrap_or_else(PoisonError::into_inner) = Some(written);
+                close.send_viewport_cmd(egui::ViewportCommand::Close);
+                close.request_repaint();
+            });
+        }
+        // Live views move without input: at least the snapshot rate.
+        ctx.request_repaint_after(std::time::Duration::from_millis(100));
+    }
+}
+
+/// Writes the window's pixels as a PNG.
+fn write_png(path: &Path, image: &egui::ColorImage) -> anyhow::Result<()> {
+    let [width, height] = image.resolution();
+    let rgba: Vec<u8> = image.pixels().iter().flat_map(|c| c.to_array()).collect();
+    let buffer = image::RgbaImage::from_raw(width as u32, height as u32, rgba)
+        .ok_or_else(|| anyhow!("the screenshot's size does not match its pixels"))?;
+    let mut png = Vec::new();
+    buffer
+        .write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
+        .context("cannot encode the screenshot")?;
+    write_atomic(path, &png, Overwrite::Replace)
+        .with_context(|| format!("cannot write {}", path.display()))?;
+    eprintln!("screenshot {} ({width}×{height})", path.display());
+    Ok(())
+}
