@@ -67,19 +67,21 @@ pub fn show(
         .map(|d| d.locos.iter().map(|l| (l.loco, l.name.clone())).collect())
         .unwrap_or_default();
     egui::Grid::new("order-form").num_columns(2).show(ui, |ui| {
-        ui.label("Locomotive");
+        let label = ui.label("Locomotive");
         egui::ComboBox::from_id_salt("order-loco")
             .selected_text(format!("loco {}", form.loco))
             .show_ui(ui, |ui| {
                 for (id, name) in &locos {
                     ui.selectable_value(&mut form.loco, id.0, format!("{} {name}", id.0));
                 }
-            });
+            })
+            .response
+            .labelled_by(label.id);
         ui.end_row();
         ui.label("From");
         ui.add(egui::TextEdit::singleline(&mut form.from).hint_text("where it stands"));
         ui.end_row();
-        ui.label("Destination");
+        let label = ui.label("Destination");
         egui::ComboBox::from_id_salt("order-to")
             .selected_text(if form.to.is_empty() {
                 "pick a place"
@@ -90,7 +92,9 @@ pub fn show(
                 for place in graph.places() {
                     ui.selectable_value(&mut form.to, place.name.clone(), &place.name);
                 }
-            });
+            })
+            .response
+            .labelled_by(label.id);
         ui.end_row();
         ui.label("Couple");
         ui.checkbox(&mut form.couple, "to the first wagon on the way");

@@ -1,0 +1,304 @@
+//! The operator's window driven as the operator drives it, by label and role (egui_kittest), over
+//! a real simulated yard in real time on a thread of its own (its links on loopback TCP): the
+//! emergency stop button and its shortcut reach every bridge and their acknowledgements appear;
+//! an order is previewed, dispatched and shown under way; a conflicting order shows the
+//! interlocking's reason and cannot be dispatched.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use egui_kittest::Harness;
+use egui_kittest::kittest::Queryable;
+use yardmaster::gui::app::{ESTOP_LABEL, RELEASE_LABEL};
+use yardmaster::gui::views::orders::OrderForm;
+use yardmaster::gui::{GuiCommand, GuiSource, YardmasterApp, gui_link};
+use yardmaster::plan::builtin_layout;
+use yardmaster::runtime::snapshot::LinkState;
+use yardmaster::runtime::{SimRunOptions, run_simulated};
+use yardmaster::sim::{BUILTIN_WORLDS, Scenario, World};
+use yardmaster::time::{Clock, MonotonicClock};
+
+/// Two locomotives on the tiny switch that drive nothing until they are ordered: loco 1 on the
+/// stem, loco 2 standing on the branch.
+const TWO_STANDING: &str = r#"
+[scenario]
+name = "two-standing"
+description = "loco 1 on the stem, loco 2 on the branch, no moves: the operator orders"
+layout = "tiny-switch"
+world = "test-field"
+
+[[loco]]
+id = 1
+name = "loco-1"
+start = "stem-stop"
+length_mm = 420.0
+max_speed_mm_per_s = 350.0
+max_accel_mm_per_s2 = 120.0
+service_decel_mm_per_s2 = 180.0
+marker_height_mm = 150.0
+
+[[loco]]
+id = 2
+name = "loco-2"
+start = "branch-stop"
+length_mm = 420.0
+max_speed_mm_per_s = 350.0
+max_accel_mm_per_s2 = 120.0
+service_decel_mm_per_s2 = 180.0
+marker_height_mm = 150.0
+"#;
+
+/// How long the tests wait for the yard to answer (it answers within a few link periods).
+const PATIENCE: Duration = Duration::from_secs(20);
+
+/// The simulated yard behind a window: the run's thread, and the flag that ends it.
+struct Yard {
+    stop: Arc<AtomicBool>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl Drop for Yard {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(thread) = self.thread.take() {
+            let _ = thread.join();
+        }
+    }
+}
+
+/// The window over the two-standing yard in real time.
+fn window() -> (YardmasterApp, Yard) {
+    let scenario = Scenario::parse("two-standing", TWO_STANDING).unwrap_or_else(|e| panic!("{e}"));
+    let graph = match builtin_layout(&scenario.layout) {
+        Some(Ok(graph)) => Arc::new(graph),
+        _ => panic!("no built-in plan {}", scenario.layout),
+    };
+    let resolved = scenario.resolve(&graph).unwrap_or_else(|e| panic!("{e}"));
+    let (_, world_text) = BUILTIN_WORLDS
+        .iter()
+        .find(|(n, _)| *n == scenario.world)
+        .unwrap_or_else(|| panic!("no world {}", scenario.world));
+    let world = World::parse(&scenario.world, world_text).unwrap_or_else(|e| panic!("{e}"));
+    let stop = Arc::new(AtomicBool::new(false));
+    let options = SimRunOptions {
+        seed: 1,
+        duration_s: Some(300.0),
+        realtime: true,
+        scale: 32.0,
+        scenario_name: scenario.name.clone(),
+        marvelmind: true,
+        camera: None,
+        link_cut: None,
+        fusion: yardmaster::fusion::FusionConfig::default(),
+        record: None,
+        stop: Some(Arc::clone(&stop)),
+        operated: true,
+    };
+    let (gui, mut runtime) = gui_link();
+    let run_graph = Arc::clone(&graph);
+    let thread = std::thread::spawn(move || {
+        run_simulated(run_graph, &resolved, &world, &options, &mut runtime)
+            .unwrap_or_else(|e| panic!("{e}"));
+    });
+    let app = YardmasterApp::new(
+        GuiSource::Simulated {
+            scenario: "two-standing".to_owned(),
+        },
+        graph,
+        gui,
+    );
+    (
+        app,
+        Yard {
+            stop,
+            thread: Some(thread),
+        },
+    )
+}
+
+fn harness<'a>(app: YardmasterApp) -> Harness<'a, YardmasterApp> {
+    Harness::builder()
+        .with_size(egui::Vec2::new(1440.0, 900.0))
+        .build_ui_state(|ui, app: &mut YardmasterApp| app.frame(ui), app)
+}
+
+/// Steps the window (the yard runs meanwhile) until `done` holds, or fails after [`PATIENCE`]
+/// saying `what` it waited for.
+fn wait_for(
+    harness: &mut Harness<'_, YardmasterApp>,
+    what: &str,
+    done: impl Fn(&Harness<'_, YardmasterApp>) -> bool,
+) {
+    let clock = MonotonicClock::start();
+    while !done(harness) {
+        assert!(
+            clock.now().as_secs_f64() < PATIENCE.as_secs_f64(),
+            "waited {PATIENCE:?} for {what}"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+        harness.step();
+    }
+}
+
+/// Waits until every locomotive's link is up and its bridge has reported.
+fn wait_for_links(harness: &mut Harness<'_, YardmasterApp>) {
+    wait_for(harness, "both links up", |h| {
+        h.state().state.detail.as_ref().is_some_and(|d| {
+            d.locos.len() == 2
+                && d.locos
+                    .iter()
+                    .all(|l| l.link == LinkState::Up && l.ato.is_some())
+        })
+    });
+}
+
+#[test]
+fn the_emergency_stop_button_stops_every_locomotive_and_shows_each_acknowledgement() {
+    let (app, _yard) = window();
+    let mut harness = harness(app);
+    wait_for_links(&mut harness);
+    harness.get_by_label(ESTOP_LABEL).click();
+    harness.step();
+    assert_eq!(harness.state().sent, vec![GuiCommand::EmergencyStop]);
+    wait_for(&mut harness, "both acknowledgements", |h| {
+        h.query_all_by_label_contains("stop acknowledged").count() == 2
+    });
+    for loco in ["loco 1 loco-1", "loco 2 loco-2"] {
+        assert!(
+            harness
+                .query_by_label_contains(&format!("{loco}: stop acknowledged"))
+                .is_some(),
+            "{loco}"
+        );
+    }
+    assert!(harness.query_by_label("STOPPED").is_some());
+    // The bridges stand in their emergency stop until released.
+    wait_for(&mut harness, "the bridges' emergency stop", |h| {
+        h.state().state.detail.as_ref().is_some_and(|d| {
+            d.locos.iter().all(|l| {
+                l.ato
+                    .is_some_and(|a| a.to_string().contains("emergency stop"))
+            })
+        })
+    });
+    harness.get_by_label(RELEASE_LABEL).click();
+    harness.step();
+    wait_for(&mut harness, "the release", |h| {
+        !h.state().state.estop.active
+    });
+    assert!(harness.query_by_label("STOPPED").is_none());
+}
+
+#[test]
+fn the_escape_key_is_the_emergency_stop() {
+    let (app, _yard) = window();
+    let mut harness = harness(app);
+    wait_for_links(&mut harness);
+    harness.key_press(egui::Key::Escape);
+    harness.step();
+    assert_eq!(harness.state().sent, vec![GuiCommand::EmergencyStop]);
+    wait_for(&mut harness, "both acknowledgements", |h| {
+        h.query_all_by_label_contains("stop acknowledged").count() == 2
+    });
+}
+
+#[test]
+fn an_order_is_previewed_then_dispatched_and_shown_under_way() {
+    let (app, _yard) = window();
+    let mut harness = harness(app);
+    wait_for_links(&mut harness);
+    harness.state_mut().ui.form = OrderForm {
+        loco: 1,
+        to: "straight-stop".to_owned(),
+        ..OrderForm::default()
+    };
+    harness.step();
+    harness.get_by_label("Preview").click();
+    harness.step();
+    wait_for(&mut harness, "the preview", |h| {
+        h.state().state.preview.is_some()
+    });
+    harness.step();
+    let preview = match &harness.state().state.preview {
+        Some(Ok(preview)) => preview.clone(),
+        other => panic!("no preview: {other:?}"),
+    };
+    assert_eq!(preview.conflict, None);
+    let mv = &preview.moves[0];
+    assert_eq!(mv.switches.len(), 1, "{mv:?}");
+    assert!(
+        harness
+            .query_by_label_contains("move 1 to straight-stop")
+            .is_some()
+    );
+    assert!(harness.query_by_label_contains("speeds: ").is_some());
+    harness.get_by_label("Dispatch").click();
+    harness.step();
+    wait_for(&mut harness, "the order's answer", |h| {
+        h.state().state.order_answer.is_some()
+    });
+    harness.step();
+    let answer = harness
+        .state()
+        .state
+        .order_answer
+        .clone()
+        .unwrap_or_default();
+    assert!(answer.contains("under way"), "{answer}");
+    // The order appears under way: its destination in the locomotive's row, and it drives.
+    wait_for(&mut harness, "loco 1 under way", |h| {
+        h.state().state.detail.as_ref().is_some_and(|d| {
+            d.locos.iter().any(|l| {
+                l.loco.0 == 1
+                    && l.destination.as_deref() == Some("straight-stop")
+                    && l.speed_mm_per_s.is_some_and(|v| v > 10.0)
+            })
+        })
+    });
+    harness.step();
+    assert!(harness.query_by_label("straight-stop").is_some());
+}
+
+#[test]
+fn a_conflicting_order_shows_the_interlockings_reason_and_is_not_dispatched() {
+    let (app, _yard) = window();
+    let mut harness = harness(app);
+    wait_for_links(&mut harness);
+    // Loco 2 stands on the branch: loco 1 cannot be routed onto it.
+    harness.state_mut().ui.form = OrderForm {
+        loco: 1,
+        to: "branch-stop".to_owned(),
+        ..OrderForm::default()
+    };
+    harness.step();
+    harness.get_by_label("Preview").click();
+    harness.step();
+    wait_for(&mut harness, "the preview", |h| {
+        h.state().state.preview.is_some()
+    });
+    harness.step();
+    let conflict = match &harness.state().state.preview {
+        Some(Ok(preview)) => preview.conflict.clone(),
+        other => panic!("no preview: {other:?}"),
+    };
+    let conflict = conflict.unwrap_or_else(|| panic!("no conflict"));
+    assert!(conflict.contains("loco 2"), "{conflict}");
+    assert!(
+        harness
+            .query_by_label_contains(&format!("Conflict: {conflict}"))
+            .is_some()
+    );
+    harness.get_by_label("Dispatch").click();
+    harness.step();
+    assert!(
+        !harness
+            .state()
+            .sent
+            .iter()
+            .any(|c| matches!(c, GuiCommand::Dispatch(_))),
+        "a conflicting order was dispatched: {:?}",
+        harness.state().sent
+    );
+}
