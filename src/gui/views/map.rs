@@ -47,7 +47,7 @@ impl PlanDrawing {
             })
             .collect();
         let bounds = graph
-            .room()
+            .plate()
             .bounds()
             .unwrap_or((YardPoint::new(0.0, 0.0), YardPoint::new(6200.0, 3600.0)));
         Self { edges, bounds }
@@ -59,7 +59,7 @@ impl PlanDrawing {
 pub struct MapView {
     /// The yard point at the view's centre.
     pub center: YardPoint,
-    /// Screen points per mm; `None` fits the room to the view at the next frame.
+    /// Screen points per mm; `None` fits the plate to the view at the next frame.
     pub px_per_mm: Option<f32>,
     /// Whether each system's fixes are drawn.
     pub shown: BTreeMap<SensorSystem, bool>,
