@@ -14,7 +14,7 @@
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
+use std::sync::mpsc::sync_channel;
 use std::sync::{Arc, Mutex, PoisonError};
 use std::thread::JoinHandle;
 
@@ -27,23 +27,18 @@ use crate::cli::{Failure, InputContext};
 use yardmaster::config::DEFAULT_SCALE;
 use yardmaster::fusion::FusionConfig;
 use yardmaster::gui::app::CentralView;
-use yardmaster::gui::channel::{CHANNEL_BOUND, Replier, RuntimeLink, SnapshotSlot};
-use yardmaster::gui::{GuiCommand, GuiReply, GuiSource, YardmasterApp, gui_link};
-use yardmaster::io::estop::stop_all;
+use yardmaster::gui::channel::CHANNEL_BOUND;
+use yardmaster::gui::{GuiSource, YardmasterApp, gui_link};
 use yardmaster::io::files::{Overwrite, write_atomic};
 use yardmaster::io::lab_files::LabSource;
-use yardmaster::measure::LocoId;
 use yardmaster::runtime::camera::{CameraMode, CameraOptions, DEFAULT_CAMERA_RATE_HZ};
+use yardmaster::runtime::lab_gui::{ControllerObserver, route_lab_commands};
 use yardmaster::runtime::live::LiveController;
-use yardmaster::runtime::{Observer, RuntimeSnapshot, SimRunOptions, run_simulated};
-use yardmaster::time::{Clock, MonotonicClock};
+use yardmaster::runtime::{SimRunOptions, run_simulated};
 use yardmaster::vision::jpeg::DecoderKind;
 
 /// The window's size when it opens (the 1280×800 at least).
 const WINDOW_SIZE: [f32; 2] = [1440.0, 900.0];
-/// The emergency stop's session name in the bridges' logs, and the reason they record.
-const ESTOP_TOOL: &str = "yardmaster gui";
-const ESTOP_REASON: &str = "the operator's emergency stop (yardmaster gui)";
 
 #[derive(Debug, Args)]
 pub struct GuiArgs {
@@ -335,97 +330,6 @@ fn start_lab(path: &Path, stop: &Arc<AtomicBool>) -> Result<Backend, (GuiSource,
         threads,
         error,
     })
-}
-
-/// The window's commands in the lab: the emergency stop to every bridge on sessions of its own
-/// (answered per locomotive as each acknowledges), the rest to the controller; until the window
-/// closes.
-fn route_lab_commands(
-    runtime: &RuntimeLink,
-    controller: &SyncSender<GuiCommand>,
-    locos: Vec<yardmaster::config::LocoConfig>,
-    stop: &AtomicBool,
-) {
-    while !stop.load(Ordering::Relaxed) {
-        let Some(commands) = runtime.commands() else {
-            return;
-        };
-        for command in commands {
-            match command {
-                GuiCommand::EmergencyStop => {
-                    let replier = runtime.replier();
-                    let locos = locos.clone();
-                    let spawned = std::thread::Builder::new()
-                        .name("emergency stop".to_owned())
-                        .spawn(move || emergency_stop(locos, &replier));
-                    if let Err(e) = spawned {
-                        warn!("cannot start the emergency stop: {e}");
-                    }
-                }
-                command => {
-                    if controller.try_send(command).is_err() {
-                        warn!("the live controller is not taking commands");
-                    }
-                }
-            }
-        }
-        std::thread::sleep(std::time::Duration::from_millis(5));
-    }
-}
-
-/// Stops every locomotive on its own session, each answer sent to the window as it comes.
-fn emergency_stop(locos: Vec<yardmaster::config::LocoConfig>, replier: &Replier) {
-    let clock = MonotonicClock::start();
-    let runtime = match tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-    {
-        Ok(runtime) => runtime,
-        Err(e) => {
-            for loco in &locos {
-                replier.send(GuiReply::Estop {
-                    loco: loco.id,
-                    name: loco.name.clone(),
-                    outcome: Err(format!("cannot start the stop: {e}")),
-                    after_ms: 0.0,
-                });
-            }
-            return;
-        }
-    };
-    runtime.block_on(stop_all(locos, ESTOP_TOOL, ESTOP_REASON, &mut |outcome| {
-        replier.send(GuiReply::Estop {
-            loco: LocoId(outcome.loco),
-            name: outcome.name.clone(),
-            outcome: outcome.result.clone(),
-            after_ms: clock.now().as_secs_f64() * 1e3,
-        });
-    }));
-}
-
-/// The live controller's observer: snapshots to the window, the commands the router passed on.
-struct ControllerObserver {
-    snapshots: SnapshotSlot,
-    commands: Receiver<GuiCommand>,
-    replies: Replier,
-}
-
-impl Observer for ControllerObserver {
-    fn snapshot(&mut self, snapshot: &RuntimeSnapshot) {
-        self.snapshots.publish(Arc::new(snapshot.clone()));
-    }
-
-    fn wants_detail(&self) -> bool {
-        true
-    }
-
-    fn commands(&mut self) -> Vec<GuiCommand> {
-        self.commands.try_iter().collect()
-    }
-
-    fn answer(&mut self, reply: GuiReply) {
-        self.replies.send(reply);
-    }
 }
 
 /// A screenshot asked for on the command line.

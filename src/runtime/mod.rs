@@ -10,6 +10,7 @@ pub mod camera;
 pub mod camera_bench;
 pub mod closed_loop;
 pub mod control;
+pub mod lab_gui;
 pub mod live;
 pub mod live_sensors;
 pub mod recording;

@@ -302,3 +302,87 @@ fn a_conflicting_order_shows_the_interlockings_reason_and_is_not_dispatched() {
         harness.state().sent
     );
 }
+
+/// The lab's emergency stop: two bridges on loopback, no controller at all; the window's button
+/// reaches both on sessions of their own and shows each acknowledgement, with the time from the
+/// click to it (the budget's figure: `cargo test --test integration gui::in_the_lab -- --nocapture`).
+#[test]
+fn in_the_lab_the_emergency_stop_reaches_every_bridge_without_the_controller() {
+    use firmware_bridge::protocol::{AtoState, StopCause};
+    use firmware_bridge::secure::Psk;
+    use std::sync::mpsc::sync_channel;
+    use yardmaster::runtime::lab_gui::route_lab_commands;
+
+    use crate::common::bridge::{LoopbackBridge, lab_dir, wait_until, write_key};
+
+    let psk = Psk::from_hex(&"7e".repeat(32)).unwrap_or_else(|e| panic!("{e}"));
+    let bridges = [
+        LoopbackBridge::start(1, &psk, 5),
+        LoopbackBridge::start(2, &psk, 6),
+    ];
+    let dir = lab_dir("gui-estop");
+    write_key(&dir.join("keys/loco-1.key"), &psk);
+    write_key(&dir.join("keys/loco-2.key"), &psk);
+    let lab = include_str!("../../lab.example.toml")
+        .replacen("10.0.0.11:7401", &bridges[0].address.to_string(), 1)
+        .replacen("10.0.0.12:7401", &bridges[1].address.to_string(), 1);
+    let lab_path = dir.join("lab.toml");
+    std::fs::write(&lab_path, lab).unwrap_or_else(|e| panic!("{e}"));
+    let (lab, _) = yardmaster::io::lab_files::read_lab(&lab_path).unwrap_or_else(|e| panic!("{e}"));
+    let graph = match builtin_layout("test-field") {
+        Some(Ok(graph)) => Arc::new(graph),
+        _ => panic!("no test field"),
+    };
+    let (gui, runtime) = gui_link();
+    // The controller's end of the router is never read: there is no controller.
+    let (to_controller, _no_controller) = sync_channel(8);
+    let stop = Arc::new(AtomicBool::new(false));
+    let router_stop = Arc::clone(&stop);
+    let locos = lab.locos.clone();
+    let router = std::thread::spawn(move || {
+        route_lab_commands(&runtime, &to_controller, locos, &router_stop);
+    });
+    let app = YardmasterApp::new(
+        GuiSource::Lab {
+            lab: lab_path.display().to_string(),
+        },
+        graph,
+        gui,
+    );
+    let mut harness = harness(app);
+    let clock = MonotonicClock::start();
+    harness.get_by_label(ESTOP_LABEL).click();
+    harness.step();
+    wait_for(&mut harness, "both acknowledgements", |h| {
+        h.state().state.estop.answers.len() == 2
+    });
+    // The window's frames are 20 ms apart here: the figure is within that of the truth.
+    println!(
+        "click to both acknowledgements shown: {:.0} ms",
+        clock.now().as_secs_f64() * 1e3
+    );
+    harness.step();
+    let answers = harness.state().state.estop.answers.clone();
+    for (loco, (name, outcome, after_ms)) in &answers {
+        assert_eq!(outcome, &Ok(()), "{loco:?} {name}");
+        println!(
+            "loco {} {name}: acknowledged {after_ms:.1} ms after the stop left the router",
+            loco.0
+        );
+        assert!(
+            harness
+                .query_by_label_contains(&format!("loco {} {name}: stop acknowledged", loco.0))
+                .is_some()
+        );
+    }
+    for bridge in &bridges {
+        let status = bridge.status.clone();
+        assert!(wait_until(
+            || status.borrow().state == AtoState::Stopping(StopCause::EmergencyStop)
+        ));
+    }
+    stop.store(true, Ordering::Relaxed);
+    router
+        .join()
+        .unwrap_or_else(|_| panic!("the router panicked"));
+}
