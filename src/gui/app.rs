@@ -237,6 +237,9 @@ impl YardmasterApp {
             }
             ui.separator();
             ui.label(RichText::new(self.source.title()).strong());
+            if let Some((what, done, total)) = &self.state.setup {
+                ui.label(format!("preparing: {what} ({done} of {total})"));
+            }
             if let Some(snapshot) = &self.state.snapshot {
                 ui.label(format!(
                     "t = {:.1} s of {:.0} s · moves {}/{}",

@@ -4,7 +4,7 @@
 use std::sync::mpsc::{Receiver, SyncSender, TryRecvError, TrySendError, sync_channel};
 use std::sync::{Arc, Mutex, PoisonError};
 
-use crate::runtime::{Observer, RuntimeSnapshot};
+use crate::runtime::{Observer, RuntimeSnapshot, SetupStep};
 
 use super::{GuiCommand, GuiReply};
 
@@ -146,6 +146,14 @@ impl Observer for RuntimeLink {
 
     fn wants_detail(&self) -> bool {
         true
+    }
+
+    fn setup(&mut self, step: &SetupStep) {
+        self.reply(GuiReply::Setup {
+            what: step.what.to_owned(),
+            done: step.done,
+            total: step.total,
+        });
     }
 
     fn commands(&mut self) -> Vec<GuiCommand> {

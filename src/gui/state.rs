@@ -50,7 +50,9 @@ pub struct YardState {
     pub preview: Option<Result<OrderPreview, String>>,
     /// The latest answer to a dispatch, in words.
     pub order_answer: Option<String>,
-    /// Snapshots taken, and the ones the runtime published that were skipped, to judge a slow GUI.
+    /// What the run prepares before its first snapshot, and how far it has got.
+    pub setup: Option<(String, usize, usize)>,
+    /// How many snapshots the window has taken (the runtime publishes more when the window is slow).
     pub snapshots_seen: u64,
 }
 
@@ -68,6 +70,7 @@ impl YardState {
             self.log.clear();
         }
         self.snapshots_seen += 1;
+        self.setup = None;
         if let Some(detail) = &snapshot.detail {
             for fix in &detail.fixes {
                 self.trails
@@ -120,6 +123,11 @@ impl YardState {
                 self.estop.answers.insert(loco, (name, outcome, after_ms));
             }
             GuiReply::Released => self.estop = EstopState::default(),
+            GuiReply::Setup { what, done, total } => {
+                if self.snapshot.is_none() {
+                    self.setup = Some((what, done, total));
+                }
+            }
             GuiReply::Cancelled { loco, outcome } => {
                 self.order_answer = Some(match outcome {
                     Ok(()) => format!("loco {}: order cancelled", loco.0),

@@ -48,6 +48,12 @@ pub enum GuiReply {
     },
     /// The emergency stop was released.
     Released,
+    /// The run is still preparing (the cameras' background training at start-up).
+    Setup {
+        what: String,
+        done: usize,
+        total: usize,
+    },
     /// A cancel went through, or why not.
     Cancelled {
         loco: LocoId,

@@ -1,6 +1,6 @@
 //! Orders: pick a locomotive and a destination (from the list, or a click on the map), optionally
 //! couple; preview the route, its switches, the conflicts the interlocking would name and the speed
-//! profile; dispatch or cancel. Below, each locomotive's order under way, ATO state, speed,
+//! profile; dispatch. Below, each locomotive's order under way, ATO state, speed,
 //! authority, distance to go and last stop's error.
 
 use egui::{Color32, RichText, Ui};
@@ -119,9 +119,6 @@ pub fn show(
             .clicked()
         {
             commands.push(GuiCommand::Dispatch(form.command()));
-        }
-        if ui.button("Cancel order").clicked() {
-            commands.push(GuiCommand::Cancel(LocoId(form.loco)));
         }
     });
     match &state.preview {
