@@ -11,13 +11,16 @@ use super::{GuiCommand, GuiReply};
 /// Commands and replies in flight at most; an operator clicks far slower than the runtime reads.
 pub const CHANNEL_BOUND: usize = 64;
 
+/// What a published snapshot wakes (the window's repaint).
+type Wake = Box<dyn Fn() + Send>;
+
 /// The newest snapshot, replaced by each newer one: a GUI that falls behind skips the ones in
 /// between. The lock is held only to swap an `Arc`.
 #[derive(Clone, Default)]
 pub struct SnapshotSlot {
     newest: Arc<Mutex<Option<Arc<RuntimeSnapshot>>>>,
     /// Woken when a snapshot arrives (the window's repaint), if set.
-    wake: Arc<Mutex<Option<Box<dyn Fn() + Send>>>>,
+    wake: Arc<Mutex<Option<Wake>>>,
 }
 
 impl SnapshotSlot {
@@ -172,8 +175,8 @@ mod tests {
 
     fn snapshot(t_s: i64) -> Arc<RuntimeSnapshot> {
         Arc::new(RuntimeSnapshot {
-            t: Timestamp::from_secs(t_s),
-            end: Timestamp::from_secs(60),
+            t: Timestamp::from_secs_f64(t_s as f64),
+            end: Timestamp::from_secs_f64(60.0),
             moves_total: 0,
             moves_completed: 0,
             truth: Vec::new(),
@@ -190,7 +193,7 @@ mod tests {
         }
         assert_eq!(
             gui.snapshots.take().map(|s| s.t),
-            Some(Timestamp::from_secs(5))
+            Some(Timestamp::from_secs_f64(5.0))
         );
         assert_eq!(gui.snapshots.take(), None);
     }

@@ -98,10 +98,13 @@ fn window() -> (YardmasterApp, Yard) {
     };
     let (gui, mut runtime) = gui_link();
     let run_graph = Arc::clone(&graph);
-    let thread = std::thread::spawn(move || {
-        run_simulated(run_graph, &resolved, &world, &options, &mut runtime)
-            .unwrap_or_else(|e| panic!("{e}"));
-    });
+    let thread = std::thread::Builder::new()
+        .name("simulated yard".to_owned())
+        .spawn(move || {
+            run_simulated(run_graph, &resolved, &world, &options, &mut runtime)
+                .unwrap_or_else(|e| panic!("{e}"));
+        })
+        .unwrap_or_else(|e| panic!("{e}"));
     let app = YardmasterApp::new(
         GuiSource::Simulated {
             scenario: "two-standing".to_owned(),
@@ -339,9 +342,10 @@ fn in_the_lab_the_emergency_stop_reaches_every_bridge_without_the_controller() {
     let stop = Arc::new(AtomicBool::new(false));
     let router_stop = Arc::clone(&stop);
     let locos = lab.locos.clone();
-    let router = std::thread::spawn(move || {
-        route_lab_commands(&runtime, &to_controller, locos, &router_stop);
-    });
+    let router = std::thread::Builder::new()
+        .name("gui commands".to_owned())
+        .spawn(move || route_lab_commands(&runtime, &to_controller, locos, &router_stop))
+        .unwrap_or_else(|e| panic!("{e}"));
     let app = YardmasterApp::new(
         GuiSource::Lab {
             lab: lab_path.display().to_string(),
