@@ -100,8 +100,8 @@ pub fn run(args: GuiArgs) -> Result<(), Failure> {
             error,
         }) => (app, threads, error),
         Err((source, failure)) => {
-            let message = format!("{:#}", failure.error());
-            eprintln!("error: {message}");
+            let message = crate::one_line(failure.error());
+            tracing::error!("{message} (shown in the window; exit status 2 once it is closed)");
             (
                 YardmasterApp::failed(source, message),
                 Vec::new(),
@@ -309,7 +309,10 @@ fn start_lab(path: &Path, stop: &Arc<AtomicBool>) -> Result<Backend, (GuiSource,
         // The window still shows the plan and the emergency stop still works.
         Err(e) => {
             let failure = Failure::Input(anyhow!("the live controller cannot start: {e}"));
-            eprintln!("error: {:#}", failure.error());
+            tracing::error!(
+                "{} (shown in the window, whose emergency stop still works)",
+                crate::one_line(failure.error())
+            );
             error = Some(failure);
         }
     }
@@ -323,7 +326,7 @@ fn start_lab(path: &Path, stop: &Arc<AtomicBool>) -> Result<Backend, (GuiSource,
     threads.push(router);
     let mut app = YardmasterApp::new(source, Arc::clone(&lab.graph), gui);
     if let Some(failure) = &error {
-        app.set_error(format!("{:#}", failure.error()));
+        app.set_error(crate::one_line(failure.error()));
     }
     Ok(Backend {
         app,

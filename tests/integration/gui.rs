@@ -390,3 +390,27 @@ fn in_the_lab_the_emergency_stop_reaches_every_bridge_without_the_controller() {
         .join()
         .unwrap_or_else(|_| panic!("the router panicked"));
 }
+
+/// A scenario, lab.toml or recording that cannot be read: the window opens with the error in it
+/// (the command said it on the terminal too), and the emergency stop is still there.
+#[test]
+fn a_file_that_cannot_be_read_is_shown_in_the_window() {
+    let app = YardmasterApp::failed(
+        GuiSource::Lab {
+            lab: "missing/lab.toml".to_owned(),
+        },
+        "cannot read missing/lab.toml: No such file or directory (os error 2)".to_owned(),
+    );
+    let harness = harness(app);
+    assert!(
+        harness
+            .query_by_label("yardmaster could not start")
+            .is_some()
+    );
+    assert!(
+        harness
+            .query_by_label_contains("cannot read missing/lab.toml")
+            .is_some()
+    );
+    assert!(harness.query_by_label(ESTOP_LABEL).is_some());
+}
