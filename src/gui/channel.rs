@@ -128,8 +128,8 @@ mod tests {
 
     fn snapshot(t_s: i64) -> Arc<RuntimeSnapshot> {
         Arc::new(RuntimeSnapshot {
-            t: Timestamp::from_secs(t_s),
-            end: Timestamp::from_secs(60),
+            t: Timestamp::from_ms(t_s * 1000),
+            end: Timestamp::from_ms(60_000),
             moves_total: 0,
             moves_completed: 0,
             truth: Vec::new(),
@@ -146,7 +146,7 @@ mod tests {
         }
         assert_eq!(
             gui.snapshots.take().map(|s| s.t),
-            Some(Timestamp::from_secs(5))
+            Some(Timestamp::from_ms(5000))
         );
         assert_eq!(gui.snapshots.take(), None);
     }

@@ -62,6 +62,28 @@ pub struct SnapshotDetail {
     pub recording: Option<String>,
     /// Marks of the on-board inspection modules on the track (none until they run).
     pub findings: Vec<FindingMark>,
+    /// A replay's recording as a whole: its span and its events, for the timeline (replay only;
+    /// shared by every snapshot of the replay).
+    pub timeline: Option<Arc<Timeline>>,
+    /// How a replay plays (replay only).
+    pub playback: Option<Playback>,
+}
+
+/// A recording's span on the run clock and its events, the marks of a replay's timeline.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Timeline {
+    pub start: Timestamp,
+    pub end: Timestamp,
+    /// Every event in words, sorted by time.
+    pub marks: Vec<(Timestamp, String)>,
+}
+
+/// How a replay plays.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Playback {
+    /// Recording seconds per wall second (¼ to 20).
+    pub speed: f64,
+    pub playing: bool,
 }
 
 /// One position fix of a positioning system, where it was measured.

@@ -48,8 +48,9 @@ mod replay;
 pub mod scene;
 
 pub use replay::{
-    CameraSource, LIVE_MODE, Replay, ReplayError, ReplayOptions, ReplayProgress, ReplayReport,
-    replay, replay_file, replay_file_observed, replay_observed,
+    CameraSource, Input, LIVE_MODE, RecordedInputs, Replay, ReplayError, ReplayOptions,
+    ReplayProgress, ReplayReport, replay, replay_file, replay_file_observed, replay_observed,
+    truth_sample,
 };
 
 /// The topics of a run's recording.

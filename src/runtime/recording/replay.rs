@@ -114,9 +114,12 @@ impl Default for ReplayOptions {
     }
 }
 /// A recorded message by what [`RunRecorder::step`] and its siblings wrote it as: how both replays
-/// read a recording.
-enum Input {
+/// and the GUI's (`gui::replay`) read a recording.
+pub enum Input {
     MarvelmindBytes(ByteChunk),
+    /// A fix the run decoded from the Marvelmind bytes (a replay decodes its own; the GUI shows
+    /// these).
+    MarvelmindFix(JsonMessage),
     /// A camera frame (training or delivered), for the detection.
     Frame(ImageMessage),
     CameraFix(JsonMessage),
@@ -128,13 +131,19 @@ enum Input {
     Fused(JsonMessage),
     Truth(JsonMessage),
     Event(JsonMessage),
-    /// What the run derived and a replay derives again (the Marvelmind fixes, the odometry), the
-    /// fused poses for Foxglove, and anything a replay does not read.
+    /// An event in words, as the run logged it for Foxglove (`foxglove.Log`).
+    LogLine {
+        t: Timestamp,
+        text: String,
+    },
+    /// What the run derived and a replay derives again (the odometry), the fused poses for
+    /// Foxglove, and anything a replay does not read.
     Derived,
 }
 
 impl Input {
-    fn of(message: Recorded) -> Self {
+    /// What `message` was recorded as.
+    pub fn of(message: Recorded) -> Self {
         match message {
             Recorded::Raw(raw) if raw.topic == topic::MARVELMIND_RAW => {
                 Self::MarvelmindBytes(ByteChunk {
@@ -144,6 +153,7 @@ impl Input {
             }
             Recorded::Image(image) => Self::Frame(image),
             Recorded::Json(json) => match json.topic.as_str() {
+                topic::MARVELMIND_FIX => Self::MarvelmindFix(json),
                 topic::CAMERA_FIX => Self::CameraFix(json),
                 topic::PLACEMENT => Self::Placement(json),
                 topic::SWITCH => Self::Switch(json),
@@ -154,8 +164,80 @@ impl Input {
                 other if topic::link_of(other).is_some() => Self::Link(json),
                 _ => Self::Derived,
             },
+            Recorded::Other(other) if other.topic == super::scene::LOG_TOPIC => {
+                match <foxglove::schemas::Log as prost::Message>::decode(other.data.as_slice()) {
+                    Ok(log) => Self::LogLine {
+                        t: other.t,
+                        text: log.message,
+                    },
+                    Err(_) => Self::Derived,
+                }
+            }
             _ => Self::Derived,
         }
+    }
+}
+
+/// A recording file checked and opened: its head read (refused when it is no MCAP file, is
+/// damaged before its first message or is not a yardmaster recording), then its messages as
+/// [`Input`]s in file order, read as a stream from its start.
+pub struct RecordedInputs {
+    head: Head,
+    source: Streamed<std::io::BufReader<std::fs::File>>,
+}
+
+impl RecordedInputs {
+    /// Opens the recording at `path` and reads its head.
+    pub fn open(path: &Path) -> Result<Self, ReplayError> {
+        let mut file = crate::io::files::open_regular(path, u64::MAX)?;
+        let read_error = |source| FileError::Read {
+            path: path.to_owned(),
+            source,
+        };
+        let len_bytes = file.metadata().map_err(read_error)?.len();
+        let head = Head::read(&mut RecordingReader::new(std::io::BufReader::new(
+            &mut file,
+        )));
+        head.check()?;
+        file.seek(SeekFrom::Start(0)).map_err(read_error)?;
+        let source = Streamed {
+            reader: RecordingReader::new(std::io::BufReader::new(file)),
+            len_bytes,
+        };
+        Ok(Self { head, source })
+    }
+
+    /// What comes before the first message: attachments, metadata.
+    pub fn head(&self) -> &RecordingHead {
+        &self.head.head
+    }
+
+    /// The run's settings.
+    pub fn settings(&self) -> BTreeMap<String, String> {
+        self.head.settings()
+    }
+
+    /// The text of the attachment `name`.
+    pub fn text(&self, name: &'static str) -> Result<&str, ReplayError> {
+        self.head.text(name)
+    }
+
+    /// Where the recording is damaged, once the messages have run out.
+    pub fn damage(&self) -> Option<Damage> {
+        self.source.damage()
+    }
+
+    /// How far into the file, and its length.
+    pub fn bytes(&self) -> (u64, u64) {
+        self.source.bytes()
+    }
+}
+
+impl Iterator for RecordedInputs {
+    type Item = Input;
+
+    fn next(&mut self) -> Option<Input> {
+        self.source.next_message().map(Input::of)
     }
 }
 
@@ -477,30 +559,7 @@ impl Replay {
     pub fn truth_samples(&self) -> Vec<TruthSample> {
         self.truth
             .iter()
-            .filter_map(|t| {
-                let pos = TrackPos {
-                    edge: self.graph.edge_named(&t.edge)?,
-                    s_mm: t.s_mm,
-                };
-                let along_edge_rad = self.graph.pose_at(pos).heading_rad;
-                Some(TruthSample {
-                    t: t.t,
-                    loco: t.loco,
-                    pos,
-                    travel: if (t.heading_rad - along_edge_rad).cos() >= 0.0 {
-                        Direction::Increasing
-                    } else {
-                        Direction::Decreasing
-                    },
-                    speed_mm_per_s: t.speed_mm_per_s,
-                    accel_mm_per_s2: 0.0,
-                    xy: t.xy,
-                    heading_rad: t.heading_rad,
-                    front_heading_rad: t.heading_rad,
-                    moving: t.moving,
-                    odometer_mm: t.odometer_mm,
-                })
-            })
+            .filter_map(|t| truth_sample(&self.graph, t))
             .collect()
     }
 
@@ -509,6 +568,33 @@ impl Replay {
         self.damage = source.damage();
         progress(self.progress(source));
     }
+}
+
+/// A recorded ground-truth sample on `graph` (see [`Replay::truth_samples`]); `None` on an edge
+/// the plan lacks.
+pub fn truth_sample(graph: &TrackGraph, t: &RecordedTruth) -> Option<TruthSample> {
+    let pos = TrackPos {
+        edge: graph.edge_named(&t.edge)?,
+        s_mm: t.s_mm,
+    };
+    let along_edge_rad = graph.pose_at(pos).heading_rad;
+    Some(TruthSample {
+        t: t.t,
+        loco: t.loco,
+        pos,
+        travel: if (t.heading_rad - along_edge_rad).cos() >= 0.0 {
+            Direction::Increasing
+        } else {
+            Direction::Decreasing
+        },
+        speed_mm_per_s: t.speed_mm_per_s,
+        accel_mm_per_s2: 0.0,
+        xy: t.xy,
+        heading_rad: t.heading_rad,
+        front_heading_rad: t.heading_rad,
+        moving: t.moving,
+        odometer_mm: t.odometer_mm,
+    })
 }
 
 fn parse<T: serde::de::DeserializeOwned>(
@@ -534,22 +620,8 @@ pub fn replay_file_observed(
     options: &ReplayOptions,
     progress: &mut dyn FnMut(ReplayProgress),
 ) -> Result<Replay, ReplayError> {
-    let mut file = crate::io::files::open_regular(path, u64::MAX)?;
-    let read_error = |source| FileError::Read {
-        path: path.to_owned(),
-        source,
-    };
-    let len_bytes = file.metadata().map_err(read_error)?.len();
-    let head = Head::read(&mut RecordingReader::new(std::io::BufReader::new(
-        &mut file,
-    )));
-    head.check()?;
-    file.seek(SeekFrom::Start(0)).map_err(read_error)?;
-    let mut source = Streamed {
-        reader: RecordingReader::new(std::io::BufReader::new(file)),
-        len_bytes,
-    };
-    replay_source(&head, &mut source, options, progress)
+    let mut inputs = RecordedInputs::open(path)?;
+    replay_source(&inputs.head, &mut inputs.source, options, progress)
 }
 
 /// Replays `recording` (see the module's documentation).
@@ -671,8 +743,12 @@ fn replay_source(
                 }
             }
             // A simulated run's steps tick fusion on its own clock; the frames went to the
-            // detection above.
-            Input::FusionClock(_) | Input::Frame(_) | Input::Derived => {}
+            // detection above; the Marvelmind fixes are decoded again from the bytes.
+            Input::FusionClock(_)
+            | Input::Frame(_)
+            | Input::MarvelmindFix(_)
+            | Input::LogLine { .. }
+            | Input::Derived => {}
         }
     }
     replay.read_all(source, progress);
@@ -897,6 +973,8 @@ fn replay_live(
             | Input::CameraFix(_)
             | Input::Truth(_)
             | Input::Event(_)
+            | Input::MarvelmindFix(_)
+            | Input::LogLine { .. }
             | Input::Derived => {}
         }
     }
