@@ -481,7 +481,7 @@ impl ReplayIndex {
         let mut locos = Vec::new();
         for (&loco, series) in &self.locos {
             fused.extend(series.fused.latest(t).map(|(_, s)| s.clone()));
-            truth.extend(series.truth.latest(t).map(|(_, s)| s.clone()));
+            truth.extend(series.truth.latest(t).map(|(_, s)| *s));
             let status = series.statuses.latest(t);
             bridges.extend(status.map(|(_, s)| s.clone()));
             locos.push(self.loco_detail(loco, series, t, status));

@@ -3,6 +3,11 @@
 //! buttons pause and step, and the top bar's clock follows; a broken file is refused with the
 //! replay's own error, in the window too.
 
+#![allow(
+    clippy::unwrap_used,
+    reason = "a test fails loudly on the first surprise"
+)]
+
 use std::path::{Path, PathBuf};
 
 use egui_kittest::Harness;

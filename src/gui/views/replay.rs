@@ -155,9 +155,10 @@ fn timeline_bar(ui: &mut Ui, timeline: &Timeline, t: Timestamp, commands: &mut V
         let f = ((x - track.left()) / track.width().max(1.0)).clamp(0.0, 1.0);
         timeline.start + Duration::from_secs_f64(f64::from(f) * span_s)
     };
-    if (response.clicked() || response.dragged())
-        && let Some(pos) = response.interact_pointer_pos()
-    {
+    let moved = response.clicked()
+        || response.drag_started()
+        || (response.dragged() && response.drag_delta().x != 0.0);
+    if moved && let Some(pos) = response.interact_pointer_pos() {
         commands.push(GuiCommand::Seek(t_of(pos.x)));
     }
     let painter = ui.painter_at(rect);
