@@ -62,6 +62,7 @@ fn the_timeline_seeks_and_the_buttons_pause_and_step_the_replay() {
     assert!(!index.events().is_empty());
     let end = index.end();
     let step = index.step();
+    let events = index.events().to_vec();
     let graph = index.graph();
     let (gui_end, runtime_end) = gui_link();
     let player = spawn_player(index, runtime_end).unwrap();
@@ -124,6 +125,28 @@ fn the_timeline_seeks_and_the_buttons_pause_and_step_the_replay() {
     harness.run();
     let clock = format!("t = {:.1} s", (sought + step).as_secs_f64());
     assert!(harness.query_by_label_contains(&clock).is_some(), "{clock}");
+
+    // Hovering an event's tick ahead of the time shown (so not yet in the log) shows its words.
+    let shown = shown_t(harness.state()).unwrap();
+    let (at, words) = events.iter().find(|(t, _)| *t > shown).unwrap().clone();
+    assert!(
+        !harness
+            .state()
+            .state
+            .log
+            .iter()
+            .any(|(_, line)| *line == words)
+    );
+    let bar = harness.get_by_label(TIMELINE_LABEL).rect();
+    let track_left = bar.left() + 8.0;
+    let track_width = bar.width() - 16.0;
+    let x = track_left + (at.as_secs_f64() / end.as_secs_f64()) as f32 * track_width;
+    harness.hover_at(egui::Pos2::new(x, bar.center().y));
+    harness.run_steps(40);
+    assert!(
+        harness.query_by_label(&words).is_some(),
+        "hovering at {x} does not show {words:?}"
+    );
 
     drop(harness);
     player.join().unwrap();
