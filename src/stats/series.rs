@@ -246,6 +246,23 @@ pub fn journeys_of(marks: impl IntoIterator<Item = JourneyMark>) -> Vec<Journey>
     journeys
 }
 
+/// The journeys of the route journeyed most often (the first of those by key when several are),
+/// if it was journeyed at least twice (docs/metrics.md, consistency); empty otherwise.
+pub fn most_repeated(journeys: &[Journey]) -> Vec<&Journey> {
+    let mut by_key: BTreeMap<&str, Vec<&Journey>> = BTreeMap::new();
+    for journey in journeys {
+        by_key
+            .entry(journey.key.as_str())
+            .or_default()
+            .push(journey);
+    }
+    by_key
+        .into_values()
+        .filter(|js| js.len() >= 2)
+        .reduce(|best, js| if js.len() > best.len() { js } else { best })
+        .unwrap_or_default()
+}
+
 /// The fixes of the most repeated route's journeys (docs/metrics.md, consistency), one run per
 /// journey: each moving fix's distance along the journey (the true odometer since its start) and its
 /// lateral deviation from the plan. Empty when no route was journeyed twice.
@@ -255,21 +272,7 @@ pub fn journey_runs(
     journeys: &[Journey],
     fixes: &[Fix],
 ) -> Vec<Vec<RunSample>> {
-    let mut by_key: BTreeMap<&str, Vec<&Journey>> = BTreeMap::new();
-    for journey in journeys {
-        by_key
-            .entry(journey.key.as_str())
-            .or_default()
-            .push(journey);
-    }
-    let Some(repeated) = by_key
-        .values()
-        .filter(|js| js.len() >= 2)
-        .reduce(|best, js| if js.len() > best.len() { js } else { best })
-    else {
-        return Vec::new();
-    };
-    repeated
+    most_repeated(journeys)
         .iter()
         .map(|journey| {
             let Some(start) = truth.at(journey.loco, journey.start) else {
