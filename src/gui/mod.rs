@@ -9,6 +9,7 @@
 
 pub mod app;
 pub mod channel;
+pub mod comparison;
 pub mod state;
 pub mod views;
 
