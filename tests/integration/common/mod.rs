@@ -7,7 +7,7 @@ pub mod marvelmind;
 use std::sync::Arc;
 
 use yardmaster::plan::builtin_layout;
-use yardmaster::runtime::{SimRun, SimRunOptions, Unobserved, run_simulated};
+use yardmaster::runtime::{Observer, SimRun, SimRunOptions, Unobserved, run_simulated};
 use yardmaster::sim::{BUILTIN_SCENARIOS, BUILTIN_WORLDS, Scenario, World};
 
 /// Runs the built-in scenario `name` with `seed` at 1:32, unobserved, with the Marvelmind system.
@@ -29,6 +29,18 @@ pub fn run_builtin_full(
     seed: u64,
     marvelmind: bool,
     camera: Option<yardmaster::runtime::camera::CameraOptions>,
+) -> SimRun {
+    run_builtin_observed(name, seed, marvelmind, camera, &mut Unobserved)
+}
+
+/// Runs the built-in scenario `name` with the chosen sensors, `observer` watching.
+#[allow(dead_code, reason = "not every test file uses every helper")]
+pub fn run_builtin_observed(
+    name: &str,
+    seed: u64,
+    marvelmind: bool,
+    camera: Option<yardmaster::runtime::camera::CameraOptions>,
+    observer: &mut dyn Observer,
 ) -> SimRun {
     let Some((_, text)) = BUILTIN_SCENARIOS.iter().find(|(n, _)| *n == name) else {
         panic!("no built-in scenario {name}");
@@ -57,8 +69,7 @@ pub fn run_builtin_full(
         .find(|(n, _)| *n == scenario.world)
         .unwrap_or_else(|| panic!("no world {}", scenario.world));
     let world = World::parse(&scenario.world, world_text).unwrap_or_else(|e| panic!("{e}"));
-    run_simulated(graph, &resolved, &world, &options, &mut Unobserved)
-        .unwrap_or_else(|e| panic!("{e}"))
+    run_simulated(graph, &resolved, &world, &options, observer).unwrap_or_else(|e| panic!("{e}"))
 }
 
 /// Runs the built binary in the repository's root.
