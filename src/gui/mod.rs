@@ -9,7 +9,11 @@
 
 pub mod app;
 pub mod channel;
+<<<<<<< HEAD
 pub mod replay;
+=======
+pub mod comparison;
+>>>>>>> gui-compare
 pub mod state;
 pub mod views;
 

@@ -26,6 +26,7 @@ mod foxglove_scene;
 mod fuzz_corpus;
 mod golden;
 mod gui;
+mod gui_comparison;
 mod gui_replay;
 mod layers;
 mod live_lab;
