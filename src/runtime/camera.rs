@@ -18,6 +18,7 @@
 //! virtual timeline, so everything else in the run stays reproducible. A fix's latency is fusion's
 //! (capture to the first fused state that includes it, on the run's clock).
 
+use std::collections::VecDeque;
 use std::sync::Arc;
 
 use image::GrayImage;
@@ -25,6 +26,7 @@ use image::GrayImage;
 use crate::measure::{Measurement, SensorId, SensorSystem};
 use crate::plan::TrackGraph;
 use crate::runtime::calibration::{CalibrationLoadError, CameraSetCalibration};
+use crate::runtime::snapshot::{BlobMark, CameraDetail, GrayPreview};
 use crate::sim::frames::{
     FrameError, FrameOptions, LOCO_BOTTOM_MM, LOCO_WIDTH_MM, LocoBody as RenderedLoco,
     WAGON_WIDTH_MM, WagonBody, YardFrameRenderer,
@@ -38,9 +40,11 @@ use crate::stats::series::Fix;
 use crate::time::{Clock, Duration, MonotonicClock, Timestamp};
 use crate::vision::calib::file::CameraCalibration;
 use crate::vision::camera::{CameraModel, Distortion, Intrinsics, Pose};
+use crate::vision::detect::background::CoarseMask;
 use crate::vision::detect::pipeline::{
-    CameraPipeline, CameraPipelineConfig, DEFAULT_CALIBRATION_SIGMA_MM, DEFAULT_CENTROID_SIGMA_PX,
-    KnownWagon, LocoBody, LocoHint, PipelineError, Stage, StageClock,
+    BlobKind, CameraPipeline, CameraPipelineConfig, DEFAULT_CALIBRATION_SIGMA_MM,
+    DEFAULT_CENTROID_SIGMA_PX, KnownWagon, LocoBody, LocoHint, PipelineError, SeenBlob, Stage,
+    StageClock,
 };
 use crate::vision::detect::position::{BodyBox, FixNoise};
 use crate::vision::jpeg;
@@ -59,6 +63,12 @@ const PANORAMA_CAMERA_HEIGHT_MM: f64 = 1.0e9;
 const FULL_SIZE_GRID_STEP_PX: f64 = 4.0;
 /// Seed offset of the frames' noise, so it does not repeat the other sensors'.
 const FRAME_SEED_SALT: u64 = 0xCA3E_4A5F_0000_0001;
+/// A preview is at most this wide: the frame averaged over square boxes of whole pixels.
+pub const PREVIEW_MAX_WIDTH_PX: u32 = 480;
+/// A camera's frame rate in the previews is measured over this much of the run's time.
+const PREVIEW_RATE_WINDOW: Duration = Duration::from_ms(2000);
+/// What the previews call the stitched panorama.
+pub const PANORAMA_NAME: &str = "panorama";
 
 /// Where the pipeline looks for locomotives.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
@@ -148,6 +158,177 @@ struct FrameOutcome {
     jpeg: Option<Vec<u8>>,
     /// The wall time the pipeline took for the frame, when the frame went through it.
     processing_ns: Option<i64>,
+    /// The blobs the pipeline saw in the frame.
+    blobs: Vec<SeenBlob>,
+}
+
+/// One pipeline's newest frame and what it saw, kept for the previews while an observer wants
+/// them ([`CameraRun::keep_previews`]).
+struct PreviewState {
+    name: String,
+    /// The newest frame that reached the pipeline (kept only while previews are wanted).
+    frame: Option<GrayImage>,
+    blobs: Vec<SeenBlob>,
+    processing_ns: i64,
+    /// Frames delivered, and the ones among them lost before the pipeline (did not decode).
+    frames: u64,
+    dropped: u64,
+    /// The capture times of the frames of the last [`PREVIEW_RATE_WINDOW`], oldest first.
+    recent: VecDeque<Timestamp>,
+}
+
+impl PreviewState {
+    fn new(name: String) -> Self {
+        Self {
+            name,
+            frame: None,
+            blobs: Vec::new(),
+            processing_ns: 0,
+            frames: 0,
+            dropped: 0,
+            recent: VecDeque::new(),
+        }
+    }
+
+    /// Counts a frame captured at `t`; with `keep`, keeps what the pipeline saw of it (the frame
+    /// itself is [`Self::keep_frame`]'s).
+    fn count(&mut self, t: Timestamp, corrupt: bool, keep: bool, outcome: &mut FrameOutcome) {
+        self.frames += 1;
+        self.dropped += u64::from(corrupt);
+        if !keep {
+            return;
+        }
+        self.recent.push_back(t);
+        while self
+            .recent
+            .front()
+            .is_some_and(|&oldest| t - oldest > PREVIEW_RATE_WINDOW)
+        {
+            self.recent.pop_front();
+        }
+        if let Some(ns) = outcome.processing_ns {
+            self.processing_ns = ns;
+            self.blobs = std::mem::take(&mut outcome.blobs);
+        }
+    }
+
+    /// The frame rate over the frames of the window, Hz.
+    fn rate_hz(&self) -> f64 {
+        match (self.recent.front(), self.recent.back()) {
+            (Some(&first), Some(&last)) if last > first => {
+                (self.recent.len() - 1) as f64 / (last - first).as_secs_f64()
+            }
+            _ => 0.0,
+        }
+    }
+
+    /// What an observer is shown: the frame downscaled, `mask` (the pipeline's coarse
+    /// foreground, when it ran on the frame) at the preview's size, the blobs.
+    fn detail(&self, mask: Option<&CoarseMask>) -> CameraDetail {
+        let (width_px, height_px) = self.frame.as_ref().map_or((0, 0), GrayImage::dimensions);
+        let factor = preview_factor(width_px);
+        CameraDetail {
+            name: self.name.clone(),
+            preview: self
+                .frame
+                .as_ref()
+                .map_or_else(GrayPreview::default, |f| gray_preview(f, factor)),
+            mask: self
+                .frame
+                .as_ref()
+                .zip(mask.filter(|m| m.is_trained()))
+                .map(|(f, m)| mask_preview(m, f.dimensions(), factor)),
+            blobs: self.blobs.iter().map(blob_mark).collect(),
+            width_px,
+            height_px,
+            frames: self.frames,
+            dropped: self.dropped,
+            rate_hz: self.rate_hz(),
+            processing: Duration::from_ns(self.processing_ns),
+        }
+    }
+}
+
+/// The whole-pixel factor that brings `width_px` to at most [`PREVIEW_MAX_WIDTH_PX`].
+fn preview_factor(width_px: u32) -> u32 {
+    width_px.div_ceil(PREVIEW_MAX_WIDTH_PX).max(1)
+}
+
+/// `frame` averaged over boxes of `factor` × `factor` pixels (a partial box at the right or
+/// bottom edge is left out).
+pub fn gray_preview(frame: &GrayImage, factor: u32) -> GrayPreview {
+    let factor = factor.max(1);
+    let (width_px, height_px) = (frame.width() / factor, frame.height() / factor);
+    let (k, w) = (factor as usize, width_px as usize);
+    let full_width = frame.width() as usize;
+    let raw = frame.as_raw();
+    let mut sums = vec![0_u32; w];
+    let mut pixels = Vec::with_capacity(w * height_px as usize);
+    for row in 0..height_px as usize {
+        sums.fill(0);
+        for y in row * k..(row + 1) * k {
+            let line = &raw[y * full_width..y * full_width + w * k];
+            for (sum, chunk) in sums.iter_mut().zip(line.chunks_exact(k)) {
+                *sum += chunk.iter().map(|&p| u32::from(p)).sum::<u32>();
+            }
+        }
+        let area = (k * k) as u32;
+        pixels.extend(sums.iter().map(|&s| ((s + area / 2) / area) as u8));
+    }
+    GrayPreview {
+        width_px,
+        height_px,
+        scale: 1.0 / f64::from(factor),
+        pixels,
+    }
+}
+
+/// The coarse foreground of a `frame_size` frame at the preview's size: each preview pixel the
+/// cell under its box's centre, 255 where it is foreground.
+fn mask_preview(mask: &CoarseMask, frame_size: (u32, u32), factor: u32) -> GrayPreview {
+    let factor = factor.max(1);
+    let (width_px, height_px) = (frame_size.0 / factor, frame_size.1 / factor);
+    let step = mask.step_px().max(1);
+    let cells = mask.cells();
+    let cell_of = |p: u32| ((p * factor + factor / 2) / step) as usize;
+    let columns: Vec<usize> = (0..width_px).map(cell_of).collect();
+    let mut pixels = Vec::with_capacity(width_px as usize * height_px as usize);
+    for y in 0..height_px {
+        let cy = cell_of(y);
+        pixels.extend(columns.iter().map(|&cx| {
+            if cx < cells.width() && cy < cells.height() && cells.get(cx, cy) {
+                255
+            } else {
+                0
+            }
+        }));
+    }
+    GrayPreview {
+        width_px,
+        height_px,
+        scale: 1.0 / f64::from(factor),
+        pixels,
+    }
+}
+
+/// A blob as the previews mark it.
+fn blob_mark(blob: &SeenBlob) -> BlobMark {
+    let loco = match blob.kind {
+        BlobKind::Loco(loco) => Some(loco),
+        BlobKind::Wagon | BlobKind::Unknown | BlobKind::AtBorder => None,
+    };
+    BlobMark {
+        rect_px: [
+            blob.rect.x_px,
+            blob.rect.y_px,
+            blob.rect.width_px,
+            blob.rect.height_px,
+        ],
+        centroid_px: blob.centroid_px,
+        loco,
+        // A blob is taken for a locomotive only once its fix is made.
+        fixed: loco.is_some(),
+    }
 }
 
 /// A frame kept for the recording: the JPEG as the camera delivered it.
@@ -187,6 +368,10 @@ pub(super) struct CameraRun {
     kept: Vec<CapturedFrame>,
     /// Whether the backgrounds have had their training frames.
     trained: bool,
+    /// Keep each pipeline's newest frame and blobs for [`Self::previews`].
+    keep_previews: bool,
+    /// Per camera, then the panorama's (stitched and both modes).
+    previews: Vec<PreviewState>,
 }
 
 impl CameraRun {
@@ -200,6 +385,37 @@ impl CameraRun {
     /// The frames kept since the last call.
     pub(super) fn take_frames(&mut self) -> Vec<CapturedFrame> {
         std::mem::take(&mut self.kept)
+    }
+
+    /// Keeps each pipeline's newest frame and what it saw of it, for [`Self::previews`]: set by a
+    /// run whose observer wants the detail, so that a headless run keeps none.
+    pub(super) fn keep_previews(&mut self, keep: bool) {
+        self.keep_previews = keep;
+        if !keep {
+            for preview in &mut self.previews {
+                preview.frame = None;
+                preview.blobs.clear();
+                preview.recent.clear();
+            }
+        }
+    }
+
+    /// Each camera's newest frame as a preview (downscaled to at most
+    /// [`PREVIEW_MAX_WIDTH_PX`] wide) with its foreground mask and blobs, then the panorama's in
+    /// the stitched and both modes. Without [`Self::keep_previews`] the previews are empty and
+    /// only the counts are filled.
+    pub(super) fn previews(&self) -> Vec<CameraDetail> {
+        let per_camera = self.mode != CameraMode::Stitched;
+        let masks = self
+            .channels
+            .iter()
+            .map(|c| per_camera.then(|| c.pipeline.coarse_mask()))
+            .chain(self.panorama.iter().map(|p| Some(p.pipeline.coarse_mask())));
+        self.previews
+            .iter()
+            .zip(masks)
+            .map(|(preview, mask)| preview.detail(mask))
+            .collect()
     }
 
     pub(super) fn new(
@@ -219,6 +435,14 @@ impl CameraRun {
         let calibration = CameraSetCalibration::builtin_sim()?;
         let locos = pipeline_locos(graph, scenario);
         let obstacles = known_obstacles(&wagons);
+        let mut previews: Vec<PreviewState> = calibration
+            .cameras
+            .iter()
+            .map(|c| PreviewState::new(c.camera_id.clone()))
+            .collect();
+        if options.mode != CameraMode::PerCamera {
+            previews.push(PreviewState::new(PANORAMA_NAME.to_owned()));
+        }
         let panorama = match options.mode {
             CameraMode::PerCamera => None,
             CameraMode::Stitched | CameraMode::Both => Some(panorama(
@@ -250,6 +474,8 @@ impl CameraRun {
             keep_every: 0,
             kept: Vec::new(),
             trained: false,
+            keep_previews: false,
+            previews,
         };
         Ok(run)
     }
@@ -350,8 +576,12 @@ impl CameraRun {
         } else {
             self.keep_every == 1
         };
-        for (camera, (outcome, image)) in outcomes.into_iter().enumerate() {
+        let keep_previews = record && self.keep_previews;
+        for (camera, (mut outcome, image)) in outcomes.into_iter().enumerate() {
             self.corrupt_frames += u64::from(outcome.corrupt);
+            if record && let Some(preview) = self.previews.get_mut(camera) {
+                preview.count(t, outcome.corrupt, keep_previews, &mut outcome);
+            }
             if keep && let Some(jpeg) = outcome.jpeg {
                 self.kept.push(CapturedFrame {
                     camera,
@@ -369,10 +599,24 @@ impl CameraRun {
             images.push(image);
         }
         if let Some(panorama) = self.panorama.as_mut() {
-            let (fixes, processing_ns) = read_panorama(panorama, &images, t, wall);
+            let (mut outcome, image) = read_panorama(panorama, &images, t, wall);
             if record {
-                self.stitched_fixes.extend(fixes);
-                self.stitched_processing_ns.extend(processing_ns);
+                self.stitched_fixes
+                    .extend(std::mem::take(&mut outcome.fixes));
+                self.stitched_processing_ns.extend(outcome.processing_ns);
+                if let Some(preview) = self.previews.get_mut(self.channels.len()) {
+                    preview.count(t, image.is_none(), keep_previews, &mut outcome);
+                    if keep_previews && image.is_some() {
+                        preview.frame = image;
+                    }
+                }
+            }
+        }
+        if keep_previews {
+            for (preview, image) in self.previews.iter_mut().zip(images) {
+                if image.is_some() {
+                    preview.frame = image;
+                }
             }
         }
     }
@@ -713,7 +957,7 @@ fn read_frame(
         };
         let start = stages.last;
         if per_camera {
-            (outcome.fixes, outcome.measurements) =
+            (outcome.fixes, outcome.measurements, outcome.blobs) =
                 run_pipeline(pipeline, &frame, t, hints, &mut stages);
             outcome.processing_ns = Some((stages.last - start).ns);
         }
@@ -748,23 +992,24 @@ fn read_jpeg(
         return (outcome, None);
     };
     if per_camera {
-        (outcome.fixes, outcome.measurements) =
+        (outcome.fixes, outcome.measurements, outcome.blobs) =
             run_pipeline(pipeline, &image, t, hints, &mut stages);
         outcome.processing_ns = Some((stages.last - start).ns);
     }
     (outcome, Some(image))
 }
 
-/// The pipeline on one grey frame captured at `t`, its stages lapped on `stages`.
+/// The pipeline on one grey frame captured at `t`, its stages lapped on `stages`: the fixes,
+/// their measurements and the blobs seen.
 fn run_pipeline(
     pipeline: &mut CameraPipeline,
     frame: &GrayImage,
     t: Timestamp,
     hints: &[LocoHint],
     stages: &mut WallStages<'_>,
-) -> (Vec<Fix>, Vec<Measurement>) {
+) -> (Vec<Fix>, Vec<Measurement>, Vec<SeenBlob>) {
     let Ok(detections) = pipeline.process(frame, t, hints, stages) else {
-        return (Vec::new(), Vec::new());
+        return (Vec::new(), Vec::new(), Vec::new());
     };
     let fixes = detections
         .fixes
@@ -775,22 +1020,25 @@ fn run_pipeline(
             xy: fix.xy,
         })
         .collect();
-    (fixes, pipeline.measurements(&detections))
+    let measurements = pipeline.measurements(&detections);
+    (fixes, measurements, detections.blobs)
 }
 
-/// The panorama of both frames through the panorama's pipeline: its fixes, and the wall time it
-/// took from the frames (stitching included), if it went through.
+/// The panorama of both frames through the panorama's pipeline: its fixes, the blobs seen and
+/// the wall time it took from the frames (stitching included), if it went through; and the
+/// panorama.
 fn read_panorama(
     panorama: &mut Panorama,
     images: &[Option<GrayImage>],
     t: Timestamp,
     wall: &MonotonicClock,
-) -> (Vec<Fix>, Option<i64>) {
+) -> (FrameOutcome, Option<GrayImage>) {
+    let mut outcome = FrameOutcome::default();
     let other = 1 - panorama.reference.min(1);
     let (Some(Some(reference)), Some(Some(other))) =
         (images.get(panorama.reference), images.get(other))
     else {
-        return (Vec::new(), None);
+        return (outcome, None);
     };
     let mut stages = WallStages {
         wall,
@@ -802,15 +1050,17 @@ fn read_panorama(
         .table
         .stitch_gray8(reference.as_raw(), other.as_raw())
     else {
-        return (Vec::new(), None);
+        return (outcome, None);
     };
     let grid = panorama.table.grid();
     let Some(image) = GrayImage::from_raw(grid.width_px, grid.height_px, pixels) else {
-        return (Vec::new(), None);
+        return (outcome, None);
     };
     stages.lap(Stage::Decode);
-    let (fixes, _) = run_pipeline(&mut panorama.pipeline, &image, t, &[], &mut stages);
-    (fixes, Some((stages.last - start).ns))
+    (outcome.fixes, _, outcome.blobs) =
+        run_pipeline(&mut panorama.pipeline, &image, t, &[], &mut stages);
+    outcome.processing_ns = Some((stages.last - start).ns);
+    (outcome, Some(image))
 }
 
 /// The panorama of the plate in yard-aligned pixels at the cameras' resolution on the plate, and
@@ -980,6 +1230,52 @@ mod tests {
         let resolved = scenario.resolve(&graph).unwrap();
         let calibration = CameraSetCalibration::builtin_sim().unwrap();
         FrameReplay::new(&graph, &resolved, &calibration, 0.125).unwrap()
+    }
+
+    #[test]
+    fn a_preview_averages_whole_boxes_and_is_at_most_480_wide() {
+        assert_eq!(
+            [270, 480, 481, 960, 3840].map(preview_factor),
+            [1, 1, 2, 2, 8]
+        );
+        // 5 × 3 at a factor of 2: the right column and the bottom row are left out.
+        let frame = GrayImage::from_raw(5, 3, (0..15).map(|v| v * 10).collect()).unwrap();
+        let preview = gray_preview(&frame, 2);
+        assert_eq!(
+            (preview.width_px, preview.height_px, preview.scale),
+            (2, 1, 0.5)
+        );
+        // (0 + 10 + 50 + 60) / 4 and (20 + 30 + 70 + 80) / 4.
+        assert_eq!(preview.pixels, [30, 50]);
+        let same = gray_preview(&frame, 1);
+        assert_eq!(same.pixels, frame.as_raw().clone());
+    }
+
+    #[test]
+    fn a_blob_is_marked_fixed_when_it_was_taken_for_a_locomotive() {
+        let blob = |kind| SeenBlob {
+            rect: crate::vision::detect::background::PixelRect {
+                x_px: 10,
+                y_px: 20,
+                width_px: 30,
+                height_px: 40,
+            },
+            centroid_px: [25.0, 40.0],
+            rough_xy: crate::geom::YardPoint::new(0.0, 0.0),
+            kind,
+        };
+        let fixed = blob_mark(&blob(BlobKind::Loco(crate::measure::LocoId(2))));
+        assert_eq!(fixed.rect_px, [10, 20, 30, 40]);
+        assert_eq!(
+            (fixed.loco, fixed.fixed),
+            (Some(crate::measure::LocoId(2)), true)
+        );
+        for kind in [BlobKind::Wagon, BlobKind::Unknown, BlobKind::AtBorder] {
+            assert_eq!(
+                (blob_mark(&blob(kind)).loco, blob_mark(&blob(kind)).fixed),
+                (None, false)
+            );
+        }
     }
 
     #[test]

@@ -9,6 +9,7 @@ pub mod calibration;
 pub mod camera;
 pub mod camera_bench;
 pub mod closed_loop;
+pub mod health;
 pub mod live;
 pub mod live_sensors;
 pub mod recording;

@@ -9,6 +9,7 @@ use super::camera::{CameraOptions, CameraRun, CameraSetupError};
 use super::closed_loop::{
     BridgeRefusal, ClosedLoop, ClosedLoopError, LinkCut, OrderRefusal, SimLinks,
 };
+use super::health::HealthMonitor;
 use super::recording::{RecordOptions, RunRecorder, RunStep};
 use super::snapshot::{FixMark, SnapshotDetail};
 use super::{Observer, RuntimeSnapshot, SNAPSHOT_PERIOD, SetupStep};
@@ -141,6 +142,7 @@ pub fn run_simulated(
             if let Some(record) = &options.record {
                 camera.keep_frames(record.frames_every);
             }
+            camera.keep_previews(observer.wants_detail());
             camera.train(&mut |done, total| {
                 observer.setup(&SetupStep {
                     what: "training the cameras' backgrounds on the empty yard",
@@ -182,6 +184,7 @@ pub fn run_simulated(
     let mut stalled = None;
     let wants_detail = observer.wants_detail();
     let mut latest_fused: BTreeMap<LocoId, FusedState> = BTreeMap::new();
+    let mut health = HealthMonitor::new(clock.now(), &health_systems(options, camera.as_ref()));
     while clock.now() < end && !sim.is_finished() && !stopped() && stalled.is_none() {
         let next = (clock.now() + SNAPSHOT_PERIOD).min(end);
         if options.realtime {
@@ -234,6 +237,15 @@ pub fn run_simulated(
             latest_fused.extend(newest.iter().map(|(l, s)| (*l, s.clone())));
             detail.fused = latest_fused.values().cloned().collect();
             sim.controller().detail(next, &mut detail);
+            if let Some(c) = &camera {
+                detail.cameras = c.previews();
+            }
+            health.step(&step, &fusion);
+            health.refusals(
+                marvelmind.as_ref().map(SimMarvelmind::rejections),
+                &fusion.counts(),
+            );
+            detail.health = health.health(next);
             Arc::new(detail)
         });
         let new_events = step.events;
@@ -396,6 +408,18 @@ fn run_settings(
         ));
     }
     settings
+}
+
+/// The positioning systems the run's health shows: the sensors that feed fusion, and fusion.
+fn health_systems(options: &SimRunOptions, camera: Option<&CameraRun>) -> Vec<PositioningSystem> {
+    let mut systems = vec![PositioningSystem::Fused];
+    if options.marvelmind {
+        systems.push(PositioningSystem::Marvelmind);
+    }
+    if camera.is_some_and(CameraRun::feeds_fusion) {
+        systems.push(PositioningSystem::Camera);
+    }
+    systems
 }
 
 /// Sleeps until the wall clock reaches `t`.

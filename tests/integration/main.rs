@@ -25,6 +25,7 @@ mod estop_cli;
 mod foxglove_scene;
 mod fuzz_corpus;
 mod golden;
+mod gui_views;
 mod layers;
 mod live_lab;
 mod marvelmind_capture;

@@ -1,10 +1,13 @@
 //! Health: per system the rate, longest gap, latency and rejections by reason; per locomotive the
-//! link's state and round trip; the cameras' drops, the calibration files' age, the recording.
+//! link's state, round trip and longest silence; the cameras' drops, the calibration files' age,
+//! the recording. Whatever needs the operator's eye is in [`palette::WARNING`].
 
 use egui::{RichText, Ui};
 
 use super::super::state::YardState;
 use super::palette;
+use crate::runtime::snapshot::{LinkState, SnapshotDetail, SystemHealth};
+use crate::time::Duration;
 
 pub fn show(ui: &mut Ui, state: &YardState) {
     ui.heading("Health");
@@ -12,24 +15,116 @@ pub fn show(ui: &mut Ui, state: &YardState) {
         ui.label("waiting for the yard");
         return;
     };
+    systems(ui, &detail.health);
+    ui.add_space(4.0);
+    links(ui, detail);
+    ui.add_space(4.0);
+    cameras(ui, detail);
+    ui.label(match &detail.recording {
+        Some(path) => format!("recording to {path}"),
+        None => "not recording".to_owned(),
+    });
+}
+
+fn warning(text: impl Into<String>) -> RichText {
+    RichText::new(text).color(palette::WARNING).strong()
+}
+
+fn ms(d: Duration) -> String {
+    format!("{:.0} ms", d.as_ms_f64())
+}
+
+/// A system's refusals that happened, `reason n` each, or "none".
+pub fn rejections_text(health: &SystemHealth) -> String {
+    let happened: Vec<String> = health
+        .rejections
+        .iter()
+        .filter(|(_, n)| *n > 0)
+        .map(|(reason, n)| format!("{} {n}", reason.replace('_', " ")))
+        .collect();
+    if happened.is_empty() {
+        "none".to_owned()
+    } else {
+        happened.join(", ")
+    }
+}
+
+/// The table of the positioning systems, their warnings beneath it.
+fn systems(ui: &mut Ui, health: &[SystemHealth]) {
+    if health.is_empty() {
+        ui.label("no positioning figures yet");
+        return;
+    }
+    egui::Grid::new("systems").striped(true).show(ui, |ui| {
+        for h in [
+            "system",
+            "fixes",
+            "rate",
+            "longest gap",
+            "latency",
+            "rejected",
+        ] {
+            ui.label(RichText::new(h).strong());
+        }
+        ui.end_row();
+        for h in health {
+            let name = RichText::new(&h.system);
+            ui.label(if h.warning.is_some() {
+                name.color(palette::WARNING).strong()
+            } else {
+                name
+            });
+            ui.label(h.fixes.to_string());
+            ui.label(format!("{:.1} Hz", h.rate_hz));
+            ui.label(ms(h.longest_gap));
+            ui.label(h.latency.map_or_else(|| "–".to_owned(), ms));
+            ui.label(rejections_text(h));
+            ui.end_row();
+        }
+    });
+    for h in health {
+        if let Some(w) = &h.warning {
+            ui.label(warning(format!("{}: {w}", h.system)));
+        }
+    }
+}
+
+/// The table of the locomotives' links.
+fn links(ui: &mut Ui, detail: &SnapshotDetail) {
     egui::Grid::new("links").striped(true).show(ui, |ui| {
-        for h in ["loco", "link", "longest silence"] {
+        for h in ["loco", "link", "round trip", "longest silence"] {
             ui.label(RichText::new(h).strong());
         }
         ui.end_row();
         for l in &detail.locos {
             ui.label(format!("{} {}", l.loco.0, l.name));
-            let link = RichText::new(format!("link {}", l.link.name()));
+            let link = format!("link {}", l.link.name());
             ui.label(match l.link {
-                crate::runtime::snapshot::LinkState::Up => link.color(palette::GOOD),
-                _ => link.color(palette::WARNING).strong(),
+                LinkState::Up => RichText::new(link).color(palette::GOOD),
+                LinkState::Connecting | LinkState::Down => warning(link),
             });
-            ui.label(format!("{:.0} ms", l.longest_silence.as_secs_f64() * 1e3));
+            ui.label(l.round_trip.map_or_else(|| "–".to_owned(), ms));
+            ui.label(ms(l.longest_silence));
             ui.end_row();
         }
     });
-    ui.label(match &detail.recording {
-        Some(path) => format!("recording to {path}"),
-        None => "not recording".to_owned(),
-    });
+}
+
+/// Each camera's frames and drops.
+fn cameras(ui: &mut Ui, detail: &SnapshotDetail) {
+    if detail.cameras.is_empty() {
+        ui.label("no camera");
+        return;
+    }
+    for c in &detail.cameras {
+        let line = format!(
+            "camera {}: {} frames, {} dropped, {:.1} Hz",
+            c.name, c.frames, c.dropped, c.rate_hz
+        );
+        ui.label(if c.dropped > 0 {
+            warning(line)
+        } else {
+            RichText::new(line)
+        });
+    }
 }

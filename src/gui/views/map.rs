@@ -454,6 +454,10 @@ fn draw_locos(
             .find(|l| l.loco == state.loco)
             .map_or((300.0, 110.0), |l| (l.length_mm, l.width_mm));
         let colour = palette::loco(state.loco);
+        let link_down = detail
+            .locos
+            .iter()
+            .any(|l| l.loco == state.loco && l.link == crate::runtime::snapshot::LinkState::Down);
         body(
             painter,
             t,
@@ -462,7 +466,11 @@ fn draw_locos(
             length,
             width,
             colour,
-            Color32::BLACK,
+            if link_down {
+                palette::WARNING
+            } else {
+                Color32::BLACK
+            },
         );
         // The front: a notch at the facing end.
         let front = YardPoint::new(
@@ -478,6 +486,15 @@ fn draw_locos(
             FontId::proportional(12.0),
             Color32::BLACK,
         );
+        if link_down {
+            painter.text(
+                t.to_screen(state.xy) + Vec2::new(0.0, 14.0),
+                Align2::CENTER_TOP,
+                "link down",
+                FontId::proportional(12.0),
+                palette::WARNING,
+            );
+        }
     }
 }
 
