@@ -11,7 +11,8 @@
 //! ```
 //!
 //! Not a criterion bench: the figure is the spread of single frames fed live snapshots, not the
-//! mean of a repeated call.
+//! mean of a repeated call. The comparison, measured in the same run after it for a sixth as long,
+//! is the window with the map in the middle instead of the previews.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -158,6 +159,18 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             }
         }
         let elapsed_s = (wall.now() - start).as_secs_f64();
+        // The comparison in the same run: the map instead of the previews, a sixth as long.
+        app.ui.central = CentralView::Map;
+        let map_start = wall.now();
+        let mut map_ms = Vec::new();
+        while (wall.now() - map_start).as_secs_f64() < seconds / 6.0 && !run.is_finished() {
+            map_ms.push(draw(&mut app));
+            next = next + FRAME;
+            let ahead = next - wall.now();
+            if ahead.ns > 0 {
+                std::thread::sleep(std::time::Duration::from_nanos(ahead.ns.unsigned_abs()));
+            }
+        }
         stop.store(true, Ordering::Relaxed);
         let run = run.join();
         println!(
@@ -173,10 +186,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 Err(_) => "panicked".to_owned(),
             }
         );
-        frames_ms
+        (frames_ms, map_ms)
     });
-    let mut sorted = frames_ms;
+    let (mut sorted, mut map) = frames_ms;
     sorted.sort_by(f64::total_cmp);
+    map.sort_by(f64::total_cmp);
     let camera_names: Vec<String> = app
         .state
         .detail
@@ -195,6 +209,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         percentile(&sorted, 95),
         percentile(&sorted, 99),
         sorted.last().copied().unwrap_or(f64::NAN),
+    );
+    println!(
+        "the map instead, {} frames, ms: p50 {:.2}  p95 {:.2}; cameras / map at p95: {:.2}",
+        map.len(),
+        percentile(&map, 50),
+        percentile(&map, 95),
+        percentile(&sorted, 95) / percentile(&map, 95),
     );
     Ok(())
 }
