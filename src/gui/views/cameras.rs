@@ -137,6 +137,7 @@ impl CameraTextures {
     }
 }
 
+/// The Cameras view of the newest detail: every camera side by side, or [`NO_CAMERA`].
 pub fn show(ui: &mut Ui, state: &YardState, view: &mut CamerasView) {
     let cameras = state.detail.as_ref().map_or(&[][..], |d| &d.cameras[..]);
     if cameras.is_empty() {

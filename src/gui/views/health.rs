@@ -9,6 +9,7 @@ use super::palette;
 use crate::runtime::snapshot::{LinkState, SnapshotDetail, SystemHealth};
 use crate::time::Duration;
 
+/// The Health view of the newest detail.
 pub fn show(ui: &mut Ui, state: &YardState) {
     ui.heading("Health");
     let Some(detail) = &state.detail else {
