@@ -9,11 +9,8 @@
 
 pub mod app;
 pub mod channel;
-<<<<<<< HEAD
 pub mod replay;
-=======
 pub mod comparison;
->>>>>>> gui-compare
 pub mod state;
 pub mod views;
 

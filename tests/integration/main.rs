@@ -28,6 +28,7 @@ mod golden;
 mod gui;
 mod gui_comparison;
 mod gui_replay;
+mod gui_views;
 mod layers;
 mod live_lab;
 mod marvelmind_capture;
