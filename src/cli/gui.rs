@@ -28,12 +28,15 @@ use yardmaster::config::DEFAULT_SCALE;
 use yardmaster::fusion::FusionConfig;
 use yardmaster::gui::app::CentralView;
 use yardmaster::gui::channel::CHANNEL_BOUND;
+use yardmaster::gui::replay::{open_replay, spawn_player};
 use yardmaster::gui::{GuiSource, YardmasterApp, gui_link};
 use yardmaster::io::files::{Overwrite, write_atomic};
 use yardmaster::io::lab_files::LabSource;
+use yardmaster::io::recording::RecordingError;
 use yardmaster::runtime::camera::{CameraMode, CameraOptions, DEFAULT_CAMERA_RATE_HZ};
 use yardmaster::runtime::lab_gui::{ControllerObserver, route_lab_commands};
 use yardmaster::runtime::live::LiveController;
+use yardmaster::runtime::recording::ReplayError;
 use yardmaster::runtime::{SimRunOptions, run_simulated};
 use yardmaster::vision::jpeg::DecoderKind;
 
@@ -199,15 +202,43 @@ fn start_backend(args: &GuiArgs, stop: &Arc<AtomicBool>) -> Result<Backend, (Gui
         return start_lab(lab, stop);
     }
     if let Some(recording) = &args.replay {
-        let source = GuiSource::Replay {
-            recording: recording.display().to_string(),
-        };
-        return Err((
-            source,
-            Failure::Input(anyhow!("replay in the GUI is not wired yet")),
-        ));
+        return start_replay(recording);
     }
     start_simulated(args, stop)
+}
+
+/// A recording indexed once, played by a thread of its own that the window's timeline steers.
+fn start_replay(path: &Path) -> Result<Backend, (GuiSource, Failure)> {
+    let source = GuiSource::Replay {
+        recording: path.display().to_string(),
+    };
+    // As `replay` says it: a file that cannot be opened names itself, anything found inside it is
+    // named by the file.
+    let index = open_replay(path).map_err(|e| {
+        let error = match e {
+            ReplayError::File(_) | ReplayError::Open(RecordingError::File(_)) => {
+                anyhow::Error::from(e)
+            }
+            e => anyhow::Error::from(e).context(path.display().to_string()),
+        };
+        (source.clone(), Failure::Input(error))
+    })?;
+    if let Some(damage) = index.damage() {
+        warn!(
+            "{}: {damage}; the replay shows what comes before it",
+            path.display()
+        );
+    }
+    let graph = index.graph();
+    let (gui, runtime) = gui_link();
+    let player = spawn_player(index, runtime)
+        .context("cannot start the replay's player")
+        .map_err(|e| (source.clone(), Failure::Other(e)))?;
+    Ok(Backend {
+        app: YardmasterApp::new(source, graph, gui),
+        threads: vec![player],
+        error: None,
+    })
 }
 
 /// The simulated yard in real time on a thread of its own, the window as its observer.

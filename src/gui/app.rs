@@ -13,6 +13,7 @@ use crate::plan::TrackGraph;
 
 use super::GuiCommand;
 use super::channel::GuiLink;
+use super::comparison::Comparison;
 use super::state::YardState;
 use super::views::cameras::CamerasView;
 use super::views::map::{MapView, PlanDrawing};
@@ -81,6 +82,8 @@ pub struct YardmasterApp {
     error: Option<String>,
     pub state: YardState,
     pub ui: UiState,
+    /// The comparison's figures, folded from every snapshot taken.
+    pub comparison: Comparison,
     /// The commands sent, newest last (for the tests and the log).
     pub sent: Vec<GuiCommand>,
 }
@@ -96,6 +99,7 @@ impl YardmasterApp {
             error: None,
             state: YardState::default(),
             ui: UiState::default(),
+            comparison: Comparison::default(),
             sent: Vec::new(),
         }
     }
@@ -109,6 +113,7 @@ impl YardmasterApp {
             error: Some(error),
             state: YardState::default(),
             ui: UiState::default(),
+            comparison: Comparison::default(),
             sent: Vec::new(),
         }
     }
@@ -148,6 +153,9 @@ impl YardmasterApp {
             return;
         };
         if let Some(snapshot) = link.snapshots.take() {
+            if let Some((graph, _)) = &self.graph {
+                self.comparison.take_snapshot(graph, &snapshot);
+            }
             self.state.take_snapshot(snapshot);
         }
         for reply in link.replies() {
@@ -208,7 +216,7 @@ impl YardmasterApp {
                 match self.ui.central {
                     CentralView::Map => map::show(ui, graph, plan, &self.state, &mut self.ui.map),
                     CentralView::Cameras => cameras::show(ui, &self.state, &mut self.ui.cameras),
-                    CentralView::Comparison => comparison::show(ui, &self.state),
+                    CentralView::Comparison => comparison::show_figures(ui, &self.comparison),
                 }
             });
             if let Some(place) = self.ui.map.clicked_place.take() {

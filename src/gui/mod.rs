@@ -9,8 +9,8 @@
 
 pub mod app;
 pub mod channel;
-pub mod replay;
 pub mod comparison;
+pub mod replay;
 pub mod state;
 pub mod views;
 

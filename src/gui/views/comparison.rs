@@ -15,7 +15,6 @@ use crate::stats::document::SEED_ROWS;
 use crate::stats::report::SystemReport;
 
 use super::super::comparison::{Comparison, ComparisonTable, LateralPoint};
-use super::super::state::YardState;
 use super::palette;
 
 /// The table's columns, in the seed's shape (report.md's "Against the seed").
@@ -47,11 +46,6 @@ const MIN_PLOT_HEIGHT: f32 = 120.0;
 
 /// The Comparison view before the app holds a [`Comparison`]: the heading and what is missing.
 /// The app replaces this call with [`show_figures`] once it feeds one.
-pub fn show(ui: &mut Ui, _state: &YardState) {
-    ui.heading("Comparison");
-    ui.label("the comparison is not fed the snapshots in this build");
-}
-
 /// The Comparison view. The app feeds `comparison` every snapshot it takes
 /// ([`Comparison::take_snapshot`]) and calls this when the view is shown.
 pub fn show_figures(ui: &mut Ui, comparison: &Comparison) {
