@@ -96,6 +96,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         fusion: yardmaster::fusion::FusionConfig::default(),
         record: None,
         stop: Some(Arc::clone(&stop)),
+        operated: false,
     };
     let (gui, runtime) = gui_link();
     let mut app = YardmasterApp::new(

@@ -92,6 +92,7 @@ fn record() -> PathBuf {
             frames_every: 0,
         }),
         stop: None,
+        operated: false,
     };
     let clock = MonotonicClock::start();
     if let Err(e) = run_simulated(graph, &resolved, &world, &options, &mut Unobserved) {

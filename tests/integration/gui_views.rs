@@ -284,6 +284,7 @@ fn tiny_run(observer: &mut dyn Observer) -> SimRun {
         fusion: yardmaster::fusion::FusionConfig::default(),
         record: None,
         stop: None,
+        operated: false,
     };
     run_simulated(graph, &resolved, &world, &options, observer).unwrap()
 }
