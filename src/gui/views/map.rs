@@ -61,6 +61,9 @@ pub struct MapView {
     pub center: YardPoint,
     /// Screen points per mm; `None` fits the plate to the view at the next frame.
     pub px_per_mm: Option<f32>,
+    /// The view's size at the last fit, while the operator has not panned or zoomed since: the
+    /// map fits again when the view changes size (a panel resized, the window).
+    pub fitted_to: Option<Vec2>,
     /// Whether each system's fixes are drawn.
     pub shown: BTreeMap<SensorSystem, bool>,
     /// The yard point under the pointer at the last frame, if any.
@@ -74,6 +77,7 @@ impl Default for MapView {
         Self {
             center: YardPoint::new(3100.0, 1800.0),
             px_per_mm: None,
+            fitted_to: None,
             shown: [SensorSystem::Marvelmind, SensorSystem::Camera]
                 .into_iter()
                 .map(|s| (s, true))
@@ -201,12 +205,16 @@ pub fn show(
     let size = ui.available_size();
     let (response, painter) = ui.allocate_painter(size, Sense::click_and_drag());
     let rect = response.rect;
+    if view.fitted_to.is_some_and(|size| size != rect.size()) {
+        view.px_per_mm = None;
+    }
     let px_per_mm = match view.px_per_mm {
         Some(scale) => scale,
         None => {
             let (center, scale) = MapTransform::fit(rect, plan.bounds);
             view.center = center;
             view.px_per_mm = Some(scale);
+            view.fitted_to = Some(rect.size());
             scale
         }
     };
@@ -216,6 +224,7 @@ pub fn show(
         px_per_mm,
     };
     if response.dragged() {
+        view.fitted_to = None;
         let d = response.drag_delta();
         view.center.x_mm -= f64::from(d.x / px_per_mm);
         view.center.y_mm += f64::from(d.y / px_per_mm);
@@ -234,6 +243,7 @@ pub fn show(
             view.center.x_mm += under.x_mm - moved.x_mm;
             view.center.y_mm += under.y_mm - moved.y_mm;
             view.px_per_mm = Some(scale);
+            view.fitted_to = None;
             transform.center = view.center;
         }
     }
