@@ -8,6 +8,7 @@ pub mod fit;
 pub mod fusion;
 pub mod fuzzing;
 pub mod geom;
+#[cfg(feature = "gui")]
 pub mod gui;
 pub mod hardware;
 pub mod io;

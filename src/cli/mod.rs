@@ -7,6 +7,7 @@
 mod bench;
 mod calibrate;
 mod estop;
+#[cfg(feature = "gui")]
 mod gui;
 mod marvelmind;
 mod order;
@@ -77,6 +78,7 @@ enum Command {
     Order(order::OrderArgs),
     /// Emergency-stop the locomotives on their own bridges, whether the controller runs or not.
     Estop(estop::EstopArgs),
+    #[cfg(feature = "gui")]
     Gui(gui::GuiArgs),
 }
 
@@ -129,6 +131,7 @@ pub fn run(cli: Cli) -> Result<(), Failure> {
         Command::Bench { command } => bench::run(command),
         Command::Order(args) => order::run(args),
         Command::Estop(args) => estop::run(args),
+        #[cfg(feature = "gui")]
         Command::Gui(args) => gui::run(args),
     }
 }

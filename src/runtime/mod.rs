@@ -11,6 +11,7 @@ pub mod camera_bench;
 pub mod closed_loop;
 pub mod control;
 pub mod health;
+#[cfg(feature = "gui")]
 pub mod lab_gui;
 pub mod live;
 pub mod live_sensors;

@@ -25,9 +25,13 @@ mod estop_cli;
 mod foxglove_scene;
 mod fuzz_corpus;
 mod golden;
+#[cfg(feature = "gui")]
 mod gui;
+#[cfg(feature = "gui")]
 mod gui_comparison;
+#[cfg(feature = "gui")]
 mod gui_replay;
+#[cfg(feature = "gui")]
 mod gui_views;
 mod layers;
 mod live_lab;
