@@ -261,6 +261,7 @@ pub fn show(
         draw_locks(&painter, graph, &transform, detail);
         draw_wagons(&painter, graph, &transform, detail);
     }
+    draw_preview(&painter, graph, &transform, state);
     draw_fixes(&painter, &transform, state, view);
     if let Some(detail) = state.detail.as_deref() {
         draw_locos(&painter, graph, &transform, detail);
@@ -403,6 +404,32 @@ fn draw_locks(
                 FontId::proportional(10.0),
                 palette::loco(loco.loco),
             );
+        }
+    }
+}
+
+/// The previewed order's route, dashed in the locomotive's colour, so the operator sees where it
+/// would go before dispatching it.
+fn draw_preview(painter: &egui::Painter, graph: &TrackGraph, t: &MapTransform, state: &YardState) {
+    let Some(Ok(preview)) = &state.preview else {
+        return;
+    };
+    let colour = palette::loco(preview.loco);
+    let width = (t.px_per_mm * 20.0).clamp(3.0, 10.0);
+    for mv in &preview.moves {
+        let points: Vec<Pos2> = mv
+            .path
+            .iter()
+            .map(|&pos| t.to_screen(graph.pose_at(pos).at))
+            .collect();
+        painter.add(Shape::dashed_line(
+            &points,
+            Stroke::new(width, colour),
+            width * 2.0,
+            width,
+        ));
+        if let Some(&end) = points.last() {
+            painter.circle_stroke(end, width * 1.5, Stroke::new(2.0, colour));
         }
     }
 }
