@@ -414,3 +414,131 @@ fn a_file_that_cannot_be_read_is_shown_in_the_window() {
     );
     assert!(harness.query_by_label(ESTOP_LABEL).is_some());
 }
+
+/// The window over the live controller (`gui --lab`): a bridge on loopback, the controller on a
+/// thread of its own observed by the window; an order previewed on the lab's plan, dispatched
+/// through the router to the controller, and the bridge gets it.
+#[test]
+fn the_live_controller_behind_the_window_previews_and_dispatches_an_order() {
+    use firmware_bridge::secure::Psk;
+    use std::sync::mpsc::sync_channel;
+    use yardmaster::gui::channel::CHANNEL_BOUND;
+    use yardmaster::io::lab_files::LabSource;
+    use yardmaster::runtime::lab_gui::{ControllerObserver, route_lab_commands};
+    use yardmaster::runtime::live::LiveController;
+
+    use crate::common::bridge::{LoopbackBridge, free_port, lab_dir, wait_until, write_key};
+
+    let psk = Psk::from_hex(&"5a".repeat(32)).unwrap_or_else(|e| panic!("{e}"));
+    let bridge = LoopbackBridge::start(1, &psk, 9);
+    let dir = lab_dir("gui-live");
+    write_key(&dir.join("keys/loco-1.key"), &psk);
+    write_key(&dir.join("keys/loco-2.key"), &psk);
+    let repo = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    // No Marvelmind modem: an outage the run goes on through; loco 2's bridge nowhere.
+    let lab = include_str!("../../lab.example.toml")
+        .replacen("127.0.0.1:7400", &free_port().to_string(), 1)
+        .replacen(
+            "\"layout/test-field.toml\"",
+            &format!("{:?}", repo.join("layout/test-field.toml")),
+            1,
+        )
+        .replacen(
+            "\"calibration/marvelmind.toml\"",
+            &format!("{:?}", repo.join("calibration/sim/marvelmind.toml")),
+            1,
+        )
+        .replacen("\"calibration/\"", &format!("{:?}", dir), 1)
+        .replacen(
+            "\"/dev/serial/by-id/usb-Marvelmind_Robotics_Marvelmind_Modem-if00\"",
+            &format!("{:?}", dir.join("no-modem")),
+            1,
+        )
+        .replacen("10.0.0.11:7401", &bridge.address.to_string(), 1)
+        .replacen("10.0.0.12:7401", &free_port().to_string(), 1);
+    let lab_path = dir.join("lab.toml");
+    std::fs::write(&lab_path, lab).unwrap_or_else(|e| panic!("{e}"));
+    let source = LabSource::load(&lab_path).unwrap_or_else(|e| panic!("{e}"));
+    let mut controller = LiveController::start(
+        &source.lab,
+        Arc::clone(&source.graph),
+        yardmaster::fusion::FusionConfig::default(),
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    let (gui, runtime) = gui_link();
+    let (to_controller, controller_commands) = sync_channel(CHANNEL_BOUND);
+    let mut observer = ControllerObserver {
+        snapshots: runtime.snapshots.clone(),
+        commands: controller_commands,
+        replies: runtime.replier(),
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    let (controller_stop, router_stop) = (Arc::clone(&stop), Arc::clone(&stop));
+    let controller_thread = std::thread::Builder::new()
+        .name("live controller".to_owned())
+        .spawn(move || {
+            controller.run_observed(None, &controller_stop, &mut |_| {}, &mut observer);
+        })
+        .unwrap_or_else(|e| panic!("{e}"));
+    let locos = source.lab.locos.clone();
+    let router = std::thread::Builder::new()
+        .name("gui commands".to_owned())
+        .spawn(move || route_lab_commands(&runtime, &to_controller, locos, &router_stop))
+        .unwrap_or_else(|e| panic!("{e}"));
+    let app = YardmasterApp::new(
+        GuiSource::Lab {
+            lab: lab_path.display().to_string(),
+        },
+        Arc::clone(&source.graph),
+        gui,
+    );
+    let mut harness = harness(app);
+    wait_for(&mut harness, "loco 1's link up", |h| {
+        h.state().state.detail.as_ref().is_some_and(|d| {
+            d.locos
+                .iter()
+                .any(|l| l.loco.0 == 1 && l.link == LinkState::Up && l.ato.is_some())
+        })
+    });
+    harness.state_mut().ui.form = OrderForm {
+        loco: 1,
+        from: "arrival-2-stop".to_owned(),
+        to: "dead-end-stop".to_owned(),
+        ..OrderForm::default()
+    };
+    harness.step();
+    harness.get_by_label("Preview").click();
+    harness.step();
+    wait_for(&mut harness, "the preview", |h| {
+        h.state().state.preview.is_some()
+    });
+    harness.step();
+    match &harness.state().state.preview {
+        Some(Ok(preview)) => {
+            assert_eq!(preview.conflict, None);
+            assert!(!preview.moves.is_empty());
+        }
+        other => panic!("no preview: {other:?}"),
+    }
+    harness.get_by_label("Dispatch").click();
+    harness.step();
+    wait_for(&mut harness, "the order's answer", |h| {
+        h.state().state.order_answer.is_some()
+    });
+    let answer = harness
+        .state()
+        .state
+        .order_answer
+        .clone()
+        .unwrap_or_default();
+    assert!(answer.contains("order 1 under way"), "{answer}");
+    let status = bridge.status.clone();
+    assert!(wait_until(|| status.borrow().order == Some(1)));
+    stop.store(true, Ordering::Relaxed);
+    controller_thread
+        .join()
+        .unwrap_or_else(|_| panic!("the controller panicked"));
+    router
+        .join()
+        .unwrap_or_else(|_| panic!("the router panicked"));
+}
