@@ -108,6 +108,28 @@ struct Controlled {
     longest_silence: Duration,
 }
 
+impl Controlled {
+    /// A move the dispatcher took as order `id`: the yard is told to expect it, and it is the
+    /// locomotive's current move.
+    fn ordered_move(&mut self, id: u32, planned: PlannedMove, exchange: &mut Exchange) {
+        exchange.expected.push((
+            self.id,
+            ExpectedMove {
+                order: id,
+                move_index: 0,
+                run_index: self.ordered,
+                route: planned.route.clone(),
+                heading: planned.heading,
+                stop_mm: planned.stop_mm,
+                target: planned.target.clone(),
+            },
+        ));
+        self.ordered += 1;
+        self.current = Some((id, planned));
+        self.refused = None;
+    }
+}
+
 /// A position fix of a locomotive, as the controller last had it.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub(super) struct PositionFix {
@@ -459,22 +481,8 @@ impl Controller {
                     (loco.standing, loco.facing) =
                         standing_after(&self.graph, last, status.along_mm);
                 }
-                exchange.expected.push((
-                    loco.id,
-                    ExpectedMove {
-                        order: id,
-                        move_index: 0,
-                        run_index: loco.ordered,
-                        route: planned.route.clone(),
-                        heading: planned.heading,
-                        stop_mm: planned.stop_mm,
-                        target: planned.target.clone(),
-                    },
-                ));
                 loco.pending.clear();
-                loco.ordered += 1;
-                loco.current = Some((id, planned));
-                loco.refused = None;
+                loco.ordered_move(id, planned, exchange);
                 OrderReply::Accepted {
                     order: id,
                     moves: 1,
@@ -635,22 +643,8 @@ impl Controller {
         };
         match self.dispatcher.request(order) {
             Ok(id) => {
-                exchange.expected.push((
-                    loco.id,
-                    ExpectedMove {
-                        order: id,
-                        move_index: 0,
-                        run_index: loco.ordered,
-                        route: planned.route.clone(),
-                        heading: planned.heading,
-                        stop_mm: planned.stop_mm,
-                        target: planned.target.clone(),
-                    },
-                ));
                 loco.pending.pop_front();
-                loco.ordered += 1;
-                loco.current = Some((id, planned));
-                loco.refused = None;
+                loco.ordered_move(id, planned, exchange);
             }
             Err(DispatchError::Busy { .. }) => {}
             Err(e) => {
