@@ -13,7 +13,7 @@ use egui_kittest::Harness;
 use egui_kittest::kittest::Queryable;
 use yardmaster::gui::app::{ESTOP_LABEL, RELEASE_LABEL};
 use yardmaster::gui::views::orders::OrderForm;
-use yardmaster::gui::{GuiCommand, GuiSource, YardmasterApp, gui_link};
+use yardmaster::gui::{GuiCommand, GuiSource, OrderPreview, YardmasterApp, gui_link};
 use yardmaster::plan::builtin_layout;
 use yardmaster::runtime::snapshot::LinkState;
 use yardmaster::runtime::{SimRunOptions, run_simulated};
@@ -145,6 +145,22 @@ fn wait_for(
     }
 }
 
+/// Fills the order form with `form`, presses Preview and waits for the backend's plan.
+fn preview(harness: &mut Harness<'_, YardmasterApp>, form: OrderForm) -> OrderPreview {
+    harness.state_mut().ui.form = form;
+    harness.step();
+    harness.get_by_label("Preview").click();
+    harness.step();
+    wait_for(harness, "the preview", |h| {
+        h.state().state.preview.is_some()
+    });
+    harness.step();
+    match &harness.state().state.preview {
+        Some(Ok(preview)) => preview.clone(),
+        other => panic!("no preview: {other:?}"),
+    }
+}
+
 /// Waits until every locomotive's link is up and its bridge has reported.
 fn wait_for_links(harness: &mut Harness<'_, YardmasterApp>) {
     wait_for(harness, "both links up", |h| {
@@ -212,22 +228,14 @@ fn an_order_is_previewed_then_dispatched_and_shown_under_way() {
     let (app, _yard) = window();
     let mut harness = harness(app);
     wait_for_links(&mut harness);
-    harness.state_mut().ui.form = OrderForm {
-        loco: 1,
-        to: "straight-stop".to_owned(),
-        ..OrderForm::default()
-    };
-    harness.step();
-    harness.get_by_label("Preview").click();
-    harness.step();
-    wait_for(&mut harness, "the preview", |h| {
-        h.state().state.preview.is_some()
-    });
-    harness.step();
-    let preview = match &harness.state().state.preview {
-        Some(Ok(preview)) => preview.clone(),
-        other => panic!("no preview: {other:?}"),
-    };
+    let preview = preview(
+        &mut harness,
+        OrderForm {
+            loco: 1,
+            to: "straight-stop".to_owned(),
+            ..OrderForm::default()
+        },
+    );
     assert_eq!(preview.conflict, None);
     let mv = &preview.moves[0];
     assert_eq!(mv.switches.len(), 1, "{mv:?}");
@@ -270,23 +278,15 @@ fn a_conflicting_order_shows_the_interlockings_reason_and_is_not_dispatched() {
     let mut harness = harness(app);
     wait_for_links(&mut harness);
     // Loco 2 stands on the branch: loco 1 cannot be routed onto it.
-    harness.state_mut().ui.form = OrderForm {
-        loco: 1,
-        to: "branch-stop".to_owned(),
-        ..OrderForm::default()
-    };
-    harness.step();
-    harness.get_by_label("Preview").click();
-    harness.step();
-    wait_for(&mut harness, "the preview", |h| {
-        h.state().state.preview.is_some()
-    });
-    harness.step();
-    let conflict = match &harness.state().state.preview {
-        Some(Ok(preview)) => preview.conflict.clone(),
-        other => panic!("no preview: {other:?}"),
-    };
-    let conflict = conflict.unwrap_or_else(|| panic!("no conflict"));
+    let preview = preview(
+        &mut harness,
+        OrderForm {
+            loco: 1,
+            to: "branch-stop".to_owned(),
+            ..OrderForm::default()
+        },
+    );
+    let conflict = preview.conflict.unwrap_or_else(|| panic!("no conflict"));
     assert!(conflict.contains("loco 2"), "{conflict}");
     assert!(
         harness
@@ -500,26 +500,17 @@ fn the_live_controller_behind_the_window_previews_and_dispatches_an_order() {
                 .any(|l| l.loco.0 == 1 && l.link == LinkState::Up && l.ato.is_some())
         })
     });
-    harness.state_mut().ui.form = OrderForm {
-        loco: 1,
-        from: "arrival-2-stop".to_owned(),
-        to: "dead-end-stop".to_owned(),
-        ..OrderForm::default()
-    };
-    harness.step();
-    harness.get_by_label("Preview").click();
-    harness.step();
-    wait_for(&mut harness, "the preview", |h| {
-        h.state().state.preview.is_some()
-    });
-    harness.step();
-    match &harness.state().state.preview {
-        Some(Ok(preview)) => {
-            assert_eq!(preview.conflict, None);
-            assert!(!preview.moves.is_empty());
-        }
-        other => panic!("no preview: {other:?}"),
-    }
+    let preview = preview(
+        &mut harness,
+        OrderForm {
+            loco: 1,
+            from: "arrival-2-stop".to_owned(),
+            to: "dead-end-stop".to_owned(),
+            ..OrderForm::default()
+        },
+    );
+    assert_eq!(preview.conflict, None);
+    assert!(!preview.moves.is_empty());
     harness.get_by_label("Dispatch").click();
     harness.step();
     wait_for(&mut harness, "the order's answer", |h| {
