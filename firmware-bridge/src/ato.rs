@@ -423,6 +423,8 @@ struct Running {
     authority_mm: Vec<Option<f64>>,
     /// The odometer where the current move started, mm.
     origin_mm: f64,
+    /// The controller cancelled the order: brake to a stand, then the order is over.
+    cancelled: bool,
 }
 
 impl Running {
@@ -516,6 +518,7 @@ impl Ato {
                 ToLoco::Authority(_) => Err(not_controller("grant authority")),
                 ToLoco::Position(_) => Err(not_controller("send positions")),
                 ToLoco::Resume => Err(not_controller("resume after a stop")),
+                ToLoco::Cancel { .. } => Err(not_controller("cancel orders")),
                 ToLoco::EmergencyStop { .. } => Ok(()),
             };
         }
@@ -538,6 +541,7 @@ impl Ato {
             ),
             ToLoco::Position(update) => self.check_position(now_ns, update),
             ToLoco::Resume => self.resume(now_ns),
+            ToLoco::Cancel { order } => self.cancel(*order),
             ToLoco::EmergencyStop { .. } => Ok(()),
         }
     }
@@ -674,8 +678,21 @@ impl Ato {
             current: 0,
             authority_mm: vec![None; order.moves.len()],
             origin_mm: self.filter.estimate(now_ns).odometer_mm,
+            cancelled: false,
         });
         self.state = AtoState::WaitingForAuthority;
+        Ok(())
+    }
+
+    /// Withdraws every authority on `order`; the control step then brakes to a stand and ends it.
+    fn cancel(&mut self, order: u32) -> Result<(), Refusal> {
+        let Some(running) = self.running.as_mut().filter(|r| r.order.id == order) else {
+            return Err(Refusal::NoSuchOrder { order });
+        };
+        running.cancelled = true;
+        for eoa in running.authority_mm.iter_mut().skip(running.current + 1) {
+            *eoa = None;
+        }
         Ok(())
     }
 
@@ -695,7 +712,7 @@ impl Ato {
             order,
             index: move_index,
         };
-        let Some(running) = self.running.as_mut() else {
+        let Some(running) = self.running.as_mut().filter(|r| !r.cancelled) else {
             return Err(no_such_move);
         };
         let index = usize::try_from(move_index).unwrap_or(usize::MAX);
@@ -844,6 +861,16 @@ impl Ato {
                 if cause == StopCause::LinkSilent && link_back {
                     self.await_new_authority(now_ns);
                 }
+                MotorCommand::Hold
+            }
+            AtoState::Arrived | AtoState::WaitingForAuthority | AtoState::Driving
+                if self.running.as_ref().is_some_and(|r| r.cancelled) =>
+            {
+                if !standing {
+                    return self.service_brake();
+                }
+                self.running = None;
+                self.state = AtoState::Idle;
                 MotorCommand::Hold
             }
             AtoState::Arrived => {

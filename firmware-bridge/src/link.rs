@@ -543,6 +543,7 @@ pub(crate) mod tests {
             any::<i64>().prop_map(|t_ns| ToLoco::Heartbeat { t_ns }),
             text().prop_map(|reason| ToLoco::EmergencyStop { reason }),
             Just(ToLoco::Resume),
+            any::<u32>().prop_map(|order| ToLoco::Cancel { order }),
         ]
     }
 
@@ -570,6 +571,7 @@ pub(crate) mod tests {
                 .prop_map(|(asked_mm, min_mm)| Refusal::ShortenedWhileMoving { asked_mm, min_mm }),
             text().prop_map(Refusal::BadOrder),
             text().prop_map(Refusal::NotController),
+            any::<u32>().prop_map(|order| Refusal::NoSuchOrder { order }),
         ]
     }
 
@@ -641,25 +643,30 @@ pub(crate) mod tests {
 
     #[test]
     fn envelopes_have_the_literal_postcard_layout() {
-        // version 1, seq 300 (varint ac 02), ToLoco variant 4 (Heartbeat), t_ns −1 (zigzag 01).
+        // version 2, seq 300 (varint ac 02), ToLoco variant 4 (Heartbeat), t_ns −1 (zigzag 01).
         assert_eq!(
             encoded(300, &ToLoco::Heartbeat { t_ns: -1 }),
-            [0x01, 0xac, 0x02, 0x04, 0x01]
+            [0x02, 0xac, 0x02, 0x04, 0x01]
+        );
+        // ToLoco variant 7 (Cancel, new in version 2), order 9.
+        assert_eq!(
+            encoded(1, &ToLoco::Cancel { order: 9 }),
+            [0x02, 0x01, 0x07, 0x09]
         );
         // FromLoco variant 1 (Ack), seq 5.
         assert_eq!(
             encoded(0, &FromLoco::Ack { seq: 5 }),
-            [0x01, 0x00, 0x01, 0x05]
+            [0x02, 0x00, 0x01, 0x05]
         );
     }
 
     #[test]
     fn envelopes_of_another_version_or_with_extra_bytes_are_refused() {
         let mut wrong_version = encoded(0, &ToLoco::Resume);
-        wrong_version[0] = 2;
+        wrong_version[0] = 1;
         assert_eq!(
             decode_envelope::<ToLoco>(&wrong_version),
-            Err(EnvelopeError::Version { got: 2 })
+            Err(EnvelopeError::Version { got: 1 })
         );
         let mut trailing = encoded(0, &ToLoco::Resume);
         trailing.push(0);
@@ -851,7 +858,7 @@ pub(crate) mod tests {
         let (mut controller, mut loco) = connected((1, 2));
         // Plaintexts as (version, seq, variant): 6 is Resume, 0xC8 no ToLoco variant at all; the
         // last has a stray byte after a valid envelope.
-        let plaintexts: [&[u8]; 4] = [&[2, 0, 6], &[1, 1, 0xC8], &[1, 2, 6, 0], &[1, 3, 6]];
+        let plaintexts: [&[u8]; 4] = [&[1, 0, 6], &[2, 1, 0xC8], &[2, 2, 6, 0], &[2, 3, 6]];
         for plaintext in plaintexts {
             controller.send_plaintext(plaintext).unwrap();
         }

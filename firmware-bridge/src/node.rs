@@ -304,6 +304,7 @@ fn what(message: &ToLoco) -> &'static str {
         ToLoco::Heartbeat { .. } => "send heartbeats",
         ToLoco::EmergencyStop { .. } => "stop the locomotive",
         ToLoco::Resume => "resume",
+        ToLoco::Cancel { .. } => "cancel orders",
     }
 }
 

@@ -9,7 +9,8 @@
 use serde::{Deserialize, Serialize};
 
 /// The version both ends speak; an envelope of another version is refused.
-pub const PROTOCOL_VERSION: u16 = 1;
+/// Version 2 added [`ToLoco::Cancel`] and [`Refusal::NoSuchOrder`].
+pub const PROTOCOL_VERSION: u16 = 2;
 
 /// A locomotive, by the number the lab gives it.
 pub type LocoNumber = u16;
@@ -53,6 +54,10 @@ pub enum ToLoco {
     EmergencyStop { reason: String },
     /// Clears an emergency stop or a fault stop; the locomotive then waits for authority.
     Resume,
+    /// Ends order `order`: the locomotive brakes to a stand at the service deceleration (at once,
+    /// if it stands), every authority on the order is withdrawn, and the order is over once it
+    /// stands (its status then names no order). Stopped, the order ends after the Resume.
+    Cancel { order: u32 },
 }
 
 /// Who opened a session to the locomotive.
@@ -216,6 +221,8 @@ pub enum Refusal {
     BadOrder(String),
     #[error("only the controller's session may {0}")]
     NotController(String),
+    #[error("no order {order} under way to cancel")]
+    NoSuchOrder { order: u32 },
 }
 
 /// The authority to run a move of the current order up to `eoa_mm` along its route.

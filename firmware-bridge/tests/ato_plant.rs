@@ -16,7 +16,8 @@ use firmware_bridge::arduino::MotorCommand;
 use firmware_bridge::ato::{Ato, AtoConfig};
 use firmware_bridge::protocol::{
     AtoState, Envelope, Fault, Heading, Move, MoveKind, MovementAuthority, Obstacle, Order,
-    PeerRole, PositionUpdate, Refusal, RouteStep, SpeedSection, StopCause, ToLoco,
+    PROTOCOL_VERSION, PeerRole, PositionUpdate, Refusal, RouteStep, SpeedSection, StopCause,
+    ToLoco,
 };
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -511,6 +512,90 @@ fn an_emergency_stop_from_a_tool_brakes_at_once_and_holds_until_the_controller_r
 }
 
 #[test]
+fn a_cancelled_order_brakes_at_the_service_deceleration_and_ends_standing() {
+    for (seed, speed) in [(40, 350.0), (41, 200.0)] {
+        let mut rig = at_full_speed(seed, speed);
+        let config = *rig.ato.config();
+        let v = rig.plant.speed_mm_per_s;
+        let from_mm = rig.plant.odometer_mm;
+        rig.send(&ToLoco::Cancel { order: 1 }).unwrap();
+        rig.step();
+        assert_eq!(
+            rig.command,
+            MotorCommand::Accelerate {
+                mm_per_s2: -config.service_decel_mm_per_s2
+            }
+        );
+        // Braking, the order is still named; no authority is taken for it any more.
+        assert_eq!(rig.ato.status(rig.now_ns).order, Some(1));
+        assert_eq!(
+            rig.authorise(1, 0, 30_000.0),
+            Err(Refusal::NoSuchMove { order: 1, index: 0 })
+        );
+        assert!(rig.run_until(10.0, |r| r.state() == AtoState::Idle));
+        let run_mm = rig.plant.odometer_mm - from_mm;
+        // The braking distance at the service deceleration through the motor lag, with the
+        // disturbance's 3 % and one control period.
+        let bound_mm = config.braking_distance_mm(v) * 1.03 + v * 0.01;
+        assert!(
+            run_mm <= bound_mm,
+            "{speed}: ran {run_mm:.1} mm, bound {bound_mm:.1}"
+        );
+        assert!(
+            rig.plant.speed_mm_per_s.abs() < 3.0,
+            "{}",
+            rig.plant.speed_mm_per_s
+        );
+        let status = rig.ato.status(rig.now_ns);
+        assert_eq!((status.order, status.move_index), (None, None));
+        rig.run_s(1.0);
+        assert_eq!(rig.command, MotorCommand::Hold);
+        assert_eq!(rig.plant.speed_mm_per_s, 0.0);
+        // A new order is taken at the stand, and runs.
+        rig.start(
+            &order_of(2, vec![drive_move(2000.0, 1500.0, &[(0.0, 200.0)])]),
+            2000.0,
+        );
+        assert!(rig.run_until(20.0, |r| r.state() == AtoState::Arrived));
+    }
+}
+
+#[test]
+fn a_cancel_at_a_stand_ends_the_order_at_once_and_waits_for_a_resume_when_stopped() {
+    let mut rig = Rig::new(42);
+    let order = order_of(3, vec![drive_move(2000.0, 1500.0, &[(0.0, 200.0)])]);
+    rig.send(&ToLoco::Order(order.clone())).unwrap();
+    rig.send(&ToLoco::Cancel { order: 3 }).unwrap();
+    rig.step();
+    assert_eq!(rig.state(), AtoState::Idle);
+    assert_eq!(rig.command, MotorCommand::Hold);
+    assert_eq!(
+        rig.send(&ToLoco::Cancel { order: 3 }),
+        Err(Refusal::NoSuchOrder { order: 3 })
+    );
+    // Only the controller cancels.
+    rig.send(&ToLoco::Order(order)).unwrap();
+    assert!(matches!(
+        rig.ato
+            .on_message(rig.now_ns, &ToLoco::Cancel { order: 3 }, false),
+        Err(Refusal::NotController(_))
+    ));
+    assert_eq!(rig.ato.status(rig.now_ns).order, Some(3));
+    // Emergency-stopped, a cancelled order stays stopped until the Resume, then ends.
+    let stop = ToLoco::EmergencyStop {
+        reason: "operator".to_owned(),
+    };
+    rig.send(&stop).unwrap();
+    rig.send(&ToLoco::Cancel { order: 3 }).unwrap();
+    rig.run_s(0.5);
+    assert_eq!(rig.state(), AtoState::Stopping(StopCause::EmergencyStop));
+    rig.send(&ToLoco::Resume).unwrap();
+    rig.step();
+    assert_eq!(rig.state(), AtoState::Idle);
+    assert_eq!(rig.ato.status(rig.now_ns).order, None);
+}
+
+#[test]
 fn a_position_disagreement_stops_and_is_reported() {
     let mut rig = at_full_speed(30, 250.0);
     let order = 1;
@@ -746,7 +831,7 @@ fn refusals_carry_their_reasons() {
         rig.ato.on_envelope(rig.now_ns, &old, true),
         Err(Refusal::Version {
             got: 0,
-            expected: 1
+            expected: PROTOCOL_VERSION
         })
     );
     assert!(matches!(

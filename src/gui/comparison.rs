@@ -683,6 +683,7 @@ mod tests {
             width_mm: 110.0,
             order: order.map(|(o, _)| o),
             move_index: order.map(|_| 0),
+            cancelling: false,
             destination: order.map(|(_, to)| to.to_owned()),
             ato: None,
             speed_mm_per_s: None,

@@ -339,7 +339,8 @@ impl ReplayIndex {
                 | ToLoco::Position(_)
                 | ToLoco::Heartbeat { .. }
                 | ToLoco::EmergencyStop { .. }
-                | ToLoco::Resume => {}
+                | ToLoco::Resume
+                | ToLoco::Cancel { .. } => {}
             },
             Some((loco, false)) => match parse::<LinkRecord<FromLoco>>(json)?.message {
                 FromLoco::Status(status) => self.loco(loco).statuses.push(json.t, status),
@@ -555,6 +556,8 @@ impl ReplayIndex {
             width_mm: LOCO_WIDTH_MM,
             order: current.map(|(order, _)| order),
             move_index: current.map(|(_, index)| index),
+            // A recording says the cancel was sent, not the dispatcher's state: not shown.
+            cancelling: false,
             destination: current
                 .and(series.destinations.latest(t))
                 .map(|(_, d)| d.clone()),

@@ -130,7 +130,11 @@ impl YardState {
             }
             GuiReply::Cancelled { loco, outcome } => {
                 self.order_answer = Some(match outcome {
-                    Ok(()) => format!("loco {}: order cancelled", loco.0),
+                    Ok(()) => format!(
+                        "loco {}: order cancelled: braking to a stand, the route ahead is freed \
+                         once it stands",
+                        loco.0
+                    ),
                     Err(reason) => format!("loco {}: not cancelled: {reason}", loco.0),
                 });
             }

@@ -11,7 +11,10 @@
 //! - the authority grows as more locks are taken, never shrinks, and is sent again if the
 //!   locomotive's status shows it did not get it;
 //! - from each status the units behind the train's rear are released, and a status saying
-//!   Arrived records the stop ([`StopRecord`]) and leaves the train holding what it stands on.
+//!   Arrived records the stop ([`StopRecord`]) and leaves the train holding what it stands on;
+//! - a cancelled order ([`Dispatcher::cancel`]) gets no more authority; its bridge brakes to a
+//!   stand and ends it, and the first status naming no order frees everything ahead of the
+//!   train's front ([`Cancelled`] says where it stood).
 //!
 //! Orders are sent again until a status names them, at most every [`RESEND_AFTER_MS`].
 
@@ -63,6 +66,25 @@ impl StopRecord {
     }
 }
 
+/// Where a cancelled order's train came to a stand.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Cancelled {
+    pub loco: LocoId,
+    pub order: u32,
+    /// The move it stood on, by index in the order.
+    pub move_index: usize,
+    /// Where it stands, mm along that move (0 when the move had not started).
+    pub along_mm: f64,
+    pub t: Timestamp,
+}
+
+/// Why a cancel is not taken.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum CancelError {
+    #[error("{loco} has no order under way to cancel")]
+    NothingToCancel { loco: LocoId },
+}
+
 /// Why a request is not accepted.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
 pub enum DispatchError {
@@ -97,6 +119,16 @@ struct Job {
     /// The first move may not start before this (the previous order's last dwell).
     not_before: Option<Timestamp>,
     blocked_by: Option<Conflict>,
+    /// The current move's start on the locomotive's odometer, from the latest status naming the
+    /// order (odometer − along): where a cancelled train stands once its status names no order.
+    move_origin: Option<(usize, f64)>,
+    /// When the operator cancelled the order, and when the cancel was last sent.
+    cancel: Option<CancelState>,
+}
+
+#[derive(Clone, Copy, Debug)]
+struct CancelState {
+    sent_at: Option<Timestamp>,
 }
 
 impl Job {
@@ -123,6 +155,7 @@ pub struct Dispatcher {
     jobs: BTreeMap<LocoId, Job>,
     next_order_id: u32,
     stops: Vec<StopRecord>,
+    cancelled: Vec<Cancelled>,
 }
 
 impl Dispatcher {
@@ -133,6 +166,7 @@ impl Dispatcher {
             jobs: BTreeMap::new(),
             next_order_id: 1,
             stops: Vec::new(),
+            cancelled: Vec::new(),
         }
     }
 
@@ -181,9 +215,30 @@ impl Dispatcher {
                 arrived_at: None,
                 not_before,
                 blocked_by: None,
+                move_origin: None,
+                cancel: None,
             },
         );
         Ok(id)
+    }
+
+    /// Cancels `loco`'s order under way: no more authority is granted, [`ToLoco::Cancel`] goes
+    /// out at the next [`Dispatcher::step`] (and again until the bridge's status shows the order
+    /// ended), and once it stands what lies ahead of its front is freed. Returns the order's id.
+    pub fn cancel(&mut self, loco: LocoId) -> Result<u32, CancelError> {
+        let job = self
+            .jobs
+            .get_mut(&loco)
+            .filter(|j| !j.is_done())
+            .ok_or(CancelError::NothingToCancel { loco })?;
+        job.cancel.get_or_insert(CancelState { sent_at: None });
+        job.blocked_by = None;
+        Ok(job.wire.id)
+    }
+
+    /// The cancelled orders whose trains have come to a stand since the last call.
+    pub fn take_cancelled(&mut self) -> Vec<Cancelled> {
+        std::mem::take(&mut self.cancelled)
     }
 
     /// One dispatcher cycle: reads the locomotives' latest statuses, releases behind the trains,
@@ -198,6 +253,10 @@ impl Dispatcher {
         // First every train's progress, so that what one releases is free for all in this cycle.
         for (&loco, job) in &mut self.jobs {
             if let Some(status) = latest_status(statuses, loco, job) {
+                job.move_origin = status
+                    .move_index
+                    .and_then(|k| usize::try_from(k).ok())
+                    .map(|k| (k, status.odometer_mm - status.along_mm));
                 follow_progress(
                     &mut self.interlocking,
                     &mut self.stops,
@@ -207,9 +266,20 @@ impl Dispatcher {
                     status,
                 );
             }
+            if let Some(cancelled) = end_cancelled(&mut self.interlocking, loco, job, now, statuses)
+            {
+                self.cancelled.push(cancelled);
+            }
         }
         for (&loco, job) in &mut self.jobs {
             if job.is_done() {
+                continue;
+            }
+            if let Some(cancel) = job.cancel.as_mut() {
+                if cancel.sent_at.is_none_or(|t| now - t >= resend_after) {
+                    cancel.sent_at = Some(now);
+                    out.push((loco, ToLoco::Cancel { order: job.wire.id }));
+                }
                 continue;
             }
             let Some(status) = latest_status(statuses, loco, job) else {
@@ -243,6 +313,13 @@ impl Dispatcher {
     /// Whether `loco` has no order under way.
     pub fn is_idle(&self, loco: LocoId) -> bool {
         self.jobs.get(&loco).is_none_or(Job::is_done)
+    }
+
+    /// Whether `loco`'s order is cancelled and its train not yet reported standing.
+    pub fn is_cancelling(&self, loco: LocoId) -> bool {
+        self.jobs
+            .get(&loco)
+            .is_some_and(|j| j.cancel.is_some() && !j.is_done())
     }
 
     /// Why `loco`'s current move cannot be given more authority, if something is in the way.
@@ -315,6 +392,42 @@ fn follow_progress(
     job.granted_eoa_mm = None;
     job.authority_sent_at = None;
     job.blocked_by = None;
+}
+
+/// A cancelled job whose bridge ended the order (its newest status names no order, after the
+/// cancel went out): frees what lies ahead of the train's front and behind its rear, and ends the
+/// job. Before any status named the order no authority was granted: the train stands at the
+/// current move's start.
+fn end_cancelled(
+    interlocking: &mut Interlocking,
+    loco: LocoId,
+    job: &mut Job,
+    now: Timestamp,
+    statuses: &[(LocoId, LocoStatus)],
+) -> Option<Cancelled> {
+    job.cancel.filter(|c| c.sent_at.is_some())?;
+    let (_, status) = statuses.iter().rev().find(|(l, _)| *l == loco)?;
+    if job.is_done() || status.order == Some(job.wire.id) {
+        return None;
+    }
+    let mv = job.order.moves.get(job.current)?;
+    let along_mm = match job.move_origin {
+        Some((k, origin_mm)) if k == job.current => status.odometer_mm - origin_mm,
+        _ => 0.0,
+    };
+    interlocking.release_behind(loco, along_mm - mv.reach.rear_mm);
+    interlocking.halt(loco, along_mm + mv.reach.front_mm);
+    let cancelled = Cancelled {
+        loco,
+        order: job.wire.id,
+        move_index: job.current,
+        along_mm,
+        t: now,
+    };
+    job.current = job.order.moves.len();
+    job.arrived_at = None;
+    job.granted_eoa_mm = None;
+    Some(cancelled)
 }
 
 /// Takes more locks for the current move; the authority to send, if it grew or was lost.

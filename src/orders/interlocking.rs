@@ -217,6 +217,20 @@ impl Interlocking {
         before - holding.moving.len()
     }
 
+    /// `loco` stopped short of its move's end with its front at `front_along_mm` along the move:
+    /// the move's units ahead of the front are freed, and it holds the rest standing.
+    pub fn halt(&mut self, loco: LocoId, front_along_mm: f64) {
+        let Some(holding) = self.holdings.get_mut(&loco) else {
+            return;
+        };
+        let moving = std::mem::take(&mut holding.moving);
+        holding.standing.extend(
+            moving
+                .into_iter()
+                .filter(|u| u.needed_from_mm <= front_along_mm),
+        );
+    }
+
     /// Frees everything `loco` holds.
     pub fn release_all(&mut self, loco: LocoId) {
         self.holdings.remove(&loco);

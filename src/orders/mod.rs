@@ -21,7 +21,7 @@ pub mod interlocking;
 pub mod plan;
 pub mod session;
 
-pub use dispatcher::{DispatchError, Dispatcher, StopRecord};
+pub use dispatcher::{CancelError, Cancelled, DispatchError, Dispatcher, StopRecord};
 pub use footprint::{FOULING_POINT_MM, LockItem, LockUnit, Part, Span, TrainReach};
 pub use interlocking::{Conflict, Interlocking, SwitchState};
 pub use plan::{

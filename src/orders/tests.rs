@@ -9,7 +9,7 @@ use super::plan::{
     PlannedMove, PlannedOrder, STEM_CLEARANCE_MM, plan_move, plan_order, pulling_reach,
     standing_units,
 };
-use super::{DispatchError, Dispatcher};
+use super::{CancelError, DispatchError, Dispatcher, FOULING_POINT_MM};
 use crate::measure::LocoId;
 use crate::plan::{Direction, EdgeId, LegPosition, SwitchId, TrackGraph, TrackPos, builtin_layout};
 use crate::time::{Duration, Timestamp};
@@ -540,6 +540,118 @@ mod dispatcher {
         // Nothing is sent for the refused order.
         let out = d.step(t(0), &[]);
         assert!(out.iter().all(|(l, _)| *l == LocoId(1)));
+    }
+
+    #[test]
+    fn a_cancelled_order_frees_the_route_ahead_once_its_bridge_ends_it_standing() {
+        let graph = field();
+        let one = LocoId(1);
+        let mut d = Dispatcher::new(&graph);
+        place(&mut d, &graph, 1, "arrival-2-stop", Direction::Decreasing);
+        place(&mut d, &graph, 2, "main@4000", Direction::Increasing);
+        let planned = order(&graph, 1, "arrival-2-stop", "dead-end-stop");
+        let mv = planned.moves[0].clone();
+        let id = d.request(planned).unwrap();
+        // Loco 2's route meets loco 1's within W6's fouling point (the test above): refused.
+        let crossing = || order(&graph, 2, "main@4000", "main@7000");
+        assert!(d.request(crossing()).is_err());
+        assert_eq!(d.step(t(0), &[]).len(), 1, "the order");
+
+        // Under way at 250 mm/s, short of W6 and its fouling point, the operator cancels.
+        let w6 = mv
+            .switches
+            .iter()
+            .find(|s| s.switch == switch(&graph, "W6"))
+            .unwrap();
+        let stand_mm = w6.node_mm - FOULING_POINT_MM - mv.reach.front_mm - 100.0;
+        assert!(stand_mm > 200.0, "W6 is {:.0} mm along", w6.node_mm);
+        let origin_mm = 5000.0;
+        let on_move = |along_mm: f64, speed_mm_per_s: f64| LocoStatus {
+            odometer_mm: origin_mm + along_mm,
+            speed_mm_per_s,
+            ..status(id, 0, AtoState::Driving, along_mm, 0.0)
+        };
+        assert!(authority(&d.step(t(50), &[(one, on_move(0.0, 0.0))]), one).is_some());
+        d.step(t(1000), &[(one, on_move(stand_mm - 200.0, 250.0))]);
+        assert_eq!(d.cancel(one), Ok(id));
+        assert!(d.is_cancelling(one));
+        let cancel = vec![(one, ToLoco::Cancel { order: id })];
+        assert_eq!(
+            d.step(t(1050), &[(one, on_move(stand_mm - 180.0, 240.0))]),
+            cancel
+        );
+        // Braking, its status still names the order: nothing is freed, no authority is granted,
+        // and the cancel goes again after RESEND_AFTER_MS.
+        assert!(
+            d.step(t(1300), &[(one, on_move(stand_mm - 40.0, 100.0))])
+                .is_empty()
+        );
+        assert!(d.request(crossing()).is_err());
+        assert!(d.take_cancelled().is_empty());
+        assert_eq!(
+            d.step(t(1600), &[(one, on_move(stand_mm - 1.0, 3.0))]),
+            cancel
+        );
+
+        // The bridge ended the order standing at `stand_mm` (its odometer says where).
+        let ended = LocoStatus {
+            order: None,
+            move_index: None,
+            along_mm: 0.0,
+            state: AtoState::Idle,
+            ..on_move(stand_mm, 0.0)
+        };
+        assert!(d.step(t(1650), &[(one, ended.clone())]).is_empty());
+        let [cancelled] = &d.take_cancelled()[..] else {
+            panic!("no cancelled order")
+        };
+        assert_eq!(
+            (cancelled.loco, cancelled.order, cancelled.move_index),
+            (one, id, 0)
+        );
+        assert!((cancelled.along_mm - stand_mm).abs() < TOLERANCE_MM);
+        assert!(d.is_idle(one) && !d.is_cancelling(one));
+        assert_eq!(
+            d.cancel(one),
+            Err(CancelError::NothingToCancel { loco: one })
+        );
+        assert!(d.step(t(2500), &[(one, ended)]).is_empty());
+        // It holds only what it stands on; loco 2 may cross ahead of it now.
+        let front_mm = stand_mm + mv.reach.front_mm;
+        let held = d.interlocking().held_by(one);
+        assert!(!held.is_empty());
+        assert!(held.iter().all(|u| u.needed_from_mm <= front_mm));
+        d.request(crossing()).unwrap();
+        assert!(d.interlocking().find_conflict().is_none());
+    }
+
+    #[test]
+    fn an_order_cancelled_before_its_bridge_named_it_ends_where_the_train_stands() {
+        let graph = field();
+        let one = LocoId(1);
+        let mut d = Dispatcher::new(&graph);
+        place(&mut d, &graph, 1, "arrival-2-stop", Direction::Decreasing);
+        let id = d
+            .request(order(&graph, 1, "arrival-2-stop", "dead-end-stop"))
+            .unwrap();
+        d.step(t(0), &[]);
+        d.cancel(one).unwrap();
+        let idle = LocoStatus {
+            order: None,
+            move_index: None,
+            ..status(id, 0, AtoState::Idle, 0.0, 0.0)
+        };
+        // The cancel goes out behind the order, and then the job ends at the move's start.
+        assert_eq!(
+            d.step(t(50), &[(one, idle.clone())]),
+            vec![(one, ToLoco::Cancel { order: id })]
+        );
+        assert!(d.step(t(100), &[(one, idle)]).is_empty());
+        let [cancelled] = &d.take_cancelled()[..] else {
+            panic!("no cancelled order")
+        };
+        assert_eq!(cancelled.along_mm, 0.0);
+        assert!(d.is_idle(one));
     }
 
     #[test]

@@ -321,6 +321,15 @@ impl Controller {
                 self.send(i, now, message);
             }
         }
+        for cancelled in self.dispatcher.take_cancelled() {
+            if let Some(loco) = self.locos.iter_mut().find(|l| l.id == cancelled.loco)
+                && let Some((id, last)) = &loco.current
+                && *id == cancelled.order
+            {
+                (loco.standing, loco.facing) =
+                    standing_after(&self.graph, last, cancelled.along_mm);
+            }
+        }
         for i in 0..self.locos.len() {
             if let Some(update) = position_update_of(&self.graph, &self.locos[i]) {
                 self.send(i, now, ToLoco::Position(update));
@@ -386,14 +395,19 @@ impl Controller {
                 let reply = self.dispatch_operator(&command, exchange);
                 self.replies.push(GuiReply::Order { command, reply });
             }
-            GuiCommand::Cancel(loco) => self.replies.push(GuiReply::Cancelled {
-                loco,
-                outcome: Err(
-                    "cancelling an order under way is not supported yet: stop the \
-                              yard with the emergency stop"
-                        .to_owned(),
-                ),
-            }),
+            GuiCommand::Cancel(loco) => {
+                let outcome = self.dispatcher.cancel(loco).map(|_| ());
+                if outcome.is_ok()
+                    && let Some(l) = self.locos.iter_mut().find(|l| l.id == loco)
+                {
+                    // Under the operator's orders from now on, as after an operator's order.
+                    l.pending.clear();
+                }
+                self.replies.push(GuiReply::Cancelled {
+                    loco,
+                    outcome: outcome.map_err(|e| e.to_string()),
+                });
+            }
             GuiCommand::EmergencyStop => {
                 for i in 0..self.locos.len() {
                     let seq = self.locos[i].link.send(ToLoco::EmergencyStop {
@@ -475,8 +489,8 @@ impl Controller {
         };
         match self.dispatcher.request(order) {
             Ok(id) => {
-                if let Some((_, last)) = &loco.current
-                    && let Some(status) = &loco.status
+                if let Some((id, last)) = &loco.current
+                    && let Some(status) = loco.status.as_ref().filter(|s| s.order == Some(*id))
                 {
                     (loco.standing, loco.facing) =
                         standing_after(&self.graph, last, status.along_mm);

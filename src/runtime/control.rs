@@ -13,7 +13,8 @@ pub enum GuiCommand {
     Preview(OrderCommand),
     /// Plan, lock and dispatch an order: the backend answers [`GuiReply::Order`].
     Dispatch(OrderCommand),
-    /// Cancel a locomotive's order under way (it stops at the authority it has).
+    /// Cancel a locomotive's order under way: its bridge brakes to a stand at the service
+    /// deceleration, and the route ahead of it is freed once it stands.
     Cancel(LocoId),
     /// Stop every locomotive now; the backend answers [`GuiReply::Estop`] per locomotive.
     EmergencyStop,

@@ -568,11 +568,11 @@ impl LiveController {
             }
             GuiCommand::Cancel(loco) => Some(GuiReply::Cancelled {
                 loco,
-                outcome: Err(
-                    "cancelling an order under way is not supported yet: stop the \
-                              yard with the emergency stop"
-                        .to_owned(),
-                ),
+                outcome: self
+                    .dispatcher
+                    .cancel(loco)
+                    .map(|_| ())
+                    .map_err(|e| e.to_string()),
             }),
             GuiCommand::EmergencyStop
             | GuiCommand::Release

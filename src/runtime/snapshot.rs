@@ -152,6 +152,8 @@ pub struct LocoDetail {
     /// The order under way and its move, if any.
     pub order: Option<u32>,
     pub move_index: Option<u32>,
+    /// The order is cancelled and the train not yet reported standing.
+    pub cancelling: bool,
     /// Where the order takes it (a place's name, or a track position).
     pub destination: Option<String>,
     pub ato: Option<AtoState>,
@@ -321,6 +323,7 @@ impl ControllerView<'_> {
                 width_mm: LOCO_WIDTH_MM,
                 order: current.map(|(order, _, _)| order),
                 move_index: current.map(|(_, index, _)| index),
+                cancelling: self.dispatcher.is_cancelling(l.loco),
                 destination: current.map(|(_, _, mv)| mv.target.clone()),
                 ato: l.status.map(|s| s.state),
                 speed_mm_per_s: l.status.map(|s| s.speed_mm_per_s),

@@ -11,8 +11,9 @@ use std::time::Duration;
 
 use egui_kittest::Harness;
 use egui_kittest::kittest::Queryable;
+use firmware_bridge::protocol::AtoState;
 use yardmaster::gui::app::{ESTOP_LABEL, RELEASE_LABEL};
-use yardmaster::gui::views::orders::OrderForm;
+use yardmaster::gui::views::orders::{OrderForm, cancel_label};
 use yardmaster::gui::{GuiCommand, GuiSource, OrderPreview, YardmasterApp, gui_link};
 use yardmaster::plan::builtin_layout;
 use yardmaster::runtime::snapshot::LinkState;
@@ -148,6 +149,7 @@ fn wait_for(
 /// Fills the order form with `form`, presses Preview and waits for the backend's plan.
 fn preview(harness: &mut Harness<'_, YardmasterApp>, form: OrderForm) -> OrderPreview {
     harness.state_mut().ui.form = form;
+    harness.state_mut().state.preview = None;
     harness.step();
     harness.get_by_label("Preview").click();
     harness.step();
@@ -273,6 +275,79 @@ fn an_order_is_previewed_then_dispatched_and_shown_under_way() {
 }
 
 #[test]
+fn an_order_under_way_is_cancelled_and_the_next_is_planned_from_where_it_stopped() {
+    let (app, _yard) = window();
+    let mut harness = harness(app);
+    wait_for_links(&mut harness);
+    let form = OrderForm {
+        loco: 1,
+        to: "straight-stop".to_owned(),
+        ..OrderForm::default()
+    };
+    let first = preview(&mut harness, form.clone());
+    harness.get_by_label("Dispatch").click();
+    harness.step();
+    wait_for(&mut harness, "loco 1 at speed", |h| {
+        h.state().state.detail.as_ref().is_some_and(|d| {
+            d.locos
+                .iter()
+                .any(|l| l.loco.0 == 1 && l.speed_mm_per_s.is_some_and(|v| v > 100.0))
+        })
+    });
+    harness.step();
+    let order = harness
+        .state()
+        .state
+        .detail
+        .as_ref()
+        .and_then(|d| d.locos.iter().find(|l| l.loco.0 == 1))
+        .and_then(|l| l.order)
+        .unwrap_or_else(|| panic!("loco 1 has no order under way"));
+    harness.get_by_label(&cancel_label(order)).click();
+    harness.step();
+    assert!(
+        harness
+            .state()
+            .sent
+            .contains(&GuiCommand::Cancel(yardmaster::measure::LocoId(1)))
+    );
+    wait_for(&mut harness, "the cancel's answer", |h| {
+        h.state()
+            .state
+            .order_answer
+            .as_deref()
+            .is_some_and(|a| a.contains("order cancelled"))
+    });
+    // It brakes to a stand short of its destination, and the order is over.
+    wait_for(&mut harness, "loco 1 standing with no order", |h| {
+        h.state().state.detail.as_ref().is_some_and(|d| {
+            d.locos.iter().any(|l| {
+                l.loco.0 == 1
+                    && l.order.is_none()
+                    && l.ato == Some(AtoState::Idle)
+                    && l.speed_mm_per_s.is_some_and(|v| v.abs() < 2.0)
+            })
+        })
+    });
+    harness.step();
+    assert!(harness.query_by_label(&cancel_label(order)).is_none());
+    // The next order starts where it stands: a shorter way to the same stop, and it is taken.
+    let second = preview(&mut harness, form);
+    let (before, after) = (first.moves[0].length_mm, second.moves[0].length_mm);
+    assert!(after < before - 100.0, "{before:.0} mm then {after:.0} mm");
+    assert_eq!(second.conflict, None);
+    harness.get_by_label("Dispatch").click();
+    harness.step();
+    wait_for(&mut harness, "the second order's answer", |h| {
+        h.state()
+            .state
+            .order_answer
+            .as_deref()
+            .is_some_and(|a| a.contains("under way"))
+    });
+}
+
+#[test]
 fn a_conflicting_order_shows_the_interlockings_reason_and_is_not_dispatched() {
     let (app, _yard) = window();
     let mut harness = harness(app);
@@ -311,7 +386,7 @@ fn a_conflicting_order_shows_the_interlockings_reason_and_is_not_dispatched() {
 /// click to it (the budget's figure: `cargo test --test integration gui::in_the_lab -- --nocapture`).
 #[test]
 fn in_the_lab_the_emergency_stop_reaches_every_bridge_without_the_controller() {
-    use firmware_bridge::protocol::{AtoState, StopCause};
+    use firmware_bridge::protocol::StopCause;
     use firmware_bridge::secure::Psk;
     use std::sync::mpsc::sync_channel;
     use yardmaster::runtime::lab_gui::route_lab_commands;
@@ -419,7 +494,7 @@ fn a_file_that_cannot_be_read_is_shown_in_the_window() {
 /// thread of its own observed by the window; an order previewed on the lab's plan, dispatched
 /// through the router to the controller, and the bridge gets it.
 #[test]
-fn the_live_controller_behind_the_window_previews_and_dispatches_an_order() {
+fn the_live_controller_behind_the_window_previews_dispatches_and_cancels_an_order() {
     use firmware_bridge::secure::Psk;
     use std::sync::mpsc::sync_channel;
     use yardmaster::gui::channel::CHANNEL_BOUND;
@@ -525,6 +600,32 @@ fn the_live_controller_behind_the_window_previews_and_dispatches_an_order() {
     assert!(answer.contains("order 1 under way"), "{answer}");
     let status = bridge.status.clone();
     assert!(wait_until(|| status.borrow().order == Some(1)));
+    // Cancelled from the window, the bridge ends the order (it stands: at once).
+    wait_for(&mut harness, "order 1 under way in the window", |h| {
+        h.state()
+            .state
+            .detail
+            .as_ref()
+            .is_some_and(|d| d.locos.iter().any(|l| l.order == Some(1)))
+    });
+    harness.step();
+    harness.get_by_label(&cancel_label(1)).click();
+    harness.step();
+    wait_for(&mut harness, "the cancel's answer", |h| {
+        h.state()
+            .state
+            .order_answer
+            .as_deref()
+            .is_some_and(|a| a.contains("order cancelled"))
+    });
+    assert!(wait_until(|| status.borrow().order.is_none()));
+    wait_for(&mut harness, "no order under way in the window", |h| {
+        h.state()
+            .state
+            .detail
+            .as_ref()
+            .is_some_and(|d| d.locos.iter().all(|l| l.order.is_none()))
+    });
     stop.store(true, Ordering::Relaxed);
     controller_thread
         .join()

@@ -50,6 +50,7 @@ fn loco(id: u16, name: &str, link: LinkState, silence_ms: i64) -> LocoDetail {
         width_mm: 110.0,
         order: None,
         move_index: None,
+        cancelling: false,
         destination: None,
         ato: None,
         speed_mm_per_s: None,

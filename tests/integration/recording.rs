@@ -646,10 +646,8 @@ fn a_replay_that_stops_at_damage_or_differs_exits_3_with_its_figures() {
         damage.starts_with("the recording is damaged at byte "),
         "{damage}"
     );
-    assert!(
-        damage.contains(": the file ends inside a record"),
-        "{damage}"
-    );
+    // Inside a record, or inside a record's 9-byte opcode and length: where 3/5 falls.
+    assert!(damage.contains(": the file ends "), "{damage}");
     assert_eq!(
         stderr,
         format!(

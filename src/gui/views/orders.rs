@@ -1,7 +1,7 @@
 //! Orders: pick a locomotive and a destination (from the list, or a click on the map), optionally
 //! couple; preview the route, its switches, the conflicts the interlocking would name and the speed
-//! profile; dispatch. Below, each locomotive's order under way, ATO state, speed,
-//! authority, distance to go and last stop's error.
+//! profile; dispatch. Below, each locomotive's order under way (with its cancel button), ATO
+//! state, speed, authority, distance to go and last stop's error.
 
 use egui::{Color32, RichText, Ui};
 
@@ -158,17 +158,31 @@ pub fn show(
         ui.label(answer);
     }
     ui.separator();
-    under_way(ui, state);
+    under_way(ui, state, commands);
 }
 
-/// Each locomotive's order under way.
-fn under_way(ui: &mut Ui, state: &YardState) {
+/// The button that cancels `order` (one per locomotive with an order under way).
+pub fn cancel_label(order: u32) -> String {
+    format!("Cancel order {order}")
+}
+
+/// Each locomotive's order under way, with its cancel button.
+fn under_way(ui: &mut Ui, state: &YardState, commands: &mut Vec<GuiCommand>) {
     let Some(detail) = &state.detail else {
         ui.label("waiting for the yard");
         return;
     };
     egui::Grid::new("under-way").striped(true).show(ui, |ui| {
-        for h in ["loco", "order", "to", "ATO", "speed", "to go", "last stop"] {
+        for h in [
+            "loco",
+            "order",
+            "to",
+            "ATO",
+            "speed",
+            "to go",
+            "last stop",
+            "",
+        ] {
             ui.label(RichText::new(h).strong());
         }
         ui.end_row();
@@ -189,6 +203,19 @@ fn under_way(ui: &mut Ui, state: &YardState) {
                 l.last_stop_error_mm
                     .map_or_else(|| "-".to_owned(), |e| format!("{e:+.1} mm")),
             );
+            match l.order {
+                Some(_) if l.cancelling => {
+                    ui.label("cancelling");
+                }
+                Some(order) => {
+                    if ui.button(cancel_label(order)).clicked() {
+                        commands.push(GuiCommand::Cancel(l.loco));
+                    }
+                }
+                None => {
+                    ui.label("");
+                }
+            }
             ui.end_row();
         }
     });
