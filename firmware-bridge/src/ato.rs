@@ -38,6 +38,11 @@
 //!   `Resume`). A fail-safe stop other than the link's is cleared by the controller's `Resume`
 //!   (at a stand), after which every authority must be granted anew.
 //!
+//! - **Cancel.** The controller's `Cancel`: no later move starts and no authority is taken for
+//!   the order; the service brake to a stand, still supervised against the current end of
+//!   authority; standing, the order is over (Idle, no order in the status). Stopped by a fail-safe
+//!   reaction, it ends after the `Resume`.
+//!
 //! Moves run in index order; a move starts when it has authority beyond where it stands and the
 //! previous one has arrived, and `along_mm` restarts at 0 for it. The heading is the yard's affair:
 //! the ATO only knows speed along the move, never negative.
@@ -684,10 +689,12 @@ impl Ato {
         Ok(())
     }
 
-    /// Withdraws every authority on `order`; the control step then brakes to a stand and ends it.
+    /// Cancels `order`: the later moves' authorities are withdrawn and no more is taken; the
+    /// control step then brakes to a stand and ends it. An order not running (over already, or
+    /// never received: a cancel sent again crosses the end) is acknowledged: nothing is left to do.
     fn cancel(&mut self, order: u32) -> Result<(), Refusal> {
         let Some(running) = self.running.as_mut().filter(|r| r.order.id == order) else {
-            return Err(Refusal::NoSuchOrder { order });
+            return Ok(());
         };
         running.cancelled = true;
         for eoa in running.authority_mm.iter_mut().skip(running.current + 1) {
@@ -866,12 +873,16 @@ impl Ato {
             AtoState::Arrived | AtoState::WaitingForAuthority | AtoState::Driving
                 if self.running.as_ref().is_some_and(|r| r.cancelled) =>
             {
-                if !standing {
-                    return self.service_brake();
+                if standing {
+                    self.running = None;
+                    self.state = AtoState::Idle;
+                    return MotorCommand::Hold;
                 }
-                self.running = None;
-                self.state = AtoState::Idle;
-                MotorCommand::Hold
+                if self.overspeed_while_cancelling(now_ns) {
+                    self.stop(StopCause::Overspeed);
+                    return MotorCommand::EmergencyBrake;
+                }
+                self.service_brake()
             }
             AtoState::Arrived => {
                 self.start_next_move(now_ns);
@@ -883,6 +894,22 @@ impl Ato {
             }
             AtoState::WaitingForAuthority | AtoState::Driving => self.drive(now_ns),
         }
+    }
+
+    /// Braking for a cancel, faster than the supervision lets pass against the current move's end
+    /// of authority (the brake is not biting: wheel slip, a gradient).
+    fn overspeed_while_cancelling(&self, now_ns: i64) -> bool {
+        let along_mm = self.along_mm(now_ns);
+        let Some(running) = self.running.as_ref() else {
+            return false;
+        };
+        let Some(m) = running.current_move() else {
+            return false;
+        };
+        let eoa_mm = running.current_eoa_mm().unwrap_or(along_mm);
+        let speed = self.filter.estimate(now_ns).speed_mm_per_s;
+        speed
+            > self.supervised_speed(m, eoa_mm, along_mm) + self.config.overspeed_tolerance_mm_per_s
     }
 
     fn service_brake(&self) -> MotorCommand {

@@ -571,7 +571,6 @@ pub(crate) mod tests {
                 .prop_map(|(asked_mm, min_mm)| Refusal::ShortenedWhileMoving { asked_mm, min_mm }),
             text().prop_map(Refusal::BadOrder),
             text().prop_map(Refusal::NotController),
-            any::<u32>().prop_map(|order| Refusal::NoSuchOrder { order }),
         ]
     }
 

@@ -9,7 +9,7 @@
 use serde::{Deserialize, Serialize};
 
 /// The version both ends speak; an envelope of another version is refused.
-/// Version 2 added [`ToLoco::Cancel`] and [`Refusal::NoSuchOrder`].
+/// Version 2 added [`ToLoco::Cancel`].
 pub const PROTOCOL_VERSION: u16 = 2;
 
 /// A locomotive, by the number the lab gives it.
@@ -54,9 +54,11 @@ pub enum ToLoco {
     EmergencyStop { reason: String },
     /// Clears an emergency stop or a fault stop; the locomotive then waits for authority.
     Resume,
-    /// Ends order `order`: the locomotive brakes to a stand at the service deceleration (at once,
-    /// if it stands), every authority on the order is withdrawn, and the order is over once it
-    /// stands (its status then names no order). Stopped, the order ends after the Resume.
+    /// Ends order `order`: no later move starts and no more authority is taken for it; the
+    /// locomotive brakes to a stand at the service deceleration (supervised against the current
+    /// move's end of authority, which stays in force meanwhile) and the order is over once it
+    /// stands (its status then names no order). Stopped, the order ends after the Resume. An order
+    /// it is not running is acknowledged: there is nothing left to cancel.
     Cancel { order: u32 },
 }
 
@@ -221,8 +223,6 @@ pub enum Refusal {
     BadOrder(String),
     #[error("only the controller's session may {0}")]
     NotController(String),
-    #[error("no order {order} under way to cancel")]
-    NoSuchOrder { order: u32 },
 }
 
 /// The authority to run a move of the current order up to `eoa_mm` along its route.

@@ -561,6 +561,38 @@ fn a_cancelled_order_brakes_at_the_service_deceleration_and_ends_standing() {
 }
 
 #[test]
+fn braking_for_a_cancel_is_still_supervised() {
+    let mut rig = at_full_speed(43, 150.0);
+    rig.send(&ToLoco::Cancel { order: 1 }).unwrap();
+    // The brake does not bite: the motor runs away whatever the ATO demands.
+    let dt_s = CONTROL_PERIOD_NS as f64 / 1e9 / f64::from(PLANT_SUBSTEPS);
+    let mut tripped = false;
+    for _ in 0..300 {
+        for _ in 0..PLANT_SUBSTEPS {
+            rig.plant.step(1e9, dt_s, &mut rig.rng);
+        }
+        rig.now_ns += CONTROL_PERIOD_NS;
+        let t_us = u64::try_from(rig.now_ns / 1000).unwrap() + ARDUINO_CLOCK_OFFSET_US;
+        rig.ato.on_encoder(rig.now_ns, rig.plant.ticks(), t_us);
+        rig.ato
+            .on_message(rig.now_ns, &ToLoco::Heartbeat { t_ns: rig.now_ns }, true)
+            .unwrap();
+        if rig.ato.tick(rig.now_ns) == MotorCommand::EmergencyBrake {
+            tripped = true;
+            break;
+        }
+    }
+    assert!(
+        tripped,
+        "no emergency brake at {} mm/s",
+        rig.plant.speed_mm_per_s
+    );
+    assert_eq!(rig.state(), AtoState::Stopping(StopCause::Overspeed));
+    let trip_mm_per_s = 150.0 + rig.ato.config().overspeed_tolerance_mm_per_s;
+    assert!(rig.ato.status(rig.now_ns).speed_mm_per_s > trip_mm_per_s);
+}
+
+#[test]
 fn a_cancel_at_a_stand_ends_the_order_at_once_and_waits_for_a_resume_when_stopped() {
     let mut rig = Rig::new(42);
     let order = order_of(3, vec![drive_move(2000.0, 1500.0, &[(0.0, 200.0)])]);
@@ -569,10 +601,9 @@ fn a_cancel_at_a_stand_ends_the_order_at_once_and_waits_for_a_resume_when_stoppe
     rig.step();
     assert_eq!(rig.state(), AtoState::Idle);
     assert_eq!(rig.command, MotorCommand::Hold);
-    assert_eq!(
-        rig.send(&ToLoco::Cancel { order: 3 }),
-        Err(Refusal::NoSuchOrder { order: 3 })
-    );
+    // Sent again after the order ended, a cancel is acknowledged and changes nothing.
+    assert_eq!(rig.send(&ToLoco::Cancel { order: 3 }), Ok(()));
+    assert_eq!(rig.state(), AtoState::Idle);
     // Only the controller cancels.
     rig.send(&ToLoco::Order(order)).unwrap();
     assert!(matches!(

@@ -462,7 +462,10 @@ fn log_live(event: &LiveEvent) {
         | LiveEvent::Marvelmind(
             MarvelmindEvent::Connected { .. } | MarvelmindEvent::ClockPlaced { .. },
         ) => info!(target: LIFECYCLE, "{line}"),
-        LiveEvent::Placed { .. } | LiveEvent::Held { .. } | LiveEvent::Order { .. } => {
+        LiveEvent::Placed { .. }
+        | LiveEvent::Held { .. }
+        | LiveEvent::Order { .. }
+        | LiveEvent::Cancelled { .. } => {
             info!("{line}");
         }
     }

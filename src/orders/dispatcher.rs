@@ -13,18 +13,20 @@
 //! - from each status the units behind the train's rear are released, and a status saying
 //!   Arrived records the stop ([`StopRecord`]) and leaves the train holding what it stands on;
 //! - a cancelled order ([`Dispatcher::cancel`]) gets no more authority; its bridge brakes to a
-//!   stand and ends it, and the first status naming no order frees everything ahead of the
-//!   train's front ([`Cancelled`] says where it stood).
+//!   stand and ends it, and the first status naming no order, standing, frees what lies beyond
+//!   the train's front and the overlap ([`Cancelled`] says where it stood).
 //!
-//! Orders are sent again until a status names them, at most every [`RESEND_AFTER_MS`].
+//! Orders are sent again until a status names them (or they are cancelled), and cancels until a
+//! status shows the order over, at most every [`RESEND_AFTER_MS`].
 
 use std::collections::BTreeMap;
 
+use firmware_bridge::ato::STANDSTILL_MM_PER_S;
 use firmware_bridge::protocol::{AtoState, LocoStatus, MovementAuthority, Order, ToLoco};
 
 use super::footprint::LockUnit;
 use super::interlocking::{Conflict, Interlocking};
-use super::plan::{PlannedMove, PlannedOrder};
+use super::plan::{AUTHORITY_OVERLAP_MM, PlannedMove, PlannedOrder};
 use crate::measure::LocoId;
 use crate::plan::TrackGraph;
 use crate::time::{Duration, Timestamp};
@@ -73,8 +75,10 @@ pub struct Cancelled {
     pub order: u32,
     /// The move it stood on, by index in the order.
     pub move_index: usize,
-    /// Where it stands, mm along that move (0 when the move had not started).
-    pub along_mm: f64,
+    /// Where it stands, mm along that move (0 when the move had not started); `None` when its
+    /// odometer went back since the order was last named (the bridge or its Arduino restarted):
+    /// the train then keeps every unit it had locked.
+    pub along_mm: Option<f64>,
     pub t: Timestamp,
 }
 
@@ -120,14 +124,24 @@ struct Job {
     not_before: Option<Timestamp>,
     blocked_by: Option<Conflict>,
     /// The current move's start on the locomotive's odometer, from the latest status naming the
-    /// order (odometer − along): where a cancelled train stands once its status names no order.
-    move_origin: Option<(usize, f64)>,
-    /// When the operator cancelled the order, and when the cancel was last sent.
+    /// order: where a cancelled train stands once its status names no order.
+    move_origin: Option<MoveOrigin>,
+    /// Set once the operator cancelled the order.
     cancel: Option<CancelState>,
+}
+
+/// Where a move started on the locomotive's odometer, and the encoder's count when last seen (a
+/// count that went back is a restart, and the odometer means nothing any more).
+#[derive(Clone, Copy, Debug)]
+struct MoveOrigin {
+    move_index: usize,
+    odometer_mm: f64,
+    encoder_ticks: u64,
 }
 
 #[derive(Clone, Copy, Debug)]
 struct CancelState {
+    /// When the cancel was last sent.
     sent_at: Option<Timestamp>,
 }
 
@@ -253,10 +267,18 @@ impl Dispatcher {
         // First every train's progress, so that what one releases is free for all in this cycle.
         for (&loco, job) in &mut self.jobs {
             if let Some(status) = latest_status(statuses, loco, job) {
-                job.move_origin = status
+                // Of the current move only: after an arrival the next move's origin is where it
+                // arrived (set there) until a status names the next move.
+                if status
                     .move_index
-                    .and_then(|k| usize::try_from(k).ok())
-                    .map(|k| (k, status.odometer_mm - status.along_mm));
+                    .is_some_and(|k| usize::try_from(k).is_ok_and(|k| k == job.current))
+                {
+                    job.move_origin = Some(MoveOrigin {
+                        move_index: job.current,
+                        odometer_mm: status.odometer_mm - status.along_mm,
+                        encoder_ticks: status.encoder_ticks,
+                    });
+                }
                 follow_progress(
                     &mut self.interlocking,
                     &mut self.stops,
@@ -388,16 +410,22 @@ fn follow_progress(
     interlocking.arrive(loco, mv);
     job.arrived_at = Some(now);
     job.current += 1;
+    job.move_origin = Some(MoveOrigin {
+        move_index: job.current,
+        odometer_mm: status.odometer_mm,
+        encoder_ticks: status.encoder_ticks,
+    });
     job.locked = 0;
     job.granted_eoa_mm = None;
     job.authority_sent_at = None;
     job.blocked_by = None;
 }
 
-/// A cancelled job whose bridge ended the order (its newest status names no order, after the
-/// cancel went out): frees what lies ahead of the train's front and behind its rear, and ends the
-/// job. Before any status named the order no authority was granted: the train stands at the
-/// current move's start.
+/// A cancelled job whose bridge ended the order (its newest status names no order and stands,
+/// after the cancel went out): frees what lies beyond the train's front and the overlap and behind
+/// its rear, and ends the job. Before any status named the order no authority was granted: the
+/// train stands at the current move's start. An odometer that went back (a restart) says nothing
+/// of where it stands: it keeps everything.
 fn end_cancelled(
     interlocking: &mut Interlocking,
     loco: LocoId,
@@ -407,16 +435,23 @@ fn end_cancelled(
 ) -> Option<Cancelled> {
     job.cancel.filter(|c| c.sent_at.is_some())?;
     let (_, status) = statuses.iter().rev().find(|(l, _)| *l == loco)?;
-    if job.is_done() || status.order == Some(job.wire.id) {
+    let standing = status.state == AtoState::Idle && status.speed_mm_per_s <= STANDSTILL_MM_PER_S;
+    if job.is_done() || status.order == Some(job.wire.id) || !standing {
         return None;
     }
     let mv = job.order.moves.get(job.current)?;
     let along_mm = match job.move_origin {
-        Some((k, origin_mm)) if k == job.current => status.odometer_mm - origin_mm,
-        _ => 0.0,
+        Some(o) if o.encoder_ticks > status.encoder_ticks => None,
+        Some(o) if o.move_index == job.current => Some(status.odometer_mm - o.odometer_mm),
+        _ => Some(0.0),
     };
-    interlocking.release_behind(loco, along_mm - mv.reach.rear_mm);
-    interlocking.halt(loco, along_mm + mv.reach.front_mm);
+    match along_mm {
+        Some(along_mm) => {
+            interlocking.release_behind(loco, along_mm - mv.reach.rear_mm);
+            interlocking.halt(loco, along_mm + mv.reach.front_mm + AUTHORITY_OVERLAP_MM);
+        }
+        None => interlocking.halt(loco, f64::INFINITY),
+    }
     let cancelled = Cancelled {
         loco,
         order: job.wire.id,

@@ -592,6 +592,7 @@ mod dispatcher {
             d.step(t(1600), &[(one, on_move(stand_mm - 1.0, 3.0))]),
             cancel
         );
+        let held_before = d.interlocking().held_by(one).len();
 
         // The bridge ended the order standing at `stand_mm` (its odometer says where).
         let ended = LocoStatus {
@@ -609,17 +610,24 @@ mod dispatcher {
             (cancelled.loco, cancelled.order, cancelled.move_index),
             (one, id, 0)
         );
-        assert!((cancelled.along_mm - stand_mm).abs() < TOLERANCE_MM);
+        assert!(
+            cancelled
+                .along_mm
+                .is_some_and(|a| (a - stand_mm).abs() < TOLERANCE_MM),
+            "{cancelled:?}"
+        );
         assert!(d.is_idle(one) && !d.is_cancelling(one));
         assert_eq!(
             d.cancel(one),
             Err(CancelError::NothingToCancel { loco: one })
         );
         assert!(d.step(t(2500), &[(one, ended)]).is_empty());
-        // It holds only what it stands on; loco 2 may cross ahead of it now.
-        let front_mm = stand_mm + mv.reach.front_mm;
+        // It holds what it stands on (the route's units under its body among them) and the
+        // overlap; loco 2 may cross ahead of it now.
+        let front_mm = stand_mm + mv.reach.front_mm + AUTHORITY_OVERLAP_MM;
         let held = d.interlocking().held_by(one);
-        assert!(!held.is_empty());
+        assert!(held.len() < held_before, "{} of {held_before}", held.len());
+        assert!(held.iter().any(|u| u.needed_from_mm.is_finite()));
         assert!(held.iter().all(|u| u.needed_from_mm <= front_mm));
         d.request(crossing()).unwrap();
         assert!(d.interlocking().find_conflict().is_none());
@@ -650,7 +658,51 @@ mod dispatcher {
         let [cancelled] = &d.take_cancelled()[..] else {
             panic!("no cancelled order")
         };
-        assert_eq!(cancelled.along_mm, 0.0);
+        assert_eq!(cancelled.along_mm, Some(0.0));
+        assert!(d.is_idle(one));
+    }
+
+    #[test]
+    fn a_bridge_that_restarted_during_a_cancel_keeps_everything_it_had_locked() {
+        let graph = field();
+        let one = LocoId(1);
+        let mut d = Dispatcher::new(&graph);
+        place(&mut d, &graph, 1, "arrival-2-stop", Direction::Decreasing);
+        let id = d
+            .request(order(&graph, 1, "arrival-2-stop", "dead-end-stop"))
+            .unwrap();
+        d.step(t(0), &[]);
+        let driving = LocoStatus {
+            odometer_mm: 5300.0,
+            encoder_ticks: 3400,
+            speed_mm_per_s: 250.0,
+            ..status(id, 0, AtoState::Driving, 300.0, 0.0)
+        };
+        d.step(t(50), &[(one, driving.clone())]);
+        d.cancel(one).unwrap();
+        d.step(t(100), &[(one, driving)]);
+        let held = d.interlocking().held_by(one).len();
+        // Restarted, the bridge names no order and counts from 0; rolling, it is waited for.
+        let restarted = LocoStatus {
+            order: None,
+            move_index: None,
+            odometer_mm: 12.0,
+            encoder_ticks: 8,
+            speed_mm_per_s: 40.0,
+            ..status(id, 0, AtoState::Idle, 0.0, 0.0)
+        };
+        d.step(t(150), &[(one, restarted.clone())]);
+        assert!(d.is_cancelling(one));
+        let standing = LocoStatus {
+            speed_mm_per_s: 0.0,
+            ..restarted
+        };
+        d.step(t(200), &[(one, standing)]);
+        let [cancelled] = &d.take_cancelled()[..] else {
+            panic!("no cancelled order")
+        };
+        assert_eq!(cancelled.along_mm, None);
+        assert_eq!(d.interlocking().held_by(one).len(), held);
         assert!(d.is_idle(one));
     }
 

@@ -322,12 +322,13 @@ impl Controller {
             }
         }
         for cancelled in self.dispatcher.take_cancelled() {
+            // Where it stands, unless its bridge restarted (it keeps what it had locked).
             if let Some(loco) = self.locos.iter_mut().find(|l| l.id == cancelled.loco)
                 && let Some((id, last)) = &loco.current
                 && *id == cancelled.order
+                && let Some(along_mm) = cancelled.along_mm
             {
-                (loco.standing, loco.facing) =
-                    standing_after(&self.graph, last, cancelled.along_mm);
+                (loco.standing, loco.facing) = standing_after(&self.graph, last, along_mm);
             }
         }
         for i in 0..self.locos.len() {

@@ -52,7 +52,7 @@ use crate::io::link::{LinkClient, LinkConfig, LinkEvent};
 use crate::io::recording::RecordingError;
 use crate::measure::LocoId;
 use crate::orders::{
-    Dispatcher, OrderRequest, Origin, PlanConfig, PlannedMove, PlannedOrder, plan_order,
+    Cancelled, Dispatcher, OrderRequest, Origin, PlanConfig, PlannedMove, PlannedOrder, plan_order,
 };
 use crate::plan::{Direction, TrackGraph, TrackPos};
 use crate::runtime::closed_loop::move_preview;
@@ -188,6 +188,15 @@ pub enum LiveEvent {
         t: Timestamp,
         reason: String,
     },
+    /// A cancelled order's train stands and the route beyond it is freed (`along_mm` along move
+    /// `move_index`, from 0; none when its odometer went back: it keeps all it had locked).
+    Cancelled {
+        t: Timestamp,
+        loco: LocoId,
+        order: u32,
+        move_index: usize,
+        along_mm: Option<f64>,
+    },
 }
 
 /// One line for a live event, its time on the run's clock first: the log's and the recording's.
@@ -218,6 +227,23 @@ impl std::fmt::Display for LiveEvent {
                     t.as_secs_f64()
                 ),
                 LiveEvent::Marvelmind(event) => event.to_string(),
+                LiveEvent::Cancelled {
+                    t,
+                    loco,
+                    order,
+                    move_index,
+                    along_mm,
+                } => match along_mm {
+                    Some(along_mm) => format!(
+                        "{:8.2} s  {loco}: order {order} cancelled, standing {along_mm:.0} mm along move {}; the route beyond it is free",
+                        t.as_secs_f64(),
+                        move_index + 1
+                    ),
+                    None => format!(
+                        "{:8.2} s  {loco}: order {order} cancelled; its odometer went back (the bridge or its Arduino restarted), so it keeps all it had locked",
+                        t.as_secs_f64()
+                    ),
+                },
                 LiveEvent::RecordingFailed { t, reason } => format!(
                     "{:8.2} s  the recording failed ({reason}); the run goes on without it",
                     t.as_secs_f64()
@@ -456,6 +482,21 @@ impl LiveController {
         let statuses: Vec<(LocoId, LocoStatus)> =
             self.statuses.iter().map(|(l, s)| (*l, s.clone())).collect();
         let mut messages = self.dispatcher.step(now, &statuses);
+        events.extend(self.dispatcher.take_cancelled().into_iter().map(
+            |Cancelled {
+                 loco,
+                 order,
+                 move_index,
+                 along_mm,
+                 t,
+             }| LiveEvent::Cancelled {
+                t,
+                loco,
+                order,
+                move_index,
+                along_mm,
+            },
+        ));
         let sensed = self.sensors.step(now, self.dispatcher.interlocking());
         events.extend(sensed.events.iter().cloned().map(LiveEvent::Marvelmind));
         if self.keep_detail {
