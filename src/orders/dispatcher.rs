@@ -76,8 +76,8 @@ pub struct Cancelled {
     /// The move it stood on, by index in the order.
     pub move_index: usize,
     /// Where it stands, mm along that move (0 when the move had not started); `None` when its
-    /// odometer went back since the order was last named (the bridge or its Arduino restarted):
-    /// the train then keeps every unit it had locked.
+    /// encoder count went back since the order was last named (its Arduino restarted): the train
+    /// then keeps every unit it had locked.
     pub along_mm: Option<f64>,
     pub t: Timestamp,
 }
@@ -124,7 +124,8 @@ struct Job {
     not_before: Option<Timestamp>,
     blocked_by: Option<Conflict>,
     /// The current move's start on the locomotive's odometer, from the latest status naming the
-    /// order: where a cancelled train stands once its status names no order.
+    /// current move (or, after an arrival, where it arrived): where a cancelled train stands once
+    /// its status names no order. `None` until a status named the order.
     move_origin: Option<MoveOrigin>,
     /// Set once the operator cancelled the order.
     cancel: Option<CancelState>,
@@ -424,8 +425,9 @@ fn follow_progress(
 /// A cancelled job whose bridge ended the order (its newest status names no order and stands,
 /// after the cancel went out): frees what lies beyond the train's front and the overlap and behind
 /// its rear, and ends the job. Before any status named the order no authority was granted: the
-/// train stands at the current move's start. An odometer that went back (a restart) says nothing
-/// of where it stands: it keeps everything.
+/// train stands at the current move's start, and any status not naming the order ends it. An
+/// encoder count that went back (its Arduino restarted) says nothing of where it stands: it keeps
+/// everything.
 fn end_cancelled(
     interlocking: &mut Interlocking,
     loco: LocoId,
@@ -436,7 +438,10 @@ fn end_cancelled(
     job.cancel.filter(|c| c.sent_at.is_some())?;
     let (_, status) = statuses.iter().rev().find(|(l, _)| *l == loco)?;
     let standing = status.state == AtoState::Idle && status.speed_mm_per_s <= STANDSTILL_MM_PER_S;
-    if job.is_done() || status.order == Some(job.wire.id) || !standing {
+    // Never named, the order got no authority: whatever the bridge says of another order (it may
+    // have refused this one, or never received it), the train is where the order found it.
+    let never_named = job.move_origin.is_none();
+    if job.is_done() || status.order == Some(job.wire.id) || !(standing || never_named) {
         return None;
     }
     let mv = job.order.moves.get(job.current)?;

@@ -663,6 +663,76 @@ mod dispatcher {
     }
 
     #[test]
+    fn an_order_its_bridge_never_named_ends_on_a_status_of_the_previous_one() {
+        let graph = field();
+        let one = LocoId(1);
+        let mut d = Dispatcher::new(&graph);
+        place(&mut d, &graph, 1, "arrival-2-stop", Direction::Decreasing);
+        let id = d
+            .request(order(&graph, 1, "arrival-2-stop", "dead-end-stop"))
+            .unwrap();
+        d.cancel(one).unwrap();
+        // The bridge still stands Arrived at the end of an older order (it refused this one, or
+        // never got it): the cancel goes out, and the job ends without authority ever granted.
+        let old = status(id.wrapping_sub(1), 0, AtoState::Arrived, 900.0, 950.0);
+        let out = d.step(t(0), &[(one, old.clone())]);
+        assert_eq!(out, vec![(one, ToLoco::Cancel { order: id })]);
+        assert!(d.step(t(50), &[(one, old)]).is_empty());
+        let [cancelled] = &d.take_cancelled()[..] else {
+            panic!("no cancelled order")
+        };
+        assert_eq!(cancelled.along_mm, Some(0.0));
+        assert!(d.is_idle(one));
+    }
+
+    #[test]
+    fn a_cancel_after_an_arrival_measures_the_next_move_from_where_it_arrived() {
+        let graph = field();
+        let one = LocoId(1);
+        let mut d = Dispatcher::new(&graph);
+        place(&mut d, &graph, 1, "arrival-2-stop", Direction::Decreasing);
+        let planned = order(&graph, 1, "arrival-2-stop", "hump-1");
+        let stop0 = planned.moves[0].stop_mm;
+        let dwell = planned.moves[0].dwell;
+        let id = d.request(planned).unwrap();
+        d.step(t(0), &[]);
+        let at = |move_index: u32, state: AtoState, along_mm: f64, odometer_mm: f64| LocoStatus {
+            odometer_mm,
+            ..status(id, move_index, state, along_mm, 0.0)
+        };
+        d.step(
+            t(50),
+            &[(one, at(0, AtoState::WaitingForAuthority, 0.0, 5000.0))],
+        );
+        let arrived = at(0, AtoState::Arrived, stop0, 5000.0 + stop0);
+        d.step(t(10_000), &[(one, arrived.clone())]);
+        let out = d.step(t(10_000) + dwell, &[(one, arrived.clone())]);
+        assert!(authority(&out, one).is_some_and(|(index, _)| index == 1));
+        // Move 1 sets off and is cancelled before any status names it; statuses naming move 0
+        // still come, then the order's end 150 mm into move 1.
+        d.cancel(one).unwrap();
+        d.step(t(10_100) + dwell, &[(one, arrived)]);
+        let ended = LocoStatus {
+            order: None,
+            move_index: None,
+            along_mm: 0.0,
+            state: AtoState::Idle,
+            ..at(0, AtoState::Idle, 0.0, 5000.0 + stop0 + 150.0)
+        };
+        d.step(t(10_200) + dwell, &[(one, ended)]);
+        let [cancelled] = &d.take_cancelled()[..] else {
+            panic!("no cancelled order")
+        };
+        assert_eq!(cancelled.move_index, 1);
+        assert!(
+            cancelled
+                .along_mm
+                .is_some_and(|a| (a - 150.0).abs() < TOLERANCE_MM),
+            "{cancelled:?}"
+        );
+    }
+
+    #[test]
     fn a_bridge_that_restarted_during_a_cancel_keeps_everything_it_had_locked() {
         let graph = field();
         let one = LocoId(1);
@@ -682,7 +752,8 @@ mod dispatcher {
         d.cancel(one).unwrap();
         d.step(t(100), &[(one, driving)]);
         let held = d.interlocking().held_by(one).len();
-        // Restarted, the bridge names no order and counts from 0; rolling, it is waited for.
+        // Restarted with its Arduino, the bridge names no order and its encoder counts from 0;
+        // rolling, it is waited for.
         let restarted = LocoStatus {
             order: None,
             move_index: None,

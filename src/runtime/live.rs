@@ -189,7 +189,7 @@ pub enum LiveEvent {
         reason: String,
     },
     /// A cancelled order's train stands and the route beyond it is freed (`along_mm` along move
-    /// `move_index`, from 0; none when its odometer went back: it keeps all it had locked).
+    /// `move_index`, from 0; none when its encoder count went back: it keeps all it had locked).
     Cancelled {
         t: Timestamp,
         loco: LocoId,
@@ -240,7 +240,7 @@ impl std::fmt::Display for LiveEvent {
                         move_index + 1
                     ),
                     None => format!(
-                        "{:8.2} s  {loco}: order {order} cancelled; its odometer went back (the bridge or its Arduino restarted), so it keeps all it had locked",
+                        "{:8.2} s  {loco}: order {order} cancelled; its encoder count went back (its Arduino restarted), so it keeps all it had locked",
                         t.as_secs_f64()
                     ),
                 },
