@@ -443,11 +443,25 @@ impl Controller {
         };
         let loco = &self.locos[i];
         let (mut from, mut facing) = (loco.standing, loco.facing);
-        if let Some((_, last)) = &loco.current
-            && let Some(status) = &loco.status
-            && status.state == AtoState::Arrived
-        {
-            (from, facing) = standing_after(&self.graph, last, status.along_mm);
+        if let Some((id, last)) = &loco.current {
+            // Arrived at the end of its move: its status says where, or (its bridge ended the
+            // order since, a cancel crossing the arrival) the stop the dispatcher recorded.
+            let arrived_mm = loco
+                .status
+                .as_ref()
+                .filter(|s| s.state == AtoState::Arrived && s.order == Some(*id))
+                .map(|s| s.along_mm)
+                .or_else(|| {
+                    self.dispatcher
+                        .stops()
+                        .iter()
+                        .rev()
+                        .find(|s| s.loco == loco.id && s.order == *id)
+                        .map(|s| s.along_mm)
+                });
+            if let Some(along_mm) = arrived_mm {
+                (from, facing) = standing_after(&self.graph, last, along_mm);
+            }
         }
         if !command.from.is_empty() {
             from = self
