@@ -560,13 +560,11 @@ fn a_cancelled_order_brakes_at_the_service_deceleration_and_ends_standing() {
     }
 }
 
-#[test]
-fn braking_for_a_cancel_is_still_supervised() {
-    let mut rig = at_full_speed(43, 150.0);
-    rig.send(&ToLoco::Cancel { order: 1 }).unwrap();
-    // The brake does not bite: the motor runs away whatever the ATO demands.
+/// The motor runs away: it ignores the ATO's demands and accelerates flat out, the controller's
+/// heartbeats still coming. Steps for at most 3 s until the ATO commands the emergency brake; the
+/// true speed then.
+fn run_away_until_the_emergency_brake(rig: &mut Rig) -> Option<f64> {
     let dt_s = CONTROL_PERIOD_NS as f64 / 1e9 / f64::from(PLANT_SUBSTEPS);
-    let mut tripped = false;
     for _ in 0..300 {
         for _ in 0..PLANT_SUBSTEPS {
             rig.plant.step(1e9, dt_s, &mut rig.rng);
@@ -578,10 +576,18 @@ fn braking_for_a_cancel_is_still_supervised() {
             .on_message(rig.now_ns, &ToLoco::Heartbeat { t_ns: rig.now_ns }, true)
             .unwrap();
         if rig.ato.tick(rig.now_ns) == MotorCommand::EmergencyBrake {
-            tripped = true;
-            break;
+            return Some(rig.plant.speed_mm_per_s);
         }
     }
+    None
+}
+
+#[test]
+fn braking_for_a_cancel_is_still_supervised() {
+    let mut rig = at_full_speed(43, 150.0);
+    rig.send(&ToLoco::Cancel { order: 1 }).unwrap();
+    // The brake does not bite: the motor runs away whatever the ATO demands.
+    let tripped = run_away_until_the_emergency_brake(&mut rig).is_some();
     assert!(
         tripped,
         "no emergency brake at {} mm/s",
@@ -732,23 +738,7 @@ fn a_coupling_approach_reaches_the_wagon_at_the_approach_speed() {
 fn overspeed_beyond_the_tolerance_brakes_as_an_emergency() {
     let mut rig = at_full_speed(60, 150.0);
     // The motor runs away: it ignores the ATO's demands and accelerates flat out.
-    let dt_s = CONTROL_PERIOD_NS as f64 / 1e9 / f64::from(PLANT_SUBSTEPS);
-    let mut tripped_at = None;
-    for _ in 0..300 {
-        for _ in 0..PLANT_SUBSTEPS {
-            rig.plant.step(1e9, dt_s, &mut rig.rng);
-        }
-        rig.now_ns += CONTROL_PERIOD_NS;
-        let t_us = u64::try_from(rig.now_ns / 1000).unwrap() + ARDUINO_CLOCK_OFFSET_US;
-        rig.ato.on_encoder(rig.now_ns, rig.plant.ticks(), t_us);
-        rig.ato
-            .on_message(rig.now_ns, &ToLoco::Heartbeat { t_ns: rig.now_ns }, true)
-            .unwrap();
-        if rig.ato.tick(rig.now_ns) == MotorCommand::EmergencyBrake {
-            tripped_at = Some(rig.plant.speed_mm_per_s);
-            break;
-        }
-    }
+    let tripped_at = run_away_until_the_emergency_brake(&mut rig);
     let tripped = tripped_at.unwrap();
     let config = *rig.ato.config();
     let trip_mm_per_s = 150.0 + config.overspeed_tolerance_mm_per_s;

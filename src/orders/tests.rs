@@ -9,7 +9,7 @@ use super::plan::{
     PlannedMove, PlannedOrder, STEM_CLEARANCE_MM, plan_move, plan_order, pulling_reach,
     standing_units,
 };
-use super::{CancelError, DispatchError, Dispatcher, FOULING_POINT_MM};
+use super::{CancelError, Cancelled, DispatchError, Dispatcher, FOULING_POINT_MM};
 use crate::measure::LocoId;
 use crate::plan::{Direction, EdgeId, LegPosition, SwitchId, TrackGraph, TrackPos, builtin_layout};
 use crate::time::{Duration, Timestamp};
@@ -448,6 +448,25 @@ mod dispatcher {
         }
     }
 
+    /// A bridge's status once its order is over: Idle, naming no order, at `odometer_mm`.
+    fn no_order(odometer_mm: f64, speed_mm_per_s: f64) -> LocoStatus {
+        LocoStatus {
+            order: None,
+            move_index: None,
+            odometer_mm,
+            speed_mm_per_s,
+            ..status(0, 0, AtoState::Idle, 0.0, 0.0)
+        }
+    }
+
+    /// The one order cancelled since the last look.
+    fn only_cancelled(d: &mut Dispatcher) -> Cancelled {
+        match &d.take_cancelled()[..] {
+            [cancelled] => cancelled.clone(),
+            other => panic!("not one cancelled order: {other:?}"),
+        }
+    }
+
     fn authority(out: &[(LocoId, ToLoco)], loco: LocoId) -> Option<(u32, f64)> {
         out.iter().find_map(|(l, m)| match m {
             ToLoco::Authority(a) if *l == loco => Some((a.move_index, a.eoa_mm)),
@@ -595,17 +614,9 @@ mod dispatcher {
         let held_before = d.interlocking().held_by(one).len();
 
         // The bridge ended the order standing at `stand_mm` (its odometer says where).
-        let ended = LocoStatus {
-            order: None,
-            move_index: None,
-            along_mm: 0.0,
-            state: AtoState::Idle,
-            ..on_move(stand_mm, 0.0)
-        };
+        let ended = no_order(origin_mm + stand_mm, 0.0);
         assert!(d.step(t(1650), &[(one, ended.clone())]).is_empty());
-        let [cancelled] = &d.take_cancelled()[..] else {
-            panic!("no cancelled order")
-        };
+        let cancelled = only_cancelled(&mut d);
         assert_eq!(
             (cancelled.loco, cancelled.order, cancelled.move_index),
             (one, id, 0)
@@ -644,20 +655,14 @@ mod dispatcher {
             .unwrap();
         d.step(t(0), &[]);
         d.cancel(one).unwrap();
-        let idle = LocoStatus {
-            order: None,
-            move_index: None,
-            ..status(id, 0, AtoState::Idle, 0.0, 0.0)
-        };
+        let idle = no_order(0.0, 0.0);
         // The cancel goes out behind the order, and then the job ends at the move's start.
         assert_eq!(
             d.step(t(50), &[(one, idle.clone())]),
             vec![(one, ToLoco::Cancel { order: id })]
         );
         assert!(d.step(t(100), &[(one, idle)]).is_empty());
-        let [cancelled] = &d.take_cancelled()[..] else {
-            panic!("no cancelled order")
-        };
+        let cancelled = only_cancelled(&mut d);
         assert_eq!(cancelled.along_mm, Some(0.0));
         assert!(d.is_idle(one));
     }
@@ -678,9 +683,7 @@ mod dispatcher {
         let out = d.step(t(0), &[(one, old.clone())]);
         assert_eq!(out, vec![(one, ToLoco::Cancel { order: id })]);
         assert!(d.step(t(50), &[(one, old)]).is_empty());
-        let [cancelled] = &d.take_cancelled()[..] else {
-            panic!("no cancelled order")
-        };
+        let cancelled = only_cancelled(&mut d);
         assert_eq!(cancelled.along_mm, Some(0.0));
         assert!(d.is_idle(one));
     }
@@ -712,17 +715,9 @@ mod dispatcher {
         // still come, then the order's end 150 mm into move 1.
         d.cancel(one).unwrap();
         d.step(t(10_100) + dwell, &[(one, arrived)]);
-        let ended = LocoStatus {
-            order: None,
-            move_index: None,
-            along_mm: 0.0,
-            state: AtoState::Idle,
-            ..at(0, AtoState::Idle, 0.0, 5000.0 + stop0 + 150.0)
-        };
+        let ended = no_order(5000.0 + stop0 + 150.0, 0.0);
         d.step(t(10_200) + dwell, &[(one, ended)]);
-        let [cancelled] = &d.take_cancelled()[..] else {
-            panic!("no cancelled order")
-        };
+        let cancelled = only_cancelled(&mut d);
         assert_eq!(cancelled.move_index, 1);
         assert!(
             cancelled
@@ -755,12 +750,8 @@ mod dispatcher {
         // Restarted with its Arduino, the bridge names no order and its encoder counts from 0;
         // rolling, it is waited for.
         let restarted = LocoStatus {
-            order: None,
-            move_index: None,
-            odometer_mm: 12.0,
             encoder_ticks: 8,
-            speed_mm_per_s: 40.0,
-            ..status(id, 0, AtoState::Idle, 0.0, 0.0)
+            ..no_order(12.0, 40.0)
         };
         d.step(t(150), &[(one, restarted.clone())]);
         assert!(d.is_cancelling(one));
@@ -769,9 +760,7 @@ mod dispatcher {
             ..restarted
         };
         d.step(t(200), &[(one, standing)]);
-        let [cancelled] = &d.take_cancelled()[..] else {
-            panic!("no cancelled order")
-        };
+        let cancelled = only_cancelled(&mut d);
         assert_eq!(cancelled.along_mm, None);
         assert_eq!(d.interlocking().held_by(one).len(), held);
         assert!(d.is_idle(one));

@@ -163,6 +163,31 @@ fn preview(harness: &mut Harness<'_, YardmasterApp>, form: OrderForm) -> OrderPr
     }
 }
 
+/// Presses `button` and steps the window until the orders panel's answer says `expected`; fails
+/// after [`PATIENCE`] showing the answer it has.
+fn press_for_answer(harness: &mut Harness<'_, YardmasterApp>, button: &str, expected: &str) {
+    harness.get_by_label(button).click();
+    harness.step();
+    let clock = MonotonicClock::start();
+    loop {
+        let answer = harness
+            .state()
+            .state
+            .order_answer
+            .clone()
+            .unwrap_or_default();
+        if answer.contains(expected) {
+            return;
+        }
+        assert!(
+            clock.now().as_secs_f64() < PATIENCE.as_secs_f64(),
+            "waited {PATIENCE:?} for an answer saying {expected:?}: the answer is {answer:?}"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+        harness.step();
+    }
+}
+
 /// Waits until every locomotive's link is up and its bridge has reported.
 fn wait_for_links(harness: &mut Harness<'_, YardmasterApp>) {
     wait_for(harness, "both links up", |h| {
@@ -247,19 +272,7 @@ fn an_order_is_previewed_then_dispatched_and_shown_under_way() {
             .is_some()
     );
     assert!(harness.query_by_label_contains("speeds: ").is_some());
-    harness.get_by_label("Dispatch").click();
-    harness.step();
-    wait_for(&mut harness, "the order's answer", |h| {
-        h.state().state.order_answer.is_some()
-    });
-    harness.step();
-    let answer = harness
-        .state()
-        .state
-        .order_answer
-        .clone()
-        .unwrap_or_default();
-    assert!(answer.contains("under way"), "{answer}");
+    press_for_answer(&mut harness, "Dispatch", "under way");
     // The order appears under way: its destination in the locomotive's row, and it drives.
     wait_for(&mut harness, "loco 1 under way", |h| {
         h.state().state.detail.as_ref().is_some_and(|d| {
@@ -303,21 +316,13 @@ fn an_order_under_way_is_cancelled_and_the_next_is_planned_from_where_it_stopped
         .and_then(|d| d.locos.iter().find(|l| l.loco.0 == 1))
         .and_then(|l| l.order)
         .unwrap_or_else(|| panic!("loco 1 has no order under way"));
-    harness.get_by_label(&cancel_label(order)).click();
-    harness.step();
+    press_for_answer(&mut harness, &cancel_label(order), "order cancelled");
     assert!(
         harness
             .state()
             .sent
             .contains(&GuiCommand::Cancel(yardmaster::measure::LocoId(1)))
     );
-    wait_for(&mut harness, "the cancel's answer", |h| {
-        h.state()
-            .state
-            .order_answer
-            .as_deref()
-            .is_some_and(|a| a.contains("order cancelled"))
-    });
     // It brakes to a stand short of its destination, and the order is over.
     wait_for(&mut harness, "loco 1 standing with no order", |h| {
         h.state().state.detail.as_ref().is_some_and(|d| {
@@ -336,15 +341,7 @@ fn an_order_under_way_is_cancelled_and_the_next_is_planned_from_where_it_stopped
     let (before, after) = (first.moves[0].length_mm, second.moves[0].length_mm);
     assert!(after < before - 100.0, "{before:.0} mm then {after:.0} mm");
     assert_eq!(second.conflict, None);
-    harness.get_by_label("Dispatch").click();
-    harness.step();
-    wait_for(&mut harness, "the second order's answer", |h| {
-        h.state()
-            .state
-            .order_answer
-            .as_deref()
-            .is_some_and(|a| a.contains("under way"))
-    });
+    press_for_answer(&mut harness, "Dispatch", "under way");
 }
 
 #[test]
@@ -502,35 +499,18 @@ fn the_live_controller_behind_the_window_previews_dispatches_and_cancels_an_orde
     use yardmaster::runtime::lab_gui::{ControllerObserver, route_lab_commands};
     use yardmaster::runtime::live::LiveController;
 
-    use crate::common::bridge::{LoopbackBridge, free_port, lab_dir, wait_until, write_key};
+    use crate::common::bridge::{
+        LoopbackBridge, free_port, lab_dir, lab_toml, wait_until, write_key,
+    };
 
     let psk = Psk::from_hex(&"5a".repeat(32)).unwrap_or_else(|e| panic!("{e}"));
     let bridge = LoopbackBridge::start(1, &psk, 9);
     let dir = lab_dir("gui-live");
     write_key(&dir.join("keys/loco-1.key"), &psk);
     write_key(&dir.join("keys/loco-2.key"), &psk);
-    let repo = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
     // No Marvelmind modem: an outage the run goes on through; loco 2's bridge nowhere.
-    let lab = include_str!("../../lab.example.toml")
-        .replacen("127.0.0.1:7400", &free_port().to_string(), 1)
-        .replacen(
-            "\"layout/test-field.toml\"",
-            &format!("{:?}", repo.join("layout/test-field.toml")),
-            1,
-        )
-        .replacen(
-            "\"calibration/marvelmind.toml\"",
-            &format!("{:?}", repo.join("calibration/sim/marvelmind.toml")),
-            1,
-        )
-        .replacen("\"calibration/\"", &format!("{:?}", dir), 1)
-        .replacen(
-            "\"/dev/serial/by-id/usb-Marvelmind_Robotics_Marvelmind_Modem-if00\"",
-            &format!("{:?}", dir.join("no-modem")),
-            1,
-        )
-        .replacen("10.0.0.11:7401", &bridge.address.to_string(), 1)
-        .replacen("10.0.0.12:7401", &free_port().to_string(), 1);
+    let no_modem = dir.join("no-modem").display().to_string();
+    let lab = lab_toml(free_port(), bridge.address, &dir, &no_modem);
     let lab_path = dir.join("lab.toml");
     std::fs::write(&lab_path, lab).unwrap_or_else(|e| panic!("{e}"));
     let source = LabSource::load(&lab_path).unwrap_or_else(|e| panic!("{e}"));
@@ -586,18 +566,7 @@ fn the_live_controller_behind_the_window_previews_dispatches_and_cancels_an_orde
     );
     assert_eq!(preview.conflict, None);
     assert!(!preview.moves.is_empty());
-    harness.get_by_label("Dispatch").click();
-    harness.step();
-    wait_for(&mut harness, "the order's answer", |h| {
-        h.state().state.order_answer.is_some()
-    });
-    let answer = harness
-        .state()
-        .state
-        .order_answer
-        .clone()
-        .unwrap_or_default();
-    assert!(answer.contains("order 1 under way"), "{answer}");
+    press_for_answer(&mut harness, "Dispatch", "order 1 under way");
     let status = bridge.status.clone();
     assert!(wait_until(|| status.borrow().order == Some(1)));
     // Cancelled from the window, the bridge ends the order (it stands: at once).
@@ -609,15 +578,7 @@ fn the_live_controller_behind_the_window_previews_dispatches_and_cancels_an_orde
             .is_some_and(|d| d.locos.iter().any(|l| l.order == Some(1)))
     });
     harness.step();
-    harness.get_by_label(&cancel_label(1)).click();
-    harness.step();
-    wait_for(&mut harness, "the cancel's answer", |h| {
-        h.state()
-            .state
-            .order_answer
-            .as_deref()
-            .is_some_and(|a| a.contains("order cancelled"))
-    });
+    press_for_answer(&mut harness, &cancel_label(1), "order cancelled");
     assert!(wait_until(|| status.borrow().order.is_none()));
     wait_for(&mut harness, "no order under way in the window", |h| {
         h.state()

@@ -23,7 +23,9 @@ use yardmaster::ultrasonic::codec::decode_all;
 use yardmaster::ultrasonic::registration::Registration;
 
 use crate::common;
-use common::bridge::{LinkTap, LoopbackBridge, free_port, lab_dir, wait_until, write_key};
+use common::bridge::{
+    LinkTap, LoopbackBridge, free_port, lab_dir, lab_toml, wait_until, write_key,
+};
 use common::marvelmind::{StandingModem, Streaming, modem_pty};
 use common::yardmaster;
 
@@ -31,38 +33,6 @@ use common::yardmaster;
 const BRIDGE_SEED: u64 = 9;
 /// Where the order starts, and so where the streamed locomotive stands.
 const ORIGIN: &str = "arrival-2-stop";
-
-/// lab.example.toml pointed at this repository's plan and `calibration`, the control port
-/// `control`, locomotive 1's bridge at `bridge`, locomotive 2's nowhere, the Marvelmind modem at
-/// `port` with the simulated lab's registration.
-fn lab_toml(
-    control: std::net::SocketAddr,
-    bridge: std::net::SocketAddr,
-    calibration: &Path,
-    port: &str,
-) -> String {
-    let repo = Path::new(env!("CARGO_MANIFEST_DIR"));
-    include_str!("../../lab.example.toml")
-        .replacen("127.0.0.1:7400", &control.to_string(), 1)
-        .replacen(
-            "\"layout/test-field.toml\"",
-            &format!("{:?}", repo.join("layout/test-field.toml")),
-            1,
-        )
-        .replacen(
-            "\"calibration/marvelmind.toml\"",
-            &format!("{:?}", repo.join("calibration/sim/marvelmind.toml")),
-            1,
-        )
-        .replacen("\"calibration/\"", &format!("{calibration:?}"), 1)
-        .replacen(
-            "\"/dev/serial/by-id/usb-Marvelmind_Robotics_Marvelmind_Modem-if00\"",
-            &format!("{port:?}"),
-            1,
-        )
-        .replacen("10.0.0.11:7401", &bridge.to_string(), 1)
-        .replacen("10.0.0.12:7401", &free_port().to_string(), 1)
-}
 
 /// A running `yardmaster run --lab`, its stderr collected line by line as it comes.
 struct Controller {

@@ -231,3 +231,35 @@ fn pass(
         })
         .unwrap();
 }
+
+/// lab.example.toml pointed at this repository's plan and `calibration`, the control port
+/// `control`, locomotive 1's bridge at `bridge`, locomotive 2's nowhere, the Marvelmind modem at
+/// `port` with the simulated lab's registration.
+pub fn lab_toml(
+    control: std::net::SocketAddr,
+    bridge: std::net::SocketAddr,
+    calibration: &Path,
+    port: &str,
+) -> String {
+    let repo = Path::new(env!("CARGO_MANIFEST_DIR"));
+    include_str!("../../../lab.example.toml")
+        .replacen("127.0.0.1:7400", &control.to_string(), 1)
+        .replacen(
+            "\"layout/test-field.toml\"",
+            &format!("{:?}", repo.join("layout/test-field.toml")),
+            1,
+        )
+        .replacen(
+            "\"calibration/marvelmind.toml\"",
+            &format!("{:?}", repo.join("calibration/sim/marvelmind.toml")),
+            1,
+        )
+        .replacen("\"calibration/\"", &format!("{calibration:?}"), 1)
+        .replacen(
+            "\"/dev/serial/by-id/usb-Marvelmind_Robotics_Marvelmind_Modem-if00\"",
+            &format!("{port:?}"),
+            1,
+        )
+        .replacen("10.0.0.11:7401", &bridge.to_string(), 1)
+        .replacen("10.0.0.12:7401", &free_port().to_string(), 1)
+}
