@@ -97,6 +97,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         record: None,
         stop: Some(Arc::clone(&stop)),
         operated: false,
+        recordings: None,
     };
     let (gui, runtime) = gui_link();
     let mut app = YardmasterApp::new(

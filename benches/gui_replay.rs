@@ -93,6 +93,7 @@ fn record() -> PathBuf {
         }),
         stop: None,
         operated: false,
+        recordings: None,
     };
     let clock = MonotonicClock::start();
     if let Err(e) = run_simulated(graph, &resolved, &world, &options, &mut Unobserved) {

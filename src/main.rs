@@ -18,16 +18,7 @@ fn main() -> ExitCode {
     }
 }
 
-/// The error and its causes in one line, each said once: a cause that its error's message already
-/// quotes (`cannot read FILE: {source}`) is not repeated after it.
+/// The error and its causes in one line, each said once ([`yardmaster::error_line`]).
 fn one_line(error: &anyhow::Error) -> String {
-    let mut line = error.to_string();
-    for cause in error.chain().skip(1) {
-        let text = cause.to_string();
-        if !line.contains(&text) {
-            line.push_str(": ");
-            line.push_str(&text);
-        }
-    }
-    line
+    yardmaster::error_line(error.as_ref())
 }

@@ -37,7 +37,8 @@ use yardmaster::runtime::camera::{CameraMode, CameraOptions, DEFAULT_CAMERA_RATE
 use yardmaster::runtime::lab_gui::{ControllerObserver, route_lab_commands};
 use yardmaster::runtime::live::LiveController;
 use yardmaster::runtime::recording::ReplayError;
-use yardmaster::runtime::{SimRunOptions, run_simulated};
+use yardmaster::runtime::recording::RunSources;
+use yardmaster::runtime::{RecordingPlace, SimRunOptions, run_simulated};
 use yardmaster::vision::jpeg::DecoderKind;
 
 /// The window's size when it opens (the 1280×800 at least).
@@ -275,6 +276,15 @@ fn start_simulated(
         record: None,
         stop: Some(Arc::clone(stop)),
         operated: true,
+        // The window's Record: recordings/sim-NNN.mcap in the working directory.
+        recordings: Some(RecordingPlace {
+            folder: PathBuf::new(),
+            sources: RunSources {
+                layout_toml: simulated.layout_toml.clone(),
+                scenario_toml: simulated.scenario_toml.clone(),
+                world_toml: simulated.world_toml.clone(),
+            },
+        }),
     };
     let (gui, mut runtime) = gui_link();
     let graph = Arc::clone(&simulated.graph);
@@ -315,6 +325,8 @@ fn start_lab(path: &Path, stop: &Arc<AtomicBool>) -> Result<Backend, (GuiSource,
     let mut error = None;
     match LiveController::start(&lab.lab, Arc::clone(&lab.graph), FusionConfig::default()) {
         Ok(mut controller) => {
+            // The window's Record: recordings/live-NNN.mcap beside lab.toml.
+            controller.record_beside(lab.clone());
             let mut observer = ControllerObserver {
                 snapshots: runtime.snapshots.clone(),
                 commands: controller_commands,

@@ -195,7 +195,8 @@ fn verdict(file: &Path, replay: &Replay, report: &ReplayReport) -> Result<(), Fa
             file.display()
         )));
     }
-    if !report.reproduced {
+    // A recording begun mid-run is not expected to reproduce (the summary says why).
+    if !report.reproduced && report.recorded_from_s.is_none() {
         return Err(Failure::Unfinished(anyhow!(
             "{}: {} of {} recorded fused states came out differently in the replay",
             file.display(),
@@ -310,6 +311,13 @@ fn summary(report: &ReplayReport) -> String {
     }
     let verdict = if report.reproduced {
         "every one reproduced bit for bit".to_owned()
+    } else if let Some(from_s) = report.recorded_from_s {
+        format!(
+            "{} differ: the recording began {from_s:.3} s into the run (from the window), so the \
+             replay's fusion started there from the run's fused positions, without its filters' \
+             history",
+            report.mismatched
+        )
     } else {
         format!(
             "{} differ, the first at {:.3} s",

@@ -219,6 +219,7 @@ pub fn run(args: RunArgs) -> Result<(), Failure> {
         }),
         stop: None,
         operated: false,
+        recordings: None,
     };
     let mut options = options;
     options.stop = Some(stop_on_signal().map_err(Failure::Other)?);
@@ -437,6 +438,7 @@ fn live_recorder(
         &source.lab,
         &texts,
         fusion,
+        None,
     )?;
     Ok((file, recorder))
 }

@@ -179,6 +179,23 @@ impl FusionRun {
         &self.outputs
     }
 
+    /// The instant of the last tick run (before the first, the start): another fusion started
+    /// here ticks when this one does.
+    pub fn last_tick(&self) -> Timestamp {
+        self.next_tick - FUSION_PERIOD
+    }
+
+    /// Where each tracked locomotive stood at the last tick, on its most probable hypothesis, and
+    /// which way its front faced: the placements that start another fusion from this one's
+    /// estimate (a recording begun mid-run).
+    pub fn placements_now(&self) -> Vec<(LocoId, TrackPos, Direction)> {
+        self.fusion
+            .states(self.last_tick(), &self.switches)
+            .iter()
+            .map(|state| (state.loco, state.pos(), state.facing))
+            .collect()
+    }
+
     pub fn counts(&self) -> FusionCounts {
         self.fusion.counts()
     }

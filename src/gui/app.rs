@@ -195,7 +195,8 @@ impl YardmasterApp {
                             orders::show(ui, graph, &self.state, &mut self.ui.form, &mut commands);
                             ui.separator();
                         }
-                        health::show(ui, &self.state);
+                        let recordable = !self.source.is_replay();
+                        health::show(ui, &self.state, recordable, &mut commands);
                         ui.separator();
                         ui.heading("Log");
                         for (_, line) in self.state.log.iter().rev().take(40) {

@@ -33,7 +33,8 @@ use crate::io::recording::{Damage, JsonMessage};
 use crate::measure::{Cov2, LocoId, Measurement};
 use crate::plan::{Direction, EdgeId, LegPosition, SwitchId, TrackGraph, TrackPos, parse_layout};
 use crate::runtime::recording::{
-    Input, LinkRecord, RecordedInputs, RecordedTruth, ReplayError, attachment, topic, truth_sample,
+    Input, LinkRecord, RECORDED_FROM_NS, RecordedInputs, RecordedTruth, ReplayError, attachment,
+    recorded_from, topic, truth_sample,
 };
 use crate::runtime::snapshot::{FixMark, LOCO_WIDTH_MM, LinkState, LocoDetail, Playback, Timeline};
 use crate::runtime::{RuntimeSnapshot, SnapshotDetail};
@@ -217,6 +218,13 @@ impl ReplayIndex {
             .map(Duration::from_ns)
             .filter(|d| *d > Duration::ZERO && *d <= MAX_STEP)
             .unwrap_or(DEFAULT_STEP);
+        // A recording begun mid-run (from the window) starts there; the rest at the run's 0.
+        let start = recorded_from(&settings)
+            .map_err(|value| ReplayError::BadSetting {
+                key: RECORDED_FROM_NS,
+                value,
+            })?
+            .unwrap_or(Timestamp::ZERO);
         let edges: Vec<EdgeId> = graph.edge_ids().collect();
         let mut index = Self {
             graph: Arc::clone(&graph),
@@ -245,7 +253,7 @@ impl ReplayIndex {
             }
         }
         let mut marks = Vec::new();
-        let mut end = Timestamp::ZERO;
+        let mut end = start;
         for input in inputs.by_ref() {
             index.messages += 1;
             match input {
@@ -307,11 +315,7 @@ impl ReplayIndex {
         }
         index.damage = inputs.damage();
         marks.sort_by_key(|(t, _)| *t);
-        index.timeline = Arc::new(Timeline {
-            start: Timestamp::ZERO,
-            end,
-            marks,
-        });
+        index.timeline = Arc::new(Timeline { start, end, marks });
         index.stops.sort();
         index.fixes.sort();
         for series in index.switches.values_mut() {
@@ -382,7 +386,7 @@ impl ReplayIndex {
         Arc::clone(&self.graph)
     }
 
-    /// The recording's first instant (the run's 0).
+    /// The recording's first instant: the run's 0, or where a recording begun mid-run began.
     pub fn start(&self) -> Timestamp {
         self.timeline.start
     }
@@ -721,7 +725,8 @@ impl Player {
             | GuiCommand::Dispatch(_)
             | GuiCommand::Cancel(_)
             | GuiCommand::EmergencyStop
-            | GuiCommand::Release => false,
+            | GuiCommand::Release
+            | GuiCommand::Record(_) => false,
         }
     }
 

@@ -12,6 +12,7 @@ use crate::runtime::snapshot::{FixMark, SnapshotDetail};
 use crate::time::{Duration, Timestamp};
 
 use super::{GuiReply, OrderPreview};
+use crate::runtime::control::RecordingChange;
 
 /// How long a system's fixes stay on the map as a trail.
 pub const TRAIL: Duration = Duration::from_ms(3000);
@@ -50,6 +51,8 @@ pub struct YardState {
     pub preview: Option<Result<OrderPreview, String>>,
     /// The latest answer to a dispatch, in words.
     pub order_answer: Option<String>,
+    /// The latest answer to the Record button, in words.
+    pub recording_answer: Option<String>,
     /// What the run prepares before its first snapshot, and how far it has got.
     pub setup: Option<(String, usize, usize)>,
     /// How many snapshots the window has taken (the runtime publishes more when the window is slow).
@@ -136,6 +139,13 @@ impl YardState {
                         loco.0
                     ),
                     Err(reason) => format!("loco {}: not cancelled: {reason}", loco.0),
+                });
+            }
+            GuiReply::Recording(change) => {
+                self.recording_answer = Some(match change {
+                    Ok(RecordingChange::Started { file }) => format!("started recording {file}"),
+                    Ok(RecordingChange::Finished { file }) => format!("recorded {file}"),
+                    Err(reason) => format!("recording: {reason}"),
                 });
             }
         }

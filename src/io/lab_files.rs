@@ -108,29 +108,54 @@ pub fn read_lab(path: &Path) -> Result<(LabConfig, String), LabFilesError> {
     Ok((lab, toml))
 }
 
-/// The file name of the `number`-th live recording: `live-001.mcap` and up.
-pub fn live_recording_name(number: u32) -> String {
-    format!("live-{number:03}.mcap")
+/// Which run a numbered recording comes from: its file names' prefix.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum RecordingKind {
+    /// `live-NNN.mcap`: a live run's (`run --lab`, `gui --lab`).
+    Live,
+    /// `sim-NNN.mcap`: a simulated yard's, recorded from the window (`gui`'s Record).
+    Simulated,
 }
 
-/// The first recording number from 1 up whose name `taken` does not hold.
-pub fn first_free_recording(taken: &BTreeSet<String>) -> u32 {
+impl RecordingKind {
+    fn prefix(self) -> &'static str {
+        match self {
+            Self::Live => "live",
+            Self::Simulated => "sim",
+        }
+    }
+}
+
+/// The file name of the `number`-th recording of `kind`: `live-001.mcap` and up.
+pub fn recording_name(kind: RecordingKind, number: u32) -> String {
+    format!("{}-{number:03}.mcap", kind.prefix())
+}
+
+/// The first recording number of `kind` from 1 up whose name `taken` does not hold.
+pub fn first_free_recording(kind: RecordingKind, taken: &BTreeSet<String>) -> u32 {
     (1..=u32::MAX)
-        .find(|&n| !taken.contains(&live_recording_name(n)))
+        .find(|&n| !taken.contains(&recording_name(kind, n)))
         .unwrap_or(u32::MAX)
 }
 
 /// Where a live run of the lab set-up in `lab_folder` records when not told:
-/// `recordings/live-NNN.mcap` beside lab.toml, NNN the first free number (the folder is made).
+/// `recordings/live-NNN.mcap` beside lab.toml (see [`next_recording`]).
 pub fn next_live_recording(lab_folder: &Path) -> Result<PathBuf, LabFilesError> {
-    let folder = lab_folder.join(RECORDINGS_DIR);
+    next_recording(lab_folder, RecordingKind::Live)
+}
+
+/// The next numbered recording of `kind` in `folder`'s `recordings/`: NNN the first free number
+/// (the folder is made). Two runs that pick the same name at once are kept apart by the recorder,
+/// which never replaces a file it did not make.
+pub fn next_recording(folder: &Path, kind: RecordingKind) -> Result<PathBuf, LabFilesError> {
+    let folder = folder.join(RECORDINGS_DIR);
     let next = || -> std::io::Result<PathBuf> {
         std::fs::create_dir_all(&folder)?;
         let mut taken = BTreeSet::new();
         for entry in std::fs::read_dir(&folder)? {
             taken.insert(entry?.file_name().to_string_lossy().into_owned());
         }
-        Ok(folder.join(live_recording_name(first_free_recording(&taken))))
+        Ok(folder.join(recording_name(kind, first_free_recording(kind, &taken))))
     };
     next().map_err(|source| LabFilesError::RecordingsFolder {
         folder: folder.clone(),
@@ -177,26 +202,40 @@ mod tests {
     use super::*;
 
     #[test]
-    fn live_recordings_are_numbered_from_001() {
-        assert_eq!(live_recording_name(1), "live-001.mcap");
-        assert_eq!(live_recording_name(42), "live-042.mcap");
-        assert_eq!(live_recording_name(1234), "live-1234.mcap");
+    fn recordings_are_numbered_from_001() {
+        assert_eq!(recording_name(RecordingKind::Live, 1), "live-001.mcap");
+        assert_eq!(recording_name(RecordingKind::Live, 42), "live-042.mcap");
+        assert_eq!(recording_name(RecordingKind::Live, 1234), "live-1234.mcap");
+        assert_eq!(recording_name(RecordingKind::Simulated, 7), "sim-007.mcap");
     }
 
     #[test]
     fn the_first_free_number_fills_a_gap_and_ignores_other_files() {
         let taken = |names: &[&str]| names.iter().map(|n| (*n).to_owned()).collect();
-        assert_eq!(first_free_recording(&taken(&[])), 1);
+        assert_eq!(first_free_recording(RecordingKind::Live, &taken(&[])), 1);
         assert_eq!(
-            first_free_recording(&taken(&["live-001.mcap", "live-002.mcap"])),
+            first_free_recording(
+                RecordingKind::Live,
+                &taken(&["live-001.mcap", "live-002.mcap"])
+            ),
             3
         );
         assert_eq!(
-            first_free_recording(&taken(&["live-001.mcap", "live-003.mcap"])),
+            first_free_recording(
+                RecordingKind::Live,
+                &taken(&["live-001.mcap", "live-003.mcap"])
+            ),
             2
         );
         assert_eq!(
-            first_free_recording(&taken(&["live-1.mcap", "notes.txt", "live-001.mcap.tmp"])),
+            first_free_recording(
+                RecordingKind::Live,
+                &taken(&["live-1.mcap", "notes.txt", "live-001.mcap.tmp"])
+            ),
+            1
+        );
+        assert_eq!(
+            first_free_recording(RecordingKind::Simulated, &taken(&["live-001.mcap"])),
             1
         );
     }

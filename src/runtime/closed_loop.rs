@@ -431,7 +431,11 @@ impl Controller {
                 }
                 self.replies.push(GuiReply::Released);
             }
-            GuiCommand::Seek(_) | GuiCommand::Speed(_) | GuiCommand::Step => {}
+            // The run records, not the controller; a replay's commands are the player's.
+            GuiCommand::Record(_)
+            | GuiCommand::Seek(_)
+            | GuiCommand::Speed(_)
+            | GuiCommand::Step => {}
         }
     }
 

@@ -20,6 +20,9 @@ pub enum GuiCommand {
     EmergencyStop,
     /// Release the emergency stop: the locomotives wait for authority again.
     Release,
+    /// Start (`true`) or stop (`false`) recording the run: the backend answers
+    /// [`GuiReply::Recording`].
+    Record(bool),
     /// Replay: go to this time on the recording's clock.
     Seek(crate::time::Timestamp),
     /// Replay: play at this speed (0 pauses).
@@ -59,6 +62,20 @@ pub enum GuiReply {
     Cancelled {
         loco: LocoId,
         outcome: Result<(), String>,
+    },
+    /// What became of a [`GuiCommand::Record`], or why it could not be done.
+    Recording(Result<RecordingChange, String>),
+}
+
+/// A recording started or finished from the window, its file as the run names it.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum RecordingChange {
+    Started {
+        file: String,
+    },
+    /// Written to its end: a replay reads it whole.
+    Finished {
+        file: String,
     },
 }
 

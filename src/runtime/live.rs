@@ -48,6 +48,8 @@ use crate::fusion::FusionConfig;
 use crate::fusion::odometry::StatusOdometry;
 use crate::io::control_port::{ControlPort, ControlRequest, MAX_LINK_WAIT_MS};
 pub use crate::io::control_port::{OrderCommand, OrderReply};
+use crate::io::files::Overwrite;
+use crate::io::lab_files::LabSource;
 use crate::io::link::{LinkClient, LinkConfig, LinkEvent};
 use crate::io::recording::RecordingError;
 use crate::measure::LocoId;
@@ -56,7 +58,7 @@ use crate::orders::{
 };
 use crate::plan::{Direction, TrackGraph, TrackPos};
 use crate::runtime::closed_loop::move_preview;
-use crate::runtime::control::{GuiCommand, GuiReply, OrderPreview};
+use crate::runtime::control::{GuiCommand, GuiReply, OrderPreview, RecordingChange};
 use crate::runtime::snapshot::{
     ControlledLoco, ControllerView, FixMark, LinkState, RuntimeSnapshot, SnapshotDetail,
 };
@@ -298,6 +300,10 @@ pub struct LiveController {
     /// The statuses' odometry, from the orders sent and the statuses received.
     odometry: StatusOdometry,
     recorder: Option<RunRecorder>,
+    /// Fusion's settings, for the recordings.
+    fusion: FusionConfig,
+    /// The set-up's files, where the window's recordings go beside them ([`GuiCommand::Record`]).
+    lab_source: Option<LabSource>,
     /// What the snapshot shows of the sensors: the newest fused state of each locomotive, and the
     /// fixes since the last snapshot (kept only when an observer wants the detail).
     newest_fused: BTreeMap<LocoId, FusedState>,
@@ -346,6 +352,7 @@ impl LiveController {
         })?;
         let shared: Arc<dyn Clock> = clock.clone();
         let sensors = LiveSensors::start(lab, Arc::clone(&graph), fusion, shared)?;
+        let config = fusion;
         Ok(Self {
             dispatcher: Dispatcher::new(&graph),
             graph,
@@ -360,6 +367,8 @@ impl LiveController {
             placed: BTreeSet::new(),
             odometry: StatusOdometry::new(),
             recorder: None,
+            fusion: config,
+            lab_source: None,
             newest_fused: BTreeMap::new(),
             new_fixes: Vec::new(),
             keep_detail: false,
@@ -368,16 +377,70 @@ impl LiveController {
         })
     }
 
-    /// Records the run with `recorder` from now on, starting with when fusion started (a replay
-    /// starts its own there).
+    /// Records the run with `recorder` from now on: it starts with fusion's last tick (a replay
+    /// starts its own fusion there, ticking when the run's does: at the start, when fusion
+    /// started) and each locomotive placed so far where fusion had it then.
     pub fn record(&mut self, mut recorder: RunRecorder) -> Result<(), RecordingError> {
-        self.recording_name = Some(recorder.file_name().to_owned());
+        let now = self.clock.now();
         let start = FusionClock::Started {
-            t: self.sensors.fusion_started(),
+            t: self.sensors.fusion_last_tick(),
         };
-        recorder.fusion_clock(self.clock.now(), &start)?;
+        recorder.fusion_clock(now, &start)?;
+        let placed: Vec<_> = self
+            .sensors
+            .placements_now()
+            .into_iter()
+            .filter(|(loco, _, _)| self.placed.contains(loco))
+            .collect();
+        recorder.placements(now, &placed)?;
+        self.recording_name = Some(recorder.file_name().to_owned());
         self.recorder = Some(recorder);
         Ok(())
+    }
+
+    /// Lets the operator record from the window: each recording the next `recordings/live-NNN.mcap`
+    /// beside `source`'s lab.toml, with the set-up's files as they are when it starts.
+    pub fn record_beside(&mut self, source: LabSource) {
+        self.lab_source = Some(source);
+    }
+
+    /// Starts recording on the next numbered file beside lab.toml, from fusion's last tick.
+    fn start_recording(&mut self) -> Result<RecordingChange, String> {
+        if let Some(r) = &self.recorder {
+            return Err(format!("already recording to {}", r.file_name()));
+        }
+        let Some(source) = &self.lab_source else {
+            return Err("this run was not told where to record".to_owned());
+        };
+        let texts = source
+            .recording_texts()
+            .map_err(|e| crate::error_line(&e))?;
+        let path = source.next_recording().map_err(|e| crate::error_line(&e))?;
+        let recorder = RunRecorder::create_live(
+            &path,
+            Overwrite::Refuse,
+            Arc::clone(&self.graph),
+            &self.lab,
+            &texts,
+            &self.fusion,
+            Some(self.sensors.fusion_last_tick()),
+        )
+        .map_err(|e| crate::error_line(&e))?;
+        let file = recorder.file_name().to_owned();
+        self.record(recorder).map_err(|e| crate::error_line(&e))?;
+        Ok(RecordingChange::Started { file })
+    }
+
+    /// Finishes the recording, if there is one.
+    fn stop_recording(&mut self) -> Result<RecordingChange, String> {
+        let Some(recorder) = self.recorder.take() else {
+            return Err("not recording".to_owned());
+        };
+        let file = recorder.file_name().to_owned();
+        recorder
+            .finish()
+            .map(|()| RecordingChange::Finished { file: file.clone() })
+            .map_err(|e| format!("{file}: {}", crate::error_line(&e)))
     }
 
     /// Runs until `until` on the controller's clock (or for ever) or until `stop` is set (by a
@@ -615,6 +678,11 @@ impl LiveController {
                     .map(|_| ())
                     .map_err(|e| e.to_string()),
             }),
+            GuiCommand::Record(on) => Some(GuiReply::Recording(if on {
+                self.start_recording()
+            } else {
+                self.stop_recording()
+            })),
             GuiCommand::EmergencyStop
             | GuiCommand::Release
             | GuiCommand::Seek(_)

@@ -401,9 +401,8 @@ struct LiveMarvelmind {
 /// The live sensors and fusion, stepped by the controller.
 pub struct LiveSensors {
     marvelmind: Option<LiveMarvelmind>,
+    /// Started on the controller's clock, when the sensors did: its ticks count from there.
     fusion: FusionRun,
-    /// When fusion started, on the controller's clock: its ticks count from here.
-    fusion_started: Timestamp,
 }
 
 impl LiveSensors {
@@ -428,18 +427,20 @@ impl LiveSensors {
             }
             None => None,
         };
-        let fusion_started = clock.now();
-        let fusion = FusionRun::new(graph, config, fusion_started, &[]);
-        Ok(Self {
-            marvelmind,
-            fusion,
-            fusion_started,
-        })
+        let fusion = FusionRun::new(graph, config, clock.now(), &[]);
+        Ok(Self { marvelmind, fusion })
     }
 
-    /// When fusion started, on the controller's clock (a replay starts its fusion there too).
-    pub fn fusion_started(&self) -> Timestamp {
-        self.fusion_started
+    /// Fusion's last tick (before the first, its start): a recording begun now starts a replay's
+    /// fusion here, ticking when this one does.
+    pub fn fusion_last_tick(&self) -> Timestamp {
+        self.fusion.last_tick()
+    }
+
+    /// Where fusion had each locomotive it tracks at its last tick (see
+    /// [`FusionRun::placements_now`]).
+    pub fn placements_now(&self) -> Vec<(LocoId, TrackPos, Direction)> {
+        self.fusion.placements_now()
     }
 
     /// The instant [`Self::step`] at `now` runs fusion's ticks up to.

@@ -20,7 +20,7 @@ mod simulated;
 pub mod snapshot;
 
 pub use closed_loop::{ClosedLoop, ClosedLoopError, LinkCut, SimLinks};
-pub use simulated::{RunError, SimRun, SimRunOptions, run_simulated};
+pub use simulated::{RecordingPlace, RunError, SimRun, SimRunOptions, run_simulated};
 pub use snapshot::{RuntimeSnapshot, SnapshotDetail};
 
 use crate::sim::YardEvent;

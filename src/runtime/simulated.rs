@@ -2,6 +2,7 @@
 //! asked to keep pace with the wall clock.
 
 use std::collections::BTreeMap;
+use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
@@ -9,12 +10,15 @@ use super::camera::{CameraOptions, CameraRun, CameraSetupError};
 use super::closed_loop::{
     BridgeRefusal, ClosedLoop, ClosedLoopError, LinkCut, OrderRefusal, SimLinks,
 };
+use super::control::{GuiCommand, GuiReply, RecordingChange};
 use super::health::HealthMonitor;
-use super::recording::{RecordOptions, RunRecorder, RunStep};
+use super::recording::{RECORDED_FROM_NS, RecordOptions, RunRecorder, RunSources, RunStep};
 use super::snapshot::{FixMark, SnapshotDetail};
 use super::{Observer, RuntimeSnapshot, SNAPSHOT_PERIOD, SetupStep};
 use crate::fusion::run::FusionRun;
 use crate::fusion::{FusedState, FusionConfig};
+use crate::io::files::Overwrite;
+use crate::io::lab_files::{RecordingKind, next_recording};
 use crate::io::recording::RecordingError;
 use crate::measure::{LocoId, SensorSystem};
 use crate::plan::TrackGraph;
@@ -56,6 +60,17 @@ pub struct SimRunOptions {
     /// An operator gives orders (the GUI): the run goes on when the scenario's moves are done or
     /// the yard stands still, until `stop` or the duration.
     pub operated: bool,
+    /// Where the operator's recordings go ([`GuiCommand::Record`]); without it the run records
+    /// only from its start (`record`).
+    pub recordings: Option<RecordingPlace>,
+}
+
+/// Where a simulated yard's recordings begun from the window go: the next
+/// `recordings/sim-NNN.mcap` in `folder`, with the run's sources attached.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RecordingPlace {
+    pub folder: PathBuf,
+    pub sources: RunSources,
 }
 
 /// Why a simulated run could not start.
@@ -168,7 +183,13 @@ pub fn run_simulated(
             let mut recorder = RunRecorder::create(
                 record,
                 Arc::clone(&graph),
-                run_settings(options, scenario, world, camera.as_ref(), record),
+                run_settings(
+                    options,
+                    scenario,
+                    world,
+                    camera.as_ref(),
+                    record.frames_every,
+                ),
                 &options.fusion,
             )?;
             recorder.placements(clock.now(), &sim.controller().placements())?;
@@ -195,7 +216,24 @@ pub fn run_simulated(
             pace(&wall, next);
         }
         for command in observer.commands() {
-            sim.controller_mut().command(command);
+            match command {
+                GuiCommand::Record(on) => {
+                    let change = if on {
+                        let start = RecordingStart {
+                            options,
+                            scenario,
+                            world,
+                            camera: camera.as_ref(),
+                            fusion: &fusion,
+                        };
+                        start.begin(&graph, &mut recorder, &mut sim)
+                    } else {
+                        stop_recording(&mut recorder)
+                    };
+                    observer.answer(GuiReply::Recording(change));
+                }
+                command => sim.controller_mut().command(command),
+            }
         }
         let first_new = truth.len();
         let new_events = sim.advance_to(next, &mut truth);
@@ -229,19 +267,26 @@ pub fn run_simulated(
         step.events = new_events;
         if let Some(r) = recorder.as_mut() {
             step.truth = truth[first_new..].to_vec();
-            r.step(next, &step)?;
             // By the run's own clock: a recording holds nothing measured on the wall clock, so the
             // same seed and flags give the same bytes.
-            r.flush_if_due(next)?;
+            let written = r.step(next, &step).and_then(|()| r.flush_if_due(next));
+            if let Err(e) = written {
+                if options.record.is_some() {
+                    return Err(e.into());
+                }
+                // One begun from the window: the run goes on without it, and the window says so.
+                let file = r.file_name().to_owned();
+                recorder = None;
+                observer.answer(GuiReply::Recording(Err(format!(
+                    "the recording {file} stopped: {e}"
+                ))));
+            }
         }
         let detail = wants_detail.then(|| {
             let mut detail = SnapshotDetail {
                 fixes: step.measurements().filter_map(FixMark::of).collect(),
                 events: step.events.iter().map(|e| (e.t(), e.to_string())).collect(),
-                recording: options
-                    .record
-                    .as_ref()
-                    .map(|r| r.path.display().to_string()),
+                recording: recorder.as_ref().map(|r| r.file_name().to_owned()),
                 ..SnapshotDetail::default()
             };
             latest_fused.extend(newest.iter().map(|(l, s)| (*l, s.clone())));
@@ -396,7 +441,7 @@ fn run_settings(
     scenario: &ResolvedScenario,
     world: &World,
     camera: Option<&CameraRun>,
-    record: &RecordOptions,
+    frames_every: u32,
 ) -> BTreeMap<String, String> {
     let mut settings: BTreeMap<String, String> = [
         (
@@ -408,7 +453,7 @@ fn run_settings(
         ("marvelmind", options.marvelmind.to_string()),
         ("camera", options.camera.is_some().to_string()),
         ("locos", scenario.locos.len().to_string()),
-        ("frames_every", record.frames_every.to_string()),
+        ("frames_every", frames_every.to_string()),
     ]
     .into_iter()
     .map(|(k, v)| (k.to_owned(), v))
@@ -420,6 +465,69 @@ fn run_settings(
         ));
     }
     settings
+}
+
+/// What a recording begun from the window takes from the run.
+struct RecordingStart<'a> {
+    options: &'a SimRunOptions,
+    scenario: &'a ResolvedScenario,
+    world: &'a World,
+    camera: Option<&'a CameraRun>,
+    fusion: &'a FusionRun,
+}
+
+impl RecordingStart<'_> {
+    /// Starts `recorder` on the next numbered file of the run's place for recordings: the run's
+    /// sources and settings (no frames: the cameras' backgrounds trained before it began, so its
+    /// camera fixes replay as recorded), [`RECORDED_FROM_NS`] at fusion's last tick, and each
+    /// locomotive placed there where fusion had it; from then on every step, as `run --record`
+    /// records it.
+    fn begin(
+        &self,
+        graph: &Arc<TrackGraph>,
+        recorder: &mut Option<RunRecorder>,
+        sim: &mut ClosedLoop,
+    ) -> Result<RecordingChange, String> {
+        if let Some(r) = recorder {
+            return Err(format!("already recording to {}", r.file_name()));
+        }
+        let Some(place) = &self.options.recordings else {
+            return Err("this run records only from its start (run --record)".to_owned());
+        };
+        let path = next_recording(&place.folder, RecordingKind::Simulated)
+            .map_err(|e| crate::error_line(&e))?;
+        let from = self.fusion.last_tick();
+        let mut settings = run_settings(self.options, self.scenario, self.world, self.camera, 0);
+        settings.insert(RECORDED_FROM_NS.to_owned(), from.t_ns.to_string());
+        let record = RecordOptions {
+            path,
+            overwrite: Overwrite::Refuse,
+            sources: place.sources.clone(),
+            frames_every: 0,
+        };
+        let started =
+            RunRecorder::create(&record, Arc::clone(graph), settings, &self.options.fusion)
+                .and_then(|mut r| {
+                    r.placements(from, &self.fusion.placements_now())?;
+                    Ok(r)
+                })
+                .map_err(|e| crate::error_line(&e))?;
+        sim.controller_mut().log_links();
+        let file = started.file_name().to_owned();
+        *recorder = Some(started);
+        Ok(RecordingChange::Started { file })
+    }
+}
+
+/// Finishes the recording, if there is one.
+fn stop_recording(recorder: &mut Option<RunRecorder>) -> Result<RecordingChange, String> {
+    let Some(r) = recorder.take() else {
+        return Err("not recording".to_owned());
+    };
+    let file = r.file_name().to_owned();
+    r.finish()
+        .map(|()| RecordingChange::Finished { file: file.clone() })
+        .map_err(|e| format!("{file}: {}", crate::error_line(&e)))
 }
 
 /// The positioning systems the run's health shows: the sensors that feed fusion, and fusion.

@@ -73,6 +73,7 @@ fn accuracy_run() -> &'static SimRun {
             record: None,
             stop: None,
             operated: false,
+            recordings: None,
         };
         yardmaster::runtime::run_simulated(
             Arc::clone(&s.graph),
@@ -406,6 +407,7 @@ fn the_stitched_mode_reports_beside_the_per_camera_mode() {
         record: None,
         stop: None,
         operated: false,
+        recordings: None,
     };
     let run = yardmaster::runtime::run_simulated(
         Arc::clone(&s.graph),

@@ -13,9 +13,11 @@ use egui_kittest::Harness;
 use egui_kittest::kittest::Queryable;
 use firmware_bridge::protocol::AtoState;
 use yardmaster::gui::app::{ESTOP_LABEL, RELEASE_LABEL};
+use yardmaster::gui::views::health;
 use yardmaster::gui::views::orders::{OrderForm, cancel_label};
 use yardmaster::gui::{GuiCommand, GuiSource, OrderPreview, YardmasterApp, gui_link};
 use yardmaster::plan::builtin_layout;
+use yardmaster::runtime::recording::{ReplayOptions, replay_file};
 use yardmaster::runtime::snapshot::LinkState;
 use yardmaster::runtime::{SimRunOptions, run_simulated};
 use yardmaster::sim::{BUILTIN_WORLDS, Scenario, World};
@@ -96,6 +98,7 @@ fn window() -> (YardmasterApp, Yard) {
         record: None,
         stop: Some(Arc::clone(&stop)),
         operated: true,
+        recordings: None,
     };
     let (gui, mut runtime) = gui_link();
     let run_graph = Arc::clone(&graph);
@@ -186,6 +189,20 @@ fn press_for_answer(harness: &mut Harness<'_, YardmasterApp>, button: &str, expe
         std::thread::sleep(Duration::from_millis(20));
         harness.step();
     }
+}
+
+/// Presses `button` and steps the window until the recording's answer in Health says `expected`;
+/// fails after [`PATIENCE`] showing the answer it has.
+fn press_until(harness: &mut Harness<'_, YardmasterApp>, button: &str, expected: &str) {
+    harness.get_by_label(button).click();
+    harness.step();
+    wait_for(harness, expected, |h| {
+        h.state()
+            .state
+            .recording_answer
+            .as_deref()
+            .is_some_and(|a| a.contains(expected))
+    });
 }
 
 /// Waits until every locomotive's link is up and its bridge has reported.
@@ -520,6 +537,7 @@ fn the_live_controller_behind_the_window_previews_dispatches_and_cancels_an_orde
         yardmaster::fusion::FusionConfig::default(),
     )
     .unwrap_or_else(|e| panic!("{e}"));
+    controller.record_beside(source.clone());
     let (gui, runtime) = gui_link();
     let (to_controller, controller_commands) = sync_channel(CHANNEL_BOUND);
     let mut observer = ControllerObserver {
@@ -578,6 +596,13 @@ fn the_live_controller_behind_the_window_previews_dispatches_and_cancels_an_orde
             .is_some_and(|d| d.locos.iter().any(|l| l.order == Some(1)))
     });
     harness.step();
+    // Recorded from the window while the order runs: loco 1 placed where fusion has it.
+    let file = dir.join("recordings/live-001.mcap").display().to_string();
+    press_until(
+        &mut harness,
+        health::RECORD_LABEL,
+        &format!("started recording {file}"),
+    );
     press_for_answer(&mut harness, &cancel_label(1), "order cancelled");
     assert!(wait_until(|| status.borrow().order.is_none()));
     wait_for(&mut harness, "no order under way in the window", |h| {
@@ -587,6 +612,25 @@ fn the_live_controller_behind_the_window_previews_dispatches_and_cancels_an_orde
             .as_ref()
             .is_some_and(|d| d.locos.iter().all(|l| l.order.is_none()))
     });
+    wait_for(&mut harness, "the recording in Health", |h| {
+        h.state()
+            .state
+            .detail
+            .as_ref()
+            .and_then(|d| d.recording.clone())
+            == Some(file.clone())
+    });
+    press_until(
+        &mut harness,
+        health::STOP_RECORDING_LABEL,
+        &format!("recorded {file}"),
+    );
+    let replay = replay_file(std::path::Path::new(&file), &ReplayOptions::default())
+        .unwrap_or_else(|e| panic!("{e}"));
+    assert!(replay.damage.is_none(), "{:?}", replay.damage);
+    assert!(replay.recorded_from.is_some());
+    assert!(!replay.recorded_fused.is_empty());
+    assert_eq!(replay.fused.len(), replay.recorded_fused.len());
     stop.store(true, Ordering::Relaxed);
     controller_thread
         .join()

@@ -15,9 +15,11 @@ use egui_kittest::kittest::Queryable;
 use yardmaster::gui::state::YardState;
 use yardmaster::gui::views::cameras::{self, CamerasView, NO_CAMERA};
 use yardmaster::gui::views::{health, palette};
+use yardmaster::gui::{GuiCommand, GuiReply};
 use yardmaster::measure::LocoId;
 use yardmaster::plan::builtin_layout;
 use yardmaster::runtime::camera::CameraOptions;
+use yardmaster::runtime::control::RecordingChange;
 use yardmaster::runtime::snapshot::{
     BlobMark, CameraDetail, GrayPreview, LinkState, LocoDetail, SnapshotDetail, SystemHealth,
 };
@@ -113,8 +115,10 @@ fn the_health_view_shows_a_link_loss_highlighted() {
         ..SnapshotDetail::default()
     };
     let mut harness = Harness::new_ui_state(
-        |ui, state: &mut YardState| health::show(ui, state),
-        state_with(12, detail),
+        |ui, (state, commands): &mut (YardState, Vec<GuiCommand>)| {
+            health::show(ui, state, true, commands);
+        },
+        (state_with(12, detail), Vec::new()),
     );
     harness.run();
     harness.get_by_label("link down");
@@ -124,6 +128,9 @@ fn the_health_view_shows_a_link_loss_highlighted() {
     harness.get_by_label("gated 2");
     harness.get_by_label("camera: no fix for 2.3 s (the last captured at 9.7 s)");
     harness.get_by_label("recording to recordings/run.mcap");
+    harness.get_by_label(health::STOP_RECORDING_LABEL).click();
+    harness.run();
+    assert_eq!(harness.state().1, vec![GuiCommand::Record(false)]);
     let down = text_colours(harness.output(), "link down");
     assert!(!down.is_empty(), "\"link down\" was not painted");
     assert!(down.iter().all(|c| *c == palette::WARNING), "{down:?}");
@@ -134,6 +141,41 @@ fn the_health_view_shows_a_link_loss_highlighted() {
         "camera: no fix for 2.3 s (the last captured at 9.7 s)",
     );
     assert!(warned.iter().all(|c| *c == palette::WARNING) && !warned.is_empty());
+}
+
+/// Not recording, the Health view offers Record, which asks the backend to start, and shows the
+/// backend's answer; a replay offers neither button.
+#[test]
+fn health_offers_record_and_shows_the_answer_but_not_in_a_replay() {
+    let mut state = state_with(12, SnapshotDetail::default());
+    state.take_reply(GuiReply::Recording(Ok(RecordingChange::Finished {
+        file: "recordings/sim-001.mcap".to_owned(),
+    })));
+    let mut harness = Harness::new_ui_state(
+        |ui, (state, commands): &mut (YardState, Vec<GuiCommand>)| {
+            health::show(ui, state, true, commands);
+        },
+        (state.clone(), Vec::new()),
+    );
+    harness.run();
+    harness.get_by_label("not recording");
+    harness.get_by_label("recorded recordings/sim-001.mcap");
+    harness.get_by_label(health::RECORD_LABEL).click();
+    harness.run();
+    assert_eq!(harness.state().1, vec![GuiCommand::Record(true)]);
+
+    let replay = Harness::new_ui_state(
+        |ui, (state, commands): &mut (YardState, Vec<GuiCommand>)| {
+            health::show(ui, state, false, commands);
+        },
+        (state, Vec::new()),
+    );
+    assert!(replay.query_by_label(health::RECORD_LABEL).is_none());
+    assert!(
+        replay
+            .query_by_label("recorded recordings/sim-001.mcap")
+            .is_none()
+    );
 }
 
 /// A camera's detail with a `width_px` × `height_px` frame previewed at half size, one blob
@@ -286,6 +328,7 @@ fn tiny_run(observer: &mut dyn Observer) -> SimRun {
         record: None,
         stop: None,
         operated: false,
+        recordings: None,
     };
     run_simulated(graph, &resolved, &world, &options, observer).unwrap()
 }

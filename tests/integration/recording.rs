@@ -8,6 +8,7 @@
 
 use crate::common;
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Duration;
@@ -15,12 +16,16 @@ use std::time::Duration;
 use yardmaster::time::{Clock, MonotonicClock};
 
 use yardmaster::io::recording::Recording;
+use yardmaster::plan::TrackGraph;
 use yardmaster::plan::builtin_layout;
+use yardmaster::runtime::control::{GuiCommand, GuiReply, RecordingChange};
 use yardmaster::runtime::recording::{
     CameraSource, RecordOptions, ReplayOptions, RunSources, replay, replay_file,
 };
-use yardmaster::runtime::{SimRun, SimRunOptions, Unobserved, run_simulated};
-use yardmaster::sim::{BUILTIN_SCENARIOS, BUILTIN_WORLDS, Scenario, World};
+use yardmaster::runtime::{
+    Observer, RecordingPlace, RuntimeSnapshot, SimRun, SimRunOptions, Unobserved, run_simulated,
+};
+use yardmaster::sim::{BUILTIN_SCENARIOS, BUILTIN_WORLDS, ResolvedScenario, Scenario, World};
 
 fn temp_file(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("yardmaster-recording-{}", std::process::id()));
@@ -35,6 +40,66 @@ fn builtin(list: &[(&'static str, &'static str)], name: &str) -> String {
         .unwrap_or_else(|| panic!("no built-in {name}"))
 }
 
+/// A built-in scenario as a run takes it: the plan, the scenario resolved on it, the world, the
+/// files' texts for the recording, and the run's options (virtual time, Marvelmind on, seed 3,
+/// recording nothing).
+struct BuiltinRun {
+    graph: Arc<TrackGraph>,
+    resolved: ResolvedScenario,
+    world: World,
+    sources: RunSources,
+    options: SimRunOptions,
+}
+
+impl BuiltinRun {
+    fn new(scenario_name: &str) -> Self {
+        let scenario_toml = builtin(BUILTIN_SCENARIOS, scenario_name);
+        let scenario = Scenario::parse(scenario_name, &scenario_toml).unwrap();
+        let layout_toml = builtin(yardmaster::plan::BUILTIN_LAYOUTS, &scenario.layout);
+        let world_toml = builtin(BUILTIN_WORLDS, &scenario.world);
+        let graph = Arc::new(builtin_layout(&scenario.layout).unwrap().unwrap());
+        let resolved = scenario.resolve(&graph).unwrap();
+        let world = World::parse(&scenario.world, &world_toml).unwrap();
+        let options = SimRunOptions {
+            seed: 3,
+            duration_s: None,
+            realtime: false,
+            scale: 32.0,
+            scenario_name: scenario.name.clone(),
+            marvelmind: true,
+            camera: None,
+            link_cut: None,
+            fusion: yardmaster::fusion::FusionConfig::default(),
+            record: None,
+            stop: None,
+            operated: false,
+            recordings: None,
+        };
+        Self {
+            graph,
+            resolved,
+            world,
+            sources: RunSources {
+                layout_toml,
+                scenario_toml,
+                world_toml,
+            },
+            options,
+        }
+    }
+
+    fn run(&self, observer: &mut dyn Observer) -> SimRun {
+        run_simulated(
+            Arc::clone(&self.graph),
+            &self.resolved,
+            &self.world,
+            &self.options,
+            observer,
+        )
+        .unwrap()
+    }
+}
+
 /// Runs the built-in `scenario` (with the cameras for `camera_s` seconds when given, recording every
 /// `frames_every`-th frame time) and records it.
 fn recorded_run(
@@ -43,41 +108,135 @@ fn recorded_run(
     frames_every: u32,
     path: &Path,
 ) -> SimRun {
-    let scenario_toml = builtin(BUILTIN_SCENARIOS, scenario_name);
-    let scenario = Scenario::parse(scenario_name, &scenario_toml).unwrap();
-    let layout_toml = builtin(yardmaster::plan::BUILTIN_LAYOUTS, &scenario.layout);
-    let world_toml = builtin(BUILTIN_WORLDS, &scenario.world);
-    let graph = Arc::new(builtin_layout(&scenario.layout).unwrap().unwrap());
-    let resolved = scenario.resolve(&graph).unwrap();
-    let world = World::parse(&scenario.world, &world_toml).unwrap();
-    let options = SimRunOptions {
-        seed: 3,
+    let mut run = BuiltinRun::new(scenario_name);
+    run.options = SimRunOptions {
         duration_s: camera_s,
-        realtime: false,
-        scale: 32.0,
-        scenario_name: scenario.name.clone(),
-        marvelmind: true,
         camera: camera_s.map(|_| yardmaster::runtime::camera::CameraOptions {
             scale: 0.125,
             mjpeg: true,
             ..yardmaster::runtime::camera::CameraOptions::default()
         }),
-        link_cut: None,
-        fusion: yardmaster::fusion::FusionConfig::default(),
         record: Some(RecordOptions {
             path: path.to_owned(),
             overwrite: yardmaster::io::files::Overwrite::Replace,
-            sources: RunSources {
-                layout_toml,
-                scenario_toml,
-                world_toml,
-            },
+            sources: run.sources.clone(),
             frames_every,
         }),
-        stop: None,
-        operated: false,
+        ..run.options.clone()
     };
-    run_simulated(graph, &resolved, &world, &options, &mut Unobserved).unwrap()
+    run.run(&mut Unobserved)
+}
+
+/// The operator's Record pressed at `start_s` (twice: the second is refused) and Stop at `stop_s`
+/// on the run's clock; the run's answers.
+struct RecordButton {
+    start_s: f64,
+    stop_s: f64,
+    now_s: f64,
+    pressed: usize,
+    answers: Vec<GuiReply>,
+}
+
+impl Observer for RecordButton {
+    fn snapshot(&mut self, snapshot: &RuntimeSnapshot) {
+        self.now_s = snapshot.t.as_secs_f64();
+    }
+
+    fn commands(&mut self) -> Vec<GuiCommand> {
+        if self.pressed == 0 && self.now_s >= self.start_s {
+            self.pressed = 2;
+            vec![GuiCommand::Record(true), GuiCommand::Record(true)]
+        } else if self.pressed == 2 && self.now_s >= self.stop_s {
+            self.pressed = 3;
+            vec![GuiCommand::Record(false)]
+        } else {
+            Vec::new()
+        }
+    }
+
+    fn answer(&mut self, reply: GuiReply) {
+        self.answers.push(reply);
+    }
+}
+
+#[test]
+fn a_recording_begun_from_the_window_replays_from_where_the_run_stood() {
+    let folder = temp_file("window");
+    let _ = std::fs::remove_dir_all(&folder);
+    let mut run = BuiltinRun::new("default");
+    let unrecorded = run.run(&mut Unobserved);
+    run.options.recordings = Some(RecordingPlace {
+        folder: folder.clone(),
+        sources: run.sources.clone(),
+    });
+    let mut button = RecordButton {
+        start_s: 10.0,
+        stop_s: 40.0,
+        now_s: 0.0,
+        pressed: 0,
+        answers: Vec::new(),
+    };
+    let recorded = run.run(&mut button);
+    // Recording does not change the run.
+    assert_eq!(as_json(&recorded.fused), as_json(&unrecorded.fused));
+    let file = folder.join("recordings/sim-001.mcap");
+    let name = file.display().to_string();
+    assert_eq!(
+        button.answers,
+        vec![
+            GuiReply::Recording(Ok(RecordingChange::Started { file: name.clone() })),
+            GuiReply::Recording(Err(format!("already recording to {name}"))),
+            GuiReply::Recording(Ok(RecordingChange::Finished { file: name })),
+        ]
+    );
+
+    let replay = replay_file(&file, &ReplayOptions::default()).unwrap();
+    assert!(replay.damage.is_none(), "{:?}", replay.damage);
+    let from = replay.recorded_from.unwrap().as_secs_f64();
+    assert!((9.9..=10.1).contains(&from), "recorded from {from} s");
+    // The states of the recording's span, each against the run's at the same tick.
+    let in_run: BTreeMap<_, _> = recorded.fused.iter().map(|s| ((s.t, s.loco), s)).collect();
+    let mut apart: Vec<f64> = replay
+        .fused
+        .iter()
+        .map(|s| {
+            let r = in_run[&(s.t, s.loco)];
+            (s.xy.x_mm - r.xy.x_mm).hypot(s.xy.y_mm - r.xy.y_mm)
+        })
+        .collect();
+    assert_eq!(replay.recorded_fused.len(), replay.fused.len());
+    assert!(apart.len() > 1000, "{} states", apart.len());
+    apart.sort_by(f64::total_cmp);
+    let (median, max) = (apart[apart.len() / 2], apart[apart.len() - 1]);
+    println!(
+        "mid-run recording: {} states replayed from {from:.2} s; apart from the run's: median \
+         {median:.2} mm, max {max:.2} mm",
+        apart.len()
+    );
+    assert!(
+        median < 5.0 && max < 100.0,
+        "median {median} mm, max {max} mm"
+    );
+
+    // The window's replay shows it from where it began.
+    let index = yardmaster::gui::replay::open_replay(&file).unwrap();
+    assert!(index.damage().is_none());
+    let shown = index.snapshot_at(index.start() + yardmaster::time::Duration::from_ms(500));
+    let detail = shown.detail.unwrap();
+    assert_eq!(detail.fused.len(), 2, "{:?}", detail.fused);
+
+    // On the command line: not reproduced, as expected of it, so no failure (exit 0).
+    let (code, stdout, stderr) = replayed(&file, &[]);
+    assert_eq!(code, Some(0), "{stderr}");
+    let report: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    assert_eq!(report["recorded_from_s"].as_f64(), Some(from));
+    assert_eq!(report["reproduced"], false);
+    let summary = common::yardmaster(&["replay", file.to_str().unwrap()]);
+    let text = String::from_utf8_lossy(&summary.stdout);
+    assert!(
+        text.contains(&format!("the recording began {from:.3} s into the run")),
+        "{text}"
+    );
 }
 
 fn as_json(states: &[yardmaster::fusion::FusedState]) -> Vec<serde_json::Value> {

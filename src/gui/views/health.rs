@@ -4,13 +4,19 @@
 
 use egui::{RichText, Ui};
 
+use super::super::GuiCommand;
 use super::super::state::YardState;
 use super::palette;
 use crate::runtime::snapshot::{LinkState, SnapshotDetail, SystemHealth};
 use crate::time::Duration;
 
-/// The Health view of the newest detail.
-pub fn show(ui: &mut Ui, state: &YardState) {
+/// The button that starts a recording, and the one that finishes it.
+pub const RECORD_LABEL: &str = "Record";
+pub const STOP_RECORDING_LABEL: &str = "Stop recording";
+
+/// The Health view of the newest detail; with `recordable` (a running yard, not a replay) the
+/// recording's button, which asks for [`GuiCommand::Record`].
+pub fn show(ui: &mut Ui, state: &YardState, recordable: bool, commands: &mut Vec<GuiCommand>) {
     ui.heading("Health");
     let Some(detail) = &state.detail else {
         ui.label("waiting for the yard");
@@ -21,10 +27,34 @@ pub fn show(ui: &mut Ui, state: &YardState) {
     links(ui, detail);
     ui.add_space(4.0);
     cameras(ui, detail);
-    ui.label(match &detail.recording {
-        Some(path) => format!("recording to {path}"),
-        None => "not recording".to_owned(),
+    recording(ui, state, detail, recordable, commands);
+}
+
+/// The recording: its file or "not recording", the button, and the answer to the last press.
+fn recording(
+    ui: &mut Ui,
+    state: &YardState,
+    detail: &SnapshotDetail,
+    recordable: bool,
+    commands: &mut Vec<GuiCommand>,
+) {
+    ui.horizontal_wrapped(|ui| match &detail.recording {
+        Some(path) => {
+            ui.label(RichText::new(format!("recording to {path}")).color(palette::ESTOP));
+            if recordable && ui.button(STOP_RECORDING_LABEL).clicked() {
+                commands.push(GuiCommand::Record(false));
+            }
+        }
+        None => {
+            ui.label("not recording");
+            if recordable && ui.button(RECORD_LABEL).clicked() {
+                commands.push(GuiCommand::Record(true));
+            }
+        }
     });
+    if recordable && let Some(answer) = &state.recording_answer {
+        ui.label(answer);
+    }
 }
 
 fn warning(text: impl Into<String>) -> RichText {

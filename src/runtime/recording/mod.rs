@@ -16,6 +16,11 @@
 //! place of the scenario and world, and marks on [`topic::FUSION_CLOCK`] when its fusion started
 //! and how far each step (on the wall clock) ran it.
 //!
+//! The operator's window can begin a recording mid-run (its Record): that one has no frames, says
+//! when it began ([`RECORDED_FROM_NS`]: fusion's last tick) and places each locomotive there where
+//! the run's fusion had it; a replay starts its fusion from those placements (close to the run's
+//! states, not bit for bit: the run's filters had a history).
+//!
 //! [`replay`] reads both back.
 
 use std::collections::BTreeMap;
@@ -133,6 +138,27 @@ pub mod attachment {
 
 /// The metadata record of the run's settings.
 pub const RUN_METADATA: &str = "run";
+
+/// The run setting of a recording begun mid-run (from the window's Record): the instant, ns on the
+/// run's clock, of fusion's last tick before it. The recording places each locomotive there where
+/// the run's fusion had it, and a replay starts its own fusion from those placements; a recording
+/// made from the run's start has no such setting.
+pub const RECORDED_FROM_NS: &str = "recorded_from_ns";
+
+/// When a recording with `settings` began mid-run ([`RECORDED_FROM_NS`]); `None` from the run's
+/// start, `Err` with the setting's text if it is no instant.
+pub fn recorded_from(settings: &BTreeMap<String, String>) -> Result<Option<Timestamp>, String> {
+    settings
+        .get(RECORDED_FROM_NS)
+        .map(|ns| {
+            ns.parse::<i64>()
+                .ok()
+                .filter(|ns| *ns >= 0)
+                .map(Timestamp::from_ns)
+                .ok_or_else(|| ns.clone())
+        })
+        .transpose()
+}
 
 /// The settings' names for the cameras.
 mod camera_key {
@@ -656,7 +682,8 @@ impl RunRecorder {
 
     /// Creates the file at `path` for a live run of `lab` and writes its sources — the plan,
     /// lab.toml, the Marvelmind registration, the calibration files — and its settings (the
-    /// set-up's name, locomotives and Marvelmind system, `mode = "live"`, the fusion settings).
+    /// set-up's name, locomotives and Marvelmind system, `mode = "live"`, the fusion settings, and
+    /// [`RECORDED_FROM_NS`] for a recording begun mid-run at `recorded_from`).
     pub fn create_live(
         path: &Path,
         overwrite: Overwrite,
@@ -664,6 +691,7 @@ impl RunRecorder {
         lab: &LabConfig,
         texts: &RecordingTexts,
         fusion: &FusionConfig,
+        recorded_from: Option<Timestamp>,
     ) -> Result<Self, RecordingError> {
         let mut attachments = vec![
             (attachment::LAYOUT.to_owned(), texts.layout.clone()),
@@ -695,6 +723,9 @@ impl RunRecorder {
             };
             settings.insert("marvelmind_family".to_owned(), family.name().to_owned());
             settings.insert("marvelmind_port".to_owned(), m.port.display().to_string());
+        }
+        if let Some(t) = recorded_from {
+            settings.insert(RECORDED_FROM_NS.to_owned(), t.t_ns.to_string());
         }
         let sizes = lab
             .locos

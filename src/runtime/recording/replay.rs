@@ -52,8 +52,8 @@ use crate::time::{Duration, Timestamp};
 use crate::ultrasonic::registration::Registration;
 
 use super::{
-    FusionClock, LinkRecord, Placement, RUN_METADATA, RecordedTruth, RunRecorder, attachment,
-    camera_key, topic,
+    FusionClock, LinkRecord, Placement, RECORDED_FROM_NS, RUN_METADATA, RecordedTruth, RunRecorder,
+    attachment, camera_key, recorded_from, topic,
 };
 use crate::config::DEFAULT_SCALE;
 use crate::measure::SensorSystem;
@@ -450,6 +450,10 @@ pub struct Replay {
     /// Recorded states the replay computed differently (or did not compute): their count and the
     /// first one's index.
     pub mismatched: usize,
+    /// When a recording begun mid-run (from the window) began; `None` for one from the run's
+    /// start. Its replay's fusion starts there from the run's fused positions, without the
+    /// history the run's filters had: its states are compared but not expected to match.
+    pub recorded_from: Option<Timestamp>,
     pub first_mismatch: Option<usize>,
     /// The Marvelmind fixes the replay decoded, and the camera fixes (detected again from the
     /// frames, or as recorded: see [`Self::camera`]).
@@ -510,6 +514,7 @@ impl Replay {
             fused: Vec::new(),
             recorded_fused: Vec::new(),
             mismatched: 0,
+            recorded_from: None,
             first_mismatch: None,
             marvelmind_fixes: Vec::new(),
             camera_fixes: Vec::new(),
@@ -691,7 +696,10 @@ fn replay_source(
     let mut recorded_camera_fixes = Vec::new();
     let mut journey_marks = Vec::new();
     let marvelmind_on = settings.get("marvelmind").map(String::as_str) == Some("true");
+    // A recording begun mid-run starts its fusion where the run's stood then.
+    let from = replay_from(&settings)?;
     let mut replay = Replay::started(&graph, settings);
+    replay.recorded_from = (from > Timestamp::ZERO).then_some(from);
     replay.moves_planned = resolved.locos.iter().map(|l| l.moves.len()).sum();
     while let Some(message) = replay.next(source, progress) {
         let mut input = Input::of(message);
@@ -706,12 +714,12 @@ fn replay_source(
             };
             for m in measurements {
                 replay.camera_fixes.push(m);
-                started(&mut fusion, &graph, config, &placements).measurement(m);
+                started(&mut fusion, &graph, config, from, &placements).measurement(m);
             }
         }
         match input {
             Input::MarvelmindBytes(chunk) => {
-                let fusion = started(&mut fusion, &graph, config, &placements);
+                let fusion = started(&mut fusion, &graph, config, from, &placements);
                 for output in pipeline.push(&chunk) {
                     replay.marvelmind_fixes.push(output.measurement);
                     fusion.measurement(output.measurement);
@@ -724,11 +732,14 @@ fn replay_source(
                     recorded_camera_fixes.push(m);
                 } else {
                     replay.camera_fixes.push(m);
-                    started(&mut fusion, &graph, config, &placements).measurement(m);
+                    started(&mut fusion, &graph, config, from, &placements).measurement(m);
                 }
             }
             Input::Switch(json) => {
-                recorded_switch(started(&mut fusion, &graph, config, &placements), &json)?;
+                recorded_switch(
+                    started(&mut fusion, &graph, config, from, &placements),
+                    &json,
+                )?;
             }
             Input::Fused(json) => replay.recorded_fused.push(RecordedState::of(&json.value)),
             Input::Truth(json) => replay.truth.push(parse(&json)?),
@@ -739,7 +750,7 @@ fn replay_source(
             Input::Link(json) => {
                 if let Some(m) = link_odometry(&json, &mut odometry, StatusTime::Bridge)? {
                     replay.odometry.push(m);
-                    started(&mut fusion, &graph, config, &placements).measurement(m);
+                    started(&mut fusion, &graph, config, from, &placements).measurement(m);
                 }
             }
             // A simulated run's steps tick fusion on its own clock; the frames went to the
@@ -755,7 +766,7 @@ fn replay_source(
     if let Detection::Frames(frames) = &mut cameras {
         for m in frames.flush() {
             replay.camera_fixes.push(m);
-            started(&mut fusion, &graph, config, &placements).measurement(m);
+            started(&mut fusion, &graph, config, from, &placements).measurement(m);
         }
     }
     if let Detection::Frames(frames) = &mut cameras {
@@ -790,7 +801,7 @@ fn replay_source(
             ),
         });
     }
-    let fusion = started(&mut fusion, &graph, config, &placements);
+    let fusion = started(&mut fusion, &graph, config, from, &placements);
     fusion.advance_to(last_tick);
     replay.fused = fusion.outputs().to_vec();
     keep_latencies(&mut replay.counts, fusion);
@@ -912,7 +923,9 @@ fn replay_live(
     // How far the run's steps have run fusion's ticks.
     let mut fusion_time = Timestamp::ZERO;
     let mut odometry = StatusOdometry::new();
+    let from = replay_from(&settings)?;
     let mut replay = Replay::started(&graph, settings);
+    replay.recorded_from = (from > Timestamp::ZERO).then_some(from);
     while let Some(message) = replay.next(source, progress) {
         match Input::of(message) {
             Input::MarvelmindBytes(chunk) => {
@@ -1218,16 +1231,25 @@ fn mismatched_measurements(recorded: &[Measurement], replayed: &[Measurement]) -
         .count()
 }
 
-/// Fusion, started from the placements once the first input needs it.
+/// Fusion, started at `from` from the placements once the first input needs it.
 fn started<'a>(
     fusion: &'a mut Option<FusionRun>,
     graph: &Arc<TrackGraph>,
     config: FusionConfig,
+    from: Timestamp,
     placements: &[(LocoId, TrackPos, Direction)],
 ) -> &'a mut FusionRun {
-    fusion.get_or_insert_with(|| {
-        FusionRun::new(Arc::clone(graph), config, Timestamp::ZERO, placements)
-    })
+    fusion.get_or_insert_with(|| FusionRun::new(Arc::clone(graph), config, from, placements))
+}
+
+/// Where a recording's fusion starts: the run's start, or where a recording begun mid-run says
+/// ([`RECORDED_FROM_NS`]).
+fn replay_from(settings: &BTreeMap<String, String>) -> Result<Timestamp, ReplayError> {
+    let from = recorded_from(settings).map_err(|value| ReplayError::BadSetting {
+        key: RECORDED_FROM_NS,
+        value,
+    })?;
+    Ok(from.unwrap_or(Timestamp::ZERO))
 }
 
 /// Counts the recorded states the replay did not reproduce exactly.
@@ -1260,6 +1282,10 @@ pub struct ReplayReport {
     pub reproduced: bool,
     pub mismatched: usize,
     pub first_mismatch_t_s: Option<f64>,
+    /// When a recording begun mid-run (from the window) began, s on the run's clock; null for one
+    /// from the run's start. Only a recording from the start is expected to reproduce: the other's
+    /// fusion starts from the run's fused positions without the filters' history.
+    pub recorded_from_s: Option<f64>,
     /// Where the camera fixes came from: the frames through the detection, or as recorded.
     pub camera: CameraSource,
     /// The recording's span on the run clock, s.
@@ -1297,6 +1323,7 @@ impl Replay {
             reproduced: self.mismatched == 0,
             mismatched: self.mismatched,
             first_mismatch_t_s,
+            recorded_from_s: self.recorded_from.map(Timestamp::as_secs_f64),
             camera: self.camera.clone(),
             span_s,
             wall,

@@ -64,6 +64,7 @@ pub fn run_builtin_observed(
         record: None,
         stop: None,
         operated: false,
+        recordings: None,
     };
     let (_, world_text) = BUILTIN_WORLDS
         .iter()
