@@ -161,16 +161,18 @@ where
     Out: Serialize,
     In: DeserializeOwned,
 {
-    pump(link, outgoing, incoming, std::convert::identity).await
+    pump(link, outgoing, incoming, std::convert::identity, &|_| None).await
 }
 
 /// Sends what `outgoing` yields and hands every envelope received, wrapped by `wrap`, to
-/// `incoming`, until something ends.
+/// `incoming` — and after each message sent, what `sent` makes of its sequence number, if
+/// anything (called as soon as it is written) — until something ends.
 async fn pump<S, Out, In, T>(
     link: &mut TcpLink<S, Out, In>,
     outgoing: &mut mpsc::Receiver<Out>,
     incoming: &mpsc::Sender<T>,
     wrap: fn(Envelope<In>) -> T,
+    sent: &(dyn Fn(u32) -> Option<T> + Sync),
 ) -> TcpLinkError
 where
     S: AsyncRead + AsyncWrite + Unpin,
@@ -180,7 +182,16 @@ where
     loop {
         let step = tokio::select! {
             message = outgoing.recv() => match message {
-                Some(message) => link.send(message).await.map(|_| ()),
+                Some(message) => match link.send(message).await {
+                    Ok(seq) => match sent(seq) {
+                        Some(event) => incoming
+                            .send(event)
+                            .await
+                            .map_err(|_| TcpLinkError::ChannelClosed),
+                        None => Ok(()),
+                    },
+                    Err(e) => Err(e),
+                },
                 None => Err(TcpLinkError::ChannelClosed),
             },
             envelope = link.next_message() => match envelope {
@@ -335,6 +346,10 @@ pub enum ClientEvent<In> {
     Connected { attempt: u64 },
     /// An authenticated envelope from the peer.
     Message(Envelope<In>),
+    /// A message from `outgoing` was written with this sequence number (the greeting's are not
+    /// reported) at `t_ns` on the client's clock, read as soon as it was written: the peer's
+    /// acknowledgement names it, which gives the round trip.
+    Sent { seq: u32, t_ns: i64 },
     /// The session (or an attempt) ended; the next attempt follows after `retry_in_ms`.
     Disconnected { reason: String, retry_in_ms: u64 },
 }
@@ -345,11 +360,13 @@ pub enum ClientEvent<In> {
 ///
 /// Messages queued in `outgoing` while no session is up are dropped when the next session starts:
 /// a stale authority must never reach the locomotive late. Resend what is needed after
-/// [`ClientEvent::Connected`].
+/// [`ClientEvent::Connected`]. `now_ns` reads the clock each [`ClientEvent::Sent`] is stamped
+/// with.
 pub async fn run_client<Out, In>(
     config: ClientConfig<Out>,
     mut outgoing: mpsc::Receiver<Out>,
     events: mpsc::Sender<ClientEvent<In>>,
+    now_ns: impl Fn() -> i64 + Send + Sync,
 ) where
     Out: Serialize + Clone,
     In: DeserializeOwned,
@@ -369,7 +386,19 @@ pub async fn run_client<Out, In>(
                 {
                     return;
                 }
-                match pump(&mut link, &mut outgoing, &events, ClientEvent::Message).await {
+                let sent = |seq| {
+                    let t_ns = now_ns();
+                    Some(ClientEvent::Sent { seq, t_ns })
+                };
+                match pump(
+                    &mut link,
+                    &mut outgoing,
+                    &events,
+                    ClientEvent::Message,
+                    &sent,
+                )
+                .await
+                {
                     TcpLinkError::ChannelClosed => return,
                     ended => ended.to_string(),
                 }

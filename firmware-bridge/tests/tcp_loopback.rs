@@ -152,13 +152,13 @@ async fn a_forger_is_turned_away() {
     .unwrap();
 }
 
-/// The next event that is not a status or ack, skipping those.
+/// The next event that is not a message received or sent, skipping those.
 async fn next_connection_event(
     events: &mut mpsc::Receiver<ClientEvent<FromLoco>>,
 ) -> ClientEvent<FromLoco> {
     loop {
         let event = events.recv().await.unwrap();
-        if !matches!(event, ClientEvent::Message(_)) {
+        if !matches!(event, ClientEvent::Message(_) | ClientEvent::Sent { .. }) {
             return event;
         }
     }
@@ -182,7 +182,10 @@ async fn the_client_reconnects_after_the_bridge_restarts() {
         };
         let (to_bridge, outgoing) = mpsc::channel(16);
         let (events_tx, mut events) = mpsc::channel(16);
-        let client = tokio::spawn(run_client(config, outgoing, events_tx));
+        let clock = firmware_bridge::clock::MonotonicClock::start();
+        let client = tokio::spawn(run_client(config, outgoing, events_tx, move || {
+            clock.now_ns()
+        }));
 
         assert_eq!(
             events.recv().await.unwrap(),
@@ -197,7 +200,12 @@ async fn the_client_reconnects_after_the_bridge_restarts() {
             events.recv().await.unwrap(),
             ClientEvent::Message(Envelope::new(1, FromLoco::Status(status(0))))
         );
+        // The heartbeat goes out as seq 1 (the greeting was 0), and its acknowledgement names it.
         to_bridge.send(ToLoco::Heartbeat { t_ns: 7 }).await.unwrap();
+        assert!(matches!(
+            events.recv().await.unwrap(),
+            ClientEvent::Sent { seq: 1, .. }
+        ));
         assert_eq!(
             events.recv().await.unwrap(),
             ClientEvent::Message(Envelope::new(2, FromLoco::Ack { seq: 1 }))
@@ -220,7 +228,7 @@ async fn the_client_reconnects_after_the_bridge_restarts() {
                 ClientEvent::Disconnected { retry_in_ms, .. } => {
                     assert!((10..=40).contains(&retry_in_ms));
                 }
-                ClientEvent::Message(_) => unreachable!(),
+                ClientEvent::Message(_) | ClientEvent::Sent { .. } => unreachable!(),
             }
         };
         assert!(attempt >= 2);
@@ -234,6 +242,10 @@ async fn the_client_reconnects_after_the_bridge_restarts() {
             ClientEvent::Message(Envelope::new(1, FromLoco::Status(status(0))))
         );
         to_bridge.send(ToLoco::Heartbeat { t_ns: 8 }).await.unwrap();
+        assert!(matches!(
+            events.recv().await.unwrap(),
+            ClientEvent::Sent { seq: 1, .. }
+        ));
         assert_eq!(
             events.recv().await.unwrap(),
             ClientEvent::Message(Envelope::new(2, FromLoco::Ack { seq: 1 }))

@@ -5,7 +5,9 @@
 //! up: it connects over TCP, completes the handshake, introduces itself with
 //! `Hello { role, name }`, and after any failure reconnects with back-off, 100 ms doubling to 3 s
 //! (`firmware_bridge::tcp::run_client`). The runtime sends [`ToLoco`] messages with
-//! [`LinkClient::send`] and reads [`LinkEvent`]s, stamped with the clock it handed in on arrival.
+//! [`LinkClient::send`] and reads [`LinkEvent`]s, stamped with the clock it handed in on arrival
+//! (and each message's going out, [`LinkEvent::Sent`], by the same clock as it is written, so that
+//! its acknowledgement gives the round trip).
 //!
 //! Threading: the client runs a current-thread tokio runtime on a `std::thread::Builder` thread.
 //! Both queues are bounded. Outgoing: [`OUTGOING_QUEUE`] messages; `send` fails when full (the
@@ -77,12 +79,73 @@ pub enum LinkEvent {
         t: Timestamp,
         envelope: Envelope<FromLoco>,
     },
+    /// A message [`LinkClient::send`] queued went out with sequence number `seq` (numbered from
+    /// the greeting's 0 in each session); the bridge's `Ack` or `Refused` names it back, so the
+    /// two stamps give the link's round trip.
+    Sent { t: Timestamp, seq: u32 },
     /// The session or an attempt failed; the next attempt follows in `retry_in_ms`.
     Disconnected {
         t: Timestamp,
         reason: String,
         retry_in_ms: u64,
     },
+}
+
+/// Messages sent and not yet answered that [`RoundTrips`] remembers (a bridge answers each within
+/// a link period; 64 is three seconds of the controller's 20 Hz).
+pub const UNANSWERED: usize = 64;
+/// The round trips [`RoundTrips::median`] is taken over: the last second's at 20 Hz.
+pub const ROUND_TRIPS: usize = 20;
+
+/// A link's round trips, from its events: each [`LinkEvent::Sent`] to the `Ack` or `Refused`
+/// naming its sequence number. Sequence numbers restart with each session, so a session's start
+/// or end forgets what is unanswered.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct RoundTrips {
+    /// Sent and not answered yet, oldest first.
+    unanswered: std::collections::VecDeque<(u32, Timestamp)>,
+    /// The newest round trips, oldest first.
+    recent: std::collections::VecDeque<crate::time::Duration>,
+}
+
+impl RoundTrips {
+    pub fn observe(&mut self, event: &LinkEvent) {
+        match event {
+            LinkEvent::Connected { .. } | LinkEvent::Disconnected { .. } => {
+                self.unanswered.clear();
+            }
+            LinkEvent::Sent { t, seq } => {
+                if self.unanswered.len() == UNANSWERED {
+                    self.unanswered.pop_front();
+                }
+                self.unanswered.push_back((*seq, *t));
+            }
+            LinkEvent::Message { t, envelope } => {
+                let (FromLoco::Ack { seq } | FromLoco::Refused { seq, .. }) = envelope.message
+                else {
+                    return;
+                };
+                let Some(at) = self.unanswered.iter().position(|(s, _)| *s == seq) else {
+                    return;
+                };
+                // The bridge answers in order: anything older went unanswered for good.
+                let Some((_, sent)) = self.unanswered.drain(..=at).next_back() else {
+                    return;
+                };
+                if self.recent.len() == ROUND_TRIPS {
+                    self.recent.pop_front();
+                }
+                self.recent.push_back(*t - sent);
+            }
+        }
+    }
+
+    /// The median of the last [`ROUND_TRIPS`] round trips; `None` before the first.
+    pub fn median(&self) -> Option<crate::time::Duration> {
+        let mut sorted: Vec<_> = self.recent.iter().copied().collect();
+        sorted.sort();
+        sorted.get(sorted.len() / 2).copied()
+    }
 }
 
 /// Why a message could not be queued.
@@ -205,6 +268,10 @@ impl Forwarder {
         let event = match event {
             ClientEvent::Connected { attempt } => LinkEvent::Connected { t, attempt },
             ClientEvent::Message(envelope) => LinkEvent::Message { t, envelope },
+            ClientEvent::Sent { seq, t_ns } => LinkEvent::Sent {
+                t: Timestamp::from_ns(t_ns),
+                seq,
+            },
             ClientEvent::Disconnected {
                 reason,
                 retry_in_ms,
@@ -226,6 +293,8 @@ impl Forwarder {
 }
 
 /// The link thread's task: the reconnecting client, its events forwarded, until told to stop.
+/// A message's going out is stamped by the client as it is written; the rest as forwarded, which
+/// is once the client's task yields (after at most a few more messages written).
 async fn run(
     config: ClientConfig<ToLoco>,
     outgoing: mpsc::Receiver<ToLoco>,
@@ -233,6 +302,8 @@ async fn run(
     stop: oneshot::Receiver<()>,
 ) {
     let (client_events, mut client_rx) = mpsc::channel(OUTGOING_QUEUE);
+    let clock = Arc::clone(&forwarder.clock);
+    let now_ns = move || clock.now().t_ns;
     let forward = async {
         while let Some(event) = client_rx.recv().await {
             if !forwarder.forward(event) {
@@ -241,7 +312,7 @@ async fn run(
         }
     };
     tokio::select! {
-        () = run_client(config, outgoing, client_events) => {}
+        () = run_client(config, outgoing, client_events, now_ns) => {}
         () = forward => {}
         _ = stop => {}
     }
@@ -337,7 +408,7 @@ mod tests {
             let LinkEvent::Connected { t, attempt } = next_event(&client) else {
                 panic!("expected a session");
             };
-            assert_eq!(t, Timestamp::from_ms(5));
+            assert_eq!(t, Timestamp::from_ms(5 + 2 * session as i64));
             assert_eq!(attempt, session + 1);
             let replies: Vec<FromLoco> = (0..2)
                 .map(|_| match next_event(&client) {
@@ -349,7 +420,17 @@ mod tests {
                 replies,
                 [FromLoco::Ack { seq: 0 }, FromLoco::Status(status())]
             );
+            // The heartbeat goes out as seq 1 (the hello was 0), stamped, and its ack names it.
+            clock.advance_to(Timestamp::from_ms(7));
             client.send(ToLoco::Heartbeat { t_ns: 9 }).unwrap();
+            let sent = next_event(&client);
+            assert_eq!(
+                sent,
+                LinkEvent::Sent {
+                    t: Timestamp::from_ms(7),
+                    seq: 1
+                }
+            );
             let LinkEvent::Message { envelope, .. } = next_event(&client) else {
                 panic!("expected the heartbeat's ack");
             };
@@ -371,6 +452,62 @@ mod tests {
         );
         assert_eq!(client.dropped_events(), 0);
         drop(client);
+    }
+
+    #[test]
+    fn round_trips_pair_each_message_sent_with_the_answer_naming_it() {
+        let ms = Timestamp::from_ms;
+        let answer = |t, message| LinkEvent::Message {
+            t: ms(t),
+            envelope: Envelope::new(0, message),
+        };
+        let mut trips = RoundTrips::default();
+        assert_eq!(trips.median(), None);
+        for event in [
+            LinkEvent::Connected {
+                t: ms(0),
+                attempt: 1,
+            },
+            LinkEvent::Sent { t: ms(10), seq: 1 },
+            LinkEvent::Sent { t: ms(11), seq: 2 },
+            // A status is no answer; an ack of nothing sent is ignored.
+            answer(12, FromLoco::Status(status())),
+            answer(13, FromLoco::Ack { seq: 9 }),
+            answer(14, FromLoco::Ack { seq: 1 }),
+            answer(
+                17,
+                FromLoco::Refused {
+                    seq: 2,
+                    reason: firmware_bridge::protocol::Refusal::Moving,
+                },
+            ),
+        ] {
+            trips.observe(&event);
+        }
+        // 4 ms and 6 ms: the median of two is the upper.
+        assert_eq!(trips.median(), Some(crate::time::Duration::from_ms(6)));
+        // Seq 4 is answered before seq 3: 3 went unanswered, and is not paired later.
+        trips.observe(&LinkEvent::Sent { t: ms(20), seq: 3 });
+        trips.observe(&LinkEvent::Sent { t: ms(21), seq: 4 });
+        trips.observe(&answer(22, FromLoco::Ack { seq: 4 }));
+        trips.observe(&answer(23, FromLoco::Ack { seq: 3 }));
+        assert_eq!(trips.median(), Some(crate::time::Duration::from_ms(4)));
+        // A new session numbers from 0 again: what was unanswered is forgotten.
+        trips.observe(&LinkEvent::Sent { t: ms(30), seq: 5 });
+        trips.observe(&LinkEvent::Disconnected {
+            t: ms(31),
+            reason: "gone".to_owned(),
+            retry_in_ms: 100,
+        });
+        trips.observe(&answer(40, FromLoco::Ack { seq: 5 }));
+        assert_eq!(trips.median(), Some(crate::time::Duration::from_ms(4)));
+        // Only the newest ROUND_TRIPS count.
+        for i in 0..ROUND_TRIPS as u32 {
+            let t = 100 + 10 * i64::from(i);
+            trips.observe(&LinkEvent::Sent { t: ms(t), seq: i });
+            trips.observe(&answer(t + 2, FromLoco::Ack { seq: i }));
+        }
+        assert_eq!(trips.median(), Some(crate::time::Duration::from_ms(2)));
     }
 
     #[test]

@@ -50,7 +50,7 @@ use crate::io::control_port::{ControlPort, ControlRequest, MAX_LINK_WAIT_MS};
 pub use crate::io::control_port::{OrderCommand, OrderReply};
 use crate::io::files::Overwrite;
 use crate::io::lab_files::LabSource;
-use crate::io::link::{LinkClient, LinkConfig, LinkEvent};
+use crate::io::link::{LinkClient, LinkConfig, LinkEvent, RoundTrips};
 use crate::io::recording::RecordingError;
 use crate::measure::LocoId;
 use crate::orders::{
@@ -85,6 +85,8 @@ struct LinkHealth {
     last_heard: Option<Timestamp>,
     /// Why the last session or connection attempt failed.
     last_failure: Option<String>,
+    /// Each message sent to the answer naming it.
+    round_trips: RoundTrips,
 }
 
 impl LinkHealth {
@@ -720,7 +722,7 @@ impl LiveController {
                         Some(h) if h.last_heard.is_none() => LinkState::Connecting,
                         Some(_) => LinkState::Down,
                     },
-                    round_trip: None,
+                    round_trip: health.and_then(|h| h.round_trips.median()),
                     longest_silence: health
                         .and_then(|h| h.last_heard)
                         .map_or(Duration::ZERO, |heard| now - heard),
@@ -771,7 +773,9 @@ impl LiveController {
             let loco = link.loco();
             let health = self.link_health.entry(loco).or_default();
             while let Some(event) = link.try_event() {
+                health.round_trips.observe(&event);
                 match event {
+                    LinkEvent::Sent { .. } => {}
                     LinkEvent::Connected { t, .. } => {
                         health.is_up = true;
                         health.last_heard = Some(t);

@@ -573,6 +573,24 @@ fn the_live_controller_behind_the_window_previews_dispatches_and_cancels_an_orde
                 .any(|l| l.loco.0 == 1 && l.link == LinkState::Up && l.ato.is_some())
         })
     });
+    // Health's round trip: each message sent to the bridge's answer naming it.
+    wait_for(&mut harness, "loco 1's round trip", |h| {
+        h.state().state.detail.as_ref().is_some_and(|d| {
+            d.locos
+                .iter()
+                .any(|l| l.loco.0 == 1 && l.round_trip.is_some())
+        })
+    });
+    let detail = harness.state().state.detail.clone().unwrap_or_default();
+    for l in &detail.locos {
+        let round_trip = l.round_trip.map(|d| d.as_ms_f64());
+        println!("loco {}: link round trip {round_trip:?} ms", l.loco.0);
+        match l.loco.0 {
+            1 => assert!(round_trip.is_some_and(|ms| (0.0..1000.0).contains(&ms))),
+            // Its bridge is nowhere: nothing sent was answered.
+            _ => assert_eq!(round_trip, None),
+        }
+    }
     let preview = preview(
         &mut harness,
         OrderForm {

@@ -124,6 +124,9 @@ fn the_health_view_shows_a_link_loss_highlighted() {
     harness.get_by_label("link down");
     harness.get_by_label("link up");
     harness.get_by_label("2400 ms");
+    // Both links' round trip, 3 ms: to the hundredth below 10 ms.
+    assert_eq!(harness.query_all_by_label("3.00 ms").count(), 2);
+    assert_eq!(health::round_trip_text(Duration::from_ms(250)), "250 ms");
     harness.get_by_label("jump 4");
     harness.get_by_label("gated 2");
     harness.get_by_label("camera: no fix for 2.3 s (the last captured at 9.7 s)");

@@ -65,6 +65,17 @@ fn ms(d: Duration) -> String {
     format!("{:.0} ms", d.as_ms_f64())
 }
 
+/// A link's round trip: to a hundredth of a millisecond below 10 ms (a loopback link's is a
+/// tenth of one), whole milliseconds above.
+pub fn round_trip_text(d: Duration) -> String {
+    let ms = d.as_ms_f64();
+    if ms < 10.0 {
+        format!("{ms:.2} ms")
+    } else {
+        format!("{ms:.0} ms")
+    }
+}
+
 /// A system's refusals that happened, `reason n` each, or "none".
 pub fn rejections_text(health: &SystemHealth) -> String {
     let happened: Vec<String> = health
@@ -134,7 +145,7 @@ fn links(ui: &mut Ui, detail: &SnapshotDetail) {
                 LinkState::Up => RichText::new(link).color(palette::GOOD),
                 LinkState::Connecting | LinkState::Down => warning(link),
             });
-            ui.label(l.round_trip.map_or_else(|| "–".to_owned(), ms));
+            ui.label(l.round_trip.map_or_else(|| "–".to_owned(), round_trip_text));
             ui.label(ms(l.longest_silence));
             ui.end_row();
         }
