@@ -326,7 +326,7 @@ fn start_lab(path: &Path, stop: &Arc<AtomicBool>) -> Result<Backend, (GuiSource,
     match LiveController::start(&lab.lab, Arc::clone(&lab.graph), FusionConfig::default()) {
         Ok(mut controller) => {
             // The window's Record: recordings/live-NNN.mcap beside lab.toml.
-            controller.record_beside(lab.clone());
+            controller.lab_files(lab.clone());
             let mut observer = ControllerObserver {
                 snapshots: runtime.snapshots.clone(),
                 commands: controller_commands,

@@ -17,6 +17,21 @@ pub const MAX_IMAGE_FILE_BYTES: u64 = 256 << 20;
 /// The largest room scan read (`replay --scan`): 256 MiB.
 pub const MAX_SCAN_FILE_BYTES: u64 = 256 << 20;
 
+/// How long ago the file at `path` last changed, on the host's wall clock; why not, if its time
+/// cannot be had (no such file, a file system without times, a time in the future).
+pub fn age_of_file(path: &Path) -> Result<std::time::Duration, String> {
+    let modified = std::fs::metadata(path)
+        .and_then(|m| m.modified())
+        .map_err(|e| e.to_string())?;
+    #[allow(
+        clippy::disallowed_methods,
+        reason = "a file's age is on the wall clock its time is on; nothing pure reads it"
+    )]
+    let now = std::time::SystemTime::now();
+    now.duration_since(modified)
+        .map_err(|_| "changed in the future by this host's clock".to_owned())
+}
+
 /// Why a file could not be read or written.
 #[derive(Debug, thiserror::Error)]
 pub enum FileError {

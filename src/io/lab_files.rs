@@ -85,6 +85,34 @@ impl LabSource {
         })
     }
 
+    /// The calibration files the set-up uses, by name — the Marvelmind registration (when the
+    /// set-up has the system), then every `*.toml` of the calibration folder as
+    /// `calibration/<file>`, sorted — and how long ago each last changed (or why that is unknown).
+    pub fn calibration_ages(&self) -> Vec<(String, Result<std::time::Duration, String>)> {
+        let mut ages = Vec::new();
+        if let Some(m) = &self.lab.marvelmind {
+            let name = m.registration.file_name().map_or_else(
+                || m.registration.display().to_string(),
+                |n| n.to_string_lossy().into_owned(),
+            );
+            ages.push((name, super::files::age_of_file(&m.registration)));
+        }
+        let mut files: Vec<PathBuf> = std::fs::read_dir(&self.lab.calibration)
+            .into_iter()
+            .flatten()
+            .flatten()
+            .map(|entry| entry.path())
+            .filter(|path| path.is_file() && path.extension().is_some_and(|e| e == "toml"))
+            .collect();
+        files.sort();
+        for path in files {
+            let name = path.file_name().map(|n| n.to_string_lossy().into_owned());
+            let name = format!("calibration/{}", name.unwrap_or_default());
+            ages.push((name, super::files::age_of_file(&path)));
+        }
+        ages
+    }
+
     /// Where the run records when not told (see [`next_live_recording`]).
     pub fn next_recording(&self) -> Result<PathBuf, LabFilesError> {
         next_live_recording(&self.folder())
@@ -238,6 +266,41 @@ mod tests {
             first_free_recording(RecordingKind::Simulated, &taken(&["live-001.mcap"])),
             1
         );
+    }
+
+    #[test]
+    fn the_calibration_files_ages_are_the_registration_then_the_folders_toml_files() {
+        let lab = std::env::temp_dir().join(format!("yardmaster-ages-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&lab);
+        std::fs::create_dir_all(lab.join("calibration")).unwrap();
+        for name in ["ceiling-west.toml", "ceiling-east.toml", "notes.txt"] {
+            std::fs::write(lab.join("calibration").join(name), "").unwrap();
+        }
+        let plan = Path::new(env!("CARGO_MANIFEST_DIR")).join("layout/test-field.toml");
+        let example = include_str!("../../lab.example.toml").replacen(
+            "\"layout/test-field.toml\"",
+            &format!("{plan:?}"),
+            1,
+        );
+        std::fs::write(lab.join("lab.toml"), example).unwrap();
+        // The example names a registration beside it that is not there: its age is unknown.
+        let source = LabSource::load(&lab.join("lab.toml")).unwrap();
+        let ages = source.calibration_ages();
+        let names: Vec<&str> = ages.iter().map(|(n, _)| n.as_str()).collect();
+        assert_eq!(
+            names,
+            [
+                "marvelmind.toml",
+                "calibration/ceiling-east.toml",
+                "calibration/ceiling-west.toml"
+            ]
+        );
+        assert!(ages[0].1.is_err(), "{:?}", ages[0].1);
+        for (name, age) in &ages[1..] {
+            let age = age.as_ref().unwrap();
+            assert!(age.as_secs() < 3600, "{name}: {age:?}");
+        }
+        std::fs::remove_dir_all(&lab).unwrap();
     }
 
     #[test]

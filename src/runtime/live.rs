@@ -60,7 +60,8 @@ use crate::plan::{Direction, TrackGraph, TrackPos};
 use crate::runtime::closed_loop::move_preview;
 use crate::runtime::control::{GuiCommand, GuiReply, OrderPreview, RecordingChange};
 use crate::runtime::snapshot::{
-    ControlledLoco, ControllerView, FixMark, LinkState, RuntimeSnapshot, SnapshotDetail,
+    CalibrationAge, CalibrationFile, ControlledLoco, ControllerView, FixMark, LinkState,
+    RuntimeSnapshot, SnapshotDetail,
 };
 use crate::runtime::{Observer, SNAPSHOT_PERIOD};
 use crate::time::{Clock, Duration, MonotonicClock, Timestamp};
@@ -111,6 +112,9 @@ impl LinkHealth {
         }
     }
 }
+
+/// How often the window's calibration ages are read from the files again.
+pub const CALIBRATION_REREAD: Duration = Duration::from_ms(10_000);
 
 /// A request held while its locomotive's link comes up.
 struct PendingRequest {
@@ -306,6 +310,8 @@ pub struct LiveController {
     fusion: FusionConfig,
     /// The set-up's files, where the window's recordings go beside them ([`GuiCommand::Record`]).
     lab_source: Option<LabSource>,
+    /// The calibration files' ages as last read, and when.
+    calibration_read: Option<(Timestamp, Vec<CalibrationFile>)>,
     /// What the snapshot shows of the sensors: the newest fused state of each locomotive, and the
     /// fixes since the last snapshot (kept only when an observer wants the detail).
     newest_fused: BTreeMap<LocoId, FusedState>,
@@ -371,6 +377,7 @@ impl LiveController {
             recorder: None,
             fusion: config,
             lab_source: None,
+            calibration_read: None,
             newest_fused: BTreeMap::new(),
             new_fixes: Vec::new(),
             keep_detail: false,
@@ -400,10 +407,56 @@ impl LiveController {
         Ok(())
     }
 
-    /// Lets the operator record from the window: each recording the next `recordings/live-NNN.mcap`
-    /// beside `source`'s lab.toml, with the set-up's files as they are when it starts.
-    pub fn record_beside(&mut self, source: LabSource) {
+    /// The set-up's files, for the window: each recording the operator starts goes to the next
+    /// `recordings/live-NNN.mcap` beside `source`'s lab.toml, with the set-up's files as they are
+    /// then, and Health shows how old the calibration files are.
+    pub fn lab_files(&mut self, source: LabSource) {
         self.lab_source = Some(source);
+    }
+
+    /// The calibration files' ages, read again every [`CALIBRATION_REREAD`] (a recalibration while
+    /// the run goes on shows).
+    fn calibration(&mut self, now: Timestamp) -> Vec<CalibrationFile> {
+        let Some(source) = &self.lab_source else {
+            return Vec::new();
+        };
+        let due = self
+            .calibration_read
+            .as_ref()
+            .is_none_or(|(read, _)| now - *read >= CALIBRATION_REREAD);
+        if due {
+            let files = source
+                .calibration_ages()
+                .into_iter()
+                .map(|(name, age)| CalibrationFile {
+                    name,
+                    age: match age {
+                        Ok(age) => {
+                            CalibrationAge::Since(Duration::from_secs_f64(age.as_secs_f64()))
+                        }
+                        Err(why) => CalibrationAge::Unknown(why),
+                    },
+                })
+                .collect();
+            self.calibration_read = Some((now, files));
+        }
+        self.calibration_read
+            .as_ref()
+            .map(|(read, files)| {
+                // Aged by the controller's clock since they were read.
+                let since = now - *read;
+                files
+                    .iter()
+                    .map(|f| CalibrationFile {
+                        name: f.name.clone(),
+                        age: match &f.age {
+                            CalibrationAge::Since(age) => CalibrationAge::Since(*age + since),
+                            other => other.clone(),
+                        },
+                    })
+                    .collect()
+            })
+            .unwrap_or_default()
     }
 
     /// Starts recording on the next numbered file beside lab.toml, from fusion's last tick.
@@ -696,7 +749,9 @@ impl LiveController {
     /// The controller's state at `now` with the yard in full, taking the fixes and log lines
     /// gathered since the last one.
     pub fn snapshot(&mut self, now: Timestamp, end: Option<Timestamp>) -> RuntimeSnapshot {
+        let calibration = self.calibration(now);
         let mut detail = SnapshotDetail {
+            calibration,
             fused: self.newest_fused.values().cloned().collect(),
             fixes: std::mem::take(&mut self.new_fixes),
             events: std::mem::take(&mut self.new_lines),

@@ -13,7 +13,7 @@ use super::closed_loop::{
 use super::control::{GuiCommand, GuiReply, RecordingChange};
 use super::health::HealthMonitor;
 use super::recording::{RECORDED_FROM_NS, RecordOptions, RunRecorder, RunSources, RunStep};
-use super::snapshot::{FixMark, SnapshotDetail};
+use super::snapshot::{CalibrationAge, CalibrationFile, FixMark, SnapshotDetail};
 use super::{Observer, RuntimeSnapshot, SNAPSHOT_PERIOD, SetupStep};
 use crate::fusion::run::FusionRun;
 use crate::fusion::{FusedState, FusionConfig};
@@ -287,6 +287,7 @@ pub fn run_simulated(
                 fixes: step.measurements().filter_map(FixMark::of).collect(),
                 events: step.events.iter().map(|e| (e.t(), e.to_string())).collect(),
                 recording: recorder.as_ref().map(|r| r.file_name().to_owned()),
+                calibration: builtin_calibration(options),
                 ..SnapshotDetail::default()
             };
             latest_fused.extend(newest.iter().map(|(l, s)| (*l, s.clone())));
@@ -517,6 +518,27 @@ impl RecordingStart<'_> {
         *recorder = Some(started);
         Ok(RecordingChange::Started { file })
     }
+}
+
+/// The simulated yard's calibration files, built into the program: the Marvelmind registration
+/// (with the system), the cameras' calibration (with the cameras).
+fn builtin_calibration(options: &SimRunOptions) -> Vec<CalibrationFile> {
+    let registration = options
+        .marvelmind
+        .then(|| "marvelmind registration".to_owned());
+    let cameras = options
+        .camera
+        .iter()
+        .flat_map(|_| super::calibration::SIM_CALIBRATION_FILES)
+        .map(|(name, _)| format!("calibration/{name}"));
+    registration
+        .into_iter()
+        .chain(cameras)
+        .map(|name| CalibrationFile {
+            name,
+            age: CalibrationAge::BuiltIn,
+        })
+        .collect()
 }
 
 /// Finishes the recording, if there is one.

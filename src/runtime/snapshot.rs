@@ -60,6 +60,8 @@ pub struct SnapshotDetail {
     pub events: Vec<(Timestamp, String)>,
     /// The file the run records to, if it records.
     pub recording: Option<String>,
+    /// The calibration files the run uses, and how old each is.
+    pub calibration: Vec<CalibrationFile>,
     /// Marks of the on-board inspection modules on the track (none until they run).
     pub findings: Vec<FindingMark>,
     /// A replay's recording as a whole: its span and its events, for the timeline (replay only;
@@ -166,10 +168,44 @@ pub struct LocoDetail {
     /// state's live), mm.
     pub last_stop_error_mm: Option<f64>,
     pub link: LinkState,
-    /// The link's round trip (a heartbeat to the status that answers it), when measured.
+    /// The link's round trip (a message written to the bridge's answer naming it), when measured.
     pub round_trip: Option<Duration>,
     /// The longest the bridge was not heard, so far.
     pub longest_silence: Duration,
+}
+
+/// Older than this, a calibration file is highlighted: the cameras or the beacons may have been
+/// moved since it was made.
+pub const CALIBRATION_WARN_AGE: Duration = Duration::from_ms(30 * 24 * 3600 * 1000);
+
+/// A calibration file the run uses, by name, and how old it is.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CalibrationFile {
+    pub name: String,
+    pub age: CalibrationAge,
+}
+
+/// How old a calibration file is.
+#[derive(Clone, Debug, PartialEq)]
+pub enum CalibrationAge {
+    /// The simulated yard's own, built into the program.
+    BuiltIn,
+    /// Since it last changed on disk.
+    Since(Duration),
+    /// Its time cannot be had, and why.
+    Unknown(String),
+}
+
+impl CalibrationFile {
+    /// Whether the operator should look at it: older than [`CALIBRATION_WARN_AGE`], or of an
+    /// unknown age.
+    pub fn needs_a_look(&self) -> bool {
+        match &self.age {
+            CalibrationAge::BuiltIn => false,
+            CalibrationAge::Since(age) => *age > CALIBRATION_WARN_AGE,
+            CalibrationAge::Unknown(_) => true,
+        }
+    }
 }
 
 /// A wagon on the track.

@@ -18,7 +18,7 @@ use yardmaster::gui::views::orders::{OrderForm, cancel_label};
 use yardmaster::gui::{GuiCommand, GuiSource, OrderPreview, YardmasterApp, gui_link};
 use yardmaster::plan::builtin_layout;
 use yardmaster::runtime::recording::{ReplayOptions, replay_file};
-use yardmaster::runtime::snapshot::LinkState;
+use yardmaster::runtime::snapshot::{CalibrationAge, LinkState};
 use yardmaster::runtime::{SimRunOptions, run_simulated};
 use yardmaster::sim::{BUILTIN_WORLDS, Scenario, World};
 use yardmaster::time::{Clock, MonotonicClock};
@@ -537,7 +537,7 @@ fn the_live_controller_behind_the_window_previews_dispatches_and_cancels_an_orde
         yardmaster::fusion::FusionConfig::default(),
     )
     .unwrap_or_else(|e| panic!("{e}"));
-    controller.record_beside(source.clone());
+    controller.lab_files(source.clone());
     let (gui, runtime) = gui_link();
     let (to_controller, controller_commands) = sync_channel(CHANNEL_BOUND);
     let mut observer = ControllerObserver {
@@ -582,6 +582,16 @@ fn the_live_controller_behind_the_window_previews_dispatches_and_cancels_an_orde
         })
     });
     let detail = harness.state().state.detail.clone().unwrap_or_default();
+    // The set-up's calibration files and their ages: the Marvelmind registration, and the
+    // calibration folder's *.toml (here the lab's own folder, so lab.toml is one).
+    let names: Vec<&str> = detail.calibration.iter().map(|f| f.name.as_str()).collect();
+    assert_eq!(names, ["marvelmind.toml", "calibration/lab.toml"]);
+    assert!(
+        detail
+            .calibration
+            .iter()
+            .all(|f| matches!(f.age, CalibrationAge::Since(_)))
+    );
     for l in &detail.locos {
         let round_trip = l.round_trip.map(|d| d.as_ms_f64());
         println!("loco {}: link round trip {round_trip:?} ms", l.loco.0);

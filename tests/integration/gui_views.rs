@@ -21,7 +21,8 @@ use yardmaster::plan::builtin_layout;
 use yardmaster::runtime::camera::CameraOptions;
 use yardmaster::runtime::control::RecordingChange;
 use yardmaster::runtime::snapshot::{
-    BlobMark, CameraDetail, GrayPreview, LinkState, LocoDetail, SnapshotDetail, SystemHealth,
+    BlobMark, CalibrationAge, CalibrationFile, CameraDetail, GrayPreview, LinkState, LocoDetail,
+    SnapshotDetail, SystemHealth,
 };
 use yardmaster::runtime::{
     Observer, RuntimeSnapshot, SimRun, SimRunOptions, Unobserved, run_simulated,
@@ -144,6 +145,64 @@ fn the_health_view_shows_a_link_loss_highlighted() {
         "camera: no fix for 2.3 s (the last captured at 9.7 s)",
     );
     assert!(warned.iter().all(|c| *c == palette::WARNING) && !warned.is_empty());
+}
+
+/// Health lists the calibration files with their ages, one older than a month or of an unknown
+/// age in the warning colour.
+#[test]
+fn health_shows_the_calibration_files_age_and_highlights_the_old_ones() {
+    let day = Duration::from_ms(86_400_000);
+    let file = |name: &str, age| CalibrationFile {
+        name: name.to_owned(),
+        age,
+    };
+    let detail = SnapshotDetail {
+        calibration: vec![
+            file(
+                "marvelmind.toml",
+                CalibrationAge::Since(Duration::from_ms(3 * 86_400_000)),
+            ),
+            file(
+                "calibration/ceiling-west.toml",
+                CalibrationAge::Since(Duration::from_ns(40 * day.ns)),
+            ),
+            file(
+                "calibration/ceiling-east.toml",
+                CalibrationAge::Unknown("no such file".to_owned()),
+            ),
+            file("calibration/sim.toml", CalibrationAge::BuiltIn),
+        ],
+        ..SnapshotDetail::default()
+    };
+    let mut harness = Harness::new_ui_state(
+        |ui, (state, commands): &mut (YardState, Vec<GuiCommand>)| {
+            health::show(ui, state, true, commands);
+        },
+        (state_with(12, detail), Vec::new()),
+    );
+    harness.run();
+    let fresh = "marvelmind.toml: 3 days old";
+    let old = "calibration/ceiling-west.toml: 40 days old";
+    let unknown = "calibration/ceiling-east.toml: age unknown (no such file)";
+    harness.get_by_label(fresh);
+    harness.get_by_label("calibration/sim.toml: built in (the simulated yard's)");
+    for warned in [old, unknown] {
+        let colours = text_colours(harness.output(), warned);
+        assert!(!colours.is_empty() && colours.iter().all(|c| *c == palette::WARNING));
+    }
+    assert!(
+        text_colours(harness.output(), fresh)
+            .iter()
+            .all(|c| *c != palette::WARNING)
+    );
+    assert_eq!(
+        health::calibration_age_text(&CalibrationAge::Since(Duration::from_ms(150_000))),
+        "2 min old"
+    );
+    assert_eq!(
+        health::calibration_age_text(&CalibrationAge::Since(Duration::from_ms(5 * 3_600_000))),
+        "5 h old"
+    );
 }
 
 /// Not recording, the Health view offers Record, which asks the backend to start, and shows the

@@ -7,7 +7,9 @@ use egui::{RichText, Ui};
 use super::super::GuiCommand;
 use super::super::state::YardState;
 use super::palette;
-use crate::runtime::snapshot::{LinkState, SnapshotDetail, SystemHealth};
+use crate::runtime::snapshot::{
+    CalibrationAge, CalibrationFile, LinkState, SnapshotDetail, SystemHealth,
+};
 use crate::time::Duration;
 
 /// The button that starts a recording, and the one that finishes it.
@@ -27,7 +29,40 @@ pub fn show(ui: &mut Ui, state: &YardState, recordable: bool, commands: &mut Vec
     links(ui, detail);
     ui.add_space(4.0);
     cameras(ui, detail);
+    calibration(ui, &detail.calibration);
     recording(ui, state, detail, recordable, commands);
+}
+
+/// Each calibration file and its age, one that needs a look (older than
+/// [`CALIBRATION_WARN_AGE`](crate::runtime::snapshot::CALIBRATION_WARN_AGE), or of an unknown
+/// age) highlighted.
+fn calibration(ui: &mut Ui, files: &[CalibrationFile]) {
+    for file in files {
+        let text = format!("{}: {}", file.name, calibration_age_text(&file.age));
+        if file.needs_a_look() {
+            ui.label(warning(text));
+        } else {
+            ui.label(text);
+        }
+    }
+}
+
+/// A calibration file's age in words: "built in", "3 min old", "5 h old", "12 days old".
+pub fn calibration_age_text(age: &CalibrationAge) -> String {
+    match age {
+        CalibrationAge::BuiltIn => "built in (the simulated yard's)".to_owned(),
+        CalibrationAge::Since(d) => {
+            let s = d.as_secs_f64();
+            if s < 3600.0 {
+                format!("{:.0} min old", (s / 60.0).floor())
+            } else if s < 2.0 * 86_400.0 {
+                format!("{:.0} h old", (s / 3600.0).floor())
+            } else {
+                format!("{:.0} days old", (s / 86_400.0).floor())
+            }
+        }
+        CalibrationAge::Unknown(why) => format!("age unknown ({why})"),
+    }
 }
 
 /// The recording: its file or "not recording", the button, and the answer to the last press.
