@@ -33,10 +33,12 @@ use crate::io::recording::{Damage, JsonMessage};
 use crate::measure::{Cov2, LocoId, Measurement};
 use crate::plan::{Direction, EdgeId, LegPosition, SwitchId, TrackGraph, TrackPos, parse_layout};
 use crate::runtime::recording::{
-    Input, LinkRecord, RECORDED_FROM_NS, RecordedInputs, RecordedTruth, ReplayError, attachment,
-    recorded_from, topic, truth_sample,
+    Input, LinkRecord, Occupancy, RECORDED_FROM_NS, RecordedInputs, RecordedTruth, ReplayError,
+    attachment, recorded_from, topic, truth_sample,
 };
-use crate::runtime::snapshot::{FixMark, LOCO_WIDTH_MM, LinkState, LocoDetail, Playback, Timeline};
+use crate::runtime::snapshot::{
+    FixMark, LOCO_WIDTH_MM, LinkState, LockedStretch, LocoDetail, Playback, Timeline, WagonMark,
+};
 use crate::runtime::{RuntimeSnapshot, SnapshotDetail};
 use crate::sim::{Scenario, TruthSample};
 use crate::time::{Clock, Duration, MonotonicClock, Timestamp};
@@ -150,8 +152,61 @@ pub struct ReplayIndex {
     switches: BTreeMap<SwitchId, Series<LegPosition>>,
     /// Every system's position fixes, by arrival.
     fixes: Series<FixMark>,
+    /// What held the track, as the run recorded it when it changed (none in a recording made
+    /// before it was recorded: then the ends of authority come from the orders and authorities).
+    held: Series<HeldTrack>,
     damage: Option<Damage>,
     messages: usize,
+}
+
+/// What held the track at one instant, on the recording's plan.
+#[derive(Clone, Debug, Default)]
+struct HeldTrack {
+    locks: Vec<LockedStretch>,
+    ends_of_authority: BTreeMap<LocoId, TrackPos>,
+    wagons: Vec<WagonMark>,
+}
+
+impl HeldTrack {
+    /// A recorded [`Occupancy`] on `graph`, or the replay's error naming an edge it lacks.
+    fn of(graph: &TrackGraph, json: &JsonMessage) -> Result<Self, ReplayError> {
+        let occupancy: Occupancy = parse(json)?;
+        let edge = |name: &str| {
+            graph
+                .edge_named(name)
+                .ok_or_else(|| ReplayError::UnknownName {
+                    topic: json.topic.clone(),
+                    name: name.to_owned(),
+                })
+        };
+        let mut held = Self::default();
+        for l in &occupancy.locks {
+            held.locks.push(LockedStretch {
+                loco: l.loco,
+                edge: edge(&l.edge)?,
+                lo_s_mm: l.lo_s_mm,
+                hi_s_mm: l.hi_s_mm,
+            });
+        }
+        for e in &occupancy.ends_of_authority {
+            let pos = TrackPos {
+                edge: edge(&e.edge)?,
+                s_mm: e.s_mm,
+            };
+            held.ends_of_authority.insert(e.loco, pos);
+        }
+        for w in &occupancy.wagons {
+            held.wagons.push(WagonMark {
+                name: w.name.clone(),
+                pos: TrackPos {
+                    edge: edge(&w.edge)?,
+                    s_mm: w.s_mm,
+                },
+                length_mm: w.length_mm,
+            });
+        }
+        Ok(held)
+    }
 }
 
 /// A fused state as recorded (JSON): its edge ids are checked against the recording's plan before
@@ -236,6 +291,7 @@ impl ReplayIndex {
             locos: BTreeMap::new(),
             switches: BTreeMap::new(),
             fixes: Series::default(),
+            held: Series::default(),
             damage: None,
             messages: 0,
         };
@@ -303,6 +359,10 @@ impl ReplayIndex {
                     index.event(&json);
                     end = end.max(json.t);
                 }
+                Input::Occupancy(json) => {
+                    index.held.push(json.t, HeldTrack::of(&graph, &json)?);
+                    end = end.max(json.t);
+                }
                 Input::LogLine { t, text } => {
                     marks.push((t, text));
                     end = end.max(t);
@@ -318,6 +378,7 @@ impl ReplayIndex {
         index.timeline = Arc::new(Timeline { start, end, marks });
         index.stops.sort();
         index.fixes.sort();
+        index.held.sort();
         for series in index.switches.values_mut() {
             series.sort();
         }
@@ -484,17 +545,25 @@ impl ReplayIndex {
         let mut truth = Vec::new();
         let mut bridges = Vec::new();
         let mut locos = Vec::new();
+        let held = self.held.latest(t).map(|(_, h)| h);
         for (&loco, series) in &self.locos {
             fused.extend(series.fused.latest(t).map(|(_, s)| s.clone()));
             truth.extend(series.truth.latest(t).map(|(_, s)| *s));
             let status = series.statuses.latest(t);
             bridges.extend(status.map(|(_, s)| s.clone()));
-            locos.push(self.loco_detail(loco, series, t, status));
+            let mut detail = self.loco_detail(loco, series, t, status);
+            if !self.held.items.is_empty() {
+                detail.end_of_authority =
+                    held.and_then(|h| h.ends_of_authority.get(&loco).copied());
+            }
+            locos.push(detail);
         }
         let detail = SnapshotDetail {
             fused,
             fixes,
             switches,
+            locks: held.map(|h| h.locks.clone()).unwrap_or_default(),
+            wagons: held.map(|h| h.wagons.clone()).unwrap_or_default(),
             locos,
             events,
             recording: Some(self.file.clone()),

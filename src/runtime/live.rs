@@ -41,7 +41,7 @@ use serde::Serialize;
 
 use super::closed_loop::{LINK_PERIOD, LinkMessage, PositionFix, position_update};
 use super::live_sensors::{LiveSensorError, LiveSensors, MarvelmindEvent, SensorStep};
-use super::recording::{FusionClock, RunRecorder, RunStep, topic};
+use super::recording::{FusionClock, Occupancy, RunRecorder, RunStep, topic};
 use crate::config::LabConfig;
 use crate::fusion::FusedState;
 use crate::fusion::FusionConfig;
@@ -312,6 +312,8 @@ pub struct LiveController {
     lab_source: Option<LabSource>,
     /// The calibration files' ages as last read, and when.
     calibration_read: Option<(Timestamp, Vec<CalibrationFile>)>,
+    /// What holds the track as last recorded (recorded again when it changes).
+    recorded_occupancy: Option<Occupancy>,
     /// What the snapshot shows of the sensors: the newest fused state of each locomotive, and the
     /// fixes since the last snapshot (kept only when an observer wants the detail).
     newest_fused: BTreeMap<LocoId, FusedState>,
@@ -378,6 +380,7 @@ impl LiveController {
             fusion: config,
             lab_source: None,
             calibration_read: None,
+            recorded_occupancy: None,
             newest_fused: BTreeMap::new(),
             new_fixes: Vec::new(),
             keep_detail: false,
@@ -404,6 +407,7 @@ impl LiveController {
         recorder.placements(now, &placed)?;
         self.recording_name = Some(recorder.file_name().to_owned());
         self.recorder = Some(recorder);
+        self.recorded_occupancy = None;
         Ok(())
     }
 
@@ -758,33 +762,7 @@ impl LiveController {
             recording: self.recorder.as_ref().and(self.recording_name.clone()),
             ..SnapshotDetail::default()
         };
-        let view = ControllerView {
-            graph: &self.graph,
-            dispatcher: &self.dispatcher,
-            wagons: &[],
-        };
-        view.detail(
-            self.lab.locos.iter().map(|l| {
-                let health = self.link_health.get(&l.id);
-                ControlledLoco {
-                    loco: l.id,
-                    name: &l.name,
-                    length_mm: l.length_mm,
-                    status: self.statuses.get(&l.id),
-                    link: match health {
-                        None => LinkState::Connecting,
-                        Some(h) if h.down_reason(l.id, now).is_none() => LinkState::Up,
-                        Some(h) if h.last_heard.is_none() => LinkState::Connecting,
-                        Some(_) => LinkState::Down,
-                    },
-                    round_trip: health.and_then(|h| h.round_trips.median()),
-                    longest_silence: health
-                        .and_then(|h| h.last_heard)
-                        .map_or(Duration::ZERO, |heard| now - heard),
-                }
-            }),
-            &mut detail,
-        );
+        self.controller_detail(now, &mut detail);
         RuntimeSnapshot {
             t: now,
             end: end.unwrap_or(now),
@@ -820,6 +798,38 @@ impl LiveController {
     fn link_down(&self, loco: LocoId, now: Timestamp) -> Option<String> {
         let health = self.link_health.get(&loco).cloned().unwrap_or_default();
         health.down_reason(loco, now)
+    }
+
+    /// The controller's side of `detail` at `now`: the switches, locks, locomotives (order,
+    /// authority, link) and wagons.
+    fn controller_detail(&self, now: Timestamp, detail: &mut SnapshotDetail) {
+        let view = ControllerView {
+            graph: &self.graph,
+            dispatcher: &self.dispatcher,
+            wagons: &[],
+        };
+        view.detail(
+            self.lab.locos.iter().map(|l| {
+                let health = self.link_health.get(&l.id);
+                ControlledLoco {
+                    loco: l.id,
+                    name: &l.name,
+                    length_mm: l.length_mm,
+                    status: self.statuses.get(&l.id),
+                    link: match health {
+                        None => LinkState::Connecting,
+                        Some(h) if h.down_reason(l.id, now).is_none() => LinkState::Up,
+                        Some(h) if h.last_heard.is_none() => LinkState::Connecting,
+                        Some(_) => LinkState::Down,
+                    },
+                    round_trip: health.and_then(|h| h.round_trips.median()),
+                    longest_silence: health
+                        .and_then(|h| h.last_heard)
+                        .map_or(Duration::ZERO, |heard| now - heard),
+                }
+            }),
+            detail,
+        );
     }
 
     /// Reads every link's news: connections, statuses (kept, and recorded), refusals.
@@ -925,7 +935,15 @@ impl LiveController {
         if self.recorder.is_none() {
             return;
         }
+        let mut held = SnapshotDetail::default();
+        self.controller_detail(now, &mut held);
+        let occupancy = Occupancy::of(&self.graph, &held);
+        let occupancy = (self.recorded_occupancy.as_ref() != Some(&occupancy)).then(|| {
+            self.recorded_occupancy = Some(occupancy.clone());
+            occupancy
+        });
         let step = RunStep {
+            occupancy,
             marvelmind_bytes: sensed.chunks,
             marvelmind_fixes: sensed.fixes,
             link: messages

@@ -12,7 +12,9 @@ use super::closed_loop::{
 };
 use super::control::{GuiCommand, GuiReply, RecordingChange};
 use super::health::HealthMonitor;
-use super::recording::{RECORDED_FROM_NS, RecordOptions, RunRecorder, RunSources, RunStep};
+use super::recording::{
+    Occupancy, RECORDED_FROM_NS, RecordOptions, RunRecorder, RunSources, RunStep,
+};
 use super::snapshot::{CalibrationAge, CalibrationFile, FixMark, SnapshotDetail};
 use super::{Observer, RuntimeSnapshot, SNAPSHOT_PERIOD, SetupStep};
 use crate::fusion::run::FusionRun;
@@ -210,6 +212,8 @@ pub fn run_simulated(
     let mut latest_fused: BTreeMap<LocoId, FusedState> = BTreeMap::new();
     let mut health = HealthMonitor::new(clock.now(), &health_systems(options, camera.as_ref()));
     let finished = |sim: &ClosedLoop| !options.operated && sim.is_finished();
+    // What holds the track as last recorded (recorded again when it changes).
+    let mut recorded_occupancy: Option<Occupancy> = None;
     while clock.now() < end && !finished(&sim) && !stopped() && stalled.is_none() {
         let next = (clock.now() + SNAPSHOT_PERIOD).min(end);
         if options.realtime {
@@ -226,6 +230,8 @@ pub fn run_simulated(
                             camera: camera.as_ref(),
                             fusion: &fusion,
                         };
+                        // The new file gets what holds the track at its first step.
+                        recorded_occupancy = None;
                         start.begin(&graph, &mut recorder, &mut sim)
                     } else {
                         stop_recording(&mut recorder)
@@ -267,6 +273,13 @@ pub fn run_simulated(
         step.events = new_events;
         if let Some(r) = recorder.as_mut() {
             step.truth = truth[first_new..].to_vec();
+            let mut now = SnapshotDetail::default();
+            sim.controller().detail(next, &mut now);
+            let occupancy = Occupancy::of(&graph, &now);
+            if recorded_occupancy.as_ref() != Some(&occupancy) {
+                step.occupancy = Some(occupancy.clone());
+                recorded_occupancy = Some(occupancy);
+            }
             // By the run's own clock: a recording holds nothing measured on the wall clock, so the
             // same seed and flags give the same bytes.
             let written = r.step(next, &step).and_then(|()| r.flush_if_due(next));

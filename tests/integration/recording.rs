@@ -159,6 +159,71 @@ impl Observer for RecordButton {
     }
 }
 
+/// What a window showed of the track's holders at each snapshot.
+#[derive(Default)]
+struct HeldWatcher {
+    shown: Vec<(yardmaster::time::Timestamp, Held)>,
+}
+
+/// Locks, ends of authority and wagons, as the map draws them.
+type Held = (
+    Vec<yardmaster::runtime::snapshot::LockedStretch>,
+    Vec<(
+        yardmaster::measure::LocoId,
+        Option<yardmaster::plan::TrackPos>,
+    )>,
+    Vec<yardmaster::runtime::snapshot::WagonMark>,
+);
+
+fn held(detail: &yardmaster::runtime::SnapshotDetail) -> Held {
+    (
+        detail.locks.clone(),
+        detail
+            .locos
+            .iter()
+            .map(|l| (l.loco, l.end_of_authority))
+            .collect(),
+        detail.wagons.clone(),
+    )
+}
+
+impl Observer for HeldWatcher {
+    fn wants_detail(&self) -> bool {
+        true
+    }
+
+    fn snapshot(&mut self, snapshot: &RuntimeSnapshot) {
+        if let Some(detail) = &snapshot.detail {
+            self.shown.push((snapshot.t, held(detail)));
+        }
+    }
+}
+
+#[test]
+fn the_windows_replay_shows_the_locks_ends_of_authority_and_wagons_the_run_showed() {
+    let path = temp_file("held.mcap");
+    let mut run = BuiltinRun::new("default");
+    run.options.record = Some(RecordOptions {
+        path: path.clone(),
+        overwrite: yardmaster::io::files::Overwrite::Replace,
+        sources: run.sources.clone(),
+        frames_every: 0,
+    });
+    let mut watcher = HeldWatcher::default();
+    run.run(&mut watcher);
+    let index = yardmaster::gui::replay::open_replay(&path).unwrap();
+    let mut moving = 0;
+    for (t, shown) in &watcher.shown {
+        let replayed = index.snapshot_at(*t);
+        let detail = replayed.detail.unwrap();
+        assert_eq!(&held(&detail), shown, "at {t:?}");
+        moving += usize::from(!shown.0.is_empty() && shown.1.iter().any(|(_, e)| e.is_some()));
+    }
+    // The default scenario has wagons, and moves whose routes are locked with an authority.
+    assert!(!watcher.shown[0].1.2.is_empty());
+    assert!(moving > 100, "{moving} snapshots with a move under way");
+}
+
 #[test]
 fn a_recording_begun_from_the_window_replays_from_where_the_run_stood() {
     let folder = temp_file("window");

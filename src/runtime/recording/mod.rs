@@ -33,6 +33,7 @@ use firmware_bridge::protocol::{FromLoco, ToLoco};
 
 use super::camera::{CameraMode, CameraOptions, CapturedFrame};
 use super::closed_loop::LinkMessage;
+use super::snapshot::SnapshotDetail;
 use crate::config::{LabConfig, MarvelmindFamily};
 use crate::fusion::run::SwitchSet;
 use crate::fusion::{FusedState, FusionConfig};
@@ -69,6 +70,8 @@ pub mod topic {
     /// from the link's messages).
     pub const ODOMETRY: &str = "/loco/odometry";
     pub const SWITCH: &str = "/interlocking/switch";
+    /// What holds the track (locks, ends of authority, wagons), whenever it changes.
+    pub const OCCUPANCY: &str = "/yard/occupancy";
     pub const PLACEMENT: &str = "/fusion/placement";
     /// When fusion started and how far each step ran its ticks (live runs: their steps follow the
     /// wall clock, so a replay repeats them from here).
@@ -219,6 +222,82 @@ pub struct Placement {
     pub facing: Direction,
 }
 
+/// What holds the track at one instant, recorded whenever it changes (by name: a recording
+/// outlives the graph's ids) for the window's replay: each locomotive's locked stretches and end of
+/// authority, and the wagons. A replay of the run does not read it.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+pub struct Occupancy {
+    pub locks: Vec<RecordedStretch>,
+    pub ends_of_authority: Vec<RecordedEnd>,
+    pub wagons: Vec<RecordedWagon>,
+}
+
+/// A stretch of one edge a locomotive holds locked.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+pub struct RecordedStretch {
+    pub loco: LocoId,
+    pub edge: String,
+    pub lo_s_mm: f64,
+    pub hi_s_mm: f64,
+}
+
+/// A locomotive's end of authority on the track.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+pub struct RecordedEnd {
+    pub loco: LocoId,
+    pub edge: String,
+    pub s_mm: f64,
+}
+
+/// A wagon where it stands (its centre).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+pub struct RecordedWagon {
+    pub name: String,
+    pub edge: String,
+    pub s_mm: f64,
+    pub length_mm: f64,
+}
+
+impl Occupancy {
+    /// The locks, ends of authority and wagons of a snapshot's `detail` on `graph`.
+    pub fn of(graph: &TrackGraph, detail: &SnapshotDetail) -> Self {
+        let edge = |id| graph.edge(id).name.clone();
+        Self {
+            locks: detail
+                .locks
+                .iter()
+                .map(|l| RecordedStretch {
+                    loco: l.loco,
+                    edge: edge(l.edge),
+                    lo_s_mm: l.lo_s_mm,
+                    hi_s_mm: l.hi_s_mm,
+                })
+                .collect(),
+            ends_of_authority: detail
+                .locos
+                .iter()
+                .filter_map(|l| {
+                    l.end_of_authority.map(|pos| RecordedEnd {
+                        loco: l.loco,
+                        edge: edge(pos.edge),
+                        s_mm: pos.s_mm,
+                    })
+                })
+                .collect(),
+            wagons: detail
+                .wagons
+                .iter()
+                .map(|w| RecordedWagon {
+                    name: w.name.clone(),
+                    edge: edge(w.pos.edge),
+                    s_mm: w.pos.s_mm,
+                    length_mm: w.length_mm,
+                })
+                .collect(),
+        }
+    }
+}
+
 /// Fusion's clock in a live run's recording.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 pub enum FusionClock {
@@ -269,6 +348,8 @@ pub struct RunStep<E = YardEvent> {
     pub odometry: Vec<Measurement>,
     /// The switch positions fusion was told.
     pub switches: Vec<SwitchSet>,
+    /// What holds the track at the step's end, when it changed.
+    pub occupancy: Option<Occupancy>,
     /// How far the step ran fusion's ticks, when the replay cannot tell it from the run's own
     /// clock (a live run's; a simulated run's replay ticks to the last recorded state).
     pub fusion_clock: Option<FusionClock>,
@@ -289,6 +370,7 @@ impl<E> Default for RunStep<E> {
             link: Vec::new(),
             odometry: Vec::new(),
             switches: Vec::new(),
+            occupancy: None,
             fusion_clock: None,
             fused: Vec::new(),
             truth: Vec::new(),
@@ -487,6 +569,10 @@ impl RunRecorder {
         }
         for set in &step.switches {
             self.switch(set)?;
+        }
+        if let Some(occupancy) = &step.occupancy {
+            self.recorder
+                .json(topic::OCCUPANCY, "yardmaster.Occupancy", t, occupancy)?;
         }
         if let Some(mark) = &step.fusion_clock {
             self.fusion_clock(t, mark)?;

@@ -127,6 +127,8 @@ pub enum Input {
     Link(JsonMessage),
     Placement(JsonMessage),
     Switch(JsonMessage),
+    /// What held the track (for the window's replay; a replay of the run does not read it).
+    Occupancy(JsonMessage),
     FusionClock(JsonMessage),
     Fused(JsonMessage),
     Truth(JsonMessage),
@@ -157,6 +159,7 @@ impl Input {
                 topic::CAMERA_FIX => Self::CameraFix(json),
                 topic::PLACEMENT => Self::Placement(json),
                 topic::SWITCH => Self::Switch(json),
+                topic::OCCUPANCY => Self::Occupancy(json),
                 topic::FUSION_CLOCK => Self::FusionClock(json),
                 topic::FUSED => Self::Fused(json),
                 topic::TRUTH => Self::Truth(json),
@@ -754,8 +757,10 @@ fn replay_source(
                 }
             }
             // A simulated run's steps tick fusion on its own clock; the frames went to the
-            // detection above; the Marvelmind fixes are decoded again from the bytes.
+            // detection above; the Marvelmind fixes are decoded again from the bytes; what held
+            // the track is the window's.
             Input::FusionClock(_)
+            | Input::Occupancy(_)
             | Input::Frame(_)
             | Input::MarvelmindFix(_)
             | Input::LogLine { .. }
@@ -984,6 +989,7 @@ fn replay_live(
             // and its camera fixes are not fused yet.
             Input::Frame(_)
             | Input::CameraFix(_)
+            | Input::Occupancy(_)
             | Input::Truth(_)
             | Input::Event(_)
             | Input::MarvelmindFix(_)
