@@ -33,11 +33,12 @@ use crate::io::recording::{Damage, JsonMessage};
 use crate::measure::{Cov2, LocoId, Measurement};
 use crate::plan::{Direction, EdgeId, LegPosition, SwitchId, TrackGraph, TrackPos, parse_layout};
 use crate::runtime::recording::{
-    Input, LinkRecord, Occupancy, RECORDED_FROM_NS, RecordedInputs, RecordedTruth, ReplayError,
-    attachment, recorded_from, topic, truth_sample,
+    HealthRecord, Input, LinkRecord, Occupancy, RECORDED_FROM_NS, RecordedInputs, RecordedTruth,
+    ReplayError, attachment, recorded_from, topic, truth_sample,
 };
 use crate::runtime::snapshot::{
-    FixMark, LOCO_WIDTH_MM, LinkState, LockedStretch, LocoDetail, Playback, Timeline, WagonMark,
+    FixMark, LOCO_WIDTH_MM, LinkState, LockedStretch, LocoDetail, Playback, SystemHealth, Timeline,
+    WagonMark,
 };
 use crate::runtime::{RuntimeSnapshot, SnapshotDetail};
 use crate::sim::{Scenario, TruthSample};
@@ -155,6 +156,8 @@ pub struct ReplayIndex {
     /// What held the track, as the run recorded it when it changed (none in a recording made
     /// before it was recorded: then the ends of authority come from the orders and authorities).
     held: Series<HeldTrack>,
+    /// The positioning systems' health, as the run recorded it once a second.
+    health: Series<Vec<SystemHealth>>,
     damage: Option<Damage>,
     messages: usize,
 }
@@ -292,6 +295,7 @@ impl ReplayIndex {
             switches: BTreeMap::new(),
             fixes: Series::default(),
             held: Series::default(),
+            health: Series::default(),
             damage: None,
             messages: 0,
         };
@@ -363,6 +367,11 @@ impl ReplayIndex {
                     index.held.push(json.t, HeldTrack::of(&graph, &json)?);
                     end = end.max(json.t);
                 }
+                Input::Health(json) => {
+                    let health: HealthRecord = parse(&json)?;
+                    index.health.push(json.t, health.systems);
+                    end = end.max(json.t);
+                }
                 Input::LogLine { t, text } => {
                     marks.push((t, text));
                     end = end.max(t);
@@ -379,6 +388,7 @@ impl ReplayIndex {
         index.stops.sort();
         index.fixes.sort();
         index.held.sort();
+        index.health.sort();
         for series in index.switches.values_mut() {
             series.sort();
         }
@@ -564,6 +574,11 @@ impl ReplayIndex {
             switches,
             locks: held.map(|h| h.locks.clone()).unwrap_or_default(),
             wagons: held.map(|h| h.wagons.clone()).unwrap_or_default(),
+            health: self
+                .health
+                .latest(t)
+                .map(|(_, h)| h.clone())
+                .unwrap_or_default(),
             locos,
             events,
             recording: Some(self.file.clone()),

@@ -33,6 +33,9 @@ use crate::stats::series::journeys;
 use crate::stats::{PositioningSystem, metrics};
 use crate::time::{Clock, Duration, MonotonicClock, Timestamp, VirtualClock};
 
+/// How often a recording takes the systems' health.
+pub const HEALTH_RECORD_PERIOD: Duration = Duration::from_ms(1000);
+
 /// A run that has not finished after this long is stopped (unless a duration is given).
 pub const MAX_SIM_DURATION_S: f64 = 3600.0;
 
@@ -214,6 +217,10 @@ pub fn run_simulated(
     let finished = |sim: &ClosedLoop| !options.operated && sim.is_finished();
     // What holds the track as last recorded (recorded again when it changes).
     let mut recorded_occupancy: Option<Occupancy> = None;
+    // The health is followed for a window, and for any recording (the window's may begin at any
+    // time, so a window's run follows it from the start).
+    let monitor_health = wants_detail || options.record.is_some();
+    let mut next_health_record = Timestamp::ZERO;
     while clock.now() < end && !finished(&sim) && !stopped() && stalled.is_none() {
         let next = (clock.now() + SNAPSHOT_PERIOD).min(end);
         if options.realtime {
@@ -230,8 +237,10 @@ pub fn run_simulated(
                             camera: camera.as_ref(),
                             fusion: &fusion,
                         };
-                        // The new file gets what holds the track at its first step.
+                        // The new file gets what holds the track, and the health, at its first
+                        // step.
                         recorded_occupancy = None;
+                        next_health_record = Timestamp::ZERO;
                         start.begin(&graph, &mut recorder, &mut sim)
                     } else {
                         stop_recording(&mut recorder)
@@ -271,8 +280,20 @@ pub fn run_simulated(
             newest.insert(state.loco, state.clone());
         }
         step.events = new_events;
+        // The systems' health, for the window and (once a second) the recording.
+        if monitor_health {
+            health.step(&step, &fusion);
+            health.refusals(
+                marvelmind.as_ref().map(SimMarvelmind::rejections),
+                &fusion.counts(),
+            );
+        }
         if let Some(r) = recorder.as_mut() {
             step.truth = truth[first_new..].to_vec();
+            if next >= next_health_record {
+                step.health = Some(health.health(next));
+                next_health_record = next + HEALTH_RECORD_PERIOD;
+            }
             let mut now = SnapshotDetail::default();
             sim.controller().detail(next, &mut now);
             let occupancy = Occupancy::of(&graph, &now);
@@ -309,11 +330,6 @@ pub fn run_simulated(
             if let Some(c) = &camera {
                 detail.cameras = c.previews();
             }
-            health.step(&step, &fusion);
-            health.refusals(
-                marvelmind.as_ref().map(SimMarvelmind::rejections),
-                &fusion.counts(),
-            );
             detail.health = health.health(next);
             Arc::new(detail)
         });

@@ -260,7 +260,7 @@ pub struct BlobMark {
 }
 
 /// A positioning system's figures so far.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
 pub struct SystemHealth {
     /// The system's name as the reports give it (`marvelmind`, `camera`, `fused`).
     pub system: String,

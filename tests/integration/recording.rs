@@ -163,6 +163,7 @@ impl Observer for RecordButton {
 #[derive(Default)]
 struct HeldWatcher {
     shown: Vec<(yardmaster::time::Timestamp, Held)>,
+    health: Vec<Vec<yardmaster::runtime::snapshot::SystemHealth>>,
 }
 
 /// Locks, ends of authority and wagons, as the map draws them.
@@ -195,12 +196,13 @@ impl Observer for HeldWatcher {
     fn snapshot(&mut self, snapshot: &RuntimeSnapshot) {
         if let Some(detail) = &snapshot.detail {
             self.shown.push((snapshot.t, held(detail)));
+            self.health.push(detail.health.clone());
         }
     }
 }
 
 #[test]
-fn the_windows_replay_shows_the_locks_ends_of_authority_and_wagons_the_run_showed() {
+fn the_windows_replay_shows_the_locks_ends_of_authority_wagons_and_health_the_run_showed() {
     let path = temp_file("held.mcap");
     let mut run = BuiltinRun::new("default");
     run.options.record = Some(RecordOptions {
@@ -213,12 +215,21 @@ fn the_windows_replay_shows_the_locks_ends_of_authority_and_wagons_the_run_showe
     run.run(&mut watcher);
     let index = yardmaster::gui::replay::open_replay(&path).unwrap();
     let mut moving = 0;
-    for (t, shown) in &watcher.shown {
+    let mut same_health = 0;
+    for ((t, shown), health) in watcher.shown.iter().zip(&watcher.health) {
         let replayed = index.snapshot_at(*t);
         let detail = replayed.detail.unwrap();
         assert_eq!(&held(&detail), shown, "at {t:?}");
         moving += usize::from(!shown.0.is_empty() && shown.1.iter().any(|(_, e)| e.is_some()));
+        // The health as recorded once a second: the window's at those instants.
+        assert!(!detail.health.is_empty());
+        same_health += usize::from(&detail.health == health);
     }
+    let seconds = watcher.shown.last().unwrap().0.as_secs_f64();
+    assert!(
+        same_health as f64 >= seconds.floor(),
+        "{same_health} snapshots of {seconds} s with the window's health"
+    );
     // The default scenario has wagons, and moves whose routes are locked with an authority.
     assert!(!watcher.shown[0].1.2.is_empty());
     assert!(moving > 100, "{moving} snapshots with a move under way");

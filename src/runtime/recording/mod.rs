@@ -33,7 +33,7 @@ use firmware_bridge::protocol::{FromLoco, ToLoco};
 
 use super::camera::{CameraMode, CameraOptions, CapturedFrame};
 use super::closed_loop::LinkMessage;
-use super::snapshot::SnapshotDetail;
+use super::snapshot::{SnapshotDetail, SystemHealth};
 use crate::config::{LabConfig, MarvelmindFamily};
 use crate::fusion::run::SwitchSet;
 use crate::fusion::{FusedState, FusionConfig};
@@ -72,6 +72,8 @@ pub mod topic {
     pub const SWITCH: &str = "/interlocking/switch";
     /// What holds the track (locks, ends of authority, wagons), whenever it changes.
     pub const OCCUPANCY: &str = "/yard/occupancy";
+    /// The positioning systems' health, once a second (a simulated run's).
+    pub const HEALTH: &str = "/yard/health";
     pub const PLACEMENT: &str = "/fusion/placement";
     /// When fusion started and how far each step ran its ticks (live runs: their steps follow the
     /// wall clock, so a replay repeats them from here).
@@ -298,6 +300,13 @@ impl Occupancy {
     }
 }
 
+/// The positioning systems' health at one instant, as the window showed it (an object: a JSON
+/// channel takes no bare list).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+pub struct HealthRecord {
+    pub systems: Vec<SystemHealth>,
+}
+
 /// Fusion's clock in a live run's recording.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 pub enum FusionClock {
@@ -350,6 +359,8 @@ pub struct RunStep<E = YardEvent> {
     pub switches: Vec<SwitchSet>,
     /// What holds the track at the step's end, when it changed.
     pub occupancy: Option<Occupancy>,
+    /// The positioning systems' health at the step's end, when it is taken (once a second).
+    pub health: Option<Vec<SystemHealth>>,
     /// How far the step ran fusion's ticks, when the replay cannot tell it from the run's own
     /// clock (a live run's; a simulated run's replay ticks to the last recorded state).
     pub fusion_clock: Option<FusionClock>,
@@ -371,6 +382,7 @@ impl<E> Default for RunStep<E> {
             odometry: Vec::new(),
             switches: Vec::new(),
             occupancy: None,
+            health: None,
             fusion_clock: None,
             fused: Vec::new(),
             truth: Vec::new(),
@@ -573,6 +585,13 @@ impl RunRecorder {
         if let Some(occupancy) = &step.occupancy {
             self.recorder
                 .json(topic::OCCUPANCY, "yardmaster.Occupancy", t, occupancy)?;
+        }
+        if let Some(systems) = &step.health {
+            let health = HealthRecord {
+                systems: systems.clone(),
+            };
+            self.recorder
+                .json(topic::HEALTH, "yardmaster.Health", t, &health)?;
         }
         if let Some(mark) = &step.fusion_clock {
             self.fusion_clock(t, mark)?;

@@ -129,6 +129,8 @@ pub enum Input {
     Switch(JsonMessage),
     /// What held the track (for the window's replay; a replay of the run does not read it).
     Occupancy(JsonMessage),
+    /// The positioning systems' health (for the window's replay too).
+    Health(JsonMessage),
     FusionClock(JsonMessage),
     Fused(JsonMessage),
     Truth(JsonMessage),
@@ -160,6 +162,7 @@ impl Input {
                 topic::PLACEMENT => Self::Placement(json),
                 topic::SWITCH => Self::Switch(json),
                 topic::OCCUPANCY => Self::Occupancy(json),
+                topic::HEALTH => Self::Health(json),
                 topic::FUSION_CLOCK => Self::FusionClock(json),
                 topic::FUSED => Self::Fused(json),
                 topic::TRUTH => Self::Truth(json),
@@ -761,6 +764,7 @@ fn replay_source(
             // the track is the window's.
             Input::FusionClock(_)
             | Input::Occupancy(_)
+            | Input::Health(_)
             | Input::Frame(_)
             | Input::MarvelmindFix(_)
             | Input::LogLine { .. }
@@ -990,6 +994,7 @@ fn replay_live(
             Input::Frame(_)
             | Input::CameraFix(_)
             | Input::Occupancy(_)
+            | Input::Health(_)
             | Input::Truth(_)
             | Input::Event(_)
             | Input::MarvelmindFix(_)
