@@ -230,6 +230,14 @@ fn start_replay(path: &Path) -> Result<Backend, (GuiSource, Failure)> {
             path.display()
         );
     }
+    if index.frames_over_budget() > 0 {
+        warn!(
+            "{}: {} camera frames are not shown: the replay keeps {} MiB of them",
+            path.display(),
+            index.frames_over_budget(),
+            yardmaster::gui::replay::FRAME_BUDGET_BYTES >> 20
+        );
+    }
     let graph = index.graph();
     let (gui, runtime) = gui_link();
     let player = spawn_player(index, runtime)

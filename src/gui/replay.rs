@@ -5,10 +5,11 @@
 //! [`open_replay`] reads the file once as a stream, through the same classification of its messages
 //! as `yardmaster replay` ([`RecordedInputs`], [`Input`]), and keeps the light messages: the fused
 //! states, the Marvelmind and camera fixes, each bridge's statuses, the orders and authorities sent,
-//! the switch positions, the events (in words, as the run logged them) and the truth. Camera frames
-//! are left out (the index keeps neither them nor their offsets: the reader decodes a chunk whole,
-//! so a frame has no offset of its own to seek to); so are the raw Marvelmind bytes, the odometry
-//! and Foxglove's scenes, which the views do not show. A file refused by `yardmaster replay` (no
+//! the switch positions, what held the track and the health (as the run recorded them), the events
+//! (in words, as the run logged them) and the truth. Of the camera frames it keeps one per camera
+//! every [`FRAME_KEEP_PERIOD`] within [`FRAME_BUDGET_BYTES`], as JPEG, previewed when shown (the
+//! reader decodes a chunk whole, so a frame has no offset of its own to seek back to); the raw
+//! Marvelmind bytes, the odometry and Foxglove's scenes are left out, which the views do not show. A file refused by `yardmaster replay` (no
 //! MCAP file, damaged before its first message, not a yardmaster recording) is refused here with
 //! the same [`ReplayError`]; one damaged further on is indexed up to the damage
 //! ([`ReplayIndex::damage`]).
@@ -29,20 +30,24 @@ use firmware_bridge::protocol::{FromLoco, LocoStatus, MovementAuthority, Order, 
 
 use crate::fusion::run::SwitchSet;
 use crate::fusion::{BranchProb, FusedState};
+use crate::io::recording::ImageMessage;
 use crate::io::recording::{Damage, JsonMessage};
 use crate::measure::{Cov2, LocoId, Measurement};
 use crate::plan::{Direction, EdgeId, LegPosition, SwitchId, TrackGraph, TrackPos, parse_layout};
+use crate::runtime::camera::PREVIEW_MAX_WIDTH_PX;
 use crate::runtime::recording::{
     HealthRecord, Input, LinkRecord, Occupancy, RECORDED_FROM_NS, RecordedInputs, RecordedTruth,
     ReplayError, attachment, recorded_from, topic, truth_sample,
 };
 use crate::runtime::snapshot::{
-    FixMark, LOCO_WIDTH_MM, LinkState, LockedStretch, LocoDetail, Playback, SystemHealth, Timeline,
-    WagonMark,
+    CameraDetail, FixMark, GrayPreview, LOCO_WIDTH_MM, LinkState, LockedStretch, LocoDetail,
+    Playback, SystemHealth, Timeline, WagonMark,
 };
 use crate::runtime::{RuntimeSnapshot, SnapshotDetail};
 use crate::sim::{Scenario, TruthSample};
 use crate::time::{Clock, Duration, MonotonicClock, Timestamp};
+use crate::vision::jpeg::segments::read_header;
+use crate::vision::jpeg::{DecodeScale, decode_gray};
 
 use super::GuiCommand;
 use super::channel::RuntimeLink;
@@ -158,8 +163,72 @@ pub struct ReplayIndex {
     held: Series<HeldTrack>,
     /// The positioning systems' health, as the run recorded it once a second.
     health: Series<Vec<SystemHealth>>,
+    /// Each camera's recorded frames, by name in the order they first appear.
+    cameras: Vec<RecordedCamera>,
+    /// Recorded frames left out of the index once [`FRAME_BUDGET_BYTES`] were kept.
+    frames_over_budget: u64,
+    /// The newest preview made of each camera's kept frames: the frame's time, the preview, and
+    /// the frame's full size (a preview is made once per frame, not once per snapshot).
+    previews: PreviewCache,
     damage: Option<Damage>,
     messages: usize,
+}
+
+/// A replay keeps one of a camera's recorded frames at most this often: the Cameras view shows the
+/// newest kept at or before the time shown.
+pub const FRAME_KEEP_PERIOD: Duration = Duration::from_ms(250);
+/// The most JPEG bytes a replay keeps of the recorded frames; the frames past it are left out
+/// and counted ([`ReplayIndex::frames_over_budget`]).
+pub const FRAME_BUDGET_BYTES: usize = 256 << 20;
+/// The frames the Cameras view's rate is taken over.
+const FRAME_RATE_WINDOW: Duration = Duration::from_ms(2000);
+
+/// A recorded frame previewed as the live Cameras view previews it (at most
+/// [`PREVIEW_MAX_WIDTH_PX`] wide: decoded at the largest reduced scale that fits), and its full
+/// size; a frame that does not decode is an empty preview of size 0.
+fn jpeg_preview(jpeg: &[u8]) -> (GrayPreview, (u32, u32)) {
+    let Ok(header) = read_header(jpeg) else {
+        return (GrayPreview::default(), (0, 0));
+    };
+    let scale = DecodeScale::ALL
+        .into_iter()
+        .find(|s| s.scaled_px(header.width_px) <= PREVIEW_MAX_WIDTH_PX)
+        .unwrap_or(DecodeScale::Eighth);
+    let size = (header.width_px, header.height_px);
+    match decode_gray(jpeg, scale) {
+        Ok(image) => {
+            let preview = GrayPreview {
+                width_px: image.width(),
+                height_px: image.height(),
+                scale: 1.0 / f64::from(scale.divisor()),
+                pixels: image.into_raw(),
+            };
+            (preview, size)
+        }
+        Err(_) => (GrayPreview::default(), size),
+    }
+}
+
+/// Each camera's newest preview: its frame's time, the preview, the frame's full size. A clone
+/// starts empty (it is a cache).
+#[derive(Debug, Default)]
+struct PreviewCache(std::sync::Mutex<BTreeMap<String, CachedPreview>>);
+
+/// A kept frame's time, its preview and its full size.
+type CachedPreview = (Timestamp, GrayPreview, (u32, u32));
+
+impl Clone for PreviewCache {
+    fn clone(&self) -> Self {
+        Self::default()
+    }
+}
+
+/// One camera's frames in a recording: every one's capture time, and the JPEGs kept.
+#[derive(Clone, Debug, Default)]
+struct RecordedCamera {
+    name: String,
+    delivered: Series<()>,
+    kept: Series<Arc<Vec<u8>>>,
 }
 
 /// What held the track at one instant, on the recording's plan.
@@ -296,6 +365,9 @@ impl ReplayIndex {
             fixes: Series::default(),
             held: Series::default(),
             health: Series::default(),
+            cameras: Vec::new(),
+            frames_over_budget: 0,
+            previews: PreviewCache::default(),
             damage: None,
             messages: 0,
         };
@@ -314,6 +386,7 @@ impl ReplayIndex {
         }
         let mut marks = Vec::new();
         let mut end = start;
+        let mut kept_bytes = 0;
         for input in inputs.by_ref() {
             index.messages += 1;
             match input {
@@ -377,7 +450,10 @@ impl ReplayIndex {
                     end = end.max(t);
                 }
                 Input::MarvelmindBytes(chunk) => end = end.max(chunk.t_arrival),
-                Input::Frame(image) => end = end.max(image.t),
+                Input::Frame(image) => {
+                    end = end.max(image.t);
+                    index.frame(image, &mut kept_bytes);
+                }
                 Input::Placement(json) | Input::FusionClock(json) => end = end.max(json.t),
                 Input::Derived => {}
             }
@@ -389,6 +465,10 @@ impl ReplayIndex {
         index.fixes.sort();
         index.held.sort();
         index.health.sort();
+        for camera in &mut index.cameras {
+            camera.delivered.sort();
+            camera.kept.sort();
+        }
         for series in index.switches.values_mut() {
             series.sort();
         }
@@ -396,6 +476,87 @@ impl ReplayIndex {
             series.sort();
         }
         Ok(index)
+    }
+
+    /// A recorded frame: counted, and kept when its camera's last kept one is
+    /// [`FRAME_KEEP_PERIOD`] older and the budget allows (training frames are the detection's, not
+    /// shown).
+    fn frame(&mut self, image: ImageMessage, kept_bytes: &mut usize) {
+        let Some((name, false)) = topic::frames_of(&image.topic) else {
+            return;
+        };
+        let at = match self.cameras.iter().position(|c| c.name == name) {
+            Some(at) => at,
+            None => {
+                self.cameras.push(RecordedCamera {
+                    name: name.to_owned(),
+                    ..RecordedCamera::default()
+                });
+                self.cameras.len() - 1
+            }
+        };
+        let camera = &mut self.cameras[at];
+        camera.delivered.push(image.t, ());
+        let due = camera
+            .kept
+            .items
+            .last()
+            .is_none_or(|(t, _)| image.t - *t >= FRAME_KEEP_PERIOD);
+        if !due {
+            return;
+        }
+        if *kept_bytes + image.jpeg.len() > FRAME_BUDGET_BYTES {
+            self.frames_over_budget += 1;
+            return;
+        }
+        *kept_bytes += image.jpeg.len();
+        camera.kept.push(image.t, Arc::new(image.jpeg));
+    }
+
+    /// Recorded frames the index left out once [`FRAME_BUDGET_BYTES`] were kept.
+    pub fn frames_over_budget(&self) -> u64 {
+        self.frames_over_budget
+    }
+
+    /// Each camera at `t`: the newest kept frame at or before it, previewed (no mask or blobs: the
+    /// detection does not run again), its frames so far and their rate.
+    fn cameras_at(&self, t: Timestamp) -> Vec<CameraDetail> {
+        let mut previews = match self.previews.0.lock() {
+            Ok(previews) => previews,
+            Err(poisoned) => poisoned.into_inner(),
+        };
+        let mut details = Vec::new();
+        for camera in &self.cameras {
+            let Some((frame_t, jpeg)) = camera.kept.latest(t) else {
+                continue;
+            };
+            let cached = previews
+                .get(&camera.name)
+                .filter(|(at, _, _)| *at == frame_t);
+            let (preview, size) = match cached {
+                Some((_, preview, size)) => (preview.clone(), *size),
+                None => {
+                    let (preview, size) = jpeg_preview(jpeg);
+                    previews.insert(camera.name.clone(), (frame_t, preview.clone(), size));
+                    (preview, size)
+                }
+            };
+            let frames = camera.delivered.count_upto(t);
+            let recent = camera.delivered.between(t - FRAME_RATE_WINDOW, t).len();
+            details.push(CameraDetail {
+                name: camera.name.clone(),
+                preview,
+                mask: None,
+                blobs: Vec::new(),
+                width_px: size.0,
+                height_px: size.1,
+                frames: frames as u64,
+                dropped: 0,
+                rate_hz: recent as f64 / FRAME_RATE_WINDOW.as_secs_f64(),
+                processing: Duration::ZERO,
+            });
+        }
+        details
     }
 
     fn loco(&mut self, loco: LocoId) -> &mut LocoSeries {
@@ -579,6 +740,7 @@ impl ReplayIndex {
                 .latest(t)
                 .map(|(_, h)| h.clone())
                 .unwrap_or_default(),
+            cameras: self.cameras_at(t),
             locos,
             events,
             recording: Some(self.file.clone()),

@@ -235,6 +235,74 @@ fn the_windows_replay_shows_the_locks_ends_of_authority_wagons_and_health_the_ru
     assert!(moving > 100, "{moving} snapshots with a move under way");
 }
 
+/// What a window showed of the cameras at each snapshot.
+#[derive(Default)]
+struct CameraWatcher {
+    shown: Vec<(
+        yardmaster::time::Timestamp,
+        Vec<yardmaster::runtime::snapshot::CameraDetail>,
+    )>,
+}
+
+impl Observer for CameraWatcher {
+    fn wants_detail(&self) -> bool {
+        true
+    }
+
+    fn snapshot(&mut self, snapshot: &RuntimeSnapshot) {
+        if let Some(detail) = &snapshot.detail {
+            self.shown.push((snapshot.t, detail.cameras.clone()));
+        }
+    }
+}
+
+#[test]
+fn the_windows_replay_shows_the_recorded_frames_as_the_live_window_previewed_them() {
+    let path = temp_file("camera-previews.mcap");
+    let mut run = BuiltinRun::new("default");
+    run.options.duration_s = Some(3.0);
+    run.options.camera = Some(yardmaster::runtime::camera::CameraOptions {
+        scale: 0.125,
+        mjpeg: true,
+        ..yardmaster::runtime::camera::CameraOptions::default()
+    });
+    run.options.record = Some(RecordOptions {
+        path: path.clone(),
+        overwrite: yardmaster::io::files::Overwrite::Replace,
+        sources: run.sources.clone(),
+        frames_every: 1,
+    });
+    let mut watcher = CameraWatcher::default();
+    run.run(&mut watcher);
+    let index = yardmaster::gui::replay::open_replay(&path).unwrap();
+    assert_eq!(index.frames_over_budget(), 0);
+    let mut same_preview = 0;
+    for (t, live) in &watcher.shown {
+        let replayed = index.snapshot_at(*t).detail.unwrap().cameras.clone();
+        let names = |c: &[yardmaster::runtime::snapshot::CameraDetail]| {
+            c.iter()
+                .map(|c| (c.name.clone(), c.width_px, c.height_px, c.frames))
+                .collect::<Vec<_>>()
+        };
+        // Both cameras, their frame size and the frames delivered so far.
+        assert_eq!(names(&replayed), names(live), "at {t:?}");
+        for (r, l) in replayed.iter().zip(live) {
+            assert_eq!(
+                (r.preview.width_px, r.preview.height_px),
+                (l.preview.width_px, l.preview.height_px)
+            );
+            assert!(r.mask.is_none() && r.blobs.is_empty());
+            same_preview += usize::from(r.preview == l.preview);
+        }
+    }
+    // A kept frame (one every 250 ms) that is also the newest at a snapshot is the same picture.
+    println!(
+        "{same_preview} of {} previews the same",
+        2 * watcher.shown.len()
+    );
+    assert!(same_preview >= 8, "{same_preview}");
+}
+
 #[test]
 fn a_recording_begun_from_the_window_replays_from_where_the_run_stood() {
     let folder = temp_file("window");
