@@ -40,6 +40,7 @@ use firmware_bridge::protocol::{FromLoco, Heading, LocoStatus, ToLoco};
 use serde::Serialize;
 
 use super::closed_loop::{LINK_PERIOD, LinkMessage, PositionFix, position_update};
+use super::health::HealthMonitor;
 use super::live_sensors::{LiveSensorError, LiveSensors, MarvelmindEvent, SensorStep};
 use super::recording::{FusionClock, Occupancy, RunRecorder, RunStep, topic};
 use crate::config::LabConfig;
@@ -64,6 +65,7 @@ use crate::runtime::snapshot::{
     RuntimeSnapshot, SnapshotDetail,
 };
 use crate::runtime::{Observer, SNAPSHOT_PERIOD};
+use crate::stats::PositioningSystem;
 use crate::time::{Clock, Duration, MonotonicClock, Timestamp};
 
 /// A fused state whose newest measurement is older than this is not sent to the bridge: without
@@ -314,6 +316,8 @@ pub struct LiveController {
     calibration_read: Option<(Timestamp, Vec<CalibrationFile>)>,
     /// What holds the track as last recorded (recorded again when it changes).
     recorded_occupancy: Option<Occupancy>,
+    /// The positioning systems' health, followed while an observer wants the detail.
+    health: Option<HealthMonitor>,
     /// What the snapshot shows of the sensors: the newest fused state of each locomotive, and the
     /// fixes since the last snapshot (kept only when an observer wants the detail).
     newest_fused: BTreeMap<LocoId, FusedState>,
@@ -381,6 +385,7 @@ impl LiveController {
             lab_source: None,
             calibration_read: None,
             recorded_occupancy: None,
+            health: None,
             newest_fused: BTreeMap::new(),
             new_fixes: Vec::new(),
             keep_detail: false,
@@ -626,6 +631,7 @@ impl LiveController {
                 .extend(sensed.fused.iter().map(|s| (s.loco, s.clone())));
             self.new_fixes
                 .extend(sensed.fixes.iter().filter_map(FixMark::of));
+            self.follow_health(now, &sensed);
         }
         messages.extend(self.position_updates(&sensed));
         for link in &self.links {
@@ -756,6 +762,11 @@ impl LiveController {
         let calibration = self.calibration(now);
         let mut detail = SnapshotDetail {
             calibration,
+            health: self
+                .health
+                .as_ref()
+                .map(|h| h.health(now))
+                .unwrap_or_default(),
             fused: self.newest_fused.values().cloned().collect(),
             fixes: std::mem::take(&mut self.new_fixes),
             events: std::mem::take(&mut self.new_lines),
@@ -798,6 +809,39 @@ impl LiveController {
     fn link_down(&self, loco: LocoId, now: Timestamp) -> Option<String> {
         let health = self.link_health.get(&loco).cloned().unwrap_or_default();
         health.down_reason(loco, now)
+    }
+
+    /// Takes an exchange's sensing into the systems' health (Marvelmind, with the system, and
+    /// fused): fixes, latencies (a Marvelmind fix's from capture to the first tick that included
+    /// it, a fused state's age), the refusals so far.
+    fn follow_health(&mut self, now: Timestamp, sensed: &SensorStep) {
+        let marvelmind = self.lab.marvelmind.is_some();
+        let health = self.health.get_or_insert_with(|| {
+            let mut systems = vec![PositioningSystem::Fused];
+            if marvelmind {
+                systems.push(PositioningSystem::Marvelmind);
+            }
+            HealthMonitor::new(now, &systems)
+        });
+        let at = Timestamp::from_ns;
+        health.fixes(
+            PositioningSystem::Marvelmind,
+            sensed.fixes.iter().map(|m| m.t_capture),
+        );
+        health.latencies(
+            PositioningSystem::Marvelmind,
+            sensed
+                .marvelmind_latencies
+                .iter()
+                .map(|&(c, o)| (at(c), at(o))),
+        );
+        health.fixes(PositioningSystem::Fused, sensed.fused.iter().map(|s| s.t));
+        health.latencies(
+            PositioningSystem::Fused,
+            sensed.fused.iter().map(|s| (s.t_newest, s.t)),
+        );
+        let (prefilter, counts) = self.sensors.refusals();
+        health.refusals(prefilter, &counts);
     }
 
     /// The controller's side of `detail` at `now`: the switches, locks, locomotives (order,

@@ -32,10 +32,10 @@ use serde::Serialize;
 
 use crate::config::{LabConfig, MarvelmindConfig, MarvelmindFamily, MarvelmindStream};
 use crate::fusion::run::{FusionRun, SwitchSet};
-use crate::fusion::{FusedState, FusionConfig};
+use crate::fusion::{FusedState, FusionConfig, FusionCounts};
 use crate::hardware::ByteChunk;
 use crate::io::serial::{SerialEvent, SerialReader, marvelmind_port};
-use crate::measure::{LocoId, Measurement};
+use crate::measure::{LocoId, Measurement, SensorSystem};
 use crate::orders::SwitchState;
 use crate::plan::{Direction, TrackGraph, TrackPos};
 use crate::time::{Clock, Duration, NS_PER_MS, Timestamp};
@@ -45,7 +45,7 @@ use crate::ultrasonic::pipeline::{
     FUSED_STREAM_REACQUIRE_AFTER, LocoHedges, MarvelmindPipeline, SensorClock, Stream,
 };
 use crate::ultrasonic::prefilter::{
-    BodyOffset, HedgePair, HedgePairError, PreFilterConfig, PreFilterConfigError,
+    BodyOffset, HedgePair, HedgePairError, PreFilterConfig, PreFilterConfigError, Rejections,
 };
 use crate::ultrasonic::registration::{Registration, RegistrationFileError};
 
@@ -231,6 +231,14 @@ impl MarvelmindFeed {
         Ok(Self { parts, state })
     }
 
+    /// The fixes the pre-filter refused so far, by reason (none before the pipeline runs).
+    pub fn rejections(&self) -> Rejections {
+        match &self.state {
+            FeedState::Running(pipeline) => pipeline.counts().rejections,
+            FeedState::Placing(_) => Rejections::default(),
+        }
+    }
+
     /// Whether bytes go through the pipeline: always for the old family, once the modem's clock
     /// is placed for the real-time family.
     pub fn is_running(&self) -> bool {
@@ -383,6 +391,8 @@ pub struct SensorStep {
     pub switches: Vec<SwitchSet>,
     /// Every fused state output, in tick order.
     pub fused: Vec<FusedState>,
+    /// The Marvelmind fixes fused in the step: (capture, the tick that first included it), ns.
+    pub marvelmind_latencies: Vec<(i64, i64)>,
 }
 
 impl SensorStep {
@@ -486,8 +496,17 @@ impl LiveSensors {
         }
         step.switches = self.fusion.observe_switches(now, switches);
         step.fused = self.fusion.advance_to(Self::advanced_to(now)).to_vec();
+        step.marvelmind_latencies = self.fusion.latency_pairs(SensorSystem::Marvelmind).to_vec();
         self.fusion.forget_history();
         step
+    }
+
+    /// The refusals so far: the Marvelmind pre-filter's (with the system) and fusion's counts.
+    pub fn refusals(&self) -> (Option<Rejections>, FusionCounts) {
+        (
+            self.marvelmind.as_ref().map(|m| m.feed.rejections()),
+            self.fusion.counts(),
+        )
     }
 }
 

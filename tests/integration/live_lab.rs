@@ -595,3 +595,158 @@ fn run_lab_fuses_the_marvelmind_stream_sends_the_bridge_positions_and_records_th
     bridge.stop();
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// The live controller's snapshots, as a window takes them; once its link is up, the operator
+/// orders loco 1 from where it stands (which places it in fusion).
+struct Snapshots {
+    shown: Arc<Mutex<Vec<yardmaster::runtime::RuntimeSnapshot>>>,
+    ordered: bool,
+}
+
+impl yardmaster::runtime::Observer for Snapshots {
+    fn wants_detail(&self) -> bool {
+        true
+    }
+
+    fn snapshot(&mut self, snapshot: &yardmaster::runtime::RuntimeSnapshot) {
+        self.shown.lock().unwrap().push(snapshot.clone());
+    }
+
+    fn commands(&mut self) -> Vec<yardmaster::runtime::control::GuiCommand> {
+        let linked = self.shown.lock().unwrap().last().is_some_and(|s| {
+            s.detail.as_ref().is_some_and(|d| {
+                d.locos.iter().any(|l| {
+                    l.loco.0 == 1 && l.link == yardmaster::runtime::snapshot::LinkState::Up
+                })
+            })
+        });
+        if self.ordered || !linked {
+            return Vec::new();
+        }
+        self.ordered = true;
+        vec![yardmaster::runtime::control::GuiCommand::Dispatch(
+            yardmaster::runtime::live::OrderCommand {
+                loco: 1,
+                from: ORIGIN.to_owned(),
+                to: "dead-end-stop".to_owned(),
+                couple: false,
+                speed_mm_per_s: 100.0,
+                wait_for_link_ms: 0,
+            },
+        )]
+    }
+}
+
+#[test]
+fn the_live_health_follows_the_marvelmind_stream_and_fusion() {
+    use yardmaster::runtime::live::LiveController;
+
+    let repo = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let graph = Arc::new(
+        parse_layout(
+            "test-field.toml",
+            include_str!("../../layout/test-field.toml"),
+        )
+        .unwrap(),
+    );
+    let origin = graph.locate(ORIGIN).unwrap().pos;
+    let modem = StandingModem::new(
+        Arc::clone(&graph),
+        LocoId(1),
+        origin,
+        &[(11, 130.0), (12, -130.0)],
+        150.0,
+    );
+    let (master, port) = modem_pty();
+    let psk = Psk::from_hex(&"5a".repeat(32)).unwrap();
+    let bridge = LoopbackBridge::start(1, &psk, BRIDGE_SEED);
+    let dir = lab_dir("live-health");
+    write_key(&dir.join("keys/loco-1.key"), &psk);
+    write_key(&dir.join("keys/loco-2.key"), &psk);
+    let lab_path = dir.join("lab.toml");
+    let calibration = repo.join("calibration/sim");
+    std::fs::write(
+        &lab_path,
+        lab_toml(free_port(), bridge.address, &calibration, &port),
+    )
+    .unwrap();
+    let source = yardmaster::io::lab_files::LabSource::load(&lab_path).unwrap();
+    let mut controller = LiveController::start(
+        &source.lab,
+        Arc::clone(&source.graph),
+        yardmaster::fusion::FusionConfig::default(),
+    )
+    .unwrap();
+    let streaming = Streaming::start(modem, master);
+    let shown = Arc::new(Mutex::new(Vec::new()));
+    let mut observer = Snapshots {
+        shown: Arc::clone(&shown),
+        ordered: false,
+    };
+    let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let stopping = Arc::clone(&stop);
+    let thread = std::thread::Builder::new()
+        .name("live controller".to_owned())
+        .spawn(move || {
+            controller.run_observed(None, &stopping, &mut |_| {}, &mut observer);
+        })
+        .unwrap();
+    let newest_health = || {
+        shown
+            .lock()
+            .unwrap()
+            .last()
+            .and_then(|s| s.detail.clone())
+            .map(|d| d.health.clone())
+            .unwrap_or_default()
+    };
+    let marvelmind_fixes = || {
+        newest_health()
+            .iter()
+            .find(|h| h.system == "marvelmind")
+            .map_or(0, |h| h.fixes)
+    };
+    let latency = || {
+        newest_health()
+            .iter()
+            .find(|h| h.system == "marvelmind")
+            .and_then(|h| h.latency)
+    };
+    let flowing = wait_until(|| marvelmind_fixes() >= 200 && latency().is_some());
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    thread.join().unwrap();
+    streaming.stop();
+    assert!(flowing, "{:?}", newest_health());
+    let health = newest_health();
+    let systems: Vec<&str> = health.iter().map(|h| h.system.as_str()).collect();
+    // The seed's table order; no cameras in the lab yet.
+    assert_eq!(systems, ["marvelmind", "fused"]);
+    let marvelmind = &health[0];
+    println!("live health: {health:?}");
+    assert!(marvelmind.rate_hz > 1.0, "{marvelmind:?}");
+    // Capture to the fusion tick that took it: the modem's delay, the serial line, a tick.
+    let latency_ms = marvelmind.latency.unwrap().as_ms_f64();
+    assert!((0.0..1000.0).contains(&latency_ms), "{marvelmind:?}");
+    assert!(
+        marvelmind.longest_gap.as_ms_f64() < 1000.0,
+        "{marvelmind:?}"
+    );
+    assert!(
+        marvelmind
+            .rejections
+            .iter()
+            .any(|(reason, _)| reason == "gated"),
+        "{marvelmind:?}"
+    );
+    // Before the order placed loco 1, fusion counted its fixes as of an unknown locomotive;
+    // since, it fuses them.
+    let fused = &health[1];
+    assert!(fused.fixes > 0, "{fused:?}");
+    assert!(
+        fused
+            .rejections
+            .iter()
+            .any(|(reason, n)| reason == "unknown_loco" && *n > 0),
+        "{fused:?}"
+    );
+}
