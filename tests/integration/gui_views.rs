@@ -66,6 +66,20 @@ fn loco(id: u16, name: &str, link: LinkState, silence_ms: i64) -> LocoDetail {
     }
 }
 
+/// The Health view of `state` under egui_kittest, with the commands it sends beside it;
+/// `recordable` as for a running yard (not a replay).
+fn health_view<'a>(
+    state: YardState,
+    recordable: bool,
+) -> Harness<'a, (YardState, Vec<GuiCommand>)> {
+    Harness::new_ui_state(
+        move |ui, (state, commands): &mut (YardState, Vec<GuiCommand>)| {
+            health::show(ui, state, recordable, commands);
+        },
+        (state, Vec::new()),
+    )
+}
+
 /// The colours the frame painted `text` in (every text shape whose whole text it is).
 fn text_colours(output: &egui::FullOutput, text: &str) -> Vec<Color32> {
     fn walk(shape: &egui::Shape, text: &str, out: &mut Vec<Color32>) {
@@ -115,12 +129,7 @@ fn the_health_view_shows_a_link_loss_highlighted() {
         recording: Some("recordings/run.mcap".to_owned()),
         ..SnapshotDetail::default()
     };
-    let mut harness = Harness::new_ui_state(
-        |ui, (state, commands): &mut (YardState, Vec<GuiCommand>)| {
-            health::show(ui, state, true, commands);
-        },
-        (state_with(12, detail), Vec::new()),
-    );
+    let mut harness = health_view(state_with(12, detail), true);
     harness.run();
     harness.get_by_label("link down");
     harness.get_by_label("link up");
@@ -174,12 +183,7 @@ fn health_shows_the_calibration_files_age_and_highlights_the_old_ones() {
         ],
         ..SnapshotDetail::default()
     };
-    let mut harness = Harness::new_ui_state(
-        |ui, (state, commands): &mut (YardState, Vec<GuiCommand>)| {
-            health::show(ui, state, true, commands);
-        },
-        (state_with(12, detail), Vec::new()),
-    );
+    let mut harness = health_view(state_with(12, detail), true);
     harness.run();
     let fresh = "marvelmind.toml: 3 days old";
     let old = "calibration/ceiling-west.toml: 40 days old";
@@ -213,12 +217,7 @@ fn health_offers_record_and_shows_the_answer_but_not_in_a_replay() {
     state.take_reply(GuiReply::Recording(Ok(RecordingChange::Finished {
         file: "recordings/sim-001.mcap".to_owned(),
     })));
-    let mut harness = Harness::new_ui_state(
-        |ui, (state, commands): &mut (YardState, Vec<GuiCommand>)| {
-            health::show(ui, state, true, commands);
-        },
-        (state.clone(), Vec::new()),
-    );
+    let mut harness = health_view(state.clone(), true);
     harness.run();
     harness.get_by_label("not recording");
     harness.get_by_label("recorded recordings/sim-001.mcap");
@@ -226,16 +225,26 @@ fn health_offers_record_and_shows_the_answer_but_not_in_a_replay() {
     harness.run();
     assert_eq!(harness.state().1, vec![GuiCommand::Record(true)]);
 
-    let replay = Harness::new_ui_state(
-        |ui, (state, commands): &mut (YardState, Vec<GuiCommand>)| {
-            health::show(ui, state, false, commands);
-        },
-        (state, Vec::new()),
-    );
+    let replay = health_view(state, false);
     assert!(replay.query_by_label(health::RECORD_LABEL).is_none());
     assert!(
         replay
             .query_by_label("recorded recordings/sim-001.mcap")
+            .is_none()
+    );
+    // A replay names the file it replays, not as a recording under way.
+    let replaying = state_with(
+        12,
+        SnapshotDetail {
+            recording: Some("runs/a.mcap".to_owned()),
+            ..SnapshotDetail::default()
+        },
+    );
+    let replaying = health_view(replaying, false);
+    replaying.get_by_label("replaying runs/a.mcap");
+    assert!(
+        replaying
+            .query_by_label(health::STOP_RECORDING_LABEL)
             .is_none()
     );
 }

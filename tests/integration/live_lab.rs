@@ -299,6 +299,64 @@ fn an_order_sent_as_the_controller_starts_waits_for_the_link_and_is_accepted() {
 }
 
 /// Whether `value` holds, at any depth, an object with the key `key`.
+/// Loco 1 standing at the order's origin under the emulated modem (its hedges 11 and 12 as
+/// lab.example.toml mounts them: 130 mm either side of its reference point, 150 mm up), the
+/// modem's pseudo-terminal, and loco 1's bridge on loopback with its key.
+struct StandingLab {
+    graph: Arc<yardmaster::plan::TrackGraph>,
+    origin: yardmaster::plan::TrackPos,
+    modem: StandingModem,
+    master: serialport::TTYPort,
+    port: String,
+    psk: Psk,
+    bridge: LoopbackBridge,
+}
+
+impl StandingLab {
+    fn start() -> Self {
+        let graph = Arc::new(
+            parse_layout(
+                "test-field.toml",
+                include_str!("../../layout/test-field.toml"),
+            )
+            .unwrap(),
+        );
+        let origin = graph.locate(ORIGIN).unwrap().pos;
+        let modem = StandingModem::new(
+            Arc::clone(&graph),
+            LocoId(1),
+            origin,
+            &[(11, 130.0), (12, -130.0)],
+            150.0,
+        );
+        let (master, port) = modem_pty();
+        let psk = Psk::from_hex(&"5a".repeat(32)).unwrap();
+        let bridge = LoopbackBridge::start(1, &psk, BRIDGE_SEED);
+        Self {
+            graph,
+            origin,
+            modem,
+            master,
+            port,
+            psk,
+            bridge,
+        }
+    }
+}
+
+/// A fresh lab folder `tag` with both locomotives' keys and a lab.toml whose loco 1 bridge is at
+/// `bridge`, its modem on `port`, its calibration the simulated lab's (the registration and the
+/// cameras' files); the folder and lab.toml's path.
+fn modem_lab(tag: &str, bridge: std::net::SocketAddr, port: &str, psk: &Psk) -> (PathBuf, PathBuf) {
+    let dir = lab_dir(tag);
+    write_key(&dir.join("keys/loco-1.key"), psk);
+    write_key(&dir.join("keys/loco-2.key"), psk);
+    let calibration = Path::new(env!("CARGO_MANIFEST_DIR")).join("calibration/sim");
+    let lab_path = dir.join("lab.toml");
+    std::fs::write(&lab_path, lab_toml(free_port(), bridge, &calibration, port)).unwrap();
+    (dir, lab_path)
+}
+
 fn has_key(value: &serde_json::Value, key: &str) -> bool {
     match value {
         serde_json::Value::Object(map) => {
@@ -325,41 +383,17 @@ fn json_on<'a>(
 
 #[test]
 fn run_lab_fuses_the_marvelmind_stream_sends_the_bridge_positions_and_records_the_run() {
-    let repo = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let graph = Arc::new(
-        parse_layout(
-            "test-field.toml",
-            include_str!("../../layout/test-field.toml"),
-        )
-        .unwrap(),
-    );
-    let origin = graph.locate(ORIGIN).unwrap().pos;
-    // Loco 1 stands at the order's origin with its hedges 11 and 12 as lab.example.toml mounts
-    // them (130 mm either side of its reference point, 150 mm up).
-    let modem = StandingModem::new(
-        Arc::clone(&graph),
-        LocoId(1),
+    let StandingLab {
+        graph,
         origin,
-        &[(11, 130.0), (12, -130.0)],
-        150.0,
-    );
-    let (master, port) = modem_pty();
-
-    let psk = Psk::from_hex(&"5a".repeat(32)).unwrap();
-    let bridge = LoopbackBridge::start(1, &psk, BRIDGE_SEED);
+        modem,
+        master,
+        port,
+        psk,
+        bridge,
+    } = StandingLab::start();
     let tap = LinkTap::start(bridge.address, &psk, BRIDGE_SEED);
-    let dir = lab_dir("live-fused");
-    write_key(&dir.join("keys/loco-1.key"), &psk);
-    write_key(&dir.join("keys/loco-2.key"), &psk);
-    let control = free_port();
-    // The simulated lab's calibration folder: the registration and the cameras' files.
-    let calibration = repo.join("calibration/sim");
-    let lab_path = dir.join("lab.toml");
-    std::fs::write(
-        &lab_path,
-        lab_toml(control, tap.address, &calibration, &port),
-    )
-    .unwrap();
+    let (dir, lab_path) = modem_lab("live-fused", tap.address, &port, &psk);
     let lab_arg = lab_path.to_str().unwrap();
 
     let controller = Controller::start(&["run", "--lab", lab_arg]);
@@ -641,35 +675,15 @@ impl yardmaster::runtime::Observer for Snapshots {
 fn the_live_health_follows_the_marvelmind_stream_and_fusion() {
     use yardmaster::runtime::live::LiveController;
 
-    let repo = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let graph = Arc::new(
-        parse_layout(
-            "test-field.toml",
-            include_str!("../../layout/test-field.toml"),
-        )
-        .unwrap(),
-    );
-    let origin = graph.locate(ORIGIN).unwrap().pos;
-    let modem = StandingModem::new(
-        Arc::clone(&graph),
-        LocoId(1),
-        origin,
-        &[(11, 130.0), (12, -130.0)],
-        150.0,
-    );
-    let (master, port) = modem_pty();
-    let psk = Psk::from_hex(&"5a".repeat(32)).unwrap();
-    let bridge = LoopbackBridge::start(1, &psk, BRIDGE_SEED);
-    let dir = lab_dir("live-health");
-    write_key(&dir.join("keys/loco-1.key"), &psk);
-    write_key(&dir.join("keys/loco-2.key"), &psk);
-    let lab_path = dir.join("lab.toml");
-    let calibration = repo.join("calibration/sim");
-    std::fs::write(
-        &lab_path,
-        lab_toml(free_port(), bridge.address, &calibration, &port),
-    )
-    .unwrap();
+    let StandingLab {
+        modem,
+        master,
+        port,
+        psk,
+        bridge,
+        ..
+    } = StandingLab::start();
+    let (_, lab_path) = modem_lab("live-health", bridge.address, &port, &psk);
     let source = yardmaster::io::lab_files::LabSource::load(&lab_path).unwrap();
     let mut controller = LiveController::start(
         &source.lab,

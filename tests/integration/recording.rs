@@ -7,97 +7,27 @@
 )]
 
 use crate::common;
+use crate::common::BuiltinRun;
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 use std::time::Duration;
 
 use yardmaster::time::{Clock, MonotonicClock};
 
 use yardmaster::io::recording::Recording;
-use yardmaster::plan::TrackGraph;
-use yardmaster::plan::builtin_layout;
 use yardmaster::runtime::control::{GuiCommand, GuiReply, RecordingChange};
 use yardmaster::runtime::recording::{
-    CameraSource, RecordOptions, ReplayOptions, RunSources, replay, replay_file,
+    CameraSource, RecordOptions, ReplayOptions, replay, replay_file,
 };
 use yardmaster::runtime::{
-    Observer, RecordingPlace, RuntimeSnapshot, SimRun, SimRunOptions, Unobserved, run_simulated,
+    Observer, RecordingPlace, RuntimeSnapshot, SimRun, SimRunOptions, Unobserved,
 };
-use yardmaster::sim::{BUILTIN_SCENARIOS, BUILTIN_WORLDS, ResolvedScenario, Scenario, World};
 
 fn temp_file(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("yardmaster-recording-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     dir.join(name)
-}
-
-fn builtin(list: &[(&'static str, &'static str)], name: &str) -> String {
-    list.iter()
-        .find(|(n, _)| *n == name)
-        .map(|(_, t)| (*t).to_owned())
-        .unwrap_or_else(|| panic!("no built-in {name}"))
-}
-
-/// A built-in scenario as a run takes it: the plan, the scenario resolved on it, the world, the
-/// files' texts for the recording, and the run's options (virtual time, Marvelmind on, seed 3,
-/// recording nothing).
-struct BuiltinRun {
-    graph: Arc<TrackGraph>,
-    resolved: ResolvedScenario,
-    world: World,
-    sources: RunSources,
-    options: SimRunOptions,
-}
-
-impl BuiltinRun {
-    fn new(scenario_name: &str) -> Self {
-        let scenario_toml = builtin(BUILTIN_SCENARIOS, scenario_name);
-        let scenario = Scenario::parse(scenario_name, &scenario_toml).unwrap();
-        let layout_toml = builtin(yardmaster::plan::BUILTIN_LAYOUTS, &scenario.layout);
-        let world_toml = builtin(BUILTIN_WORLDS, &scenario.world);
-        let graph = Arc::new(builtin_layout(&scenario.layout).unwrap().unwrap());
-        let resolved = scenario.resolve(&graph).unwrap();
-        let world = World::parse(&scenario.world, &world_toml).unwrap();
-        let options = SimRunOptions {
-            seed: 3,
-            duration_s: None,
-            realtime: false,
-            scale: 32.0,
-            scenario_name: scenario.name.clone(),
-            marvelmind: true,
-            camera: None,
-            link_cut: None,
-            fusion: yardmaster::fusion::FusionConfig::default(),
-            record: None,
-            stop: None,
-            operated: false,
-            recordings: None,
-        };
-        Self {
-            graph,
-            resolved,
-            world,
-            sources: RunSources {
-                layout_toml,
-                scenario_toml,
-                world_toml,
-            },
-            options,
-        }
-    }
-
-    fn run(&self, observer: &mut dyn Observer) -> SimRun {
-        run_simulated(
-            Arc::clone(&self.graph),
-            &self.resolved,
-            &self.world,
-            &self.options,
-            observer,
-        )
-        .unwrap()
-    }
 }
 
 /// Runs the built-in `scenario` (with the cameras for `camera_s` seconds when given, recording every
@@ -108,7 +38,7 @@ fn recorded_run(
     frames_every: u32,
     path: &Path,
 ) -> SimRun {
-    let mut run = BuiltinRun::new(scenario_name);
+    let mut run = BuiltinRun::new(scenario_name, 3);
     run.options = SimRunOptions {
         duration_s: camera_s,
         camera: camera_s.map(|_| yardmaster::runtime::camera::CameraOptions {
@@ -204,7 +134,7 @@ impl Observer for HeldWatcher {
 #[test]
 fn the_windows_replay_shows_the_locks_ends_of_authority_wagons_and_health_the_run_showed() {
     let path = temp_file("held.mcap");
-    let mut run = BuiltinRun::new("default");
+    let mut run = BuiltinRun::new("default", 3);
     run.options.record = Some(RecordOptions {
         path: path.clone(),
         overwrite: yardmaster::io::files::Overwrite::Replace,
@@ -259,7 +189,7 @@ impl Observer for CameraWatcher {
 #[test]
 fn the_windows_replay_shows_the_recorded_frames_as_the_live_window_previewed_them() {
     let path = temp_file("camera-previews.mcap");
-    let mut run = BuiltinRun::new("default");
+    let mut run = BuiltinRun::new("default", 3);
     run.options.duration_s = Some(3.0);
     run.options.camera = Some(yardmaster::runtime::camera::CameraOptions {
         scale: 0.125,
@@ -307,7 +237,7 @@ fn the_windows_replay_shows_the_recorded_frames_as_the_live_window_previewed_the
 fn a_recording_begun_from_the_window_replays_from_where_the_run_stood() {
     let folder = temp_file("window");
     let _ = std::fs::remove_dir_all(&folder);
-    let mut run = BuiltinRun::new("default");
+    let mut run = BuiltinRun::new("default", 3);
     let unrecorded = run.run(&mut Unobserved);
     run.options.recordings = Some(RecordingPlace {
         folder: folder.clone(),

@@ -74,6 +74,10 @@ fn recording(
     commands: &mut Vec<GuiCommand>,
 ) {
     ui.horizontal_wrapped(|ui| match &detail.recording {
+        // A replay's file is the one replayed.
+        Some(path) if !recordable => {
+            ui.label(format!("replaying {path}"));
+        }
         Some(path) => {
             ui.label(RichText::new(format!("recording to {path}")).color(palette::ESTOP));
             if recordable && ui.button(STOP_RECORDING_LABEL).clicked() {

@@ -42,36 +42,81 @@ pub fn run_builtin_observed(
     camera: Option<yardmaster::runtime::camera::CameraOptions>,
     observer: &mut dyn Observer,
 ) -> SimRun {
-    let Some((_, text)) = BUILTIN_SCENARIOS.iter().find(|(n, _)| *n == name) else {
-        panic!("no built-in scenario {name}");
-    };
-    let scenario = Scenario::parse(name, text).unwrap_or_else(|e| panic!("{e}"));
-    let graph = match builtin_layout(&scenario.layout) {
-        Some(Ok(graph)) => Arc::new(graph),
-        _ => panic!("scenario {name} names no built-in plan"),
-    };
-    let resolved = scenario.resolve(&graph).unwrap_or_else(|e| panic!("{e}"));
-    let options = SimRunOptions {
-        seed,
-        duration_s: None,
-        realtime: false,
-        scale: 32.0,
-        scenario_name: scenario.name.clone(),
-        marvelmind,
-        camera,
-        link_cut: None,
-        fusion: yardmaster::fusion::FusionConfig::default(),
-        record: None,
-        stop: None,
-        operated: false,
-        recordings: None,
-    };
-    let (_, world_text) = BUILTIN_WORLDS
-        .iter()
-        .find(|(n, _)| *n == scenario.world)
-        .unwrap_or_else(|| panic!("no world {}", scenario.world));
-    let world = World::parse(&scenario.world, world_text).unwrap_or_else(|e| panic!("{e}"));
-    run_simulated(graph, &resolved, &world, &options, observer).unwrap_or_else(|e| panic!("{e}"))
+    let mut run = BuiltinRun::new(name, seed);
+    run.options.marvelmind = marvelmind;
+    run.options.camera = camera;
+    run.run(observer)
+}
+
+/// A built-in scenario as a run takes it: the plan, the scenario resolved on it, the world, the
+/// files' texts (for a recording), and the run's options — virtual time, 1:32, the Marvelmind
+/// system on, no cameras, recording nothing — for the test to change before [`Self::run`].
+#[allow(dead_code, reason = "not every test file uses every helper")]
+pub struct BuiltinRun {
+    pub graph: Arc<yardmaster::plan::TrackGraph>,
+    pub resolved: yardmaster::sim::ResolvedScenario,
+    pub world: World,
+    pub sources: yardmaster::runtime::recording::RunSources,
+    pub options: SimRunOptions,
+}
+
+#[allow(dead_code, reason = "not every test file uses every helper")]
+impl BuiltinRun {
+    pub fn new(name: &str, seed: u64) -> Self {
+        let text = |list: &[(&str, &'static str)], what: &str| {
+            list.iter()
+                .find(|(n, _)| *n == what)
+                .map(|(_, t)| (*t).to_owned())
+                .unwrap_or_else(|| panic!("no built-in {what}"))
+        };
+        let scenario_toml = text(BUILTIN_SCENARIOS, name);
+        let scenario = Scenario::parse(name, &scenario_toml).unwrap_or_else(|e| panic!("{e}"));
+        let layout_toml = text(yardmaster::plan::BUILTIN_LAYOUTS, &scenario.layout);
+        let world_toml = text(BUILTIN_WORLDS, &scenario.world);
+        let graph = match builtin_layout(&scenario.layout) {
+            Some(Ok(graph)) => Arc::new(graph),
+            _ => panic!("scenario {name} names no built-in plan"),
+        };
+        let resolved = scenario.resolve(&graph).unwrap_or_else(|e| panic!("{e}"));
+        let world = World::parse(&scenario.world, &world_toml).unwrap_or_else(|e| panic!("{e}"));
+        let options = SimRunOptions {
+            seed,
+            duration_s: None,
+            realtime: false,
+            scale: 32.0,
+            scenario_name: scenario.name.clone(),
+            marvelmind: true,
+            camera: None,
+            link_cut: None,
+            fusion: yardmaster::fusion::FusionConfig::default(),
+            record: None,
+            stop: None,
+            operated: false,
+            recordings: None,
+        };
+        Self {
+            graph,
+            resolved,
+            world,
+            sources: yardmaster::runtime::recording::RunSources {
+                layout_toml,
+                scenario_toml,
+                world_toml,
+            },
+            options,
+        }
+    }
+
+    pub fn run(&self, observer: &mut dyn Observer) -> SimRun {
+        run_simulated(
+            Arc::clone(&self.graph),
+            &self.resolved,
+            &self.world,
+            &self.options,
+            observer,
+        )
+        .unwrap_or_else(|e| panic!("{e}"))
+    }
 }
 
 /// Runs the built binary in the repository's root.
