@@ -24,6 +24,11 @@ pub type SessionId = u64;
 
 /// The status goes to the controller this often (20 Hz), ns.
 pub const STATUS_PERIOD_NS: i64 = 50_000_000;
+/// A session whose Noise handshake is not done this long after its connection came is closed: a
+/// half-open connection (a peer gone before it finished, a port scan, a peer without the key that
+/// never answers) does not hold a session slot. The controller's own attempt gives up at the same
+/// 2 s (`tcp::CONNECT_TIMEOUT_MS`), ns.
+pub const HANDSHAKE_DEADLINE_NS: i64 = 2_000_000_000;
 
 /// What the node counted, summed over every session it has had.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -31,6 +36,8 @@ pub struct NodeCounters {
     pub sessions_opened: u64,
     /// Sessions closed because their handshake failed.
     pub handshakes_failed: u64,
+    /// Sessions closed because their handshake was not done by [`HANDSHAKE_DEADLINE_NS`].
+    pub handshakes_overdue: u64,
     /// Frames that failed authentication (forged or tampered).
     pub unauthenticated: u64,
     /// Frames whose nonce was not above the last one taken.
@@ -47,10 +54,11 @@ impl std::fmt::Display for NodeCounters {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
             f,
-            "{} sessions opened, {} failed handshakes, {} unauthenticated, {} replayed and {} \
-             malformed frames, {} messages refused, {} bad Arduino lines",
+            "{} sessions opened, {} failed and {} overdue handshakes, {} unauthenticated, {} \
+             replayed and {} malformed frames, {} messages refused, {} bad Arduino lines",
             self.sessions_opened,
             self.handshakes_failed,
+            self.handshakes_overdue,
             self.unauthenticated,
             self.replayed,
             self.malformed,
@@ -67,6 +75,8 @@ struct Session {
     counted: LinkCounters,
     /// Whether its failed handshake is counted.
     failure_counted: bool,
+    /// When its connection came, ns.
+    opened_ns: i64,
 }
 
 /// The locomotive's bridge: its sessions, its ATO controller and its Arduino link.
@@ -107,7 +117,7 @@ impl BridgeNode {
     }
 
     /// A transport connection was accepted: a new Noise responder waits for its handshake.
-    pub fn open_session(&mut self, _now_ns: i64) -> SessionId {
+    pub fn open_session(&mut self, now_ns: i64) -> SessionId {
         let id = self.next_session;
         self.next_session += 1;
         // Each session draws its own ephemeral keys; a seeded node stays reproducible per session.
@@ -124,6 +134,7 @@ impl BridgeNode {
                         role: None,
                         counted: LinkCounters::default(),
                         failure_counted: false,
+                        opened_ns: now_ns,
                     },
                 );
                 self.counters.sessions_opened += 1;
@@ -169,8 +180,8 @@ impl BridgeNode {
             .map_or_else(Vec::new, |s| s.endpoint.take_output())
     }
 
-    /// Whether session `id` is over (its handshake failed, a newer controller took over, or it
-    /// was never opened): its transport should be closed.
+    /// Whether session `id` is over (its handshake failed or was overdue, a newer controller took
+    /// over, or it was never opened): its transport should be closed.
     pub fn session_closed(&self, id: SessionId) -> bool {
         self.sessions
             .get(&id)
@@ -203,6 +214,7 @@ impl BridgeNode {
     /// One control step (call at 100 Hz): the ATO decides, the status goes out when due. Returns
     /// the bytes for the Arduino.
     pub fn tick(&mut self, now_ns: i64) -> Vec<u8> {
+        self.close_overdue_handshakes(now_ns);
         let command = self.ato.tick(now_ns);
         if now_ns >= self.next_status_ns {
             self.next_status_ns = now_ns.saturating_add(STATUS_PERIOD_NS);
@@ -263,6 +275,19 @@ impl BridgeNode {
                 "{} before saying hello",
                 what(message)
             ))),
+        }
+    }
+
+    /// Closes the sessions still shaking hands [`HANDSHAKE_DEADLINE_NS`] after they opened.
+    fn close_overdue_handshakes(&mut self, now_ns: i64) {
+        for session in self.sessions.values_mut() {
+            let overdue = now_ns.saturating_sub(session.opened_ns) >= HANDSHAKE_DEADLINE_NS;
+            if overdue && session.endpoint.state() == SessionState::Handshaking {
+                session.endpoint.close();
+                // Overdue, not failed: counted as such.
+                session.failure_counted = true;
+                self.counters.handshakes_overdue += 1;
+            }
         }
     }
 
@@ -405,6 +430,42 @@ mod tests {
             AtoState::Stopping(StopCause::EmergencyStop)
         );
         assert_eq!(node.counters().refused, 2);
+    }
+
+    #[test]
+    fn a_handshake_not_done_in_two_seconds_is_closed_and_counted_as_overdue() {
+        let mut node = node();
+        // A connection that never says anything, and one that completes its handshake.
+        let silent = node.open_session(0);
+        let client = Client::connect(&mut node, &KEY, 2, Some(PeerRole::Controller));
+        node.tick(HANDSHAKE_DEADLINE_NS - 1);
+        assert!(!node.session_closed(silent));
+        node.tick(HANDSHAKE_DEADLINE_NS);
+        assert!(node.session_closed(silent));
+        assert!(!node.session_closed(client.session));
+        node.close_session(silent);
+        node.tick(3 * HANDSHAKE_DEADLINE_NS);
+        assert!(!node.session_closed(client.session));
+        let counters = node.counters();
+        assert_eq!(
+            (counters.handshakes_overdue, counters.handshakes_failed),
+            (1, 0),
+            "{counters}"
+        );
+        // A handshake begun but not finished is overdue too: half of the peer's first message.
+        let started = node.open_session(10 * HANDSHAKE_DEADLINE_NS);
+        let mut initiator = ControllerEndpoint::initiator(&KEY, Entropy::Seeded(5)).unwrap();
+        let first = initiator.take_output();
+        node.session_bytes(
+            started,
+            10 * HANDSHAKE_DEADLINE_NS,
+            &first[..first.len() / 2],
+        );
+        node.tick(11 * HANDSHAKE_DEADLINE_NS - 1);
+        assert!(!node.session_closed(started));
+        node.tick(11 * HANDSHAKE_DEADLINE_NS);
+        assert!(node.session_closed(started));
+        assert_eq!(node.counters().handshakes_overdue, 2);
     }
 
     #[test]

@@ -5,8 +5,9 @@
 //! - every accepted TCP connection becomes a node session; a reader task forwards what arrives, a
 //!   writer task writes what the node has to say; a session the node closes (failed handshake, a
 //!   newer controller) has its connection closed, and a connection that goes away has its session
-//!   closed. At most [`MAX_SESSIONS`] are open at once; a session that sends nothing for
-//!   [`SESSION_IDLE_NS`] is closed, so half-open or stalled connections cannot pile up;
+//!   closed. At most [`MAX_SESSIONS`] are open at once; a session whose handshake is not done in
+//!   2 s ([`crate::node::HANDSHAKE_DEADLINE_NS`]) or that sends nothing for [`SESSION_IDLE_NS`]
+//!   is closed, so half-open or stalled connections cannot pile up;
 //! - the Arduino is an [`ArduinoLink`] (a serial port on the Pi, in memory in tests);
 //! - the node ticks every [`TICK_PERIOD`] on the host's monotonic clock ([`MonotonicClock`]), and
 //!   its motor command goes to the Arduino;
@@ -232,7 +233,11 @@ impl Server {
             }
         }
         for id in ended {
-            self.close(id, "the session ended (failed handshake or replaced)");
+            self.close(
+                id,
+                "the session ended (its handshake failed or was not done in 2 s, or a newer \
+                 controller took over)",
+            );
         }
     }
 

@@ -234,3 +234,26 @@ async fn a_tool_may_stop_but_not_drive() {
     let (counters, _) = bridge.shut_down().await;
     assert_eq!(counters.refused, 1);
 }
+
+#[tokio::test]
+async fn a_connection_that_never_finishes_its_handshake_is_closed_as_overdue() {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+
+    let mut bridge = Bridge::start().await;
+    bridge.wait_for_state(AtoState::Idle).await;
+    // Half-open: a few bytes of nothing, then silence.
+    let mut stream = tokio::net::TcpStream::connect(bridge.address).await.unwrap();
+    stream.write_all(&[0, 40, 1, 2]).await.unwrap();
+    let mut buffer = [0u8; 64];
+    // The bridge closes it (the read ends); the counters say why: overdue, not idle or failed.
+    let read = tokio::time::timeout(PATIENCE, stream.read(&mut buffer))
+        .await
+        .unwrap();
+    assert!(matches!(read, Ok(0) | Err(_)), "{read:?}");
+    let (counters, _) = bridge.shut_down().await;
+    assert_eq!(
+        (counters.handshakes_overdue, counters.handshakes_failed),
+        (1, 0),
+        "{counters}"
+    );
+}
