@@ -442,6 +442,38 @@ impl Running {
     }
 }
 
+/// How far back the heartbeats' clock offsets are kept: long enough for the least latency to
+/// show (a hundred heartbeats at 20 Hz), short enough that the two clocks' drift (a crystal's
+/// 50 ppm is 0.25 ms in 5 s) stays below it, ns.
+pub const CLOCK_OFFSET_WINDOW_NS: i64 = 5_000_000_000;
+
+/// The heartbeats' (loco time − controller time) of the last [`CLOCK_OFFSET_WINDOW_NS`], by arrival,
+/// each with its arrival; the smallest is kept at the front (a monotonic queue).
+#[derive(Clone, Debug, Default)]
+struct ClockOffsets {
+    /// (arrival, offset), arrivals increasing, offsets increasing: a sample with a later arrival
+    /// and a smaller offset makes every earlier larger one useless.
+    samples: std::collections::VecDeque<(i64, i64)>,
+}
+
+impl ClockOffsets {
+    fn observe(&mut self, now_ns: i64, controller_t_ns: i64) {
+        let offset = now_ns.saturating_sub(controller_t_ns);
+        while self.samples.back().is_some_and(|&(_, o)| o >= offset) {
+            self.samples.pop_back();
+        }
+        self.samples.push_back((now_ns, offset));
+        let horizon = now_ns.saturating_sub(CLOCK_OFFSET_WINDOW_NS);
+        while self.samples.front().is_some_and(|&(t, _)| t < horizon) {
+            self.samples.pop_front();
+        }
+    }
+
+    fn estimate(&self) -> Option<i64> {
+        self.samples.front().map(|&(_, offset)| offset)
+    }
+}
+
 /// The on-board ATO controller of one locomotive. Feed it messages, encoder readings and a tick at
 /// 100 Hz; it answers each tick with the motor command.
 #[derive(Clone, Debug)]
@@ -455,8 +487,9 @@ pub struct Ato {
     last_command: MotorCommand,
     /// When the controller last spoke.
     controller_heard_ns: Option<i64>,
-    /// Smallest (loco time − controller time) seen: the clocks' offset plus the least latency.
-    controller_offset_ns: Option<i64>,
+    /// (loco time − controller time) of the heartbeats of the last [`CLOCK_OFFSET_WINDOW_NS`]:
+    /// their smallest is the clocks' offset plus the least latency.
+    controller_offsets: ClockOffsets,
     first_tick_ns: Option<i64>,
     faults: Vec<Fault>,
 }
@@ -472,7 +505,7 @@ impl Ato {
             filter: EncoderFilter::new(config.mm_per_tick()),
             last_command: MotorCommand::Hold,
             controller_heard_ns: None,
-            controller_offset_ns: None,
+            controller_offsets: ClockOffsets::default(),
             first_tick_ns: None,
             faults: Vec::new(),
         }
@@ -530,7 +563,7 @@ impl Ato {
         self.controller_heard(now_ns);
         match message {
             ToLoco::Hello { .. } => {
-                self.controller_offset_ns = None;
+                self.controller_offsets = ClockOffsets::default();
                 Ok(())
             }
             ToLoco::Heartbeat { t_ns } => {
@@ -600,6 +633,7 @@ impl Ato {
                 .and_then(Running::current_eoa_mm)
                 .unwrap_or(0.0),
             faults: self.faults.clone(),
+            clock_offset_ns: self.controller_offset_ns(),
         }
     }
 
@@ -634,9 +668,14 @@ impl Ato {
     }
 
     fn observe_controller_clock(&mut self, now_ns: i64, controller_t_ns: i64) {
-        let offset = now_ns.saturating_sub(controller_t_ns);
-        self.controller_offset_ns =
-            Some(self.controller_offset_ns.map_or(offset, |o| o.min(offset)));
+        self.controller_offsets.observe(now_ns, controller_t_ns);
+    }
+
+    /// The loco's clock minus the controller's, as the heartbeats of the last
+    /// [`CLOCK_OFFSET_WINDOW_NS`] give it (their least latency included); `None` before the
+    /// first heartbeat of the session.
+    pub fn controller_offset_ns(&self) -> Option<i64> {
+        self.controller_offsets.estimate()
     }
 
     /// After a link-silent stop: every authority is withdrawn; the controller grants it anew.
@@ -769,7 +808,7 @@ impl Ato {
         {
             return Ok(());
         }
-        let offset = self.controller_offset_ns.unwrap_or(0);
+        let offset = self.controller_offset_ns().unwrap_or(0);
         let age_ns = now_ns
             .saturating_sub(update.t_ns)
             .saturating_sub(offset)

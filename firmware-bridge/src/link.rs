@@ -394,6 +394,7 @@ pub(crate) mod tests {
                 },
                 Fault::ArduinoSilent { for_ms: 120 },
             ],
+            clock_offset_ns: Some(-2_750_000),
         }
     }
 
@@ -602,14 +603,14 @@ pub(crate) mod tests {
                 proptest::option::of(any::<u32>()),
             ),
             (finite(), finite(), finite(), any::<u64>(), finite()),
-            vec(arb_fault(), 0..4),
+            (vec(arb_fault(), 0..4), proptest::option::of(any::<i64>())),
         )
             .prop_map(
                 |(
                     (loco, t_ns, state),
                     (order, move_index),
                     (along_mm, speed_mm_per_s, odometer_mm, encoder_ticks, eoa_mm),
-                    faults,
+                    (faults, clock_offset_ns),
                 )| LocoStatus {
                     loco,
                     t_ns,
@@ -622,6 +623,7 @@ pub(crate) mod tests {
                     encoder_ticks,
                     eoa_mm,
                     faults,
+                    clock_offset_ns,
                 },
             )
     }
@@ -642,21 +644,31 @@ pub(crate) mod tests {
 
     #[test]
     fn envelopes_have_the_literal_postcard_layout() {
-        // version 2, seq 300 (varint ac 02), ToLoco variant 4 (Heartbeat), t_ns −1 (zigzag 01).
+        // version 3, seq 300 (varint ac 02), ToLoco variant 4 (Heartbeat), t_ns −1 (zigzag 01).
         assert_eq!(
             encoded(300, &ToLoco::Heartbeat { t_ns: -1 }),
-            [0x02, 0xac, 0x02, 0x04, 0x01]
+            [0x03, 0xac, 0x02, 0x04, 0x01]
         );
         // ToLoco variant 7 (Cancel, new in version 2), order 9.
         assert_eq!(
             encoded(1, &ToLoco::Cancel { order: 9 }),
-            [0x02, 0x01, 0x07, 0x09]
+            [0x03, 0x01, 0x07, 0x09]
         );
         // FromLoco variant 1 (Ack), seq 5.
         assert_eq!(
             encoded(0, &FromLoco::Ack { seq: 5 }),
-            [0x02, 0x00, 0x01, 0x05]
+            [0x03, 0x00, 0x01, 0x05]
         );
+        // A status ends with its clock offset (new in version 3): none is one 00, Some(−3) is
+        // 01 then the zigzag varint 05.
+        let mut status = sample_status();
+        status.clock_offset_ns = None;
+        let none = encoded(0, &FromLoco::Status(status.clone()));
+        assert_eq!(none.last(), Some(&0x00));
+        status.clock_offset_ns = Some(-3);
+        let some = encoded(0, &FromLoco::Status(status));
+        assert_eq!(some[some.len() - 2..], [0x01, 0x05]);
+        assert_eq!(some.len(), none.len() + 1);
     }
 
     #[test]
@@ -857,7 +869,7 @@ pub(crate) mod tests {
         let (mut controller, mut loco) = connected((1, 2));
         // Plaintexts as (version, seq, variant): 6 is Resume, 0xC8 no ToLoco variant at all; the
         // last has a stray byte after a valid envelope.
-        let plaintexts: [&[u8]; 4] = [&[1, 0, 6], &[2, 1, 0xC8], &[2, 2, 6, 0], &[2, 3, 6]];
+        let plaintexts: [&[u8]; 4] = [&[2, 0, 6], &[3, 1, 0xC8], &[3, 2, 6, 0], &[3, 3, 6]];
         for plaintext in plaintexts {
             controller.send_plaintext(plaintext).unwrap();
         }

@@ -9,8 +9,8 @@
 use serde::{Deserialize, Serialize};
 
 /// The version both ends speak; an envelope of another version is refused.
-/// Version 2 added [`ToLoco::Cancel`].
-pub const PROTOCOL_VERSION: u16 = 2;
+/// Version 2 added [`ToLoco::Cancel`]; version 3 [`LocoStatus::clock_offset_ns`].
+pub const PROTOCOL_VERSION: u16 = 3;
 
 /// A locomotive, by the number the lab gives it.
 pub type LocoNumber = u16;
@@ -326,6 +326,12 @@ pub struct LocoStatus {
     /// The end of authority it supervises, mm along the route.
     pub eoa_mm: f64,
     pub faults: Vec<Fault>,
+    /// The loco's clock minus the controller's, as the controller's heartbeats of the last 5 s
+    /// give it (their least one-way latency included), ns: the controller places `t_ns` on its
+    /// own clock at `t_ns − clock_offset_ns`. `None` before the session's first heartbeat.
+    /// (Version 3; a recording made with version 2 has none.)
+    #[serde(default)]
+    pub clock_offset_ns: Option<i64>,
 }
 
 impl Move {

@@ -901,3 +901,37 @@ fn refusals_carry_their_reasons() {
     rig.send(&ToLoco::Order(good)).unwrap();
     assert_eq!(rig.state(), AtoState::WaitingForAuthority);
 }
+
+#[test]
+fn the_status_reports_the_clock_offset_the_heartbeats_give_over_the_last_five_seconds() {
+    use firmware_bridge::ato::CLOCK_OFFSET_WINDOW_NS;
+
+    let mut ato = Ato::new(LOCO, AtoConfig::default());
+    let hello = ToLoco::Hello {
+        role: PeerRole::Controller,
+        name: "test".to_owned(),
+    };
+    ato.on_message(0, &hello, true).unwrap();
+    assert_eq!(ato.status(0).clock_offset_ns, None);
+    // The loco's clock runs 7 s ahead of the controller's; each heartbeat takes 1 to 3 ms.
+    let ahead_ns = 7_000_000_000;
+    let heartbeat = |ato: &mut Ato, controller_ns: i64, delay_ns: i64| {
+        let beat = ToLoco::Heartbeat {
+            t_ns: controller_ns,
+        };
+        ato.on_message(controller_ns + ahead_ns + delay_ns, &beat, true)
+            .unwrap();
+    };
+    for (i, delay_ms) in [3, 1, 2, 3, 2].into_iter().enumerate() {
+        heartbeat(&mut ato, 50_000_000 * i as i64, delay_ms * 1_000_000);
+    }
+    // The least latency's: 1 ms.
+    assert_eq!(ato.status(0).clock_offset_ns, Some(ahead_ns + 1_000_000));
+    // Five seconds on, the earlier heartbeats are forgotten: the newest, 2.5 ms late, is left.
+    let later = 50_000_000 * 4 + CLOCK_OFFSET_WINDOW_NS;
+    heartbeat(&mut ato, later, 2_500_000);
+    assert_eq!(ato.status(0).clock_offset_ns, Some(ahead_ns + 2_500_000));
+    // A new session starts over.
+    ato.on_message(later + ahead_ns, &hello, true).unwrap();
+    assert_eq!(ato.status(0).clock_offset_ns, None);
+}

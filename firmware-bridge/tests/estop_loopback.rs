@@ -242,7 +242,9 @@ async fn a_connection_that_never_finishes_its_handshake_is_closed_as_overdue() {
     let mut bridge = Bridge::start().await;
     bridge.wait_for_state(AtoState::Idle).await;
     // Half-open: a few bytes of nothing, then silence.
-    let mut stream = tokio::net::TcpStream::connect(bridge.address).await.unwrap();
+    let mut stream = tokio::net::TcpStream::connect(bridge.address)
+        .await
+        .unwrap();
     stream.write_all(&[0, 40, 1, 2]).await.unwrap();
     let mut buffer = [0u8; 64];
     // The bridge closes it (the read ends); the counters say why: overdue, not idle or failed.

@@ -43,6 +43,7 @@ fn status(t_ns: i64) -> LocoStatus {
         encoder_ticks: 987,
         eoa_mm: 0.0,
         faults: Vec::new(),
+        clock_offset_ns: None,
     }
 }
 

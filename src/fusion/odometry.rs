@@ -55,17 +55,22 @@ impl StatusOdometry {
     }
 
     /// A status received at `now` from a bridge on a clock other than ours (the lab's: a bridge
-    /// stamps its status with its own clock, whose offset to the controller's the live run does
-    /// not estimate): as [`Self::received`], but taken as captured when it arrived, one network
-    /// hop late.
-    pub fn received_on_arrival(
+    /// stamps its status with its own clock): as [`Self::received`], captured at the status's time
+    /// placed on our clock by the offset the bridge reports (`clock_offset_ns`: its clock minus
+    /// ours, the heartbeats' least latency included), never later than its arrival; a status that
+    /// reports no offset (before the session's first heartbeat, or version 2) is taken as captured
+    /// when it arrived, one network hop late.
+    pub fn received_on_bridge_clock(
         &mut self,
         loco: LocoId,
         status: &LocoStatus,
         now: Timestamp,
     ) -> Measurement {
+        let t_capture = status.clock_offset_ns.map_or(now, |offset| {
+            Timestamp::from_ns(status.t_ns.saturating_sub(offset)).min(now)
+        });
         Measurement {
-            t_capture: now,
+            t_capture,
             ..self.received(loco, status, now)
         }
     }
@@ -152,6 +157,7 @@ mod tests {
             encoder_ticks: 0,
             eoa_mm: 0.0,
             faults: Vec::new(),
+            clock_offset_ns: None,
         }
     }
 
@@ -207,14 +213,23 @@ mod tests {
     }
 
     #[test]
-    fn a_status_on_another_clock_is_taken_as_captured_on_arrival() {
+    fn a_status_on_another_clock_is_placed_on_ours_by_the_offset_it_reports() {
         let mut odometry = StatusOdometry::new();
         let now = Timestamp::from_ns(9_000_000);
-        // The bridge's clock is far ahead of ours.
+        // The bridge's clock is far ahead of ours, and it does not say by how much yet: taken as
+        // captured on arrival.
         let mut ahead = status(None, 0, 30.0, 5.0);
         ahead.t_ns = 1_000_000_000_000;
-        let m = odometry.received_on_arrival(LOCO, &ahead, now);
+        let m = odometry.received_on_bridge_clock(LOCO, &ahead, now);
         assert_eq!((m.t_capture, m.t_arrival), (now, now));
         assert_eq!(speed_and_ds(&m), (30.0, 0.0));
+        // Now it does: captured 4 ms before it arrived.
+        ahead.clock_offset_ns = Some(1_000_000_000_000 - 5_000_000);
+        let m = odometry.received_on_bridge_clock(LOCO, &ahead, now);
+        assert_eq!(m.t_capture, Timestamp::from_ns(5_000_000));
+        // An offset that would put the capture after the arrival is held at the arrival.
+        ahead.clock_offset_ns = Some(1_000_000_000_000 - 20_000_000);
+        let m = odometry.received_on_bridge_clock(LOCO, &ahead, now);
+        assert_eq!(m.t_capture, now);
     }
 }

@@ -1094,6 +1094,7 @@ mod tests {
             encoder_ticks: 0,
             eoa_mm: 3000.0,
             faults: Vec::new(),
+            clock_offset_ns: None,
         }
     }
 

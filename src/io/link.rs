@@ -350,6 +350,7 @@ mod tests {
             encoder_ticks: 0,
             eoa_mm: 0.0,
             faults: Vec::new(),
+            clock_offset_ns: None,
         }
     }
 

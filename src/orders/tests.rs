@@ -445,6 +445,7 @@ mod dispatcher {
             encoder_ticks: 0,
             eoa_mm,
             faults: Vec::new(),
+            clock_offset_ns: None,
         }
     }
 

@@ -902,7 +902,7 @@ impl LiveController {
                         });
                         match envelope.message {
                             FromLoco::Status(status) => {
-                                let m = self.odometry.received_on_arrival(loco, &status, t);
+                                let m = self.odometry.received_on_bridge_clock(loco, &status, t);
                                 record(&mut self.recorder, t, events, |r| {
                                     r.measurement(topic::ODOMETRY, &m)
                                 });

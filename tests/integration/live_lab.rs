@@ -752,15 +752,20 @@ fn the_live_health_follows_the_marvelmind_stream_and_fusion() {
             .any(|(reason, _)| reason == "gated"),
         "{marvelmind:?}"
     );
-    // Before the order placed loco 1, fusion counted its fixes as of an unknown locomotive;
-    // since, it fuses them.
+    // Once the order placed loco 1, fusion fuses its fixes; its refusals are listed by reason
+    // (how many fixes came before the placement depends on how soon the modem's clock was placed).
     let fused = &health[1];
     assert!(fused.fixes > 0, "{fused:?}");
-    assert!(
-        fused
-            .rejections
-            .iter()
-            .any(|(reason, n)| reason == "unknown_loco" && *n > 0),
+    let reasons: Vec<&str> = fused.rejections.iter().map(|(r, _)| r.as_str()).collect();
+    assert_eq!(
+        reasons,
+        [
+            "invalid",
+            "absurd_time",
+            "too_late",
+            "unknown_loco",
+            "reinitialised"
+        ],
         "{fused:?}"
     );
 }

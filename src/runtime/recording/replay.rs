@@ -869,8 +869,8 @@ fn fusion_settings(settings: &BTreeMap<String, String>) -> Result<FusionConfig, 
 enum StatusTime {
     /// The run's: a simulated bridge runs on the virtual clock.
     Bridge,
-    /// The bridge's own (the lab's): the status counts as captured when it arrived.
-    Arrival,
+    /// The bridge's own (the lab's): placed on the run's by the offset the status reports.
+    BridgeOwn,
 }
 
 /// A recorded link message through the odometry, as the run did: an order sent is remembered, a
@@ -888,7 +888,7 @@ fn link_odometry(
         Some((loco, false)) => match parse::<LinkRecord<FromLoco>>(json)?.message {
             FromLoco::Status(status) => Ok(Some(match time {
                 StatusTime::Bridge => odometry.received(loco, &status, json.t),
-                StatusTime::Arrival => odometry.received_on_arrival(loco, &status, json.t),
+                StatusTime::BridgeOwn => odometry.received_on_bridge_clock(loco, &status, json.t),
             })),
             FromLoco::Ack { .. } | FromLoco::Refused { .. } => Ok(None),
         },
@@ -984,7 +984,7 @@ fn replay_live(
             }
             Input::Fused(json) => replay.recorded_fused.push(RecordedState::of(&json.value)),
             Input::Link(json) => {
-                if let Some(m) = link_odometry(&json, &mut odometry, StatusTime::Arrival)? {
+                if let Some(m) = link_odometry(&json, &mut odometry, StatusTime::BridgeOwn)? {
                     replay.odometry.push(m);
                     live_fusion(&mut fusion, &json.topic)?.measurement(m);
                 }
