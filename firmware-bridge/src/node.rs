@@ -155,6 +155,13 @@ impl BridgeNode {
             envelopes.push(envelope);
         }
         for envelope in envelopes {
+            let tool_hello = matches!(
+                envelope.message,
+                ToLoco::Hello {
+                    role: PeerRole::Tool,
+                    ..
+                }
+            );
             let reply = match self.take(id, now_ns, &envelope.message) {
                 Ok(()) => FromLoco::Ack { seq: envelope.seq },
                 Err(reason) => {
@@ -165,9 +172,15 @@ impl BridgeNode {
                     }
                 }
             };
+            let status = tool_hello.then(|| FromLoco::Status(self.status(now_ns)));
             if let Some(session) = self.sessions.get_mut(&id) {
                 // A closed session cannot answer; the transport is closed by its owner.
                 let _ = session.endpoint.send(reply);
+                // A tool hears the status once, after its hello (`lab check`, a panel); the
+                // controller's session gets it at 20 Hz.
+                if let Some(status) = status {
+                    let _ = session.endpoint.send(status);
+                }
             }
         }
         self.count(id);
@@ -430,6 +443,31 @@ mod tests {
             AtoState::Stopping(StopCause::EmergencyStop)
         );
         assert_eq!(node.counters().refused, 2);
+    }
+
+    #[test]
+    fn a_tools_hello_is_answered_with_its_ack_and_one_status() {
+        let mut node = node();
+        let mut tool = Client::connect(&mut node, &KEY, 4, None);
+        let hello = ToLoco::Hello {
+            role: PeerRole::Tool,
+            name: "lab check".to_owned(),
+        };
+        let seq = tool.endpoint.send(hello).unwrap();
+        tool.pump(&mut node, 0);
+        node.tick(10_000_000);
+        node.tick(100_000_000);
+        tool.pump(&mut node, 100_000_000);
+        let mut heard = Vec::new();
+        while let Some(envelope) = tool.endpoint.next_message() {
+            heard.push(envelope.message);
+        }
+        assert_eq!(heard.len(), 2, "{heard:?}");
+        assert_eq!(heard[0], FromLoco::Ack { seq });
+        assert!(
+            matches!(&heard[1], FromLoco::Status(s) if s.state == AtoState::Idle && s.loco == 3),
+            "{heard:?}"
+        );
     }
 
     #[test]

@@ -9,6 +9,7 @@ mod calibrate;
 mod estop;
 #[cfg(feature = "gui")]
 mod gui;
+mod lab;
 mod marvelmind;
 mod order;
 mod plan;
@@ -78,6 +79,11 @@ enum Command {
     Order(order::OrderArgs),
     /// Emergency-stop the locomotives on their own bridges, whether the controller runs or not.
     Estop(estop::EstopArgs),
+    /// Bring up the live lab: check each part of lab.toml (modem, bridges, calibration files).
+    Lab {
+        #[command(subcommand)]
+        command: lab::LabCommand,
+    },
     #[cfg(feature = "gui")]
     Gui(gui::GuiArgs),
 }
@@ -131,6 +137,7 @@ pub fn run(cli: Cli) -> Result<(), Failure> {
         Command::Bench { command } => bench::run(command),
         Command::Order(args) => order::run(args),
         Command::Estop(args) => estop::run(args),
+        Command::Lab { command } => lab::run(command),
         #[cfg(feature = "gui")]
         Command::Gui(args) => gui::run(args),
     }

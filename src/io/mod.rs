@@ -7,6 +7,7 @@ pub mod estop;
 pub mod files;
 pub mod frames_dir;
 pub mod image_files;
+pub mod lab_check;
 pub mod lab_files;
 pub mod link;
 pub mod recording;

@@ -33,6 +33,7 @@ mod gui_comparison;
 mod gui_replay;
 #[cfg(feature = "gui")]
 mod gui_views;
+mod lab_check;
 mod layers;
 mod live_lab;
 mod marvelmind_capture;

@@ -241,6 +241,16 @@ pub fn lab_toml(
     calibration: &Path,
     port: &str,
 ) -> String {
+    lab_toml_with(control, [bridge, free_port()], calibration, port)
+}
+
+/// [`lab_toml`] with loco 2's bridge at `bridges[1]` too.
+pub fn lab_toml_with(
+    control: std::net::SocketAddr,
+    bridges: [std::net::SocketAddr; 2],
+    calibration: &Path,
+    port: &str,
+) -> String {
     let repo = Path::new(env!("CARGO_MANIFEST_DIR"));
     include_str!("../../../lab.example.toml")
         .replacen("127.0.0.1:7400", &control.to_string(), 1)
@@ -260,6 +270,6 @@ pub fn lab_toml(
             &format!("{port:?}"),
             1,
         )
-        .replacen("10.0.0.11:7401", &bridge.to_string(), 1)
-        .replacen("10.0.0.12:7401", &free_port().to_string(), 1)
+        .replacen("10.0.0.11:7401", &bridges[0].to_string(), 1)
+        .replacen("10.0.0.12:7401", &bridges[1].to_string(), 1)
 }
