@@ -8,15 +8,12 @@
 )]
 
 use std::path::Path;
-use std::sync::Arc;
 
 use firmware_bridge::secure::Psk;
-use yardmaster::measure::LocoId;
-use yardmaster::plan::parse_layout;
 
 use crate::common;
 use crate::common::bridge::{LoopbackBridge, free_port, lab_dir, lab_toml_with, write_key};
-use crate::common::marvelmind::{StandingModem, Streaming, modem_pty};
+use crate::common::marvelmind::{Streaming, loco_1_standing_at, modem_pty};
 
 /// `lab check --json` of `lab`: its exit status and its items as (item, ok, detail).
 fn checked(lab: &Path) -> (Option<i32>, Vec<(String, bool, String)>) {
@@ -45,21 +42,7 @@ fn checked(lab: &Path) -> (Option<i32>, Vec<(String, bool, String)>) {
 #[test]
 fn the_loopback_lab_passes_every_check_and_a_wrong_key_and_a_missing_modem_fail_by_name() {
     let repo = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let graph = Arc::new(
-        parse_layout(
-            "test-field.toml",
-            include_str!("../../layout/test-field.toml"),
-        )
-        .unwrap(),
-    );
-    let origin = graph.locate("arrival-2-stop").unwrap().pos;
-    let modem = StandingModem::new(
-        Arc::clone(&graph),
-        LocoId(1),
-        origin,
-        &[(11, 130.0), (12, -130.0)],
-        150.0,
-    );
+    let (modem, _, _) = loco_1_standing_at("arrival-2-stop");
     let (master, port) = modem_pty();
     let streaming = Streaming::start(modem, master);
     let psk = Psk::from_hex(&"5a".repeat(32)).unwrap();

@@ -17,7 +17,6 @@ use firmware_bridge::protocol::{AtoState, ToLoco};
 use firmware_bridge::secure::Psk;
 use yardmaster::io::recording::{Recorded, Recording};
 use yardmaster::measure::{LocoId, Measurement};
-use yardmaster::plan::parse_layout;
 use yardmaster::runtime::recording::{Placement, ReplayOptions, replay_file, topic};
 use yardmaster::ultrasonic::codec::decode_all;
 use yardmaster::ultrasonic::registration::Registration;
@@ -26,7 +25,7 @@ use crate::common;
 use common::bridge::{
     LinkTap, LoopbackBridge, free_port, lab_dir, lab_toml, wait_until, write_key,
 };
-use common::marvelmind::{StandingModem, Streaming, modem_pty};
+use common::marvelmind::{StandingModem, Streaming, loco_1_standing_at, modem_pty};
 use common::yardmaster;
 
 /// The seed of the loopback bridge's node (and so of its first session's keys).
@@ -314,21 +313,7 @@ struct StandingLab {
 
 impl StandingLab {
     fn start() -> Self {
-        let graph = Arc::new(
-            parse_layout(
-                "test-field.toml",
-                include_str!("../../layout/test-field.toml"),
-            )
-            .unwrap(),
-        );
-        let origin = graph.locate(ORIGIN).unwrap().pos;
-        let modem = StandingModem::new(
-            Arc::clone(&graph),
-            LocoId(1),
-            origin,
-            &[(11, 130.0), (12, -130.0)],
-            150.0,
-        );
+        let (modem, graph, origin) = loco_1_standing_at(ORIGIN);
         let (master, port) = modem_pty();
         let psk = Psk::from_hex(&"5a".repeat(32)).unwrap();
         let bridge = LoopbackBridge::start(1, &psk, BRIDGE_SEED);

@@ -35,6 +35,28 @@ pub fn test_field_world() -> World {
     World::parse("test-field", text).unwrap_or_else(|e| panic!("{e}"))
 }
 
+/// Loco 1 standing at `place` of the test field under the emulated modem, its hedges 11 and 12 as
+/// lab.example.toml mounts them (130 mm either side of its reference point, 150 mm up): the
+/// modem, the plan, and where it stands.
+pub fn loco_1_standing_at(place: &str) -> (StandingModem, Arc<TrackGraph>, TrackPos) {
+    let graph = Arc::new(
+        yardmaster::plan::parse_layout(
+            "test-field.toml",
+            include_str!("../../../layout/test-field.toml"),
+        )
+        .unwrap_or_else(|e| panic!("{e}")),
+    );
+    let pos = graph.locate(place).unwrap_or_else(|e| panic!("{e}")).pos;
+    let modem = StandingModem::new(
+        Arc::clone(&graph),
+        LocoId(1),
+        pos,
+        &[(11, 130.0), (12, -130.0)],
+        150.0,
+    );
+    (modem, graph, pos)
+}
+
 /// The emulated modem of one standing locomotive.
 pub struct StandingModem {
     emulator: Emulator,
