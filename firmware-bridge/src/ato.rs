@@ -443,17 +443,24 @@ impl Running {
 }
 
 /// How far back the heartbeats' clock offsets are kept: long enough for the least latency to
-/// show (a hundred heartbeats at 20 Hz), short enough that the two clocks' drift (a crystal's
-/// 50 ppm is 0.25 ms in 5 s) stays below it, ns.
+/// show (a hundred heartbeats at 20 Hz), ns.
 pub const CLOCK_OFFSET_WINDOW_NS: i64 = 5_000_000_000;
+/// How fast the estimate may rise, parts per million of the time since it was last set: twice two
+/// crystals' 50 ppm, so it follows the clocks' drift but a latency that rises and stays (a busy
+/// network) is taken in only at this rate, not as soon as the window forgets the fast heartbeats.
+pub const CLOCK_OFFSET_RISE_PPM: i64 = 200;
 
 /// The heartbeats' (loco time − controller time) of the last [`CLOCK_OFFSET_WINDOW_NS`], by arrival,
-/// each with its arrival; the smallest is kept at the front (a monotonic queue).
+/// the smallest at the front (a monotonic queue), and the estimate made of them: their least, or
+/// the last estimate raised by at most [`CLOCK_OFFSET_RISE_PPM`] of the time since, whichever is
+/// smaller. A falling offset (a faster heartbeat, the clocks drifting) is taken at once.
 #[derive(Clone, Debug, Default)]
 struct ClockOffsets {
     /// (arrival, offset), arrivals increasing, offsets increasing: a sample with a later arrival
     /// and a smaller offset makes every earlier larger one useless.
     samples: std::collections::VecDeque<(i64, i64)>,
+    /// The estimate and when it was made.
+    estimate: Option<(i64, i64)>,
 }
 
 impl ClockOffsets {
@@ -467,10 +474,19 @@ impl ClockOffsets {
         while self.samples.front().is_some_and(|&(t, _)| t < horizon) {
             self.samples.pop_front();
         }
+        let least = self.samples.front().map_or(offset, |&(_, o)| o);
+        let estimate = match self.estimate {
+            Some((then, previous)) => {
+                let rise = now_ns.saturating_sub(then).max(0) / 1_000_000 * CLOCK_OFFSET_RISE_PPM;
+                least.min(previous.saturating_add(rise))
+            }
+            None => least,
+        };
+        self.estimate = Some((now_ns, estimate));
     }
 
     fn estimate(&self) -> Option<i64> {
-        self.samples.front().map(|&(_, offset)| offset)
+        self.estimate.map(|(_, offset)| offset)
     }
 }
 

@@ -326,8 +326,8 @@ pub struct LocoStatus {
     /// The end of authority it supervises, mm along the route.
     pub eoa_mm: f64,
     pub faults: Vec<Fault>,
-    /// The loco's clock minus the controller's, as the controller's heartbeats of the last 5 s
-    /// give it (their least one-way latency included), ns: the controller places `t_ns` on its
+    /// The loco's clock minus the controller's, as the controller's heartbeats give it (the least
+    /// of the last 5 s, their one-way latency included, rising by at most 200 ppm), ns: the controller places `t_ns` on its
     /// own clock at `t_ns − clock_offset_ns`. `None` before the session's first heartbeat.
     /// (Version 3; a recording made with version 2 has none.)
     #[serde(default)]

@@ -904,7 +904,7 @@ fn refusals_carry_their_reasons() {
 
 #[test]
 fn the_status_reports_the_clock_offset_the_heartbeats_give_over_the_last_five_seconds() {
-    use firmware_bridge::ato::CLOCK_OFFSET_WINDOW_NS;
+    use firmware_bridge::ato::{CLOCK_OFFSET_RISE_PPM, CLOCK_OFFSET_WINDOW_NS};
 
     let mut ato = Ato::new(LOCO, AtoConfig::default());
     let hello = ToLoco::Hello {
@@ -927,11 +927,27 @@ fn the_status_reports_the_clock_offset_the_heartbeats_give_over_the_last_five_se
     }
     // The least latency's: 1 ms.
     assert_eq!(ato.status(0).clock_offset_ns, Some(ahead_ns + 1_000_000));
-    // Five seconds on, the earlier heartbeats are forgotten: the newest, 2.5 ms late, is left.
+    // Five seconds on, the earlier heartbeats are forgotten and the newest is 2.5 ms late: the
+    // estimate rises towards it at 200 ppm of the time since it was set (5 s: 1 ms), no faster.
     let later = 50_000_000 * 4 + CLOCK_OFFSET_WINDOW_NS;
     heartbeat(&mut ato, later, 2_500_000);
-    assert_eq!(ato.status(0).clock_offset_ns, Some(ahead_ns + 2_500_000));
+    assert_eq!(
+        ato.status(0).clock_offset_ns,
+        Some(ahead_ns + 1_000_000 + CLOCK_OFFSET_WINDOW_NS / 1_000_000 * CLOCK_OFFSET_RISE_PPM)
+    );
+    // A faster heartbeat brings it down at once.
+    heartbeat(&mut ato, later + 50_000_000, 500_000);
+    assert_eq!(ato.status(0).clock_offset_ns, Some(ahead_ns + 500_000));
+    // A latency that rises and stays (0.5 s more) is taken in at 200 ppm: after a minute of it,
+    // 12 ms of the 500.
+    let congested = later + 100_000_000;
+    for i in 0..=1200 {
+        heartbeat(&mut ato, congested + 50_000_000 * i, 500_500_000);
+    }
+    let raised = ato.status(0).clock_offset_ns.unwrap() - ahead_ns;
+    assert!((11_000_000..13_000_000).contains(&raised), "{raised} ns");
     // A new session starts over.
-    ato.on_message(later + ahead_ns, &hello, true).unwrap();
+    ato.on_message(congested + ahead_ns + 70_000_000_000, &hello, true)
+        .unwrap();
     assert_eq!(ato.status(0).clock_offset_ns, None);
 }

@@ -229,6 +229,8 @@ struct RecordedCamera {
     name: String,
     delivered: Series<()>,
     kept: Series<Arc<Vec<u8>>>,
+    /// The last frame time one was due to be kept (kept, or left out for the budget).
+    last_due: Option<Timestamp>,
 }
 
 /// What held the track at one instant, on the recording's plan.
@@ -498,13 +500,12 @@ impl ReplayIndex {
         let camera = &mut self.cameras[at];
         camera.delivered.push(image.t, ());
         let due = camera
-            .kept
-            .items
-            .last()
-            .is_none_or(|(t, _)| image.t - *t >= FRAME_KEEP_PERIOD);
+            .last_due
+            .is_none_or(|t| image.t - t >= FRAME_KEEP_PERIOD);
         if !due {
             return;
         }
+        camera.last_due = Some(image.t);
         if *kept_bytes + image.jpeg.len() > FRAME_BUDGET_BYTES {
             self.frames_over_budget += 1;
             return;

@@ -17,8 +17,12 @@ pub const MAX_IMAGE_FILE_BYTES: u64 = 256 << 20;
 /// The largest room scan read (`replay --scan`): 256 MiB.
 pub const MAX_SCAN_FILE_BYTES: u64 = 256 << 20;
 
+/// A file's time this far in the future (copied from a machine whose clock is ahead) counts as
+/// just now; further, it is refused.
+const FUTURE_SKEW: std::time::Duration = std::time::Duration::from_secs(3600);
+
 /// How long ago the file at `path` last changed, on the host's wall clock; why not, if its time
-/// cannot be had (no such file, a file system without times, a time in the future).
+/// cannot be had (no such file, a file system without times, a time over an hour in the future).
 pub fn age_of_file(path: &Path) -> Result<std::time::Duration, String> {
     let modified = std::fs::metadata(path)
         .and_then(|m| m.modified())
@@ -28,8 +32,14 @@ pub fn age_of_file(path: &Path) -> Result<std::time::Duration, String> {
         reason = "a file's age is on the wall clock its time is on; nothing pure reads it"
     )]
     let now = std::time::SystemTime::now();
-    now.duration_since(modified)
-        .map_err(|_| "changed in the future by this host's clock".to_owned())
+    match now.duration_since(modified) {
+        Ok(age) => Ok(age),
+        Err(ahead) if ahead.duration() <= FUTURE_SKEW => Ok(std::time::Duration::ZERO),
+        Err(ahead) => Err(format!(
+            "changed {:.0} h in the future by this host's clock",
+            ahead.duration().as_secs_f64() / 3600.0
+        )),
+    }
 }
 
 /// Why a file could not be read or written.
@@ -222,6 +232,33 @@ mod tests {
 
     fn refusal(path: &Path) -> String {
         read_text(path).unwrap_err().to_string()
+    }
+
+    #[test]
+    fn a_files_age_is_from_its_last_change_and_a_little_future_is_now() {
+        let dir = scratch("age");
+        let path = dir.join("calibration.toml");
+        std::fs::write(&path, "").unwrap();
+        let file = std::fs::File::options().write(true).open(&path).unwrap();
+        #[allow(
+            clippy::disallowed_methods,
+            reason = "the test sets a file's time on the wall clock it is read against"
+        )]
+        let now = std::time::SystemTime::now();
+        let day = std::time::Duration::from_secs(86_400);
+        file.set_modified(now - 3 * day).unwrap();
+        let age = age_of_file(&path).unwrap();
+        assert!(age >= 3 * day && age < 3 * day + day / 24, "{age:?}");
+        // Copied from a machine whose clock is ten minutes ahead: just now.
+        file.set_modified(now + std::time::Duration::from_secs(600))
+            .unwrap();
+        assert_eq!(age_of_file(&path).unwrap(), std::time::Duration::ZERO);
+        // Two hours ahead: refused, and said.
+        file.set_modified(now + std::time::Duration::from_secs(7200))
+            .unwrap();
+        assert!(age_of_file(&path).unwrap_err().contains("in the future"));
+        assert!(age_of_file(&dir.join("missing.toml")).is_err());
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

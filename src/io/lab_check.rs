@@ -67,6 +67,13 @@ pub fn check_lab(source: &LabSource, listen: StdDuration) -> Vec<CheckItem> {
         items.push(check_modem(m, listen));
     }
     items.extend(check_bridges(&source.lab.locos));
+    let folder = &source.lab.calibration;
+    if !folder.exists() {
+        items.push(CheckItem::new(
+            format!("calibration folder {}", folder.display()),
+            Ok("none yet: no camera calibration (a run without cameras needs none)".to_owned()),
+        ));
+    }
     items.extend(source.calibration_ages().into_iter().map(|(name, age)| {
         let outcome = age.map(|age| {
             let days = age.as_secs_f64() / 86_400.0;

@@ -87,7 +87,8 @@ impl LabSource {
 
     /// The calibration files the set-up uses, by name — the Marvelmind registration (when the
     /// set-up has the system), then every `*.toml` of the calibration folder as
-    /// `calibration/<file>`, sorted — and how long ago each last changed (or why that is unknown).
+    /// `calibration/<file>`, sorted — and how long ago each last changed (or why that is unknown);
+    /// a calibration folder that is there but cannot be read is one item that says why.
     pub fn calibration_ages(&self) -> Vec<(String, Result<std::time::Duration, String>)> {
         let mut ages = Vec::new();
         if let Some(m) = &self.lab.marvelmind {
@@ -97,9 +98,18 @@ impl LabSource {
             );
             ages.push((name, super::files::age_of_file(&m.registration)));
         }
-        let mut files: Vec<PathBuf> = std::fs::read_dir(&self.lab.calibration)
-            .into_iter()
-            .flatten()
+        let folder = &self.lab.calibration;
+        let entries = match std::fs::read_dir(folder) {
+            Ok(entries) => entries,
+            // No folder yet: no camera calibration, which a run without cameras does not need.
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return ages,
+            Err(e) => {
+                let why = format!("cannot read the folder {}: {e}", folder.display());
+                ages.push(("calibration/".to_owned(), Err(why)));
+                return ages;
+            }
+        };
+        let mut files: Vec<PathBuf> = entries
             .flatten()
             .map(|entry| entry.path())
             .filter(|path| path.is_file() && path.extension().is_some_and(|e| e == "toml"))

@@ -99,7 +99,7 @@ pub const ROUND_TRIPS: usize = 20;
 
 /// A link's round trips, from its events: each [`LinkEvent::Sent`] to the `Ack` or `Refused`
 /// naming its sequence number. Sequence numbers restart with each session, so a session's start
-/// or end forgets what is unanswered.
+/// or end forgets what is unanswered, and the round trips measured.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct RoundTrips {
     /// Sent and not answered yet, oldest first.
@@ -111,8 +111,10 @@ pub struct RoundTrips {
 impl RoundTrips {
     pub fn observe(&mut self, event: &LinkEvent) {
         match event {
+            // A session's end forgets its round trips too: Health shows none while it is down.
             LinkEvent::Connected { .. } | LinkEvent::Disconnected { .. } => {
                 self.unanswered.clear();
+                self.recent.clear();
             }
             LinkEvent::Sent { t, seq } => {
                 if self.unanswered.len() == UNANSWERED {
@@ -493,15 +495,17 @@ mod tests {
         trips.observe(&answer(22, FromLoco::Ack { seq: 4 }));
         trips.observe(&answer(23, FromLoco::Ack { seq: 3 }));
         assert_eq!(trips.median(), Some(crate::time::Duration::from_ms(4)));
-        // A new session numbers from 0 again: what was unanswered is forgotten.
+        // A session's end forgets the round trips, and a new session numbers from 0 again: what
+        // was unanswered is forgotten.
         trips.observe(&LinkEvent::Sent { t: ms(30), seq: 5 });
         trips.observe(&LinkEvent::Disconnected {
             t: ms(31),
             reason: "gone".to_owned(),
             retry_in_ms: 100,
         });
+        assert_eq!(trips.median(), None);
         trips.observe(&answer(40, FromLoco::Ack { seq: 5 }));
-        assert_eq!(trips.median(), Some(crate::time::Duration::from_ms(4)));
+        assert_eq!(trips.median(), None);
         // Only the newest ROUND_TRIPS count.
         for i in 0..ROUND_TRIPS as u32 {
             let t = 100 + 10 * i64::from(i);

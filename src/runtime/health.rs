@@ -4,7 +4,8 @@
 //! gave fixes has given none for [`SILENCE_WARNING`].
 //!
 //! Pure: [`HealthMonitor`] is fed what a run's steps measured and told the time; it never reads a
-//! clock. A run keeps one only while an observer wants the detail, so a headless run pays nothing.
+//! clock. A run keeps one while an observer wants the detail or it records (a simulated recording
+//! takes the health once a second), so a headless run that does not record pays nothing.
 
 use std::collections::VecDeque;
 

@@ -634,8 +634,11 @@ impl LiveController {
             self.follow_health(now, &sensed);
         }
         messages.extend(self.position_updates(&sensed));
+        // Stamped as they go out, after the sensing of the exchange: the bridges' clock offset
+        // (the least heartbeat delay) does not take in the exchange's own time.
+        let sent_at = self.clock.now();
         for link in &self.links {
-            messages.push((link.loco(), ToLoco::Heartbeat { t_ns: now.t_ns }));
+            messages.push((link.loco(), ToLoco::Heartbeat { t_ns: sent_at.t_ns }));
         }
         for (loco, message) in &messages {
             self.odometry.sent(*loco, message);

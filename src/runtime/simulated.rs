@@ -219,7 +219,7 @@ pub fn run_simulated(
     let mut recorded_occupancy: Option<Occupancy> = None;
     // The health is followed for a window, and for any recording (the window's may begin at any
     // time, so a window's run follows it from the start).
-    let monitor_health = wants_detail || options.record.is_some();
+    let monitor_health = wants_detail || options.record.is_some() || options.recordings.is_some();
     let mut next_health_record = Timestamp::ZERO;
     while clock.now() < end && !finished(&sim) && !stopped() && stalled.is_none() {
         let next = (clock.now() + SNAPSHOT_PERIOD).min(end);
@@ -371,7 +371,12 @@ pub fn run_simulated(
         RunEnd::TimeLimit
     };
     if let Some(r) = recorder {
-        r.finish()?;
+        if options.record.is_some() {
+            r.finish()?;
+        } else {
+            // One begun from the window: the window hears how it ended, the run's report stands.
+            observer.answer(GuiReply::Recording(stop_recording(&mut Some(r))));
+        }
     }
     let final_truth = sim.truth_now();
     let mut report = RunReport::of_simulated_run(&SimulatedRun {
@@ -535,13 +540,15 @@ impl RecordingStart<'_> {
             sources: place.sources.clone(),
             frames_every: 0,
         };
-        let started =
+        let mut started =
             RunRecorder::create(&record, Arc::clone(graph), settings, &self.options.fusion)
-                .and_then(|mut r| {
-                    r.placements(from, &self.fusion.placements_now())?;
-                    Ok(r)
-                })
                 .map_err(|e| crate::error_line(&e))?;
+        if let Err(e) = started.placements(from, &self.fusion.placements_now()) {
+            // The file is this recorder's own, just made: not left half-written.
+            drop(started);
+            let _ = std::fs::remove_file(&record.path);
+            return Err(crate::error_line(&e));
+        }
         sim.controller_mut().log_links();
         let file = started.file_name().to_owned();
         *recorder = Some(started);

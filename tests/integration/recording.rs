@@ -254,6 +254,25 @@ fn a_recording_begun_from_the_window_replays_from_where_the_run_stood() {
     // Recording does not change the run.
     assert_eq!(as_json(&recorded.fused), as_json(&unrecorded.fused));
     let file = folder.join("recordings/sim-001.mcap");
+    // The same button presses on the same seed record the same bytes.
+    let again = temp_file("window-again");
+    let _ = std::fs::remove_dir_all(&again);
+    run.options.recordings = Some(RecordingPlace {
+        folder: again.clone(),
+        sources: run.sources.clone(),
+    });
+    run.run(&mut RecordButton {
+        start_s: 10.0,
+        stop_s: 40.0,
+        now_s: 0.0,
+        pressed: 0,
+        answers: Vec::new(),
+    });
+    assert!(
+        std::fs::read(&file).unwrap()
+            == std::fs::read(again.join("recordings/sim-001.mcap")).unwrap(),
+        "two recordings of the same presses differ"
+    );
     let name = file.display().to_string();
     assert_eq!(
         button.answers,
