@@ -288,18 +288,25 @@ pub fn run_simulated(
                 &fusion.counts(),
             );
         }
+        // The controller's side of the step's snapshot (switches, locks, locomotives, wagons),
+        // made once for the window and for the recording's occupancy.
+        let controlled = (wants_detail || recorder.is_some()).then(|| {
+            let mut controlled = SnapshotDetail::default();
+            sim.controller().detail(next, &mut controlled);
+            controlled
+        });
         if let Some(r) = recorder.as_mut() {
             step.truth = truth[first_new..].to_vec();
             if next >= next_health_record {
                 step.health = Some(health.health(next));
                 next_health_record = next + HEALTH_RECORD_PERIOD;
             }
-            let mut now = SnapshotDetail::default();
-            sim.controller().detail(next, &mut now);
-            let occupancy = Occupancy::of(&graph, &now);
-            if recorded_occupancy.as_ref() != Some(&occupancy) {
-                step.occupancy = Some(occupancy.clone());
-                recorded_occupancy = Some(occupancy);
+            if let Some(controlled) = &controlled {
+                let occupancy = Occupancy::of(&graph, controlled);
+                if recorded_occupancy.as_ref() != Some(&occupancy) {
+                    step.occupancy = Some(occupancy.clone());
+                    recorded_occupancy = Some(occupancy);
+                }
             }
             // By the run's own clock: a recording holds nothing measured on the wall clock, so the
             // same seed and flags give the same bytes.
@@ -322,11 +329,10 @@ pub fn run_simulated(
                 events: step.events.iter().map(|e| (e.t(), e.to_string())).collect(),
                 recording: recorder.as_ref().map(|r| r.file_name().to_owned()),
                 calibration: builtin_calibration(options),
-                ..SnapshotDetail::default()
+                ..controlled.unwrap_or_default()
             };
             latest_fused.extend(newest.iter().map(|(l, s)| (*l, s.clone())));
             detail.fused = latest_fused.values().cloned().collect();
-            sim.controller().detail(next, &mut detail);
             if let Some(c) = &camera {
                 detail.cameras = c.previews();
             }
