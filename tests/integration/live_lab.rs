@@ -132,7 +132,7 @@ fn run_lab_takes_an_order_from_the_control_port_and_dispatches_it_to_the_bridge(
     std::fs::write(&lab_path, lab).unwrap();
     let lab_arg = lab_path.to_str().unwrap();
 
-    let mut controller = std::process::Command::new(env!("CARGO_BIN_EXE_yardmaster"))
+    let controller = std::process::Command::new(env!("CARGO_BIN_EXE_yardmaster"))
         .args(["run", "--lab", lab_arg, "--duration-s", "30"])
         .env("RUST_LOG", "info")
         .stderr(std::process::Stdio::piped())
@@ -191,7 +191,13 @@ fn run_lab_takes_an_order_from_the_control_port_and_dispatches_it_to_the_bridge(
         ),
         "{stderr}"
     );
-    controller.kill().unwrap();
+    // SIGTERM, not SIGKILL: the controller answers the order before it logs the refusal, so a
+    // kill at once could lose the line; on SIGTERM it ends its exchange and logs it first.
+    let term = std::process::Command::new("kill")
+        .args(["-TERM", &controller.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(term.success());
     let log = controller.wait_with_output().unwrap();
     let log = String::from_utf8_lossy(&log.stderr);
     assert!(log.contains("loco 1: link up"), "{log}");
