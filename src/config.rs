@@ -102,7 +102,34 @@ pub struct LabConfig {
     /// Sorted by id.
     pub locos: Vec<LocoConfig>,
     pub marvelmind: Option<MarvelmindConfig>,
+    /// The ceiling cameras (`[[camera]]`), in the file's order.
+    pub cameras: Vec<LabCamera>,
 }
+
+/// A `[[camera]]` section: one ceiling camera of the live run.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LabCamera {
+    /// Its calibration's name (`calibration/<name>.toml`), its topics' and the log's.
+    pub name: String,
+    /// A V4L2 node, best its `/dev/v4l/by-id/…` link, or `tcp://HOST:PORT`, a frame stream
+    /// (docs/frame-stream.md: the emulated lab's cameras); resolved against lab.toml's folder
+    /// when it is a relative path.
+    pub device: PathBuf,
+    pub width_px: u32,
+    pub height_px: u32,
+    pub rate_hz: u32,
+    /// Run at a lower rate than `rate_hz` if that is all the driver grants.
+    pub accept_lower_rate: bool,
+    /// A folder of JPEGs of the empty plate, the background's training frames; `None`: the first
+    /// live frames train it (the locomotives standing then are learnt as background).
+    pub empty_plate: Option<PathBuf>,
+    /// The recording keeps every frame at the preview size and every n-th at full size; 0 keeps
+    /// no full-size frame.
+    pub full_frame_every: u32,
+}
+
+/// Full-size frames the recording keeps by default: one a second at 30 Hz.
+pub const DEFAULT_FULL_FRAME_EVERY: u32 = 30;
 
 /// The `[marvelmind]` section: the modem, its stream, and which hedges ride on which locomotive.
 #[derive(Clone, Debug, PartialEq)]
@@ -199,6 +226,16 @@ pub enum ConfigProblem {
         value: String,
         reason: String,
     },
+    #[error("{field} = {value} is not an integer from {min} to {max}{unit}")]
+    BadInteger {
+        field: &'static str,
+        value: i64,
+        min: u32,
+        max: u32,
+        unit: &'static str,
+    },
+    #[error("camera \"{other}\" reads {device} already")]
+    SharedDevice { other: String, device: String },
     #[error("{present} is given but {missing} is not; the link needs both (or neither)")]
     HalfLink {
         present: &'static str,
@@ -213,6 +250,22 @@ struct LabFile {
     #[serde(default)]
     loco: Vec<Spanned<LocoSection>>,
     marvelmind: Option<Spanned<MarvelmindSection>>,
+    #[serde(default)]
+    camera: Vec<Spanned<CameraSection>>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct CameraSection {
+    name: String,
+    device: String,
+    width_px: i64,
+    height_px: i64,
+    rate_hz: i64,
+    #[serde(default)]
+    accept_lower_rate: bool,
+    empty_plate: Option<String>,
+    full_frame_every: Option<i64>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -398,7 +451,9 @@ impl LabConfig {
                 },
             )
         })?;
+        let cameras = lab_cameras(&source, raw.camera, base_dir)?;
         Ok(LabConfig {
+            cameras,
             name: lab.name,
             scale: lab.scale,
             control,
@@ -408,6 +463,84 @@ impl LabConfig {
             marvelmind,
         })
     }
+}
+
+/// The `[[camera]]` sections: names unique, devices not shared, sizes and rates in range.
+fn lab_cameras(
+    source: &SourceText<'_>,
+    sections: Vec<Spanned<CameraSection>>,
+    base_dir: &Path,
+) -> Result<Vec<LabCamera>, ConfigError> {
+    let side = plausible::IMAGE_SIDE_PX;
+    let mut names = FirstLines::new("camera");
+    let mut cameras: Vec<LabCamera> = Vec::with_capacity(sections.len());
+    for def in sections {
+        let span = def.span();
+        let c = def.into_inner();
+        let element = format!("camera \"{}\"", c.name);
+        let fail = |p: ConfigProblem| source.error(&span, element.clone(), p);
+        names
+            .register(&c.name, source.line_of(span.start))
+            .map_err(|d| fail(d.into()))?;
+        if c.name.trim().is_empty() {
+            return Err(fail(ConfigProblem::Empty { field: "name" }));
+        }
+        if c.device.trim().is_empty() {
+            return Err(fail(ConfigProblem::Empty { field: "device" }));
+        }
+        let integer = |field: &'static str, value: i64, min: u32, max: u32, unit: &'static str| {
+            u32::try_from(value)
+                .ok()
+                .filter(|v| (min..=max).contains(v))
+                .ok_or(ConfigProblem::BadInteger {
+                    field,
+                    value,
+                    min,
+                    max,
+                    unit,
+                })
+        };
+        let max_side = side.max as u32;
+        let width_px = integer("width_px", c.width_px, 1, max_side, " px").map_err(fail)?;
+        let height_px = integer("height_px", c.height_px, 1, max_side, " px").map_err(fail)?;
+        let rate_hz = integer("rate_hz", c.rate_hz, 1, 240, " Hz").map_err(fail)?;
+        let full_frame_every = match c.full_frame_every {
+            Some(n) => integer("full_frame_every", n, 0, 100_000, "").map_err(fail)?,
+            None => DEFAULT_FULL_FRAME_EVERY,
+        };
+        let device_text = c.device.trim();
+        let device = if device_text.starts_with("tcp://") {
+            PathBuf::from(device_text)
+        } else {
+            base_dir.join(device_text)
+        };
+        if let Some(other) = cameras.iter().find(|o| o.device == device) {
+            return Err(fail(ConfigProblem::SharedDevice {
+                other: other.name.clone(),
+                device: device.display().to_string(),
+            }));
+        }
+        let empty_plate = match c.empty_plate.as_deref().map(str::trim) {
+            Some("") => {
+                return Err(fail(ConfigProblem::Empty {
+                    field: "empty_plate",
+                }));
+            }
+            Some(folder) => Some(base_dir.join(folder)),
+            None => None,
+        };
+        cameras.push(LabCamera {
+            name: c.name.trim().to_owned(),
+            device,
+            width_px,
+            height_px,
+            rate_hz,
+            accept_lower_rate: c.accept_lower_rate,
+            empty_plate,
+            full_frame_every,
+        });
+    }
+    Ok(cameras)
 }
 
 /// A locomotive's link from its optional `address` and `key_file`: both or neither.

@@ -4,6 +4,8 @@
 //! simulated yard, and tests wrap either with the fault injectors here. Adapters stamp times with the
 //! clock the runtime hands them; nothing here reads a clock.
 
+pub mod frame_stream;
+
 use std::collections::VecDeque;
 use std::sync::{Arc, Mutex, PoisonError};
 
@@ -39,6 +41,9 @@ pub struct Frame {
     pub width_px: u32,
     pub height_px: u32,
     pub format: PixelFormat,
+    /// The source's own count of frames before this one, when it gives one (a gap is frames lost
+    /// before they reached this machine).
+    pub source_sequence: Option<u64>,
     pub data: Arc<[u8]>,
 }
 

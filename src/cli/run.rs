@@ -8,9 +8,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::{Context, anyhow};
 use clap::Args;
-use yardmaster::runtime::calibration::CameraSetCalibration;
 use yardmaster::runtime::camera::{CameraMode, CameraOptions, DEFAULT_CAMERA_RATE_HZ};
-use yardmaster::vision::calib::file as calibration_file;
 
 use crate::cli::bench::DecoderArg;
 use crate::cli::progress::{Progress, Unit};
@@ -358,20 +356,24 @@ fn run_lab(
     let source = LabSource::load(path).input()?;
     let lab = &source.lab;
     let graph = Arc::clone(&source.graph);
-    let cameras = if lab
-        .calibration
-        .join(calibration_file::STITCH_FILE_NAME)
-        .exists()
-    {
-        let calibration = CameraSetCalibration::load_dir(&lab.calibration).input()?;
-        let ids: Vec<&str> = calibration
+    let cameras = if lab.cameras.is_empty() {
+        "no ceiling camera ([[camera]] in lab.toml)".to_owned()
+    } else {
+        let names: Vec<String> = lab
             .cameras
             .iter()
-            .map(|c| c.camera_id.as_str())
+            .map(|c| {
+                format!(
+                    "{} ({}x{} at {} Hz from {})",
+                    c.name,
+                    c.width_px,
+                    c.height_px,
+                    c.rate_hz,
+                    c.device.display()
+                )
+            })
             .collect();
-        format!("cameras {} calibrated", ids.join(" and "))
-    } else {
-        format!("no camera calibration in {} yet", lab.calibration.display())
+        format!("cameras {}", names.join(", "))
     };
     let until = match duration_s {
         Some(s) if s.is_finite() && s > 0.0 => Some(Duration::from_secs_f64(s)),
@@ -388,7 +390,7 @@ fn run_lab(
     info!(
         target: LIFECYCLE,
         "{}: plan \"{}\", {} locomotives, {cameras}, {sensors}; orders on {} (`yardmaster order \
-         --lab {}`); the live cameras are not wired yet",
+         --lab {}`)",
         lab.name,
         graph.name(),
         lab.locos.len(),
@@ -456,11 +458,13 @@ fn log_live(event: &LiveEvent) {
         | LiveEvent::Marvelmind(
             MarvelmindEvent::Outage { .. } | MarvelmindEvent::NoRealtimeClock { .. },
         )
+        | LiveEvent::Camera { warning: true, .. }
         | LiveEvent::Order {
             reply: OrderReply::Refused { .. },
             ..
         } => warn!("{line}"),
         LiveEvent::Connected { .. }
+        | LiveEvent::Camera { warning: false, .. }
         | LiveEvent::Marvelmind(
             MarvelmindEvent::Connected { .. } | MarvelmindEvent::ClockPlaced { .. },
         ) => info!(target: LIFECYCLE, "{line}"),

@@ -74,6 +74,9 @@ pub const STATUS_QUEUE: usize = 64;
 const WAIT_STEP: StdDuration = StdDuration::from_millis(50);
 /// How long one slice of a back-off sleep lasts, so a stop request is noticed promptly.
 const SLEEP_STEP: StdDuration = StdDuration::from_millis(20);
+/// The longest a source's capture stamp may lie before the frame's dequeue to be taken as its
+/// capture time.
+pub const MAX_SOURCE_DELAY: Duration = Duration::from_ms(2000);
 /// A granted rate within this fraction of the request counts as the request (29.97 Hz for 30 Hz).
 const RATE_TOLERANCE: f64 = 0.01;
 
@@ -339,6 +342,9 @@ pub struct CameraConfig {
     pub backoff_initial: StdDuration,
     /// Longest pause between reopens.
     pub backoff_max: StdDuration,
+    /// The runtime clock's zero on CLOCK_MONOTONIC, ns: with it, a frame its source stamps
+    /// ([`SourceStamp`]) is placed at its capture instead of its dequeue.
+    pub clock_origin_monotonic_ns: Option<i64>,
 }
 
 impl CameraConfig {
@@ -355,6 +361,7 @@ impl CameraConfig {
             stall_timeout: DEFAULT_STALL_TIMEOUT,
             backoff_initial: DEFAULT_BACKOFF_INITIAL,
             backoff_max: DEFAULT_BACKOFF_MAX,
+            clock_origin_monotonic_ns: None,
         }
     }
 
@@ -392,6 +399,17 @@ pub struct CapturedFrame {
     pub data: Arc<[u8]>,
     /// The driver flagged the buffer (`V4L2_BUF_FLAG_ERROR`): its data may be damaged.
     pub is_corrupt: bool,
+    /// When and as which frame the source says it captured it: its CLOCK_MONOTONIC, ns, and its
+    /// count of frames before it (a frame stream's; `linuxvideo` does not expose the V4L2 buffer's).
+    pub source: Option<SourceStamp>,
+}
+
+/// A frame's capture time and sequence number as its source gives them.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct SourceStamp {
+    /// The source's CLOCK_MONOTONIC at capture, ns (shared by every process on one machine).
+    pub t_monotonic_ns: i64,
+    pub sequence: u64,
 }
 
 /// The seam under [`CameraCapture`]: a camera that can be opened, read and closed again.
@@ -526,6 +544,7 @@ impl CaptureDevice for V4l2Camera {
                 Ok(CapturedFrame {
                     data: Arc::from(&*buffer),
                     is_corrupt: buffer.is_error(),
+                    source: None,
                 })
             })
             .map(Some)
@@ -612,20 +631,60 @@ impl CameraCapture {
     ) -> Result<Self, CameraError> {
         config.validate()?;
         let negotiated = device.open(&config.request())?;
-        let connected = CameraStatus::Connected {
-            t: clock.now(),
-            device: resolved_name(device.path()),
-            negotiated,
+        Self::start(config, device, clock, Ok(negotiated))
+    }
+
+    /// Like [`Self::spawn`], but a camera that cannot be opened now (missing, busy, in the wrong
+    /// format) is no error: it starts in an [`CameraStatus::Outage`] saying why, and the thread
+    /// keeps trying with back-off, as after an unplug. What the live run uses: one camera out does
+    /// not stop the rest.
+    ///
+    /// # Errors
+    ///
+    /// [`CameraError::InvalidConfig`] or [`CameraError::Thread`] only.
+    pub fn spawn_retrying(
+        config: CameraConfig,
+        mut device: Box<dyn CaptureDevice>,
+        clock: Arc<dyn Clock>,
+    ) -> Result<Self, CameraError> {
+        config.validate()?;
+        let first = device.open(&config.request()).map_err(|e| e.to_string());
+        Self::start(config, device, clock, first)
+    }
+
+    fn start(
+        config: CameraConfig,
+        device: Box<dyn CaptureDevice>,
+        clock: Arc<dyn Clock>,
+        first_open: Result<Negotiated, String>,
+    ) -> Result<Self, CameraError> {
+        let (first, granted) = match first_open {
+            Ok(negotiated) => (
+                CameraStatus::Connected {
+                    t: clock.now(),
+                    device: resolved_name(device.path()),
+                    negotiated,
+                },
+                negotiated.granted,
+            ),
+            Err(reason) => (
+                CameraStatus::Outage {
+                    t: clock.now(),
+                    reason,
+                },
+                config.request().format,
+            ),
         };
+        let is_streaming = matches!(first, CameraStatus::Connected { .. });
         let (changes, status_changes) = sync_channel(STATUS_QUEUE);
         // A fresh channel has room for the first change.
-        let _ = changes.try_send(connected.clone());
+        let _ = changes.try_send(first.clone());
         let shared = Arc::new(Shared {
             ring: Mutex::new(FrameRing {
                 frames: VecDeque::with_capacity(config.queue_capacity),
                 capacity: config.queue_capacity,
             }),
-            status: Mutex::new(connected),
+            status: Mutex::new(first),
             unreported_outage: Mutex::new(None),
             stop: AtomicBool::new(false),
             captured: AtomicU64::new(0),
@@ -641,12 +700,12 @@ impl CameraCapture {
             clock,
             shared: Arc::clone(&shared),
             changes,
-            granted: negotiated.granted,
+            granted,
             sequence: 0,
         };
         let thread = std::thread::Builder::new()
             .name(format!("camera-{}", camera.0))
-            .spawn(move || worker.run())
+            .spawn(move || worker.run(is_streaming))
             .map_err(|source| CameraError::Thread { path, source })?;
         Ok(Self {
             camera,
@@ -730,7 +789,10 @@ impl Worker {
         self.shared.stop.load(Ordering::Acquire)
     }
 
-    fn run(mut self) {
+    fn run(mut self, is_streaming: bool) {
+        if !is_streaming && !self.reopen() {
+            return;
+        }
         while let Some(failure) = self.stream_until_failure() {
             self.device.close();
             self.report(failure);
@@ -750,9 +812,10 @@ impl Worker {
         while !self.stopping() {
             match self.device.next_frame(wait) {
                 Ok(Some(captured)) => {
-                    let t_capture = self.clock.now();
-                    t_last_activity = t_capture;
+                    let t_dequeued = self.clock.now();
+                    t_last_activity = t_dequeued;
                     self.backoff = self.config.backoff_initial;
+                    let t_capture = self.capture_time(captured.source, t_dequeued);
                     self.deliver(captured, t_capture);
                 }
                 Ok(None) => {
@@ -773,6 +836,22 @@ impl Worker {
         None
     }
 
+    /// When a frame dequeued at `t_dequeued` was captured: its source's stamp on the runtime's
+    /// clock when it has one and it lies within [`MAX_SOURCE_DELAY`] before the dequeue (a stamp
+    /// after it, or long before, is not on this machine's clock), else the dequeue.
+    fn capture_time(&self, source: Option<SourceStamp>, t_dequeued: Timestamp) -> Timestamp {
+        let (Some(origin), Some(stamp)) = (self.config.clock_origin_monotonic_ns, source) else {
+            return t_dequeued;
+        };
+        let t = Timestamp::from_ns(stamp.t_monotonic_ns.saturating_sub(origin));
+        let delay = t_dequeued - t;
+        if delay.ns >= 0 && delay <= MAX_SOURCE_DELAY {
+            t
+        } else {
+            t_dequeued
+        }
+    }
+
     /// Numbers `captured`, and queues it unless the driver flagged it.
     fn deliver(&mut self, captured: CapturedFrame, t_capture: Timestamp) {
         let sequence = self.sequence;
@@ -789,6 +868,7 @@ impl Worker {
             width_px: self.granted.width_px,
             height_px: self.granted.height_px,
             format: PixelFormat::Jpeg,
+            source_sequence: captured.source.map(|s| s.sequence),
             data: captured.data,
         };
         if locked(&self.shared.ring).push(frame) {
@@ -989,6 +1069,7 @@ impl FakeCameraHandle {
         let frame = CapturedFrame {
             data: data.into(),
             is_corrupt: false,
+            source: None,
         };
         self.update(|s| {
             if s.is_plugged {
@@ -1002,6 +1083,7 @@ impl FakeCameraHandle {
         let frame = CapturedFrame {
             data: data.into(),
             is_corrupt: true,
+            source: None,
         };
         self.update(|s| s.pending.push_back(frame));
     }

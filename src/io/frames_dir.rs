@@ -420,6 +420,7 @@ fn read_frame(planned: &PlannedFrame) -> Result<Frame, FramesDirError> {
         width_px,
         height_px,
         format,
+        source_sequence: None,
         data,
     })
 }

@@ -150,21 +150,21 @@ struct Panorama {
 
 /// What one frame time gave, per pipeline.
 #[derive(Default)]
-struct FrameOutcome {
-    fixes: Vec<Fix>,
-    measurements: Vec<Measurement>,
-    corrupt: bool,
+pub(super) struct FrameOutcome {
+    pub(super) fixes: Vec<Fix>,
+    pub(super) measurements: Vec<Measurement>,
+    pub(super) corrupt: bool,
     /// The frame as the camera delivered it (MJPEG runs).
-    jpeg: Option<Vec<u8>>,
+    pub(super) jpeg: Option<Vec<u8>>,
     /// The wall time the pipeline took for the frame, when the frame went through it.
-    processing_ns: Option<i64>,
+    pub(super) processing_ns: Option<i64>,
     /// The blobs the pipeline saw in the frame.
-    blobs: Vec<SeenBlob>,
+    pub(super) blobs: Vec<SeenBlob>,
 }
 
 /// One pipeline's newest frame and what it saw, kept for the previews while an observer wants
 /// them ([`CameraRun::keep_previews`]).
-struct PreviewState {
+pub(super) struct PreviewState {
     name: String,
     /// The newest frame that reached the pipeline (kept only while previews are wanted).
     frame: Option<GrayImage>,
@@ -178,7 +178,7 @@ struct PreviewState {
 }
 
 impl PreviewState {
-    fn new(name: String) -> Self {
+    pub(super) fn new(name: String) -> Self {
         Self {
             name,
             frame: None,
@@ -192,7 +192,13 @@ impl PreviewState {
 
     /// Counts a frame captured at `t`; with `keep`, keeps what the pipeline saw of it (the frame
     /// itself is [`Self::keep_frame`]'s).
-    fn count(&mut self, t: Timestamp, corrupt: bool, keep: bool, outcome: &mut FrameOutcome) {
+    pub(super) fn count(
+        &mut self,
+        t: Timestamp,
+        corrupt: bool,
+        keep: bool,
+        outcome: &mut FrameOutcome,
+    ) {
         self.frames += 1;
         self.dropped += u64::from(corrupt);
         if !keep {
@@ -212,6 +218,11 @@ impl PreviewState {
         }
     }
 
+    /// Keeps `frame` as the newest for the preview.
+    pub(super) fn keep_frame(&mut self, frame: GrayImage) {
+        self.frame = Some(frame);
+    }
+
     /// The frame rate over the frames of the window, Hz.
     fn rate_hz(&self) -> f64 {
         match (self.recent.front(), self.recent.back()) {
@@ -224,7 +235,7 @@ impl PreviewState {
 
     /// What an observer is shown: the frame downscaled, `mask` (the pipeline's coarse
     /// foreground, when it ran on the frame) at the preview's size, the blobs.
-    fn detail(&self, mask: Option<&CoarseMask>) -> CameraDetail {
+    pub(super) fn detail(&self, mask: Option<&CoarseMask>) -> CameraDetail {
         let (width_px, height_px) = self.frame.as_ref().map_or((0, 0), GrayImage::dimensions);
         let factor = preview_factor(width_px);
         CameraDetail {
@@ -250,7 +261,7 @@ impl PreviewState {
 }
 
 /// The whole-pixel factor that brings `width_px` to at most [`PREVIEW_MAX_WIDTH_PX`].
-fn preview_factor(width_px: u32) -> u32 {
+pub(super) fn preview_factor(width_px: u32) -> u32 {
     width_px.div_ceil(PREVIEW_MAX_WIDTH_PX).max(1)
 }
 
@@ -339,6 +350,8 @@ pub struct CapturedFrame {
     pub t_capture: Timestamp,
     /// One of the empty yard's frames the background trained on, before the run's time 0.
     pub training: bool,
+    /// The frame at the preview's size (a live run keeps every frame so, and every n-th whole).
+    pub preview: bool,
     pub jpeg: Vec<u8>,
 }
 
@@ -587,6 +600,7 @@ impl CameraRun {
                     camera,
                     t_capture: t,
                     training: !record,
+                    preview: false,
                     jpeg,
                 });
             }
@@ -677,7 +691,7 @@ pub(super) fn training_time(period: Duration, training: u32, k: u32) -> Timestam
 
 /// Where the cameras saw each locomotive last, after a frame's `measurements`: the hints every
 /// camera's next frame starts its search from.
-fn note_sightings(hints: &mut Vec<LocoHint>, measurements: &[Measurement]) {
+pub(super) fn note_sightings(hints: &mut Vec<LocoHint>, measurements: &[Measurement]) {
     for m in measurements {
         if let crate::measure::MeasurementKind::Fix2d { xy, .. } = m.kind {
             hints.retain(|h| h.loco != m.loco);
@@ -784,7 +798,7 @@ impl FrameReplay {
 
 /// The locomotives as the pipeline models them: boxes of the renderer's dimensions (the lab
 /// configures its own), starting where the scenario puts them.
-fn pipeline_locos(graph: &TrackGraph, scenario: &ResolvedScenario) -> Vec<LocoBody> {
+pub(super) fn pipeline_locos(graph: &TrackGraph, scenario: &ResolvedScenario) -> Vec<LocoBody> {
     scenario
         .locos
         .iter()
@@ -870,7 +884,7 @@ pub fn sim_cameras(
 }
 
 /// Camera `index`'s pipeline, reading through its calibration at `scale` of its resolution.
-fn calibrated_pipeline(
+pub(super) fn calibrated_pipeline(
     graph: &Arc<TrackGraph>,
     index: usize,
     calibrated: &CameraCalibration,
@@ -969,7 +983,7 @@ fn read_frame(
 /// One camera's JPEG frame decoded and (`per_camera`) through its pipeline. Returns the grey frame
 /// for the panorama; a frame that does not decode (damaged, or arithmetic-coded for zune-jpeg) is
 /// counted corrupt.
-fn read_jpeg(
+pub(super) fn read_jpeg(
     pipeline: &mut CameraPipeline,
     decoder: &mut jpeg::GrayDecoder,
     bytes: &[u8],

@@ -41,6 +41,7 @@ use serde::Serialize;
 
 use super::closed_loop::{LINK_PERIOD, LinkMessage, PositionFix, position_update};
 use super::health::HealthMonitor;
+use super::live_cameras::{LiveCameraError, LiveCameras};
 use super::live_sensors::{LiveSensorError, LiveSensors, MarvelmindEvent, SensorStep};
 use super::recording::{FusionClock, Occupancy, RunRecorder, RunStep, topic};
 use crate::config::LabConfig;
@@ -61,8 +62,8 @@ use crate::plan::{Direction, TrackGraph, TrackPos};
 use crate::runtime::closed_loop::move_preview;
 use crate::runtime::control::{GuiCommand, GuiReply, OrderPreview, RecordingChange};
 use crate::runtime::snapshot::{
-    CalibrationAge, CalibrationFile, ControlledLoco, ControllerView, FixMark, LinkState,
-    RuntimeSnapshot, SnapshotDetail,
+    CalibrationAge, CalibrationFile, CameraDetail, ControlledLoco, ControllerView, FixMark,
+    LinkState, RuntimeSnapshot, SnapshotDetail,
 };
 use crate::runtime::{Observer, SNAPSHOT_PERIOD};
 use crate::stats::PositioningSystem;
@@ -151,6 +152,8 @@ pub enum LiveError {
     NoLinks,
     #[error(transparent)]
     Sensors(#[from] LiveSensorError),
+    #[error(transparent)]
+    Cameras(#[from] LiveCameraError),
 }
 
 /// Something the live controller did, for its log and the recording.
@@ -193,6 +196,14 @@ pub enum LiveEvent {
         facing: Direction,
     },
     Marvelmind(MarvelmindEvent),
+    /// A ceiling camera connected, stalled, went out, lost frames or has a problem to tell.
+    Camera {
+        t: Timestamp,
+        camera: String,
+        message: String,
+        /// For the operator to look into (all but a connection).
+        warning: bool,
+    },
     /// The recording failed and was dropped; the run goes on without it.
     RecordingFailed {
         t: Timestamp,
@@ -237,6 +248,11 @@ impl std::fmt::Display for LiveEvent {
                     t.as_secs_f64()
                 ),
                 LiveEvent::Marvelmind(event) => event.to_string(),
+                LiveEvent::Camera {
+                    t, camera, message, ..
+                } => {
+                    format!("{:8.2} s  camera {camera}: {message}", t.as_secs_f64())
+                }
                 LiveEvent::Cancelled {
                     t,
                     loco,
@@ -326,6 +342,8 @@ pub struct LiveController {
     new_lines: Vec<(Timestamp, String)>,
     /// The recording's file, as the GUI names it.
     recording_name: Option<String>,
+    /// Each camera's newest preview, while an observer wants the detail.
+    camera_details: BTreeMap<String, CameraDetail>,
 }
 
 impl LiveController {
@@ -364,8 +382,11 @@ impl LiveController {
             address: lab.control,
             source,
         })?;
+        // The controller's zero on CLOCK_MONOTONIC, for the cameras' sources' capture stamps.
+        let origin = crate::io::clock_monotonic_ns() - clock.now().t_ns;
+        let cameras = LiveCameras::start(lab, &graph, Arc::clone(&clock), origin)?;
         let shared: Arc<dyn Clock> = clock.clone();
-        let sensors = LiveSensors::start(lab, Arc::clone(&graph), fusion, shared)?;
+        let sensors = LiveSensors::start(lab, Arc::clone(&graph), fusion, shared, cameras)?;
         let config = fusion;
         Ok(Self {
             dispatcher: Dispatcher::new(&graph),
@@ -391,6 +412,7 @@ impl LiveController {
             keep_detail: false,
             new_lines: Vec::new(),
             recording_name: None,
+            camera_details: BTreeMap::new(),
         })
     }
 
@@ -626,11 +648,31 @@ impl LiveController {
         ));
         let sensed = self.sensors.step(now, self.dispatcher.interlocking());
         events.extend(sensed.events.iter().cloned().map(LiveEvent::Marvelmind));
+        events.extend(
+            sensed
+                .camera_news
+                .iter()
+                .map(|(t, camera, message, warning)| LiveEvent::Camera {
+                    t: *t,
+                    camera: camera.clone(),
+                    message: message.clone(),
+                    warning: *warning,
+                }),
+        );
         if self.keep_detail {
             self.newest_fused
                 .extend(sensed.fused.iter().map(|s| (s.loco, s.clone())));
-            self.new_fixes
-                .extend(sensed.fixes.iter().filter_map(FixMark::of));
+            self.new_fixes.extend(
+                sensed
+                    .fixes
+                    .iter()
+                    .chain(&sensed.camera_fixes)
+                    .filter_map(FixMark::of),
+            );
+            for detail in &sensed.camera_details {
+                self.camera_details
+                    .insert(detail.name.clone(), detail.clone());
+            }
             self.follow_health(now, &sensed);
         }
         messages.extend(self.position_updates(&sensed));
@@ -666,6 +708,7 @@ impl LiveController {
         observer: &mut dyn Observer,
     ) -> bool {
         self.keep_detail = observer.wants_detail();
+        self.sensors.want_camera_detail(self.keep_detail);
         let end = until.map(|d| Timestamp::ZERO + d);
         let mut next = self.clock.now();
         let mut next_snapshot = next;
@@ -774,6 +817,7 @@ impl LiveController {
             fixes: std::mem::take(&mut self.new_fixes),
             events: std::mem::take(&mut self.new_lines),
             recording: self.recorder.as_ref().and(self.recording_name.clone()),
+            cameras: self.camera_details.values().cloned().collect(),
             ..SnapshotDetail::default()
         };
         self.controller_detail(now, &mut detail);
@@ -819,13 +863,28 @@ impl LiveController {
     /// it, a fused state's age), the refusals so far.
     fn follow_health(&mut self, now: Timestamp, sensed: &SensorStep) {
         let marvelmind = self.lab.marvelmind.is_some();
+        let cameras = self.sensors.has_cameras();
         let health = self.health.get_or_insert_with(|| {
             let mut systems = vec![PositioningSystem::Fused];
             if marvelmind {
                 systems.push(PositioningSystem::Marvelmind);
             }
+            if cameras {
+                systems.push(PositioningSystem::Camera);
+            }
             HealthMonitor::new(now, &systems)
         });
+        health.fixes(
+            PositioningSystem::Camera,
+            sensed.camera_fixes.iter().map(|m| m.t_capture),
+        );
+        health.latencies(
+            PositioningSystem::Camera,
+            sensed
+                .camera_latencies
+                .iter()
+                .map(|&(c, o)| (Timestamp::from_ns(c), Timestamp::from_ns(o))),
+        );
         let at = Timestamp::from_ns;
         health.fixes(
             PositioningSystem::Marvelmind,
@@ -993,6 +1052,8 @@ impl LiveController {
             occupancy,
             marvelmind_bytes: sensed.chunks,
             marvelmind_fixes: sensed.fixes,
+            camera_fixes: sensed.camera_fixes,
+            frames: sensed.frames,
             link: messages
                 .iter()
                 .map(|(loco, message)| LinkMessage::Sent {

@@ -22,7 +22,10 @@
 //!
 //! A serial outage (port missing, device unplugged) does not stop anything: it is reported as a
 //! [`MarvelmindEvent`] and the reader reopens the port by its path, with back-off, by itself.
-//! The ceiling cameras are not wired into the live run yet.
+//!
+//! The ceiling cameras ([`super::live_cameras`]) run on threads of their own; each step takes
+//! their fixes into fusion as they arrived, tells them where fusion has each locomotive, and
+//! passes on their frames for the recording and their news for the log.
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -30,6 +33,7 @@ use std::sync::Arc;
 
 use serde::Serialize;
 
+use super::live_cameras::{CameraNews, LiveCameras};
 use crate::config::{LabConfig, MarvelmindConfig, MarvelmindFamily, MarvelmindStream};
 use crate::fusion::run::{FusionRun, SwitchSet};
 use crate::fusion::{FusedState, FusionConfig, FusionCounts};
@@ -393,6 +397,14 @@ pub struct SensorStep {
     pub fused: Vec<FusedState>,
     /// The Marvelmind fixes fused in the step: (capture, the tick that first included it), ns.
     pub marvelmind_latencies: Vec<(i64, i64)>,
+    /// The cameras' fixes as they arrived, the frames the recording keeps, what the cameras said
+    /// (camera, line) and their fixes' latencies as the Marvelmind ones.
+    pub camera_fixes: Vec<Measurement>,
+    pub frames: Vec<super::camera::CapturedFrame>,
+    pub camera_news: Vec<(Timestamp, String, String, bool)>,
+    pub camera_latencies: Vec<(i64, i64)>,
+    /// The newest preview of each camera that made one in the step.
+    pub camera_details: Vec<crate::runtime::snapshot::CameraDetail>,
 }
 
 impl SensorStep {
@@ -411,6 +423,7 @@ struct LiveMarvelmind {
 /// The live sensors and fusion, stepped by the controller.
 pub struct LiveSensors {
     marvelmind: Option<LiveMarvelmind>,
+    cameras: LiveCameras,
     /// Started on the controller's clock, when the sensors did: its ticks count from there.
     fusion: FusionRun,
 }
@@ -423,6 +436,7 @@ impl LiveSensors {
         graph: Arc<TrackGraph>,
         config: FusionConfig,
         clock: Arc<dyn Clock>,
+        cameras: LiveCameras,
     ) -> Result<Self, LiveSensorError> {
         let marvelmind = match &lab.marvelmind {
             Some(m) => {
@@ -438,7 +452,11 @@ impl LiveSensors {
             None => None,
         };
         let fusion = FusionRun::new(graph, config, clock.now(), &[]);
-        Ok(Self { marvelmind, fusion })
+        Ok(Self {
+            marvelmind,
+            cameras,
+            fusion,
+        })
     }
 
     /// Fusion's last tick (before the first, its start): a recording begun now starts a replay's
@@ -494,11 +512,49 @@ impl LiveSensors {
         for fix in &step.fixes {
             self.fusion.measurement(*fix);
         }
+        self.read_cameras(&mut step);
+        for fix in &step.camera_fixes {
+            self.fusion.measurement(*fix);
+        }
         step.switches = self.fusion.observe_switches(now, switches);
         step.fused = self.fusion.advance_to(Self::advanced_to(now)).to_vec();
         step.marvelmind_latencies = self.fusion.latency_pairs(SensorSystem::Marvelmind).to_vec();
+        step.camera_latencies = self.fusion.latency_pairs(SensorSystem::Camera).to_vec();
         self.fusion.forget_history();
+        for state in step.newest().values() {
+            self.cameras.hint(state.loco, state.xy, state.t);
+        }
         step
+    }
+
+    /// Whether the cameras make previews for the window.
+    pub fn want_camera_detail(&self, wanted: bool) {
+        self.cameras.want_detail(wanted);
+    }
+
+    /// Whether the lab has cameras.
+    pub fn has_cameras(&self) -> bool {
+        !self.cameras.is_empty()
+    }
+
+    /// The cameras' news since the last step into `step`.
+    fn read_cameras(&mut self, step: &mut SensorStep) {
+        for news in self.cameras.news() {
+            match news {
+                CameraNews::Frame(result) => {
+                    let result = *result;
+                    step.camera_fixes.extend(result.measurements);
+                    step.frames.extend(result.recorded);
+                    if let Some(detail) = result.detail {
+                        step.camera_details.retain(|d| d.name != detail.name);
+                        step.camera_details.push(detail);
+                    }
+                }
+                other => {
+                    step.camera_news.extend(other.line());
+                }
+            }
+        }
     }
 
     /// The refusals so far: the Marvelmind pre-filter's (with the system) and fusion's counts.

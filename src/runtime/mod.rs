@@ -14,6 +14,7 @@ pub mod health;
 #[cfg(feature = "gui")]
 pub mod lab_gui;
 pub mod live;
+pub mod live_cameras;
 pub mod live_sensors;
 pub mod recording;
 mod simulated;

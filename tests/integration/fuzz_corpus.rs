@@ -27,6 +27,7 @@ const TARGETS: &[(&str, Target)] = &[
     ("recording_read", yardmaster::io::recording::fuzz_recording),
     ("scan_parse", yardmaster::plan::scan::fuzz_scan),
     ("registration_parse", fuzzing::registration_parse),
+    ("frame_stream", yardmaster::hardware::frame_stream::fuzz_one),
 ];
 
 #[test]

@@ -25,7 +25,9 @@ use crate::common;
 use common::bridge::{
     LinkTap, LoopbackBridge, free_port, lab_dir, lab_toml, wait_until, write_key,
 };
+use common::cameras::StreamedCameras;
 use common::marvelmind::{StandingModem, Streaming, loco_1_standing_at, modem_pty};
+use common::stderr;
 use common::yardmaster;
 
 /// The seed of the loopback bridge's node (and so of its first session's keys).
@@ -617,6 +619,163 @@ fn run_lab_fuses_the_marvelmind_stream_sends_the_bridge_positions_and_records_th
     );
     assert_eq!(report["systems"]["marvelmind"]["samples"], fix_values.len());
 
+    bridge.stop();
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn run_lab_fuses_the_ceiling_cameras_records_their_frames_and_rides_out_an_unplugged_one() {
+    let StandingLab {
+        graph,
+        origin,
+        modem,
+        master,
+        port,
+        psk,
+        bridge,
+    } = StandingLab::start();
+    let (dir, lab_path) = modem_lab("live-cameras", bridge.address, &port, &psk);
+    let mut cameras = StreamedCameras::start(&graph, origin, &dir);
+    let full_frame_every = 5;
+    let mut lab = std::fs::read_to_string(&lab_path).unwrap();
+    lab.push_str(&cameras.lab_sections(full_frame_every));
+    std::fs::write(&lab_path, lab).unwrap();
+    let lab_arg = lab_path.to_str().unwrap();
+
+    let controller = Controller::start(&["run", "--lab", lab_arg]);
+    let recording_path: PathBuf = dir.join("recordings/live-001.mcap");
+    for camera in &cameras.cameras {
+        controller.wait_for_log(&format!(
+            "camera {}: streaming from tcp://{}, MJPG {}x{} at 10 Hz",
+            camera.name, camera.address, camera.width_px, camera.height_px
+        ));
+    }
+    controller.wait_for_log("Marvelmind: connected");
+    let streaming = Streaming::start(modem, master);
+    controller.wait_for_log("Marvelmind: the modem's clock placed");
+    let sent = yardmaster(&order_args(lab_arg));
+    assert!(sent.status.success(), "{}", stderr(&sent));
+    controller.wait_for_log("loco 1: placed in fusion at");
+    std::thread::sleep(std::time::Duration::from_secs(3));
+    // Camera 0 unplugged for 2 s: logged, reopened with back-off, streaming again; the run goes
+    // on.
+    let unplugged = cameras.cameras[0].name.clone();
+    cameras.unplug(0, std::time::Duration::from_secs(2));
+    let streaming_line = format!("camera {unplugged}: streaming from");
+    assert!(
+        wait_until(|| controller.log().matches(&streaming_line).count() >= 2),
+        "{unplugged} never came back:\n{}",
+        controller.log()
+    );
+    std::thread::sleep(std::time::Duration::from_secs(2));
+    let (clean, log) = controller.terminate();
+    streaming.stop();
+    let sent_per_camera = cameras.stop();
+    assert!(clean, "{log}");
+    assert!(
+        log.contains(&format!("camera {unplugged}: frames lost"))
+            || log.contains(&format!("camera {unplugged}: out")),
+        "{log}"
+    );
+    assert!(!log.contains("no empty_plate"), "{log}");
+
+    let recording = Recording::read_file(&recording_path).unwrap();
+    assert!(recording.damage.is_none(), "{:?}", recording.damage);
+    // The cameras' fixes of loco 1, where it stands: the calibration's error, a few mm.
+    let at = graph.pose_at(origin).at;
+    let fixes: Vec<Measurement> = json_on(&recording, topic::CAMERA_FIX)
+        .iter()
+        .map(|j| j.deserialize().unwrap())
+        .collect();
+    assert!(fixes.len() > 20, "{} camera fixes:\n{log}", fixes.len());
+    let mut errors_mm: Vec<f64> = fixes
+        .iter()
+        .map(|fix| {
+            assert_eq!(fix.loco, LocoId(1));
+            assert!(fix.t_arrival >= fix.t_capture, "{fix:?}");
+            let yardmaster::measure::MeasurementKind::Fix2d { xy, .. } = fix.kind else {
+                panic!("{fix:?}");
+            };
+            (xy.x_mm - at.x_mm).hypot(xy.y_mm - at.y_mm)
+        })
+        .collect();
+    errors_mm.sort_by(f64::total_cmp);
+    let median_mm = errors_mm[errors_mm.len() / 2];
+    let latencies_ms: Vec<f64> = fixes
+        .iter()
+        .map(|f| (f.t_arrival - f.t_capture).as_secs_f64() * 1000.0)
+        .collect();
+    eprintln!(
+        "camera fixes: {}, error median {median_mm:.1} mm, max {:.1} mm; capture to the \
+         controller median {:.1} ms; frames sent per camera {sent_per_camera:?}",
+        fixes.len(),
+        errors_mm[errors_mm.len() - 1],
+        {
+            let mut l = latencies_ms.clone();
+            l.sort_by(f64::total_cmp);
+            l[l.len() / 2]
+        }
+    );
+    assert!(median_mm < 15.0, "median {median_mm:.1} mm");
+    // Every frame at the preview's size, every 5th whole; every frame the streams wrote to the
+    // controller's readers came through but those still in flight as it stopped.
+    for (camera, sent) in cameras.cameras.iter().zip(&sent_per_camera) {
+        let count = |topic: &str| {
+            recording
+                .messages
+                .iter()
+                .filter(|m| matches!(m, Recorded::Image(i) if i.topic == topic))
+                .count()
+        };
+        let previews = count(&topic::camera_preview(&camera.name));
+        let whole = count(&topic::camera_image(&camera.name));
+        assert!(previews > 30, "{} previews of {}", previews, camera.name);
+        let sent = usize::try_from(*sent).unwrap();
+        assert!(
+            previews <= sent && previews + 5 >= sent,
+            "{previews} frames of {} recorded, {sent} sent",
+            camera.name
+        );
+        let bytes = |topic: &str| -> usize {
+            recording
+                .messages
+                .iter()
+                .filter_map(|m| match m {
+                    Recorded::Image(i) if i.topic == topic => Some(i.jpeg.len()),
+                    _ => None,
+                })
+                .sum()
+        };
+        eprintln!(
+            "{}: {previews} previews of {sent} frames sent, {} kB each; {whole} whole, {} kB each",
+            camera.name,
+            bytes(&topic::camera_preview(&camera.name)) / previews.max(1) / 1000,
+            bytes(&topic::camera_image(&camera.name)) / whole.max(1) / 1000,
+        );
+        assert!(
+            whole * full_frame_every as usize >= previews - full_frame_every as usize
+                && whole * full_frame_every as usize <= previews + full_frame_every as usize,
+            "{whole} whole frames of {previews} of {}",
+            camera.name
+        );
+    }
+    // Fused with the cameras: states that took a camera fix.
+    let fused = json_on(&recording, topic::FUSED);
+    for state in &fused {
+        let s_mm = state.value["s_mm"].as_f64().unwrap();
+        assert!((s_mm - origin.s_mm).abs() < 15.0, "{}", state.value);
+    }
+    // The replay takes the recorded camera fixes into the same fusion: bit for bit.
+    let replayed = replay_file(&recording_path, &ReplayOptions::default()).unwrap();
+    assert_eq!(replayed.camera_fixes, fixes);
+    assert!(replayed.recorded_fused.len() > 20);
+    assert_eq!(
+        replayed.mismatched, 0,
+        "first at {:?}",
+        replayed.first_mismatch
+    );
+    let camera_tally = &replayed.counts.fusion.by_sensor["camera"];
+    assert!(camera_tally.accepted > 20, "{camera_tally:?}");
     bridge.stop();
     std::fs::remove_dir_all(&dir).unwrap();
 }

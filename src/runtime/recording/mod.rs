@@ -115,6 +115,11 @@ pub mod topic {
     pub fn camera_training(camera: &str) -> String {
         format!("{CAMERA}{camera}{TRAINING}")
     }
+    /// `/camera/<name>/preview`: a live run's frames at the preview's size (at most 480 px wide),
+    /// every frame, beside every n-th whole on [`camera_image`].
+    pub fn camera_preview(camera: &str) -> String {
+        format!("{CAMERA}{camera}/preview")
+    }
     /// The camera whose frames a topic of [`camera_image`] or [`camera_training`] records, and
     /// whether they are training frames.
     pub fn frames_of(topic: &str) -> Option<(&str, bool)> {
@@ -657,6 +662,8 @@ impl RunRecorder {
             .unwrap_or_else(|| frame.camera.to_string());
         let (topic, t) = if frame.training {
             (topic::camera_training(&name), Timestamp::ZERO)
+        } else if frame.preview {
+            (topic::camera_preview(&name), frame.t_capture)
         } else {
             (topic::camera_image(&name), frame.t_capture)
         };

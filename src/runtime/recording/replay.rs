@@ -989,10 +989,15 @@ fn replay_live(
                     live_fusion(&mut fusion, &json.topic)?.measurement(m);
                 }
             }
-            // A live run records no truth and no frames (the cameras are the live-lab issue's),
-            // and its camera fixes are not fused yet.
+            // A live run's camera fixes are fused as recorded: its frames are not all kept
+            // whole (and never the background's training), so the detection cannot run again.
+            Input::CameraFix(json) => {
+                let m: Measurement = parse(&json)?;
+                replay.camera_fixes.push(m);
+                live_fusion(&mut fusion, &json.topic)?.measurement(m);
+            }
+            // A live run records no truth.
             Input::Frame(_)
-            | Input::CameraFix(_)
             | Input::Occupancy(_)
             | Input::Health(_)
             | Input::Truth(_)
@@ -1005,6 +1010,13 @@ fn replay_live(
     replay.read_all(source, progress);
     if let Some(fusion) = &fusion {
         replay.counts.fusion = fusion.counts();
+    }
+    if !replay.camera_fixes.is_empty() {
+        replay.camera = CameraSource::RecordedFixes {
+            why: "a live run keeps its frames at the preview's size and every n-th whole, not \
+                  the background's training: its camera fixes replay as recorded"
+                .to_owned(),
+        };
     }
     compare(&mut replay);
     Ok(replay)

@@ -232,6 +232,9 @@ fn pass(
         .unwrap();
 }
 
+/// Where lab.example.toml's `[[camera]]` sections begin.
+pub const CAMERAS_MARKER: &str = "# The ceiling cameras, one section each";
+
 /// lab.example.toml pointed at this repository's plan and `calibration`, the control port
 /// `control`, locomotive 1's bridge at `bridge`, locomotive 2's nowhere, the Marvelmind modem at
 /// `port` with the simulated lab's registration.
@@ -252,7 +255,12 @@ pub fn lab_toml_with(
     port: &str,
 ) -> String {
     let repo = Path::new(env!("CARGO_MANIFEST_DIR"));
-    include_str!("../../../lab.example.toml")
+    let example = include_str!("../../../lab.example.toml");
+    // Without the ceiling cameras, which these labs do not have.
+    let example = example
+        .split_once(CAMERAS_MARKER)
+        .map_or(example, |(before, _)| before);
+    example
         .replacen("127.0.0.1:7400", &control.to_string(), 1)
         .replacen(
             "\"layout/test-field.toml\"",

@@ -2,6 +2,7 @@
 //! on loopback, the emulated Marvelmind modem on a pseudo-terminal.
 
 pub mod bridge;
+pub mod cameras;
 pub mod marvelmind;
 
 use std::sync::Arc;
