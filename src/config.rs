@@ -128,6 +128,16 @@ pub struct LabCamera {
     pub full_frame_every: u32,
 }
 
+impl LabCamera {
+    /// The factor from a calibration made at `calibrated_width_px` × `calibrated_height_px` to this
+    /// camera's resolution: the same aspect (within a pixel), not larger; `None` when it is not.
+    pub fn scale_of(&self, calibrated_width_px: u32, calibrated_height_px: u32) -> Option<f64> {
+        let scale = f64::from(self.width_px) / f64::from(calibrated_width_px.max(1));
+        let height = f64::from(calibrated_height_px) * scale;
+        (scale <= 1.0 && (height - f64::from(self.height_px)).abs() <= 1.0).then_some(scale)
+    }
+}
+
 /// Full-size frames the recording keeps by default: one a second at 30 Hz.
 pub const DEFAULT_FULL_FRAME_EVERY: u32 = 30;
 
@@ -644,6 +654,89 @@ mod tests {
         let twice = EXAMPLE.replacen("address = 12", "address = 11", 1);
         let e = parse(&twice).unwrap_err().to_string();
         assert!(e.contains("duplicate hedge \"11\""), "{e}");
+    }
+
+    #[test]
+    fn the_ceiling_cameras() {
+        let lab = parse(EXAMPLE).unwrap();
+        let [west, east] = lab.cameras.as_slice() else {
+            panic!("{:?}", lab.cameras);
+        };
+        assert_eq!(west.name, "ceiling-west");
+        assert_eq!(
+            west.device,
+            Path::new("/dev/v4l/by-id/usb-046d_Logitech_BRIO_WEST-video-index0")
+        );
+        assert_eq!(
+            (west.width_px, west.height_px, west.rate_hz),
+            (3840, 2160, 30)
+        );
+        assert_eq!(
+            west.empty_plate.as_deref(),
+            Some(Path::new("/lab/calibration/empty/ceiling-west/"))
+        );
+        assert_eq!(west.full_frame_every, 30);
+        assert_eq!(east.full_frame_every, DEFAULT_FULL_FRAME_EVERY);
+        assert!(!east.accept_lower_rate);
+        assert_eq!(west.scale_of(3840, 2160), Some(1.0));
+        assert_eq!(west.scale_of(7680, 4320), Some(0.5));
+        assert_eq!(
+            west.scale_of(1920, 1080),
+            None,
+            "larger than its calibration"
+        );
+        assert_eq!(west.scale_of(3840, 2880), None, "another aspect");
+
+        // A frame stream is kept as written; a relative device path resolves beside lab.toml.
+        let streamed = EXAMPLE
+            .replacen(
+                "\"/dev/v4l/by-id/usb-046d_Logitech_BRIO_WEST-video-index0\"",
+                "\"tcp://127.0.0.1:7410\"",
+                1,
+            )
+            .replacen(
+                "\"/dev/v4l/by-id/usb-046d_Logitech_BRIO_EAST-video-index0\"",
+                "\"dev/video2\"",
+                1,
+            );
+        let lab = parse(&streamed).unwrap();
+        assert_eq!(lab.cameras[0].device, Path::new("tcp://127.0.0.1:7410"));
+        assert_eq!(lab.cameras[1].device, Path::new("/lab/dev/video2"));
+
+        let twice = EXAMPLE.replacen("name = \"ceiling-east\"", "name = \"ceiling-west\"", 1);
+        let e = parse(&twice).unwrap_err().to_string();
+        assert!(e.contains("duplicate camera \"ceiling-west\""), "{e}");
+
+        let shared = EXAMPLE.replacen("BRIO_EAST", "BRIO_WEST", 1);
+        let e = parse(&shared).unwrap_err().to_string();
+        assert!(
+            e.contains("camera \"ceiling-east\": camera \"ceiling-west\" reads /dev/v4l/by-id/"),
+            "{e}"
+        );
+
+        let zero = EXAMPLE.replacen("height_px = 2160", "height_px = 0", 1);
+        let e = parse(&zero).unwrap_err().to_string();
+        assert!(
+            e.contains(
+                "camera \"ceiling-west\": height_px = 0 is not an integer from 1 to 16384 px"
+            ),
+            "{e}"
+        );
+        let rate = EXAMPLE.replacen("rate_hz = 30", "rate_hz = -5", 1);
+        let e = parse(&rate).unwrap_err().to_string();
+        assert!(
+            e.contains("rate_hz = -5 is not an integer from 1 to 240 Hz"),
+            "{e}"
+        );
+        let empty = EXAMPLE.replacen("\"calibration/empty/ceiling-east/\"", "\" \"", 1);
+        let e = parse(&empty).unwrap_err().to_string();
+        assert!(
+            e.contains("camera \"ceiling-east\": empty_plate is empty"),
+            "{e}"
+        );
+        let unknown = EXAMPLE.replacen("rate_hz = 30\n", "rate_hz = 30\nfps = 30\n", 1);
+        let e = parse(&unknown).unwrap_err().to_string();
+        assert!(e.contains("unknown field `fps`"), "{e}");
     }
 
     #[test]

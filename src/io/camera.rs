@@ -469,6 +469,28 @@ impl V4l2Camera {
     }
 }
 
+/// The MJPEG frame sizes the V4L2 device at `path` offers (`VIDIOC_ENUM_FRAMESIZES`): each
+/// discrete size, or the smallest and largest of a stepwise or continuous range.
+///
+/// # Errors
+///
+/// [`CameraError`] for a device that cannot be opened or does not enumerate MJPEG sizes.
+pub fn mjpeg_sizes(path: &Path) -> Result<Vec<(u32, u32)>, CameraError> {
+    let device = Device::open(path).map_err(|e| CameraError::from_io(path, "open", e))?;
+    let sizes = device
+        .frame_sizes(V4l2PixelFormat::MJPG)
+        .map_err(|e| CameraError::from_io(path, "VIDIOC_ENUM_FRAMESIZES (MJPEG)", e))?;
+    Ok(match sizes {
+        linuxvideo::format::FrameSizes::Discrete(sizes) => {
+            sizes.iter().map(|s| (s.width(), s.height())).collect()
+        }
+        ranged => vec![
+            (ranged.min_width(), ranged.min_height()),
+            (ranged.max_width(), ranged.max_height()),
+        ],
+    })
+}
+
 impl CaptureDevice for V4l2Camera {
     fn path(&self) -> &Path {
         &self.path

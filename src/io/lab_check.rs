@@ -1,7 +1,8 @@
 //! `yardmaster lab check`: each part of a lab set-up tried as the live run would use it, one item
 //! each — the plan, the Marvelmind registration and modem (its port opened and listened to, the
 //! bytes decoded), each locomotive's bridge (a tool's session: the key accepted, the ATO's state),
-//! each calibration file and its age. The ceiling cameras join with the live lab's cameras.
+//! each ceiling camera (its MJPEG sizes, the configured mode granted, a frame read and decoded;
+//! its calibration present and of its resolution), each calibration file and its age.
 
 use std::sync::Arc;
 use std::time::Duration as StdDuration;
@@ -11,16 +12,21 @@ use firmware_bridge::secure::Entropy;
 use firmware_bridge::tool::PeerSession;
 use serde::Serialize;
 
+use super::camera::{FormatRequest, VideoFormat, mjpeg_sizes};
+use super::camera_stream::{open_device, stream_address};
 use super::files::read_text;
 use super::lab_files::LabSource;
 use super::serial::{SerialEvent, SerialReader, marvelmind_port};
-use crate::config::{LocoConfig, MarvelmindConfig};
+use crate::config::{LabCamera, LocoConfig, MarvelmindConfig};
 use crate::time::{Clock, MonotonicClock};
 use crate::ultrasonic::codec::Decoder;
 use crate::ultrasonic::registration::Registration;
+use crate::vision::calib::file::CameraCalibration;
 
 /// How long a bridge has to take the session and say its state.
 pub const BRIDGE_TIMEOUT: StdDuration = StdDuration::from_secs(2);
+/// How long a camera has to deliver its first frame once its mode is granted.
+pub const CAMERA_TIMEOUT: StdDuration = StdDuration::from_secs(3);
 /// The session's name in the bridge's log.
 const TOOL_NAME: &str = "yardmaster lab check";
 /// Older than this, a calibration file is pointed out (it still passes).
@@ -67,6 +73,10 @@ pub fn check_lab(source: &LabSource, listen: StdDuration) -> Vec<CheckItem> {
         items.push(check_modem(m, listen));
     }
     items.extend(check_bridges(&source.lab.locos));
+    for camera in &source.lab.cameras {
+        items.push(check_camera(camera));
+        items.push(check_camera_calibration(camera, &source.lab.calibration));
+    }
     let folder = &source.lab.calibration;
     if !folder.exists() {
         items.push(CheckItem::new(
@@ -88,6 +98,111 @@ pub fn check_lab(source: &LabSource, listen: StdDuration) -> Vec<CheckItem> {
         CheckItem::new(format!("calibration {name}"), outcome)
     }));
     items
+}
+
+/// One camera opened as the live run opens it (a V4L2 node's MJPEG sizes listed first), its
+/// configured mode asked for, a frame read within [`CAMERA_TIMEOUT`] and decoded.
+fn check_camera(camera: &LabCamera) -> CheckItem {
+    let item = format!("camera {} {}", camera.name, camera.device.display());
+    let outcome = (|| {
+        let mut device = open_device(&camera.device).map_err(|e| crate::error_line(&e))?;
+        let offered = if stream_address(&camera.device).is_none() {
+            let sizes = mjpeg_sizes(&camera.device).map_err(|e| crate::error_line(&e))?;
+            let listed: Vec<String> = sizes.iter().map(|(w, h)| format!("{w}x{h}")).collect();
+            if !sizes.contains(&(camera.width_px, camera.height_px)) {
+                return Err(format!(
+                    "MJPEG {}x{} is not offered; the camera offers {}",
+                    camera.width_px,
+                    camera.height_px,
+                    listed.join(", ")
+                ));
+            }
+            format!("; MJPEG sizes offered: {}", listed.join(", "))
+        } else {
+            String::new()
+        };
+        let request = FormatRequest {
+            format: VideoFormat::mjpeg(camera.width_px, camera.height_px, camera.rate_hz),
+            accept_lower_rate: camera.accept_lower_rate,
+        };
+        let negotiated = device.open(&request).map_err(|e| crate::error_line(&e))?;
+        let clock = MonotonicClock::start();
+        let frame = loop {
+            if clock.now().as_secs_f64() > CAMERA_TIMEOUT.as_secs_f64() {
+                device.close();
+                return Err(format!(
+                    "{} granted, but no frame within {} s",
+                    negotiated.granted,
+                    CAMERA_TIMEOUT.as_secs()
+                ));
+            }
+            match device.next_frame(StdDuration::from_millis(100)) {
+                Ok(Some(frame)) => break frame,
+                Ok(None) => {}
+                Err(e) => return Err(crate::error_line(&e)),
+            }
+        };
+        let waited_ms = clock.now().as_secs_f64() * 1000.0;
+        device.close();
+        let decoded = crate::vision::image_file::decode_gray(&frame.data).map_err(|e| {
+            format!(
+                "{} granted, but its frame does not decode: {e}",
+                negotiated.granted
+            )
+        })?;
+        if decoded.dimensions() != (camera.width_px, camera.height_px) {
+            return Err(format!(
+                "{} granted, but its frame decodes to {}x{} px",
+                negotiated.granted,
+                decoded.width(),
+                decoded.height()
+            ));
+        }
+        let shortfall = negotiated
+            .rate_shortfall()
+            .map_or_else(String::new, |s| format!(" ({s})"));
+        Ok(format!(
+            "{} granted{shortfall}; a frame in {waited_ms:.0} ms, {} kB{offered}",
+            negotiated.granted,
+            frame.data.len() / 1000
+        ))
+    })();
+    CheckItem::new(item, outcome)
+}
+
+/// A camera's calibration file (`<folder>/<name>.toml`) read, with a plate pose, at a resolution
+/// the camera's is a scaled copy of.
+fn check_camera_calibration(camera: &LabCamera, folder: &std::path::Path) -> CheckItem {
+    let file = folder.join(format!("{}.toml", camera.name));
+    let item = format!("camera {} calibration {}", camera.name, file.display());
+    let outcome = read_text(&file)
+        .map_err(|e| crate::error_line(&e))
+        .and_then(|text| {
+            CameraCalibration::from_toml_str(&file.display().to_string(), &text)
+                .map_err(|e| crate::error_line(&e))
+        })
+        .and_then(|calibration| {
+            let (w, h) = (
+                calibration.camera.intrinsics.width_px,
+                calibration.camera.intrinsics.height_px,
+            );
+            if calibration.plate_pose.is_none() {
+                return Err("no plate pose: run `yardmaster calibrate plate` for it".to_owned());
+            }
+            match camera.scale_of(w, h) {
+                Some(1.0) => Ok(format!("made at {w}x{h}, the camera's")),
+                Some(scale) => Ok(format!(
+                    "made at {w}x{h}; the camera's {}x{} is {scale:.3} of it",
+                    camera.width_px, camera.height_px
+                )),
+                None => Err(format!(
+                    "made at {w}x{h}; the camera's {}x{} is not that scaled (same aspect, at \
+                     most as large)",
+                    camera.width_px, camera.height_px
+                )),
+            }
+        });
+    CheckItem::new(item, outcome)
 }
 
 /// The registration file read and parsed as the live run reads it.

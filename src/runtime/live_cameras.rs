@@ -367,25 +367,22 @@ impl Drop for LiveCameras {
     }
 }
 
-/// The factor from the calibration's resolution to the configured one: the same aspect (within a
-/// pixel), not larger.
+/// The factor from the calibration's resolution to the configured one (see
+/// [`LabCamera::scale_of`]).
 fn resolution_scale(
     camera: &LabCamera,
     calibrated_width_px: u32,
     calibrated_height_px: u32,
 ) -> Result<f64, LiveCameraError> {
-    let scale = f64::from(camera.width_px) / f64::from(calibrated_width_px);
-    let height = f64::from(calibrated_height_px) * scale;
-    if scale > 1.0 || (height - f64::from(camera.height_px)).abs() > 1.0 {
-        return Err(LiveCameraError::Resolution {
+    camera
+        .scale_of(calibrated_width_px, calibrated_height_px)
+        .ok_or_else(|| LiveCameraError::Resolution {
             camera: camera.name.clone(),
             width_px: camera.width_px,
             height_px: camera.height_px,
             calibrated_width_px,
             calibrated_height_px,
-        });
-    }
-    Ok(scale)
+        })
 }
 
 /// The lab's locomotives as the pipelines model them: boxes of their configured size, starting
