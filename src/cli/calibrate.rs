@@ -124,7 +124,7 @@ impl BoardArgs {
     }
 }
 
-fn parse_board_size(text: &str) -> Result<BoardSize, String> {
+pub(super) fn parse_board_size(text: &str) -> Result<BoardSize, String> {
     let (columns, rows) = text
         .split_once(['x', 'X', '×'])
         .ok_or_else(|| format!("\"{text}\" is not COLUMNSxROWS, e.g. 9x6"))?;

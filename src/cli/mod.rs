@@ -6,6 +6,7 @@
 
 mod bench;
 mod calibrate;
+mod capture;
 mod estop;
 #[cfg(feature = "gui")]
 mod gui;
@@ -79,6 +80,8 @@ enum Command {
     Order(order::OrderArgs),
     /// Emergency-stop the locomotives on their own bridges, whether the controller runs or not.
     Estop(estop::EstopArgs),
+    /// Take frames of the lab's cameras at one instant (for the calibration), showing the board.
+    Capture(capture::CaptureArgs),
     /// Bring up the live lab: check each part of lab.toml (modem, bridges, calibration files).
     Lab {
         #[command(subcommand)]
@@ -138,6 +141,7 @@ pub fn run(cli: Cli) -> Result<(), Failure> {
         Command::Order(args) => order::run(args),
         Command::Estop(args) => estop::run(args),
         Command::Lab { command } => lab::run(command),
+        Command::Capture(args) => capture::run(args),
         #[cfg(feature = "gui")]
         Command::Gui(args) => gui::run(args),
     }

@@ -8,6 +8,7 @@
 pub mod calibration;
 pub mod camera;
 pub mod camera_bench;
+pub mod capture;
 pub mod closed_loop;
 pub mod control;
 pub mod health;

@@ -17,6 +17,7 @@ mod common;
 mod camera_hardware;
 mod camera_run;
 mod cameras;
+mod capture;
 mod cli;
 mod closed_loop_tcp;
 mod damaged_images;
