@@ -104,7 +104,14 @@ pub struct LabConfig {
     pub marvelmind: Option<MarvelmindConfig>,
     /// The ceiling cameras (`[[camera]]`), in the file's order.
     pub cameras: Vec<LabCamera>,
+    /// `[recording] split_mb`: a live recording that has grown this long (bytes) is finished and
+    /// goes on in a new part; `None` never splits.
+    pub recording_split_bytes: Option<u64>,
 }
+
+/// The smallest and largest `[recording] split_mb`.
+pub const RECORDING_SPLIT_MB: crate::source::Plausible =
+    crate::source::Plausible::new(0.1, 1_000_000.0, "MB");
 
 /// A `[[camera]]` section: one ceiling camera of the live run.
 #[derive(Clone, Debug, PartialEq)]
@@ -262,6 +269,13 @@ struct LabFile {
     marvelmind: Option<Spanned<MarvelmindSection>>,
     #[serde(default)]
     camera: Vec<Spanned<CameraSection>>,
+    recording: Option<Spanned<RecordingSection>>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RecordingSection {
+    split_mb: Option<f64>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -462,8 +476,23 @@ impl LabConfig {
             )
         })?;
         let cameras = lab_cameras(&source, raw.camera, base_dir)?;
+        let recording_split_bytes = match raw.recording {
+            None => None,
+            Some(section) => {
+                let span = section.span();
+                match section.into_inner().split_mb {
+                    None => None,
+                    Some(mb) => {
+                        BadValue::within("split_mb", mb, RECORDING_SPLIT_MB)
+                            .map_err(|p| source.error(&span, "[recording]".to_owned(), p.into()))?;
+                        Some((mb * 1e6) as u64)
+                    }
+                }
+            }
+        };
         Ok(LabConfig {
             cameras,
+            recording_split_bytes,
             name: lab.name,
             scale: lab.scale,
             control,
@@ -734,6 +763,10 @@ mod tests {
             e.contains("camera \"ceiling-east\": empty_plate is empty"),
             "{e}"
         );
+        assert_eq!(parse(EXAMPLE).unwrap().recording_split_bytes, Some(4_000_000_000));
+        let tiny = EXAMPLE.replacen("split_mb = 4000", "split_mb = 0.01", 1);
+        let e = parse(&tiny).unwrap_err().to_string();
+        assert!(e.contains("[recording]: split_mb = 0.01"), "{e}");
         let unknown = EXAMPLE.replacen("rate_hz = 30\n", "rate_hz = 30\nfps = 30\n", 1);
         let e = parse(&unknown).unwrap_err().to_string();
         assert!(e.contains("unknown field `fps`"), "{e}");

@@ -383,6 +383,8 @@ fn run_lab(
     let stop = stop_on_signal().map_err(Failure::Other)?;
     let fusion = FusionConfig::default();
     let mut controller = LiveController::start(lab, Arc::clone(&graph), fusion).input()?;
+    // Its files, for a recording split by lab.toml's [recording] split_mb.
+    controller.lab_files(source.clone());
     let sensors = match &lab.marvelmind {
         Some(m) => format!("Marvelmind on {}", m.port.display()),
         None => "no Marvelmind system (the bridges run on their dead reckoning)".to_owned(),
@@ -415,7 +417,9 @@ fn run_lab(
     if let Some(file) = recording
         && finished
     {
-        info!(target: LIFECYCLE, "recorded {}", file.display());
+        // The last part, when lab.toml's [recording] split_mb split it.
+        let last = controller.recording_path().unwrap_or(&file);
+        info!(target: LIFECYCLE, "recorded {}", last.display());
     }
     Ok(())
 }
@@ -464,6 +468,7 @@ fn log_live(event: &LiveEvent) {
             ..
         } => warn!("{line}"),
         LiveEvent::Connected { .. }
+        | LiveEvent::RecordingSplit { .. }
         | LiveEvent::Camera { warning: false, .. }
         | LiveEvent::Marvelmind(
             MarvelmindEvent::Connected { .. } | MarvelmindEvent::ClockPlaced { .. },

@@ -204,6 +204,14 @@ pub enum LiveEvent {
         /// For the operator to look into (all but a connection).
         warning: bool,
     },
+    /// The recording reached lab.toml's `[recording] split_mb`: it is finished and the run's
+    /// recording goes on in `next`, a part that replays by itself (it begins mid-run).
+    RecordingSplit {
+        t: Timestamp,
+        finished: String,
+        bytes: u64,
+        next: String,
+    },
     /// The recording failed and was dropped; the run goes on without it.
     RecordingFailed {
         t: Timestamp,
@@ -248,6 +256,16 @@ impl std::fmt::Display for LiveEvent {
                     t.as_secs_f64()
                 ),
                 LiveEvent::Marvelmind(event) => event.to_string(),
+                LiveEvent::RecordingSplit {
+                    t,
+                    finished,
+                    bytes,
+                    next,
+                } => format!(
+                    "{:8.2} s  recording split: {finished} finished at {:.1} MB, going on in {next}",
+                    t.as_secs_f64(),
+                    *bytes as f64 / 1e6
+                ),
                 LiveEvent::Camera {
                     t, camera, message, ..
                 } => {
@@ -344,6 +362,8 @@ pub struct LiveController {
     recording_name: Option<String>,
     /// Each camera's newest preview, while an observer wants the detail.
     camera_details: BTreeMap<String, CameraDetail>,
+    /// The file the run last recorded to (a split's latest part).
+    recording_path: Option<std::path::PathBuf>,
 }
 
 impl LiveController {
@@ -413,6 +433,7 @@ impl LiveController {
             new_lines: Vec::new(),
             recording_name: None,
             camera_details: BTreeMap::new(),
+            recording_path: None,
         })
     }
 
@@ -433,6 +454,7 @@ impl LiveController {
             .collect();
         recorder.placements(now, &placed)?;
         self.recording_name = Some(recorder.file_name().to_owned());
+        self.recording_path = Some(recorder.path().to_owned());
         self.recorder = Some(recorder);
         self.recorded_occupancy = None;
         Ok(())
@@ -1074,6 +1096,74 @@ impl LiveController {
             r.step(now, &step)?;
             r.flush_if_due(now)
         });
+        self.split_if_due(now, events);
+    }
+
+    /// The file the run last recorded to: the recording's latest part when it was split.
+    pub fn recording_path(&self) -> Option<&std::path::Path> {
+        self.recording_path.as_deref()
+    }
+
+    /// Finishes a recording that has grown to lab.toml's `[recording] split_mb` and goes on in its
+    /// next part (see [`next_part`]), begun as the window's Record begins one. Without the lab's
+    /// files ([`Self::lab_files`]) a recording is not split.
+    fn split_if_due(&mut self, now: Timestamp, events: &mut Vec<LiveEvent>) {
+        let (Some(limit), Some(recorder), Some(source)) = (
+            self.lab.recording_split_bytes,
+            self.recorder.as_ref(),
+            self.lab_source.as_ref(),
+        ) else {
+            return;
+        };
+        let bytes = recorder.flushed_bytes();
+        if bytes < limit {
+            return;
+        }
+        let next = next_part(recorder.path());
+        let texts = match source.recording_texts() {
+            Ok(texts) => texts,
+            Err(e) => {
+                events.push(LiveEvent::RecordingFailed {
+                    t: now,
+                    reason: format!("cannot split the recording: {}", crate::error_line(&e)),
+                });
+                self.lab.recording_split_bytes = None;
+                return;
+            }
+        };
+        let Some(finished) = self.recorder.take() else {
+            return;
+        };
+        let finished_name = finished.file_name().to_owned();
+        if let Err(e) = finished.finish() {
+            events.push(LiveEvent::RecordingFailed {
+                t: now,
+                reason: format!("{finished_name}: {e}"),
+            });
+            return;
+        }
+        let started = RunRecorder::create_live(
+            &next,
+            Overwrite::Refuse,
+            Arc::clone(&self.graph),
+            &self.lab,
+            &texts,
+            &self.fusion,
+            Some(self.sensors.fusion_last_tick()),
+        )
+        .and_then(|recorder| self.record(recorder));
+        match started {
+            Ok(()) => events.push(LiveEvent::RecordingSplit {
+                t: now,
+                finished: finished_name,
+                bytes,
+                next: next.display().to_string(),
+            }),
+            Err(e) => events.push(LiveEvent::RecordingFailed {
+                t: now,
+                reason: format!("{}: {e}", next.display()),
+            }),
+        }
     }
 
     /// Plans one request on the lab's plan, or says why it cannot be taken whatever its link.
@@ -1118,6 +1208,24 @@ impl LiveController {
     }
 }
 
+/// The next free part beside a recording: `live-001.mcap` → `live-001-part2.mcap`,
+/// `live-001-part2.mcap` → `live-001-part3.mcap` (a part already there is skipped).
+pub fn next_part(path: &std::path::Path) -> std::path::PathBuf {
+    let stem = path
+        .file_stem()
+        .and_then(|s| s.to_str())
+        .unwrap_or("recording");
+    let (base, part) = match stem.rsplit_once("-part") {
+        Some((base, n)) if n.parse::<u32>().is_ok() => (base, n.parse::<u32>().unwrap_or(1)),
+        _ => (stem, 1),
+    };
+    let extension = path.extension().and_then(|e| e.to_str()).unwrap_or("mcap");
+    (part + 1..)
+        .map(|n| path.with_file_name(format!("{base}-part{n}.{extension}")))
+        .find(|candidate| candidate.symlink_metadata().is_err())
+        .unwrap_or_else(|| path.with_extension("next.mcap"))
+}
+
 /// Where a move starts and which way the locomotive's front faces there.
 fn move_start(graph: &TrackGraph, planned: &PlannedMove) -> (TrackPos, Direction) {
     let start = planned.route.pos_at(graph, 0.0);
@@ -1154,6 +1262,25 @@ mod tests {
 
     fn at_s(s: i64) -> Timestamp {
         Timestamp::ZERO + Duration::from_ms(s * 1000)
+    }
+
+    #[test]
+    fn a_recordings_next_part_is_numbered_beside_it() {
+        let dir = std::env::temp_dir().join(format!("yardmaster-parts-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let first = dir.join("live-001.mcap");
+        assert_eq!(next_part(&first), dir.join("live-001-part2.mcap"));
+        assert_eq!(
+            next_part(&dir.join("live-001-part2.mcap")),
+            dir.join("live-001-part3.mcap")
+        );
+        std::fs::write(dir.join("live-001-part2.mcap"), b"").unwrap();
+        assert_eq!(next_part(&first), dir.join("live-001-part3.mcap"));
+        assert_eq!(
+            next_part(&dir.join("run-partial.mcap")),
+            dir.join("run-partial-part2.mcap")
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

@@ -780,6 +780,103 @@ fn run_lab_fuses_the_ceiling_cameras_records_their_frames_and_rides_out_an_unplu
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
+#[test]
+fn a_live_recording_split_by_size_goes_on_in_parts_that_each_replay() {
+    let StandingLab {
+        graph,
+        origin,
+        modem,
+        master,
+        port,
+        psk,
+        bridge,
+    } = StandingLab::start();
+    let (dir, lab_path) = modem_lab("live-split", bridge.address, &port, &psk);
+    let mut cameras = StreamedCameras::start(&graph, origin, &dir);
+    let lab = std::fs::read_to_string(&lab_path).unwrap().replacen(
+        "split_mb = 4000",
+        "split_mb = 0.3",
+        1,
+    ) + &cameras.lab_sections(5);
+    std::fs::write(&lab_path, lab).unwrap();
+    let lab_arg = lab_path.to_str().unwrap();
+    let controller = Controller::start(&["run", "--lab", lab_arg]);
+    controller.wait_for_log("Marvelmind: connected");
+    let streaming = Streaming::start(modem, master);
+    controller.wait_for_log("Marvelmind: the modem's clock placed");
+    let sent = yardmaster(&order_args(lab_arg));
+    assert!(sent.status.success(), "{}", stderr(&sent));
+    controller.wait_for_log("loco 1: placed in fusion at");
+    let part = |n: u32| dir.join(format!("recordings/live-001-part{n}.mcap"));
+    assert!(
+        wait_until(|| part(3).exists()),
+        "no third part:\n{}",
+        controller.log()
+    );
+    let (clean, log) = controller.terminate();
+    streaming.stop();
+    cameras.stop();
+    assert!(clean, "{log}");
+    assert!(
+        log.contains(&format!(
+            "recording split: {} finished at",
+            dir.join("recordings/live-001.mcap").display()
+        )),
+        "{log}"
+    );
+    let mut parts = vec![dir.join("recordings/live-001.mcap")];
+    parts.extend((2..).map(part).take_while(|p| p.exists()));
+    let last = parts.last().unwrap().clone();
+    assert!(
+        log.contains(&format!("recorded {}", last.display())),
+        "{log}"
+    );
+    let mut fixes = 0;
+    for (k, path) in parts.iter().enumerate() {
+        let recording = Recording::read_file(path).unwrap();
+        assert!(
+            recording.damage.is_none(),
+            "{}: {:?}",
+            path.display(),
+            recording.damage
+        );
+        let bytes = std::fs::metadata(path).unwrap().len();
+        if *path != last {
+            // Split at the first flush past the size: within a second's worth of it.
+            assert!(
+                (300_000..1_500_000).contains(&bytes),
+                "{}: {bytes} bytes",
+                path.display()
+            );
+        }
+        // Every part carries the set-up, and from the second on says where it begins.
+        let attachments: Vec<&str> = recording
+            .attachments
+            .iter()
+            .map(|a| a.name.as_str())
+            .collect();
+        assert!(attachments.contains(&"lab.toml"), "{attachments:?}");
+        let replayed = replay_file(path, &ReplayOptions::default()).unwrap();
+        assert_eq!(
+            replayed.recorded_from.is_some(),
+            k > 0,
+            "{}",
+            path.display()
+        );
+        fixes += replayed.camera_fixes.len();
+        if k > 0 && *path != last {
+            assert!(!replayed.fused.is_empty(), "{}", path.display());
+        }
+    }
+    assert!(
+        fixes > 20,
+        "{fixes} camera fixes over {} parts",
+        parts.len()
+    );
+    bridge.stop();
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
 /// The live controller's snapshots, as a window takes them; once its link is up, the operator
 /// orders loco 1 from where it stands (which places it in fusion).
 struct Snapshots {

@@ -418,6 +418,9 @@ pub struct RunRecorder {
     scene: scene::Scene,
     /// The file written, as the user named it.
     file_name: String,
+    path: std::path::PathBuf,
+    /// The file's length at the last flush.
+    flushed_bytes: u64,
 }
 
 impl RunRecorder {
@@ -533,7 +536,20 @@ impl RunRecorder {
             cameras,
             scene,
             file_name: path.display().to_string(),
+            path: path.to_owned(),
+            flushed_bytes: 0,
         })
+    }
+
+    /// The file being written.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// How long the file was at its last flush (at least every second): what a split by size
+    /// goes by.
+    pub fn flushed_bytes(&self) -> u64 {
+        self.flushed_bytes
     }
 
     /// The file written, as the user named it.
@@ -777,7 +793,12 @@ impl RunRecorder {
     /// a simulated run's virtual clock (so its bytes depend on nothing measured on the wall), a
     /// live run's wall clock.
     pub fn flush_if_due(&mut self, now: Timestamp) -> Result<(), RecordingError> {
-        self.recorder.flush_if_due(now).map(|_| ())
+        if self.recorder.flush_if_due(now)? {
+            // The length as the file system has it: what is on disk (or in its cache) now.
+            self.flushed_bytes =
+                std::fs::metadata(&self.path).map_or(self.flushed_bytes, |m| m.len());
+        }
+        Ok(())
     }
 
     /// Writes the summary and footer.
