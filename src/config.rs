@@ -763,7 +763,10 @@ mod tests {
             e.contains("camera \"ceiling-east\": empty_plate is empty"),
             "{e}"
         );
-        assert_eq!(parse(EXAMPLE).unwrap().recording_split_bytes, Some(4_000_000_000));
+        assert_eq!(
+            parse(EXAMPLE).unwrap().recording_split_bytes,
+            Some(4_000_000_000)
+        );
         let tiny = EXAMPLE.replacen("split_mb = 4000", "split_mb = 0.01", 1);
         let e = parse(&tiny).unwrap_err().to_string();
         assert!(e.contains("[recording]: split_mb = 0.01"), "{e}");

@@ -524,19 +524,29 @@ impl LiveController {
             .recording_texts()
             .map_err(|e| crate::error_line(&e))?;
         let path = source.next_recording().map_err(|e| crate::error_line(&e))?;
+        self.record_from_now(&path, &texts)
+            .map_err(|e| crate::error_line(&e))?;
+        Ok(RecordingChange::Started {
+            file: path.display().to_string(),
+        })
+    }
+
+    /// Records to a new file at `path` from fusion's last tick on, with the set-up's `texts`.
+    fn record_from_now(
+        &mut self,
+        path: &std::path::Path,
+        texts: &crate::io::lab_files::RecordingTexts,
+    ) -> Result<(), RecordingError> {
         let recorder = RunRecorder::create_live(
-            &path,
+            path,
             Overwrite::Refuse,
             Arc::clone(&self.graph),
             &self.lab,
-            &texts,
+            texts,
             &self.fusion,
             Some(self.sensors.fusion_last_tick()),
-        )
-        .map_err(|e| crate::error_line(&e))?;
-        let file = recorder.file_name().to_owned();
-        self.record(recorder).map_err(|e| crate::error_line(&e))?;
-        Ok(RecordingChange::Started { file })
+        )?;
+        self.record(recorder)
     }
 
     /// Finishes the recording, if there is one.
@@ -1142,17 +1152,7 @@ impl LiveController {
             });
             return;
         }
-        let started = RunRecorder::create_live(
-            &next,
-            Overwrite::Refuse,
-            Arc::clone(&self.graph),
-            &self.lab,
-            &texts,
-            &self.fusion,
-            Some(self.sensors.fusion_last_tick()),
-        )
-        .and_then(|recorder| self.record(recorder));
-        match started {
+        match self.record_from_now(&next, &texts) {
             Ok(()) => events.push(LiveEvent::RecordingSplit {
                 t: now,
                 finished: finished_name,

@@ -980,7 +980,7 @@ fn the_live_health_follows_the_marvelmind_stream_and_fusion() {
     assert!(flowing, "{:?}", newest_health());
     let health = newest_health();
     let systems: Vec<&str> = health.iter().map(|h| h.system.as_str()).collect();
-    // The seed's table order; no cameras in the lab yet.
+    // The seed's table order; this lab has no cameras.
     assert_eq!(systems, ["marvelmind", "fused"]);
     let marvelmind = &health[0];
     println!("live health: {health:?}");
@@ -1015,4 +1015,101 @@ fn the_live_health_follows_the_marvelmind_stream_and_fusion() {
         ],
         "{fused:?}"
     );
+}
+
+#[test]
+fn the_window_sees_the_live_cameras_previews_and_health() {
+    use yardmaster::runtime::live::LiveController;
+
+    let StandingLab {
+        graph,
+        origin,
+        modem,
+        master,
+        port,
+        psk,
+        bridge,
+    } = StandingLab::start();
+    let (dir, lab_path) = modem_lab("live-camera-window", bridge.address, &port, &psk);
+    let mut cameras = StreamedCameras::start(&graph, origin, &dir);
+    let mut lab = std::fs::read_to_string(&lab_path).unwrap();
+    lab.push_str(&cameras.lab_sections(30));
+    std::fs::write(&lab_path, lab).unwrap();
+    let source = yardmaster::io::lab_files::LabSource::load(&lab_path).unwrap();
+    let mut controller = LiveController::start(
+        &source.lab,
+        Arc::clone(&source.graph),
+        yardmaster::fusion::FusionConfig::default(),
+    )
+    .unwrap();
+    let streaming = Streaming::start(modem, master);
+    let shown = Arc::new(Mutex::new(Vec::new()));
+    let mut observer = Snapshots {
+        shown: Arc::clone(&shown),
+        ordered: false,
+    };
+    let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let stopping = Arc::clone(&stop);
+    let thread = std::thread::Builder::new()
+        .name("live controller".to_owned())
+        .spawn(move || {
+            controller.run_observed(None, &stopping, &mut |_| {}, &mut observer);
+        })
+        .unwrap();
+    let newest = || shown.lock().unwrap().last().and_then(|s| s.detail.clone());
+    let camera_fixes = || {
+        newest().map_or(0, |d| {
+            d.health
+                .iter()
+                .find(|h| h.system == "camera")
+                .map_or(0, |h| h.fixes)
+        })
+    };
+    let previews = || newest().map_or(0, |d| d.cameras.len());
+    let seen = wait_until(|| camera_fixes() >= 20 && previews() == 2);
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    thread.join().unwrap();
+    streaming.stop();
+    cameras.stop();
+    let detail = newest().unwrap();
+    assert!(seen, "{:?}", detail.health);
+    let systems: Vec<&str> = detail.health.iter().map(|h| h.system.as_str()).collect();
+    assert_eq!(systems, ["marvelmind", "camera", "fused"]);
+    let camera = &detail.health[1];
+    println!("live camera health: {camera:?}");
+    assert!(camera.rate_hz > 3.0, "{camera:?}");
+    assert!(camera.latency.is_some(), "{camera:?}");
+    for preview in &detail.cameras {
+        assert_eq!(
+            (preview.width_px, preview.height_px),
+            (960, 540),
+            "{}",
+            preview.name
+        );
+        assert_eq!(preview.preview.width_px, 480, "{}", preview.name);
+        assert_eq!(preview.preview.pixels.len(), 480 * 270, "{}", preview.name);
+        assert!(
+            preview.mask.is_some(),
+            "{}: the background trained",
+            preview.name
+        );
+        assert!(
+            preview.rate_hz > 5.0,
+            "{}: {}",
+            preview.name,
+            preview.rate_hz
+        );
+    }
+    // The locomotive stands where one camera sees it: its blob, taken for loco 1.
+    assert!(
+        detail
+            .cameras
+            .iter()
+            .flat_map(|c| &c.blobs)
+            .any(|b| b.loco == Some(LocoId(1))),
+        "{:?}",
+        detail.cameras.iter().map(|c| &c.blobs).collect::<Vec<_>>()
+    );
+    bridge.stop();
+    std::fs::remove_dir_all(&dir).unwrap();
 }
