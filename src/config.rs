@@ -519,7 +519,7 @@ fn lab_cameras(
         let element = format!("camera \"{}\"", c.name);
         let fail = |p: ConfigProblem| source.error(&span, element.clone(), p);
         names
-            .register(&c.name, source.line_of(span.start))
+            .register(c.name.trim(), source.line_of(span.start))
             .map_err(|d| fail(d.into()))?;
         if c.name.trim().is_empty() {
             return Err(fail(ConfigProblem::Empty { field: "name" }));

@@ -106,7 +106,10 @@ pub fn run(args: CaptureArgs) -> Result<(), Failure> {
         Overwrite::Refuse
     };
     let csv_path = args.out.join("captures.csv");
-    if csv_path.exists() && !args.force {
+    let first_shots = cameras
+        .iter()
+        .map(|c| args.out.join(&c.name).join("001.jpg"));
+    if !args.force && (csv_path.exists() || first_shots.clone().any(|p| p.exists())) {
         return Err(Failure::Input(anyhow!(
             "{} holds a capture already; --force replaces its files",
             args.out.display()
@@ -131,9 +134,17 @@ pub fn run(args: CaptureArgs) -> Result<(), Failure> {
     let mut not_before = clock.now();
     while kept < args.count && attempts < max_attempts {
         attempts += 1;
-        let shot = session
-            .next_shot(not_before, SHOT_PATIENCE)
-            .map_err(|e| Failure::Other(e.into()))?;
+        let shot = match session.next_shot(not_before, SHOT_PATIENCE) {
+            Ok(shot) => shot,
+            Err(e) => {
+                // The shots kept so far stay described.
+                let _ = write_atomic(&csv_path, csv.as_bytes(), Overwrite::Replace);
+                return Err(Failure::Other(anyhow!(
+                    "{e}; {kept} shots kept, described in {}",
+                    csv_path.display()
+                )));
+            }
+        };
         not_before = shot
             .frames
             .iter()

@@ -74,6 +74,8 @@ pub enum StreamError {
     Version { found: u8 },
     #[error("the stream's frames are {width_px}x{height_px} px: a side is zero")]
     EmptyFrames { width_px: u32, height_px: u32 },
+    #[error("a second hello at byte {offset}: the source restarted its stream on one connection")]
+    SecondHello { offset: u64 },
     #[error("frame at byte {offset}: it starts {found:02x?}, not \"YMFR\"")]
     NotAFrame { offset: u64, found: [u8; 4] },
     #[error("frame {sequence} at byte {offset}: unknown flags {flags:#04x}")]
@@ -192,6 +194,9 @@ impl StreamDecoder {
         let Some(magic) = rest.first_chunk::<4>() else {
             return Ok(None);
         };
+        if *magic == HELLO_MAGIC {
+            return Err(StreamError::SecondHello { offset });
+        }
         if *magic != FRAME_MAGIC {
             return Err(StreamError::NotAFrame {
                 offset,
@@ -438,6 +443,21 @@ mod tests {
             Err(StreamError::TooLong { offset: 17, .. })
         ));
         assert!(!fuzz_one(&long), "no frame is read");
+    }
+
+    #[test]
+    fn a_second_hello_is_named() {
+        let mut bytes = stream(&[frame(0, 3)]);
+        let at = bytes.len();
+        encode_hello(&hello(), &mut bytes);
+        let mut decoder = StreamDecoder::new();
+        decoder.push(&bytes);
+        decoder.next_item().unwrap();
+        decoder.next_item().unwrap();
+        assert_eq!(
+            decoder.next_item(),
+            Err(StreamError::SecondHello { offset: at as u64 })
+        );
     }
 
     #[test]

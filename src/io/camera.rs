@@ -261,6 +261,8 @@ pub enum CameraError {
         "camera {path}: device busy (another program is streaming from it; `fuser {path}` names it)"
     )]
     Busy { path: String },
+    #[error("camera {path}: nothing listens there (is its frame source running?)")]
+    NotListening { path: String },
     #[error("camera {path}: not a V4L2 video capture device ({reason})")]
     NotACaptureDevice { path: String, reason: String },
     #[error("camera {path}: the driver granted {granted}, not the requested {requested}")]
@@ -469,25 +471,74 @@ impl V4l2Camera {
     }
 }
 
-/// The MJPEG frame sizes the V4L2 device at `path` offers (`VIDIOC_ENUM_FRAMESIZES`): each
-/// discrete size, or the smallest and largest of a stepwise or continuous range.
+/// The MJPEG frame sizes a V4L2 device offers.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum MjpegSizes {
+    /// Each size, as (width, height).
+    Discrete(Vec<(u32, u32)>),
+    /// Any size from `min` to `max` in `step`s (a continuous range has steps of 1).
+    Range {
+        min: (u32, u32),
+        max: (u32, u32),
+        step: (u32, u32),
+    },
+}
+
+impl MjpegSizes {
+    /// Whether `width` × `height` is offered.
+    pub fn offers(&self, width_px: u32, height_px: u32) -> bool {
+        match self {
+            Self::Discrete(sizes) => sizes.contains(&(width_px, height_px)),
+            Self::Range { min, max, step } => {
+                let on = |v: u32, lo: u32, hi: u32, step: u32| {
+                    (lo..=hi).contains(&v) && (v - lo).is_multiple_of(step.max(1))
+                };
+                on(width_px, min.0, max.0, step.0) && on(height_px, min.1, max.1, step.1)
+            }
+        }
+    }
+}
+
+impl fmt::Display for MjpegSizes {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::Discrete(sizes) => {
+                let listed: Vec<String> = sizes.iter().map(|(w, h)| format!("{w}x{h}")).collect();
+                f.write_str(&listed.join(", "))
+            }
+            Self::Range { min, max, step } => write!(
+                f,
+                "{}x{} to {}x{} in steps of {}x{}",
+                min.0, min.1, max.0, max.1, step.0, step.1
+            ),
+        }
+    }
+}
+
+/// The MJPEG frame sizes the V4L2 device at `path` offers (`VIDIOC_ENUM_FRAMESIZES`).
 ///
 /// # Errors
 ///
 /// [`CameraError`] for a device that cannot be opened or does not enumerate MJPEG sizes.
-pub fn mjpeg_sizes(path: &Path) -> Result<Vec<(u32, u32)>, CameraError> {
+pub fn mjpeg_sizes(path: &Path) -> Result<MjpegSizes, CameraError> {
     let device = Device::open(path).map_err(|e| CameraError::from_io(path, "open", e))?;
     let sizes = device
         .frame_sizes(V4l2PixelFormat::MJPG)
         .map_err(|e| CameraError::from_io(path, "VIDIOC_ENUM_FRAMESIZES (MJPEG)", e))?;
     Ok(match sizes {
         linuxvideo::format::FrameSizes::Discrete(sizes) => {
-            sizes.iter().map(|s| (s.width(), s.height())).collect()
+            MjpegSizes::Discrete(sizes.iter().map(|s| (s.width(), s.height())).collect())
         }
-        ranged => vec![
-            (ranged.min_width(), ranged.min_height()),
-            (ranged.max_width(), ranged.max_height()),
-        ],
+        linuxvideo::format::FrameSizes::Stepwise(range) => MjpegSizes::Range {
+            min: (range.min_width(), range.min_height()),
+            max: (range.max_width(), range.max_height()),
+            step: (range.step_width(), range.step_height()),
+        },
+        linuxvideo::format::FrameSizes::Continuous(range) => MjpegSizes::Range {
+            min: (range.min_width(), range.min_height()),
+            max: (range.max_width(), range.max_height()),
+            step: (1, 1),
+        },
     })
 }
 
@@ -724,6 +775,8 @@ impl CameraCapture {
             changes,
             granted,
             sequence: 0,
+            source_clock: None,
+            last_capture: None,
         };
         let thread = std::thread::Builder::new()
             .name(format!("camera-{}", camera.0))
@@ -804,6 +857,10 @@ struct Worker {
     granted: VideoFormat,
     sequence: u64,
     backoff: StdDuration,
+    /// Whether the connection's source stamps on this machine's clock, once its first stamped
+    /// frame has told (reset at each open).
+    source_clock: Option<bool>,
+    last_capture: Option<Timestamp>,
 }
 
 impl Worker {
@@ -858,20 +915,36 @@ impl Worker {
         None
     }
 
-    /// When a frame dequeued at `t_dequeued` was captured: its source's stamp on the runtime's
-    /// clock when it has one and it lies within [`MAX_SOURCE_DELAY`] before the dequeue (a stamp
-    /// after it, or long before, is not on this machine's clock), else the dequeue.
-    fn capture_time(&self, source: Option<SourceStamp>, t_dequeued: Timestamp) -> Timestamp {
+    /// When a frame dequeued at `t_dequeued` was captured. Whether a connection's source stamps
+    /// on this machine's clock is decided once, by its first stamped frame: a stamp from
+    /// [`MAX_SOURCE_DELAY`] before its dequeue up to the dequeue is (CLOCK_MONOTONIC, shared by
+    /// every process here), and that connection's frames are placed at their stamps, kept
+    /// between the previous frame's capture and their own dequeue; otherwise (no stamp, another
+    /// machine's clock, no origin configured) at their dequeue.
+    fn capture_time(&mut self, source: Option<SourceStamp>, t_dequeued: Timestamp) -> Timestamp {
         let (Some(origin), Some(stamp)) = (self.config.clock_origin_monotonic_ns, source) else {
-            return t_dequeued;
+            return self.monotonic(t_dequeued, t_dequeued);
         };
         let t = Timestamp::from_ns(stamp.t_monotonic_ns.saturating_sub(origin));
-        let delay = t_dequeued - t;
-        if delay.ns >= 0 && delay <= MAX_SOURCE_DELAY {
-            t
+        let trusted = *self.source_clock.get_or_insert_with(|| {
+            let delay = t_dequeued - t;
+            delay.ns >= 0 && delay <= MAX_SOURCE_DELAY
+        });
+        if trusted {
+            self.monotonic(t, t_dequeued)
         } else {
-            t_dequeued
+            self.monotonic(t_dequeued, t_dequeued)
         }
+    }
+
+    /// `t` kept from before the previous frame's capture time and after `t_dequeued`.
+    fn monotonic(&mut self, t: Timestamp, t_dequeued: Timestamp) -> Timestamp {
+        let t = self
+            .last_capture
+            .map_or(t, |last| t.max(last))
+            .min(t_dequeued);
+        self.last_capture = Some(t);
+        t
     }
 
     /// Numbers `captured`, and queues it unless the driver flagged it.
@@ -910,6 +983,7 @@ impl Worker {
             match self.device.open(&request) {
                 Ok(negotiated) => {
                     self.granted = negotiated.granted;
+                    self.source_clock = None;
                     self.report(CameraStatus::Connected {
                         t: self.clock.now(),
                         device: resolved_name(self.device.path()),
@@ -1100,6 +1174,20 @@ impl FakeCameraHandle {
         });
     }
 
+    /// Makes a frame available that its source stamped (as a frame stream's are).
+    pub fn push_stamped_frame(&self, data: impl Into<Arc<[u8]>>, stamp: SourceStamp) {
+        let frame = CapturedFrame {
+            data: data.into(),
+            is_corrupt: false,
+            source: Some(stamp),
+        };
+        self.update(|s| {
+            if s.is_plugged {
+                s.pending.push_back(frame);
+            }
+        });
+    }
+
     /// Makes a frame available that the driver flagged as damaged.
     pub fn push_corrupt_frame(&self, data: impl Into<Arc<[u8]>>) {
         let frame = CapturedFrame {
@@ -1246,6 +1334,66 @@ mod tests {
             capture.next_status_change(),
             Some(CameraStatus::Connected { .. })
         ));
+    }
+
+    #[test]
+    fn offered_sizes_are_discrete_or_a_stepped_range() {
+        let discrete = MjpegSizes::Discrete(vec![(3840, 2160), (1920, 1080)]);
+        assert!(discrete.offers(1920, 1080));
+        assert!(!discrete.offers(1280, 720));
+        assert_eq!(discrete.to_string(), "3840x2160, 1920x1080");
+        let range = MjpegSizes::Range {
+            min: (320, 240),
+            max: (3840, 2160),
+            step: (16, 8),
+        };
+        assert!(range.offers(960, 544));
+        assert!(!range.offers(961, 544), "off the step");
+        assert!(!range.offers(4096, 2160), "beyond the range");
+        assert_eq!(range.to_string(), "320x240 to 3840x2160 in steps of 16x8");
+    }
+
+    #[test]
+    fn a_sources_stamps_are_taken_when_its_first_one_is_on_this_machines_clock() {
+        // The runtime's zero is at 50 s on CLOCK_MONOTONIC.
+        let origin_ns = 50_000_000_000;
+        let stamp = |t_ms: i64, sequence| SourceStamp {
+            t_monotonic_ns: origin_ns + t_ms * 1_000_000,
+            sequence,
+        };
+        let mut config = fast_config();
+        config.clock_origin_monotonic_ns = Some(origin_ns);
+        let (mut capture, camera, clock) = start(config.clone());
+        clock.advance_to(Timestamp::from_ms(1000));
+        // 40 ms before its dequeue: this machine's clock; its stamps place its frames from now on.
+        camera.push_stamped_frame(jpeg_bytes(0), stamp(960, 7));
+        let frame = next_frame(&mut capture);
+        assert_eq!(frame.t_capture, Timestamp::from_ms(960));
+        assert_eq!(frame.source_sequence, Some(7));
+        clock.advance_to(Timestamp::from_ms(1100));
+        // A stamp before the previous frame's is held at it: capture times never go back.
+        camera.push_stamped_frame(jpeg_bytes(1), stamp(900, 8));
+        assert_eq!(next_frame(&mut capture).t_capture, Timestamp::from_ms(960));
+        // A stamp after its dequeue is held at the dequeue.
+        camera.push_stamped_frame(jpeg_bytes(2), stamp(1500, 9));
+        assert_eq!(next_frame(&mut capture).t_capture, Timestamp::from_ms(1100));
+        drop(capture);
+
+        // A source whose first stamp is 10 s off is another machine's: its frames are placed at
+        // their dequeue, however near later stamps come.
+        let (mut capture, camera, clock) = start(config);
+        clock.advance_to(Timestamp::from_ms(20_000));
+        camera.push_stamped_frame(jpeg_bytes(0), stamp(10_000, 0));
+        assert_eq!(
+            next_frame(&mut capture).t_capture,
+            Timestamp::from_ms(20_000)
+        );
+        clock.advance_to(Timestamp::from_ms(20_100));
+        camera.push_stamped_frame(jpeg_bytes(1), stamp(20_090, 1));
+        assert_eq!(
+            next_frame(&mut capture).t_capture,
+            Timestamp::from_ms(20_100)
+        );
     }
 
     #[test]

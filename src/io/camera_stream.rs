@@ -21,6 +21,7 @@ use super::camera::{
 use crate::hardware::frame_stream::{
     StreamDecoder, StreamFrame, StreamHello, StreamItem, encode_frame, encode_hello,
 };
+use crate::time::MonotonicClock;
 
 /// The scheme of a camera `device` in lab.toml that is a frame stream: `tcp://127.0.0.1:7410`.
 pub const STREAM_SCHEME: &str = "tcp://";
@@ -78,7 +79,7 @@ impl StreamCamera {
     fn error(&self, operation: &'static str) -> impl FnOnce(std::io::Error) -> CameraError {
         let path = self.path.display().to_string();
         move |source| match source.kind() {
-            ErrorKind::ConnectionRefused | ErrorKind::NotFound => CameraError::NotFound { path },
+            ErrorKind::ConnectionRefused => CameraError::NotListening { path },
             ErrorKind::ConnectionReset | ErrorKind::BrokenPipe | ErrorKind::UnexpectedEof => {
                 CameraError::Disconnected {
                     path,
@@ -135,6 +136,7 @@ impl CaptureDevice for StreamCamera {
 
     fn open(&mut self, request: &FormatRequest) -> Result<Negotiated, CameraError> {
         self.close();
+        let clock = MonotonicClock::start();
         let stream = TcpStream::connect_timeout(&self.address, CONNECT_TIMEOUT)
             .map_err(self.error("connect"))?;
         // Frames are read as they come; Nagle's delay would only hold back the server's writes.
@@ -149,7 +151,8 @@ impl CaptureDevice for StreamCamera {
                     StreamItem::Frame(_) => return Err(self.disconnected("a frame before hello")),
                 }
             }
-            if !self.fill(CONNECT_TIMEOUT)? {
+            let left = remaining(&clock, CONNECT_TIMEOUT);
+            if left.is_zero() || !self.fill(left)? {
                 self.close();
                 return Err(self.disconnected("no hello within 1 s of connecting"));
             }
@@ -169,6 +172,8 @@ impl CaptureDevice for StreamCamera {
     }
 
     fn next_frame(&mut self, timeout: StdDuration) -> Result<Option<CapturedFrame>, CameraError> {
+        // One deadline for the call: a source that trickles bytes does not hold the thread.
+        let clock = MonotonicClock::start();
         loop {
             match self.next_item()? {
                 Some(StreamItem::Frame(frame)) => {
@@ -183,7 +188,8 @@ impl CaptureDevice for StreamCamera {
                 }
                 Some(StreamItem::Hello(_)) => return Err(self.disconnected("a second hello")),
                 None => {
-                    if !self.fill(timeout)? {
+                    let left = remaining(&clock, timeout);
+                    if left.is_zero() || !self.fill(left)? {
                         return Ok(None);
                     }
                 }
@@ -197,11 +203,20 @@ impl CaptureDevice for StreamCamera {
     }
 }
 
+/// What is left of `budget` since `clock` started.
+fn remaining(clock: &MonotonicClock, budget: StdDuration) -> StdDuration {
+    budget.saturating_sub(StdDuration::from_nanos(
+        u64::try_from(clock.now_ns()).unwrap_or(0),
+    ))
+}
+
 /// The sending end of a frame stream: listens on a TCP address and sends each frame to the one
 /// reader connected (a newer connection replaces an older one), starting each connection with the
 /// hello. Never blocks for long: a reader that stops reading is dropped.
 pub struct FrameStreamServer {
-    listener: TcpListener,
+    /// `None` while unplugged.
+    listener: Option<TcpListener>,
+    address: SocketAddr,
     hello: StreamHello,
     client: Option<TcpStream>,
     /// Frames written whole to a reader, and frames sent with no reader connected.
@@ -222,7 +237,8 @@ impl FrameStreamServer {
         let listener = TcpListener::bind(address)?;
         listener.set_nonblocking(true)?;
         Ok(Self {
-            listener,
+            address: listener.local_addr()?,
+            listener: Some(listener),
             hello,
             client: None,
             sent: 0,
@@ -236,7 +252,28 @@ impl FrameStreamServer {
     ///
     /// The socket's I/O error.
     pub fn local_addr(&self) -> std::io::Result<SocketAddr> {
-        self.listener.local_addr()
+        Ok(self.address)
+    }
+
+    /// Pulls the plug: the reader is dropped and nothing listens (a reader's connection is
+    /// refused) until [`Self::plug_in`].
+    pub fn unplug(&mut self) {
+        self.client = None;
+        self.listener = None;
+    }
+
+    /// Listens again on the same address.
+    ///
+    /// # Errors
+    ///
+    /// The bind's I/O error (the port taken meanwhile).
+    pub fn plug_in(&mut self) -> std::io::Result<()> {
+        if self.listener.is_none() {
+            let listener = TcpListener::bind(self.address)?;
+            listener.set_nonblocking(true)?;
+            self.listener = Some(listener);
+        }
+        Ok(())
     }
 
     /// Whether a reader is connected (after taking any new one).
@@ -251,7 +288,10 @@ impl FrameStreamServer {
     }
 
     fn accept(&mut self) {
-        while let Ok((stream, _)) = self.listener.accept() {
+        let Some(listener) = &self.listener else {
+            return;
+        };
+        while let Ok((stream, _)) = listener.accept() {
             let mut start = Vec::new();
             encode_hello(&self.hello, &mut start);
             let ready = stream
@@ -368,7 +408,11 @@ mod tests {
         assert!(e.to_string().contains("closed the stream"), "{e}");
         drop(server);
         let e = camera.open(&request(64)).unwrap_err();
-        assert!(matches!(e, CameraError::NotFound { .. }), "{e}");
+        assert!(matches!(e, CameraError::NotListening { .. }), "{e}");
+        assert!(
+            e.to_string()
+                .ends_with("nothing listens there (is its frame source running?)")
+        );
     }
 
     #[test]

@@ -108,16 +108,13 @@ fn check_camera(camera: &LabCamera) -> CheckItem {
         let mut device = open_device(&camera.device).map_err(|e| crate::error_line(&e))?;
         let offered = if stream_address(&camera.device).is_none() {
             let sizes = mjpeg_sizes(&camera.device).map_err(|e| crate::error_line(&e))?;
-            let listed: Vec<String> = sizes.iter().map(|(w, h)| format!("{w}x{h}")).collect();
-            if !sizes.contains(&(camera.width_px, camera.height_px)) {
+            if !sizes.offers(camera.width_px, camera.height_px) {
                 return Err(format!(
-                    "MJPEG {}x{} is not offered; the camera offers {}",
-                    camera.width_px,
-                    camera.height_px,
-                    listed.join(", ")
+                    "MJPEG {}x{} is not offered; the camera offers {sizes}",
+                    camera.width_px, camera.height_px
                 ));
             }
-            format!("; MJPEG sizes offered: {}", listed.join(", "))
+            format!("; MJPEG sizes offered: {sizes}")
         } else {
             String::new()
         };

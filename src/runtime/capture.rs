@@ -230,7 +230,7 @@ mod tests {
     #[test]
     fn a_shot_is_the_newest_set_within_half_a_period() {
         let tolerance = Duration::from_ms(17);
-        // The cameras run 12 ms apart: the newest pair is 96/108, within tolerance.
+        // The cameras run 11 ms apart: the newest pair is 100/111, within tolerance.
         let times = [at_ms(&[0, 33, 66, 100]), at_ms(&[12, 45, 78, 111])];
         assert_eq!(
             at_one_instant(&times, tolerance, Timestamp::ZERO),

@@ -364,6 +364,11 @@ pub struct LiveController {
     camera_details: BTreeMap<String, CameraDetail>,
     /// The file the run last recorded to (a split's latest part).
     recording_path: Option<std::path::PathBuf>,
+    /// The set-up's files for the parts of a split recording, read once, at the first exchange
+    /// (the run uses the set-up it started with).
+    split_texts: Option<crate::io::lab_files::RecordingTexts>,
+    /// Parts being finished off the loop, each its file's name and how it went.
+    finishing: Vec<std::thread::JoinHandle<Result<(), String>>>,
 }
 
 impl LiveController {
@@ -434,6 +439,8 @@ impl LiveController {
             recording_name: None,
             camera_details: BTreeMap::new(),
             recording_path: None,
+            split_texts: None,
+            finishing: Vec::new(),
         })
     }
 
@@ -585,8 +592,17 @@ impl LiveController {
         self.finish(log)
     }
 
-    /// Finishes the recording; whether there was one and it was written to its end.
+    /// Finishes the recording (and waits for the parts being finished); whether there was one
+    /// and it was written to its end.
     fn finish(&mut self, log: &mut dyn FnMut(&LiveEvent)) -> bool {
+        for done in std::mem::take(&mut self.finishing) {
+            if let Ok(Err(reason)) = done.join() {
+                log(&LiveEvent::RecordingFailed {
+                    t: self.clock.now(),
+                    reason,
+                });
+            }
+        }
         let Some(recorder) = self.recorder.take() else {
             return false;
         };
@@ -1125,33 +1141,48 @@ impl LiveController {
         ) else {
             return;
         };
+        for done in self.finishing.extract_if(.., |f| f.is_finished()) {
+            if let Ok(Err(reason)) = done.join() {
+                events.push(LiveEvent::RecordingFailed { t: now, reason });
+            }
+        }
+        if self.split_texts.is_none() {
+            match source.recording_texts() {
+                Ok(texts) => self.split_texts = Some(texts),
+                Err(e) => {
+                    events.push(LiveEvent::RecordingFailed {
+                        t: now,
+                        reason: format!("the recording cannot be split: {}", crate::error_line(&e)),
+                    });
+                    self.lab.recording_split_bytes = None;
+                    return;
+                }
+            }
+        }
         let bytes = recorder.flushed_bytes();
         if bytes < limit {
             return;
         }
         let next = next_part(recorder.path());
-        let texts = match source.recording_texts() {
-            Ok(texts) => texts,
-            Err(e) => {
-                events.push(LiveEvent::RecordingFailed {
-                    t: now,
-                    reason: format!("cannot split the recording: {}", crate::error_line(&e)),
-                });
-                self.lab.recording_split_bytes = None;
-                return;
-            }
-        };
         let Some(finished) = self.recorder.take() else {
             return;
         };
         let finished_name = finished.file_name().to_owned();
-        if let Err(e) = finished.finish() {
-            events.push(LiveEvent::RecordingFailed {
+        // Its summary written off the loop: the controller goes on at once.
+        let name = finished_name.clone();
+        let finisher = std::thread::Builder::new()
+            .name("recording part".to_owned())
+            .spawn(move || finished.finish().map_err(|e| format!("{name}: {e}")));
+        match finisher {
+            Ok(handle) => self.finishing.push(handle),
+            Err(e) => events.push(LiveEvent::RecordingFailed {
                 t: now,
-                reason: format!("{finished_name}: {e}"),
-            });
-            return;
+                reason: format!("{finished_name}: cannot finish it: {e}"),
+            }),
         }
+        let Some(texts) = self.split_texts.clone() else {
+            return;
+        };
         match self.record_from_now(&next, &texts) {
             Ok(()) => events.push(LiveEvent::RecordingSplit {
                 t: now,

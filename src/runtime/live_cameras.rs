@@ -15,10 +15,9 @@
 //! (`empty_plate`); otherwise on the first live frames, and then a locomotive standing in them is
 //! learnt as background (logged as a warning at the start).
 
-use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::{Receiver, SyncSender, TrySendError, sync_channel};
+use std::sync::mpsc::{Receiver, Sender, SyncSender, TrySendError, channel, sync_channel};
 use std::sync::{Arc, Mutex, PoisonError};
 use std::thread::JoinHandle;
 
@@ -47,7 +46,7 @@ use crate::vision::jpeg;
 const PREVIEW_QUALITY: u8 = 80;
 /// News a camera's pipeline may be ahead of the controller by; beyond it frames' results are
 /// dropped and counted (the controller reads every 50 ms, a camera sends at most a few a step).
-const NEWS_QUEUE: usize = 64;
+const RESULTS_QUEUE: usize = 64;
 /// How long the pipeline thread waits when no frame is ready.
 const IDLE: std::time::Duration = std::time::Duration::from_millis(2);
 /// A camera's preview for the window is made at most this often.
@@ -191,6 +190,9 @@ pub struct CameraResult {
 
 /// One camera's threads, as the controller holds them.
 struct LiveCamera {
+    /// Frames' results, bounded: a controller far behind loses results, not memory.
+    results: Receiver<CameraNews>,
+    /// Everything else, never dropped.
     news: Receiver<CameraNews>,
     stop: Arc<AtomicBool>,
     thread: Option<JoinHandle<()>>,
@@ -202,8 +204,6 @@ pub struct LiveCameras {
     /// Where fusion last had each locomotive, for every pipeline.
     hints: Arc<Mutex<Vec<LocoHint>>>,
     wants_detail: Arc<AtomicBool>,
-    /// Results a full news queue lost, per camera name (a controller far behind).
-    pub lost_news: BTreeMap<String, u64>,
 }
 
 impl LiveCameras {
@@ -221,15 +221,13 @@ impl LiveCameras {
         clock: Arc<MonotonicClock>,
         clock_origin_monotonic_ns: i64,
     ) -> Result<Self, LiveCameraError> {
-        let mut cameras = Vec::new();
         let hints = Arc::new(Mutex::new(Vec::new()));
         let wants_detail = Arc::new(AtomicBool::new(false));
         if lab.cameras.is_empty() {
             return Ok(Self {
-                cameras,
+                cameras: Vec::new(),
                 hints,
                 wants_detail,
-                lost_news: BTreeMap::new(),
             });
         }
         let calibration = CameraSetCalibration::load_dir(&lab.calibration).map_err(|source| {
@@ -239,6 +237,8 @@ impl LiveCameras {
             }
         })?;
         let locos = lab_locos(lab, graph);
+        // Everything that can be refused is checked for every camera before any thread starts.
+        let mut prepared = Vec::new();
         for configured in &lab.cameras {
             let Some(index) = calibration
                 .cameras
@@ -256,27 +256,41 @@ impl LiveCameras {
                 });
             };
             let calibrated = &calibration.cameras[index];
-            let scale = resolution_scale(configured, calibrated.camera.intrinsics.width_px, {
-                calibrated.camera.intrinsics.height_px
-            })?;
+            let scale = resolution_scale(
+                configured,
+                calibrated.camera.intrinsics.width_px,
+                calibrated.camera.intrinsics.height_px,
+            )?;
+            let setup_error = |source| LiveCameraError::Setup {
+                camera: configured.name.clone(),
+                source: Box::new(source),
+            };
             let pipeline = calibrated_pipeline(graph, index, calibrated, scale, &locos, &[])
-                .map_err(|source| LiveCameraError::Setup {
+                .map_err(setup_error)?;
+            let decoder = jpeg::GrayDecoder::new(jpeg::DecoderKind::default())
+                .map_err(|e| setup_error(e.into()))?;
+            let device =
+                open_device(&configured.device).map_err(|source| LiveCameraError::Capture {
                     camera: configured.name.clone(),
                     source: Box::new(source),
                 })?;
-            let decoder = jpeg::GrayDecoder::new(jpeg::DecoderKind::default()).map_err(|e| {
-                LiveCameraError::Setup {
-                    camera: configured.name.clone(),
-                    source: Box::new(e.into()),
-                }
-            })?;
+            prepared.push((index, configured, pipeline, decoder, device));
+        }
+        // Dropped on an error below, the cameras started so far are stopped.
+        let mut started = Self {
+            cameras: Vec::new(),
+            hints,
+            wants_detail,
+        };
+        for (index, configured, pipeline, decoder, device) in prepared {
             let camera_error = |source| LiveCameraError::Capture {
                 camera: configured.name.clone(),
                 source: Box::new(source),
             };
-            let device = open_device(&configured.device).map_err(camera_error)?;
-            let mut config =
-                CameraConfig::new(crate::hardware::CameraId(index as u8), &configured.device);
+            let mut config = CameraConfig::new(
+                crate::hardware::CameraId(u8::try_from(index).unwrap_or(u8::MAX)),
+                &configured.device,
+            );
             config.width_px = configured.width_px;
             config.height_px = configured.height_px;
             config.rate_hz = configured.rate_hz;
@@ -285,7 +299,8 @@ impl LiveCameras {
             let shared: Arc<dyn Clock> = clock.clone();
             let capture =
                 CameraCapture::spawn_retrying(config, device, shared).map_err(camera_error)?;
-            let (news_tx, news) = sync_channel(NEWS_QUEUE);
+            let (results_tx, results) = sync_channel(RESULTS_QUEUE);
+            let (news_tx, news) = channel();
             let stop = Arc::new(AtomicBool::new(false));
             let worker = PipelineWorker {
                 index,
@@ -293,10 +308,12 @@ impl LiveCameras {
                 capture,
                 pipeline,
                 decoder,
-                hints: Arc::clone(&hints),
-                wants_detail: Arc::clone(&wants_detail),
+                hints: Arc::clone(&started.hints),
+                wants_detail: Arc::clone(&started.wants_detail),
                 stop: Arc::clone(&stop),
+                results: results_tx,
                 news: news_tx,
+                lost_results: 0,
                 clock: Arc::clone(&clock),
                 preview: PreviewState::new(configured.name.clone()),
                 delivered: 0,
@@ -310,18 +327,14 @@ impl LiveCameras {
                     camera: configured.name.clone(),
                     source,
                 })?;
-            cameras.push(LiveCamera {
+            started.cameras.push(LiveCamera {
+                results,
                 news,
                 stop,
                 thread: Some(thread),
             });
         }
-        Ok(Self {
-            cameras,
-            hints,
-            wants_detail,
-            lost_news: BTreeMap::new(),
-        })
+        Ok(started)
     }
 
     /// Whether the lab has cameras.
@@ -348,7 +361,7 @@ impl LiveCameras {
     pub fn news(&mut self) -> Vec<CameraNews> {
         self.cameras
             .iter()
-            .flat_map(|c| c.news.try_iter())
+            .flat_map(|c| c.news.try_iter().chain(c.results.try_iter()))
             .collect()
     }
 }
@@ -446,7 +459,10 @@ struct PipelineWorker {
     hints: Arc<Mutex<Vec<LocoHint>>>,
     wants_detail: Arc<AtomicBool>,
     stop: Arc<AtomicBool>,
-    news: SyncSender<CameraNews>,
+    results: SyncSender<CameraNews>,
+    news: Sender<CameraNews>,
+    /// Results the full queue lost.
+    lost_results: u64,
     /// The controller's clock: the fixes' arrival is when the pipeline is done with them.
     clock: Arc<MonotonicClock>,
     preview: PreviewState,
@@ -457,15 +473,26 @@ struct PipelineWorker {
 }
 
 impl PipelineWorker {
-    fn tell(&self, news: CameraNews) {
-        match self.news.try_send(news) {
-            Ok(()) | Err(TrySendError::Disconnected(_)) => {}
-            // A controller this far behind loses the frame's result; fusion takes the next.
-            Err(TrySendError::Full(_)) => {}
+    /// Tells the controller; a frame's result is lost when the controller is far behind (the
+    /// first loss of a run said), any other news never.
+    fn tell(&mut self, news: CameraNews) {
+        if !matches!(news, CameraNews::Frame(_)) {
+            // Disconnected: the controller is gone and nobody listens.
+            let _ = self.news.send(news);
+            return;
+        }
+        if let Err(TrySendError::Full(_)) = self.results.try_send(news) {
+            self.lost_results += 1;
+            if self.lost_results == 1 {
+                self.warn(format!(
+                    "the controller is {RESULTS_QUEUE} frames behind: frames' fixes are lost \
+                     (further losses not logged)"
+                ));
+            }
         }
     }
 
-    fn warn(&self, problem: String) {
+    fn warn(&mut self, problem: String) {
         self.tell(CameraNews::Warning {
             t: self.clock.now(),
             camera: self.camera.name.clone(),

@@ -166,7 +166,7 @@ fn the_loopback_lab_passes_every_check_and_a_wrong_key_and_a_missing_modem_fail_
         "{items:#?}"
     );
     assert!(
-        detail(&format!("camera {} tcp://{nowhere}", west.name)).contains("no such device"),
+        detail(&format!("camera {} tcp://{nowhere}", west.name)).contains("nothing listens there"),
         "{items:#?}"
     );
     assert!(

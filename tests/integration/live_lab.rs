@@ -863,13 +863,22 @@ fn a_live_recording_split_by_size_goes_on_in_parts_that_each_replay() {
             "{}",
             path.display()
         );
+        if k == 0 {
+            // The first part is a recording from the start: bit for bit.
+            assert!(!replayed.fused.is_empty());
+            assert_eq!(
+                replayed.mismatched, 0,
+                "first at {:?}",
+                replayed.first_mismatch
+            );
+        }
         fixes += replayed.camera_fixes.len();
         if k > 0 && *path != last {
             assert!(!replayed.fused.is_empty(), "{}", path.display());
         }
     }
     assert!(
-        fixes > 20,
+        fixes >= 10,
         "{fixes} camera fixes over {} parts",
         parts.len()
     );

@@ -187,17 +187,18 @@ fn serve(
     let mut unplugged: Option<(usize, u64)> = None;
     while !stop.load(Ordering::Acquire) {
         if let Some((index, how_long)) = unplug.lock().unwrap().take() {
-            served[index].0.disconnect();
+            // Nothing listens meanwhile: the reader's connections are refused.
+            served[index].0.unplug();
             let periods = how_long.as_millis() as u64 / period.as_millis() as u64;
             unplugged = Some((index, sequence + periods));
         }
         let t_capture_ns = yardmaster::io::clock_monotonic_ns();
         for (index, (server, frames)) in served.iter_mut().enumerate() {
             if unplugged.is_some_and(|(i, until)| i == index && sequence < until) {
-                // Unplugged: nobody may connect meanwhile.
-                server.disconnect();
                 continue;
             }
+            // Plugged in again (a no-op while it is).
+            server.plug_in().unwrap();
             let frame = StreamFrame {
                 sequence,
                 t_capture_ns,
