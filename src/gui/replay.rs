@@ -231,6 +231,9 @@ struct RecordedCamera {
     kept: Series<Arc<Vec<u8>>>,
     /// The last frame time one was due to be kept (kept, or left out for the budget).
     last_due: Option<Timestamp>,
+    /// A live recording's camera: every frame is on its preview topic, and the whole frames
+    /// (every n-th) are not shown.
+    has_previews: bool,
 }
 
 /// What held the track at one instant, on the recording's plan.
@@ -484,8 +487,13 @@ impl ReplayIndex {
     /// [`FRAME_KEEP_PERIOD`] older and the budget allows (training frames are the detection's, not
     /// shown).
     fn frame(&mut self, image: ImageMessage, kept_bytes: &mut usize) {
-        let Some((name, false)) = topic::frames_of(&image.topic) else {
-            return;
+        let (name, is_preview) = match topic::frames_of(&image.topic) {
+            Some((name, false)) => (name, false),
+            Some((_, true)) => return,
+            None => match topic::preview_of(&image.topic) {
+                Some(name) => (name, true),
+                None => return,
+            },
         };
         let at = match self.cameras.iter().position(|c| c.name == name) {
             Some(at) => at,
@@ -498,6 +506,11 @@ impl ReplayIndex {
             }
         };
         let camera = &mut self.cameras[at];
+        // A frame's preview is recorded before the frame itself.
+        camera.has_previews |= is_preview;
+        if camera.has_previews && !is_preview {
+            return;
+        }
         camera.delivered.push(image.t, ());
         let due = camera
             .last_due

@@ -759,6 +759,40 @@ fn run_lab_fuses_the_ceiling_cameras_records_their_frames_and_rides_out_an_unplu
             camera.name
         );
     }
+    // The window's replay shows each camera's every frame, from its previews, at their rate.
+    let last_preview = recording
+        .messages
+        .iter()
+        .filter_map(|m| match m {
+            Recorded::Image(i) if topic::preview_of(&i.topic).is_some() => Some(i.t),
+            _ => None,
+        })
+        .max()
+        .unwrap();
+    let index = yardmaster::gui::replay::open_replay(&recording_path).unwrap();
+    let shown = index.snapshot_at(last_preview);
+    let detail = shown.detail.as_ref().unwrap();
+    assert_eq!(detail.cameras.len(), 2);
+    for camera in &detail.cameras {
+        assert_eq!(
+            (camera.width_px, camera.height_px),
+            (480, 270),
+            "{}",
+            camera.name
+        );
+        assert!(
+            camera.frames > 30,
+            "{}: {} frames",
+            camera.name,
+            camera.frames
+        );
+        assert!(
+            camera.rate_hz > 5.0,
+            "{}: {} Hz",
+            camera.name,
+            camera.rate_hz
+        );
+    }
     // Fused with the cameras: states that took a camera fix.
     let fused = json_on(&recording, topic::FUSED);
     for state in &fused {

@@ -120,6 +120,11 @@ pub mod topic {
     pub fn camera_preview(camera: &str) -> String {
         format!("{CAMERA}{camera}/preview")
     }
+    /// The camera whose previews a topic of [`camera_preview`] records.
+    pub fn preview_of(topic: &str) -> Option<&str> {
+        let name = topic.strip_prefix(CAMERA)?.strip_suffix("/preview")?;
+        (!name.is_empty() && !name.contains('/')).then_some(name)
+    }
     /// The camera whose frames a topic of [`camera_image`] or [`camera_training`] records, and
     /// whether they are training frames.
     pub fn frames_of(topic: &str) -> Option<(&str, bool)> {
