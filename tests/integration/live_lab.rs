@@ -961,10 +961,50 @@ impl yardmaster::runtime::Observer for Snapshots {
     }
 }
 
+/// The live controller of a lab.toml run in-process, observed as a window observes it.
+struct Observed {
+    shown: Arc<Mutex<Vec<yardmaster::runtime::RuntimeSnapshot>>>,
+    stop: Arc<std::sync::atomic::AtomicBool>,
+    thread: std::thread::JoinHandle<()>,
+}
+
+impl Observed {
+    fn start(lab_path: &Path) -> Self {
+        let source = yardmaster::io::lab_files::LabSource::load(lab_path).unwrap();
+        let mut controller = yardmaster::runtime::live::LiveController::start(
+            &source.lab,
+            Arc::clone(&source.graph),
+            yardmaster::fusion::FusionConfig::default(),
+        )
+        .unwrap();
+        let shown = Arc::new(Mutex::new(Vec::new()));
+        let mut observer = Snapshots {
+            shown: Arc::clone(&shown),
+            ordered: false,
+        };
+        let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let stopping = Arc::clone(&stop);
+        let thread = std::thread::Builder::new()
+            .name("live controller".to_owned())
+            .spawn(move || {
+                controller.run_observed(None, &stopping, &mut |_| {}, &mut observer);
+            })
+            .unwrap();
+        Self {
+            shown,
+            stop,
+            thread,
+        }
+    }
+
+    fn stop(self) {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        self.thread.join().unwrap();
+    }
+}
+
 #[test]
 fn the_live_health_follows_the_marvelmind_stream_and_fusion() {
-    use yardmaster::runtime::live::LiveController;
-
     let StandingLab {
         modem,
         master,
@@ -974,27 +1014,9 @@ fn the_live_health_follows_the_marvelmind_stream_and_fusion() {
         ..
     } = StandingLab::start();
     let (_, lab_path) = modem_lab("live-health", bridge.address, &port, &psk);
-    let source = yardmaster::io::lab_files::LabSource::load(&lab_path).unwrap();
-    let mut controller = LiveController::start(
-        &source.lab,
-        Arc::clone(&source.graph),
-        yardmaster::fusion::FusionConfig::default(),
-    )
-    .unwrap();
+    let controller = Observed::start(&lab_path);
     let streaming = Streaming::start(modem, master);
-    let shown = Arc::new(Mutex::new(Vec::new()));
-    let mut observer = Snapshots {
-        shown: Arc::clone(&shown),
-        ordered: false,
-    };
-    let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
-    let stopping = Arc::clone(&stop);
-    let thread = std::thread::Builder::new()
-        .name("live controller".to_owned())
-        .spawn(move || {
-            controller.run_observed(None, &stopping, &mut |_| {}, &mut observer);
-        })
-        .unwrap();
+    let shown = Arc::clone(&controller.shown);
     let newest_health = || {
         shown
             .lock()
@@ -1017,8 +1039,7 @@ fn the_live_health_follows_the_marvelmind_stream_and_fusion() {
             .and_then(|h| h.latency)
     };
     let flowing = wait_until(|| marvelmind_fixes() >= 200 && latency().is_some());
-    stop.store(true, std::sync::atomic::Ordering::Relaxed);
-    thread.join().unwrap();
+    controller.stop();
     streaming.stop();
     assert!(flowing, "{:?}", newest_health());
     let health = newest_health();
@@ -1062,8 +1083,6 @@ fn the_live_health_follows_the_marvelmind_stream_and_fusion() {
 
 #[test]
 fn the_window_sees_the_live_cameras_previews_and_health() {
-    use yardmaster::runtime::live::LiveController;
-
     let StandingLab {
         graph,
         origin,
@@ -1078,27 +1097,9 @@ fn the_window_sees_the_live_cameras_previews_and_health() {
     let mut lab = std::fs::read_to_string(&lab_path).unwrap();
     lab.push_str(&cameras.lab_sections(30));
     std::fs::write(&lab_path, lab).unwrap();
-    let source = yardmaster::io::lab_files::LabSource::load(&lab_path).unwrap();
-    let mut controller = LiveController::start(
-        &source.lab,
-        Arc::clone(&source.graph),
-        yardmaster::fusion::FusionConfig::default(),
-    )
-    .unwrap();
+    let controller = Observed::start(&lab_path);
     let streaming = Streaming::start(modem, master);
-    let shown = Arc::new(Mutex::new(Vec::new()));
-    let mut observer = Snapshots {
-        shown: Arc::clone(&shown),
-        ordered: false,
-    };
-    let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
-    let stopping = Arc::clone(&stop);
-    let thread = std::thread::Builder::new()
-        .name("live controller".to_owned())
-        .spawn(move || {
-            controller.run_observed(None, &stopping, &mut |_| {}, &mut observer);
-        })
-        .unwrap();
+    let shown = Arc::clone(&controller.shown);
     let newest = || shown.lock().unwrap().last().and_then(|s| s.detail.clone());
     let camera_fixes = || {
         newest().map_or(0, |d| {
@@ -1110,8 +1111,7 @@ fn the_window_sees_the_live_cameras_previews_and_health() {
     };
     let previews = || newest().map_or(0, |d| d.cameras.len());
     let seen = wait_until(|| camera_fixes() >= 20 && previews() == 2);
-    stop.store(true, std::sync::atomic::Ordering::Relaxed);
-    thread.join().unwrap();
+    controller.stop();
     streaming.stop();
     cameras.stop();
     let detail = newest().unwrap();
