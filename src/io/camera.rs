@@ -1463,6 +1463,33 @@ mod tests {
     }
 
     #[test]
+    fn a_camera_missing_at_the_start_is_retried_until_it_is_plugged_in() {
+        let (camera, handle) = FakeCamera::new(FAKE_PATH, granted_4k());
+        handle.unplug();
+        let clock = VirtualClock::new(Timestamp::ZERO);
+        let mut capture =
+            CameraCapture::spawn_retrying(fast_config(), Box::new(camera), Arc::new(clock.clone()))
+                .unwrap();
+        let Some(CameraStatus::Outage { reason, .. }) = capture.next_status_change() else {
+            panic!("no outage first");
+        };
+        assert!(reason.contains("no such device"), "{reason}");
+        wait_until("reopens with back-off", || handle.open_attempts() >= 3);
+        handle.plug_in();
+        changes_until(&capture, |s| matches!(s, CameraStatus::Connected { .. }));
+        handle.push_frame(jpeg_bytes(0));
+        assert_eq!(next_frame(&mut capture).sequence, 0);
+        // A wrong configuration is still refused at once.
+        let mut bad = fast_config();
+        bad.rate_hz = 0;
+        let (camera, _) = FakeCamera::new(FAKE_PATH, granted_4k());
+        assert!(matches!(
+            CameraCapture::spawn_retrying(bad, Box::new(camera), Arc::new(clock)),
+            Err(CameraError::InvalidConfig { .. })
+        ));
+    }
+
+    #[test]
     fn an_unplug_is_an_outage_and_frames_resume_after_back_off() {
         let (mut capture, camera, _clock) = start(fast_config());
         camera.push_frame(jpeg_bytes(0));
