@@ -38,7 +38,7 @@ use crate::runtime::snapshot::CameraDetail;
 use crate::sim::frames::{LOCO_BOTTOM_MM, LOCO_WIDTH_MM};
 use crate::stats::series::Fix;
 use crate::time::{Clock, Duration, MonotonicClock, Timestamp};
-use crate::vision::detect::pipeline::{CameraPipeline, LocoBody, LocoHint};
+use crate::vision::detect::pipeline::{CameraPipeline, LocoBody, LocoHint, NoStageClock};
 use crate::vision::detect::position::BodyBox;
 use crate::vision::jpeg;
 
@@ -556,7 +556,7 @@ impl PipelineWorker {
             ));
             return;
         }
-        let mut stages = NoStages;
+        let mut stages = NoStageClock;
         for (k, frame) in (0_i64..).zip(frames.iter().cycle()) {
             if self.pipeline.is_trained() || self.stop.load(Ordering::Acquire) {
                 break;
@@ -690,11 +690,4 @@ impl PipelineWorker {
         }
         kept
     }
-}
-
-/// Training stages are not timed.
-struct NoStages;
-
-impl crate::vision::detect::pipeline::StageClock for NoStages {
-    fn lap(&mut self, _stage: crate::vision::detect::pipeline::Stage) {}
 }

@@ -8,7 +8,7 @@
 
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::Duration as StdDuration;
@@ -48,7 +48,6 @@ pub struct StreamedCameras {
     stop: Arc<AtomicBool>,
     /// A camera index to unplug (its reader dropped, no frame sent) for a while, from the test.
     unplug: Arc<Mutex<Option<(usize, StdDuration)>>>,
-    frames_sent: Arc<AtomicUsize>,
     thread: Option<JoinHandle<Vec<u64>>>,
 }
 
@@ -110,23 +109,17 @@ impl StreamedCameras {
         }
         let stop = Arc::new(AtomicBool::new(false));
         let unplug = Arc::new(Mutex::new(None));
-        let frames_sent = Arc::new(AtomicUsize::new(0));
         let thread = {
-            let (stop, unplug, frames_sent) = (
-                Arc::clone(&stop),
-                Arc::clone(&unplug),
-                Arc::clone(&frames_sent),
-            );
+            let (stop, unplug) = (Arc::clone(&stop), Arc::clone(&unplug));
             std::thread::Builder::new()
                 .name("camera streams".to_owned())
-                .spawn(move || serve(served, &stop, &unplug, &frames_sent))
+                .spawn(move || serve(served, &stop, &unplug))
                 .unwrap()
         };
         Self {
             cameras,
             stop,
             unplug,
-            frames_sent,
             thread: Some(thread),
         }
     }
@@ -145,11 +138,6 @@ impl StreamedCameras {
                 )
             })
             .collect()
-    }
-
-    /// Frames written to a reader so far, over all cameras.
-    pub fn frames_sent(&self) -> usize {
-        self.frames_sent.load(Ordering::Acquire)
     }
 
     /// Pulls camera `index`'s plug for `how_long`: its reader is dropped and no frame is sent.
@@ -180,7 +168,6 @@ fn serve(
     mut served: Vec<(FrameStreamServer, Vec<Vec<u8>>)>,
     stop: &AtomicBool,
     unplug: &Mutex<Option<(usize, StdDuration)>>,
-    frames_sent: &AtomicUsize,
 ) -> Vec<u64> {
     let period = StdDuration::from_millis(1000 / u64::from(RATE_HZ));
     let mut sequence = 0_u64;
@@ -205,9 +192,8 @@ fn serve(
                 damaged: false,
                 jpeg: frames[(sequence % frames.len() as u64) as usize].clone(),
             };
-            if server.send(&frame).unwrap() {
-                frames_sent.fetch_add(1, Ordering::AcqRel);
-            }
+            // What a reader got is counted by the server (`sent`).
+            server.send(&frame).unwrap();
         }
         sequence += 1;
         std::thread::sleep(period);
